@@ -1,0 +1,5 @@
+import sys
+
+from lidarbench.cli import main
+
+sys.exit(main())
