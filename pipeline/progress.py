@@ -54,7 +54,8 @@ class TqdmProgress:
         from tqdm import tqdm
 
         if self._bar is None:
-            self._bar = tqdm(total=100, desc=self.desc or stage, unit="%", bar_format="{l_bar}{bar}| {n:.0f}% [{elapsed}<{remaining}]")
+            fmt = "{l_bar}{bar}| {n:.0f}% [{elapsed}<{remaining}]"
+            self._bar = tqdm(total=100, desc=self.desc or stage, unit="%", bar_format=fmt)
         bar = self._bar
         bar.set_description(stage)  # type: ignore[attr-defined]
         if message:
