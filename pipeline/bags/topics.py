@@ -1,0 +1,49 @@
+"""Topic <-> (sensor, role) maps of the two TIERS releases, from data_manifest.json."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pipeline.manifest import Manifest, Release, Topic, load_manifest
+
+PSEUDO_SENSORS = ("MOCAP", "GNSS")
+
+
+@dataclass(frozen=True)
+class TopicMap:
+    release: Release
+    entries: tuple[Topic, ...]
+    manifest: Manifest
+
+    @classmethod
+    def from_manifest(cls, release: Release, manifest: Manifest | None = None) -> TopicMap:
+        manifest = manifest or load_manifest()
+        if release not in manifest.topics:
+            raise KeyError(f"unknown release {release!r}; known: {', '.join(manifest.topics)}")
+        return cls(release, tuple(manifest.topics_for(release)), manifest)
+
+    def sensor_name(self, sensor: str) -> str:
+        """Table I name of a sensor given by name or key ('OS0' -> 'OS0-128'); MOCAP/GNSS pass through."""
+        if sensor.upper() in PSEUDO_SENSORS:
+            return sensor.upper()
+        return self.manifest.sensor(sensor).name
+
+    def topic(self, sensor: str, role: str) -> str:
+        name = self.sensor_name(sensor)
+        for t in self.entries:
+            if t.sensor == name and t.role == role:
+                return t.topic
+        roles = sorted({t.role for t in self.entries if t.sensor == name})
+        raise KeyError(
+            f"release {self.release!r} has no {role!r} topic for {name}; its roles: {', '.join(roles) or 'none'}"
+        )
+
+    def entry(self, topic: str) -> Topic | None:
+        for t in self.entries:
+            if t.topic == topic:
+                return t
+        return None
+
+    @property
+    def topic_names(self) -> set[str]:
+        return {t.topic for t in self.entries}
