@@ -1,0 +1,33 @@
+"""Trajectories: the shared type, reading every supported file format with checks, and writing.
+
+Importing this package is cheap; pandas is imported on the first read.
+"""
+
+from pipeline.trajectory.core import Trajectory
+from pipeline.trajectory.formats import FORMAT_NAMES, FORMATS
+from pipeline.trajectory.read import TrajectoryFile, parse_trajectory, read_trajectory
+from pipeline.trajectory.write import (
+    format_trajectory,
+    write_euroc,
+    write_fastlio_csv,
+    write_kitti,
+    write_tiers_csv,
+    write_trajectory,
+    write_tum,
+)
+
+__all__ = [
+    "FORMATS",
+    "FORMAT_NAMES",
+    "Trajectory",
+    "TrajectoryFile",
+    "format_trajectory",
+    "parse_trajectory",
+    "read_trajectory",
+    "write_euroc",
+    "write_fastlio_csv",
+    "write_kitti",
+    "write_tiers_csv",
+    "write_trajectory",
+    "write_tum",
+]

@@ -1,0 +1,129 @@
+"""Telling a trajectory file's format and row layout from its first lines."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from pipeline.diagnostics import InputError
+from pipeline.trajectory.formats import FORMATS, spec_for
+from pipeline.trajectory.text import physical_lines, strip_comment
+
+HEAD_BYTES = 1 << 16
+_INT = re.compile(r"[+-]?\d+")
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(nan|inf|infinity)", re.IGNORECASE)
+_EUROC_HEADER = re.compile(r"p_RS_R|q_RS_w|#\s*timestamp\s*\[ns\]", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """How the rows of one file are laid out.
+
+    body_offset/first_line: where the data rows start (after a non-comment header line, if any).
+    comma: values separated by commas (else white space); single_space: exactly one space between
+    values on the sniffed line (lets the fast parser use a plain ' ' separator).
+    int_stamps: the first stamp is an integer (nanoseconds keep full precision as int64).
+    """
+
+    fmt: str
+    detected: bool
+    body_offset: int
+    first_line: int
+    comma: bool
+    single_space: bool
+    int_stamps: bool
+    n_values: int
+    sniffed_line: int
+    header: str | None = None
+
+
+def split_fields(line: str, comma: bool) -> list[str]:
+    """Cells of one data line; a trailing comma's empty last cell is dropped."""
+    if not comma:
+        return line.split()
+    cells = [c.strip() for c in line.split(",")]
+    if len(cells) > 1 and cells[-1] == "":
+        cells.pop()
+    return cells
+
+
+def _first_data_line(head: str, path: str) -> tuple[int, str, list[str], str | None]:
+    """(0-based index, content, comment lines before it, header line or None)."""
+    comments: list[str] = []
+    header: str | None = None
+    for i, raw in enumerate(physical_lines(head)):
+        content = strip_comment(raw)
+        if not content:
+            if raw.strip():
+                comments.append(raw.strip())
+            continue
+        first = re.split(r"[,\s]+", content)[0]
+        if header is None and not _NUMBER.fullmatch(first):
+            header = content  # a column-name row such as "timestamp,x,y,z,..."
+            continue
+        return i, content, comments, header
+    raise InputError.single(
+        "the file is empty" if not head.strip() else "no data rows: the file has only comments or blank lines",
+        path,
+    )
+
+
+def _guess_format(n: int, cells: list[str], headers: str, line: int, path: str) -> str:
+    if n in (8, 17) and _EUROC_HEADER.search(headers):
+        return "euroc"
+    if n == 8:
+        return "tum"
+    if n == 17:
+        return "euroc"
+    if n == 12:
+        return "kitti"
+    if n == 11:
+        stamp = cells[0].lstrip("+-")
+        return "tiers_csv" if _INT.fullmatch(stamp) and len(stamp) >= 17 else "fastlio_csv"
+    known = ", ".join(f"{s.name} ({s.expected_columns()})" for s in FORMATS.values())
+    raise InputError.single(
+        f"cannot tell the format: the first data row has {n} values; known formats: {known}. "
+        "Check the file, or give its format explicitly",
+        path,
+        line,
+    )
+
+
+def detect_layout(data: bytes, path: str, fmt: str | None = None) -> Layout:
+    """The layout of `data` (checked text bytes); the format is detected unless `fmt` is given."""
+    if fmt is not None:
+        spec_for(fmt)
+    head_bytes = data[:HEAD_BYTES]
+    if len(data) > HEAD_BYTES:  # only complete lines
+        head_bytes = head_bytes[: head_bytes.rfind(b"\n") + 1] or head_bytes
+    head = head_bytes.decode("utf-8", errors="replace")
+    index, content, comments, header = _first_data_line(head, path)
+    comma = "," in content
+    cells = split_fields(content, comma)
+    headers = "\n".join([*comments, header or ""])
+    chosen = fmt or _guess_format(len(cells), cells, headers, index + 1, path)
+    body_offset, first_line = 0, 1
+    if header is not None:
+        header_index = next(i for i, ln in enumerate(physical_lines(head)) if strip_comment(ln) == header)
+        body_offset = _offset_of_line(data, header_index + 1)
+        first_line = header_index + 2
+    return Layout(
+        fmt=chosen,
+        detected=fmt is None,
+        body_offset=body_offset,
+        first_line=first_line,
+        comma=comma,
+        single_space=not comma and " ".join(cells) == content,
+        int_stamps=bool(_INT.fullmatch(cells[0])),
+        n_values=len(cells),
+        sniffed_line=index + 1,
+        header=header,
+    )
+
+
+def _offset_of_line(data: bytes, index: int) -> int:
+    """Byte offset where the 0-based line `index` starts."""
+    offset = 0
+    for _ in range(index):
+        offset = data.index(b"\n", offset) + 1
+    return offset

@@ -1,0 +1,132 @@
+"""Reading a trajectory file of any supported format into a checked Trajectory."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.diagnostics import Finding, InputError, Severity
+from pipeline.trajectory import validate
+from pipeline.trajectory.core import Trajectory
+from pipeline.trajectory.detect import Layout, detect_layout
+from pipeline.trajectory.formats import spec_for, split_pose_columns
+from pipeline.trajectory.table import Table, read_table
+from pipeline.trajectory.text import check_text
+from pipeline.trajectory.units import to_seconds
+
+
+@dataclass(frozen=True)
+class TrajectoryFile:
+    """A trajectory as read from a file, with what the reader decided and found.
+
+    format: one of FORMAT_NAMES; detected: True when auto-detected, False when given.
+    time_unit: unit the stamps were read in ("s", "ns", also "us"/"ms"; "index" for KITTI).
+    findings: warnings only (errors raise InputError), including the unit conversion note.
+    """
+
+    trajectory: Trajectory
+    format: str
+    time_unit: str
+    findings: list[Finding]
+    detected: bool
+    path: str
+
+    @property
+    def warnings(self) -> list[str]:
+        return [str(f) for f in self.findings]
+
+    def describe(self) -> str:
+        how = "auto-detected" if self.detected else "given"
+        return f"{self.path}: {len(self.trajectory)} poses, format {self.format} ({how}), stamps in {self.time_unit}"
+
+
+def read_trajectory(
+    path: str | Path, fmt: str | None = None, *, min_poses: int = 2, duplicates: str = "keep"
+) -> TrajectoryFile:
+    """Read and check a trajectory file; `fmt` None auto-detects. Raises InputError (all findings)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise InputError.single(f"cannot read the file: {exc.strerror or exc}", path) from None
+    return parse_trajectory(data, str(path), fmt, min_poses=min_poses, duplicates=duplicates)
+
+
+def parse_trajectory(
+    data: bytes | str,
+    name: str,
+    fmt: str | None = None,
+    *,
+    min_poses: int = 2,
+    duplicates: str = "keep",
+    fast: bool = True,
+) -> TrajectoryFile:
+    """Parse trajectory file contents (e.g. upload bytes); `name` is used in messages.
+
+    duplicates: "keep" (default, as evo), "first" or "mean" — see pipeline.trajectory.validate.
+    fast=False forces the line-by-line parser (the fast one gives the same result; tests compare).
+    """
+    if duplicates not in validate.DUPLICATE_POLICIES:
+        raise ValueError(f"duplicates must be one of {validate.DUPLICATE_POLICIES}, not {duplicates!r}")
+    raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    raw = check_text(raw, name)
+    layout = detect_layout(raw, name, fmt)
+    spec = spec_for(layout.fmt)
+    try:
+        table = read_table(raw, layout, spec, name, fast=fast)
+    except InputError as exc:
+        raise InputError(exc.findings + _format_hint(raw, layout, name, exc.findings)) from None
+    return _build(table, layout, name, min_poses, duplicates)
+
+
+def _format_hint(raw: bytes, layout: Layout, name: str, findings: list[Finding]) -> list[Finding]:
+    """When a given format does not fit, say which format the file looks like."""
+    if layout.detected or not any("columns for" in f.message for f in findings):
+        return []
+    try:
+        guess = detect_layout(raw, name).fmt
+    except InputError:
+        return []
+    if guess == layout.fmt:
+        return []
+    return [Finding(Severity.ERROR, f"the file looks like {guess}, not {layout.fmt}: check the format given", name)]
+
+
+def _build(table: Table, layout: Layout, path: str, min_poses: int, duplicates: str) -> TrajectoryFile:
+    spec = spec_for(layout.fmt)
+    findings: list[Finding] = []
+    if layout.header is not None:
+        findings.append(
+            Finding(Severity.WARNING, f"read as a column header and skipped: {layout.header[:80]!r}", path,
+                    layout.first_line - 1)
+        )  # fmt: skip
+    values = table.values
+    validate.check_count(len(values), min_poses, path)
+    positions, orientation = split_pose_columns(layout.fmt, values)
+    if spec.stamp_unit == "index":
+        stamps, unit = np.arange(len(values), dtype=np.float64), "index"
+    else:
+        stamps, stamp_unit = to_seconds(values[:, 0], table.int_stamps, spec.stamp_unit)
+        unit = stamp_unit.unit
+        if stamp_unit.note:
+            findings.append(Finding(Severity.WARNING, stamp_unit.note, path))
+    repeats = validate.check_stamps(stamps, table.line_of, path, findings)
+    if any(f.severity is Severity.ERROR for f in findings):
+        raise InputError(findings)
+    if layout.fmt == "kitti":
+        quaternions, usable = validate.check_rotations(orientation, table.line_of, path, findings)
+    else:
+        quaternions, usable = validate.check_quaternions(orientation, table.line_of, path, findings)
+    validate.report_duplicates(repeats, stamps, duplicates, table.line_of, path, findings)
+    stamps, positions, quaternions = validate.apply_duplicates(stamps, positions, quaternions, duplicates)
+    validate.check_count(len(stamps), min_poses, path)
+    trajectory = Trajectory(
+        stamps=stamps,
+        positions=np.ascontiguousarray(positions, dtype=np.float64),
+        quaternions=np.ascontiguousarray(quaternions, dtype=np.float64),
+        has_orientation=usable,
+        has_stamps=spec.stamp_unit != "index",
+        meta={"source": path, "format": layout.fmt, "time_unit": unit},
+    )
+    return TrajectoryFile(trajectory, layout.fmt, unit, findings, layout.detected, path)

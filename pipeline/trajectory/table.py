@@ -1,0 +1,164 @@
+"""Reading the numbers of a trajectory file into a table, fast when the file is clean.
+
+The fast path hands the bytes to pandas' C parser and checks the result with whole-array
+operations. Only when that fails (or finds something odd) does a line-by-line pass run, which is
+slow but knows, for every problem, the line, the column and the offending cell.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.diagnostics import Finding, InputError, Severity
+from pipeline.trajectory.detect import Layout, split_fields
+from pipeline.trajectory.formats import FormatSpec
+from pipeline.trajectory.report import group_by_message
+from pipeline.trajectory.text import LineMap, physical_lines, strip_comment
+
+_INT = re.compile(r"[+-]?\d+")
+
+
+@dataclass
+class Table:
+    """values: (N, k) float64 with k one of the format's column counts; int_stamps: the exact
+    integer stamps (int64) when the file's stamps are integers, else None; line_of: row -> line."""
+
+    values: np.ndarray
+    int_stamps: np.ndarray | None
+    line_of: LineMap
+
+
+def read_table(data: bytes, layout: Layout, spec: FormatSpec, path: str, fast: bool = True) -> Table:
+    """The numeric table of `data`; raises InputError with every problem found."""
+    body = data[layout.body_offset :]
+    if fast:
+        for separator in _separators(layout):
+            table = _read_fast(body, layout, spec, separator)
+            if table is not None:
+                return table
+    return _read_slow(body, layout, spec, path)
+
+
+def _separators(layout: Layout) -> list[str]:
+    if layout.comma:
+        return [","]
+    return [" ", r"\s+"] if layout.single_space else [r"\s+"]
+
+
+def _read_fast(body: bytes, layout: Layout, spec: FormatSpec, separator: str) -> Table | None:
+    """The table via pandas, or None when anything is off (the slow pass then says what)."""
+    import pandas as pd  # imported here: 0.3 s that only reading a file should pay
+
+    n = layout.n_values
+    if n not in spec.column_counts:
+        return None
+    dtypes: dict[int, object] = {i: np.float64 for i in range(n)}
+    if layout.int_stamps and spec.stamp_unit != "index":
+        dtypes[0] = np.int64
+    if layout.comma:
+        dtypes[n] = object  # the empty cell after a trailing comma, if any
+    try:
+        frame = pd.read_csv(
+            io.BytesIO(body),
+            sep=separator,
+            header=None,
+            comment="#",
+            engine="c",
+            dtype=dtypes,
+            skipinitialspace=layout.comma,
+            na_filter=layout.comma,
+        )
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return None
+    if frame.shape[1] == n + 1 and frame.iloc[:, n].isna().all():
+        frame = frame.iloc[:, :n]
+    if frame.shape[1] != n or list(frame.dtypes) != [dtypes[i] for i in range(n)]:
+        return None
+    values = frame.to_numpy(dtype=np.float64)
+    if not np.isfinite(values).all():
+        return None
+    int_stamps = frame.iloc[:, 0].to_numpy() if dtypes[0] is np.int64 else None
+    return Table(values, int_stamps, LineMap(body, layout.first_line, len(values)))
+
+
+def _number(cell: str) -> float | None:
+    """The value of one cell, or None when it is not a plain decimal number."""
+    if "_" in cell or not cell:
+        return None
+    try:
+        return float(cell)
+    except ValueError:
+        return None
+
+
+def _read_slow(body: bytes, layout: Layout, spec: FormatSpec, path: str) -> Table:
+    rows: list[list[float]] = []
+    ints: list[int] | None = [] if spec.stamp_unit != "index" else None
+    lines: list[int] = []
+    problems: list[tuple[str, Finding]] = []
+    text = body.decode("utf-8")
+    for index, raw in enumerate(physical_lines(text)):
+        content = strip_comment(raw)
+        if not content:
+            continue
+        line = layout.first_line + index
+        cells = split_fields(content, layout.comma)
+        if len(cells) not in spec.column_counts:
+            problems.append(("wrong column count", _column_count_error(spec, len(cells), path, line)))
+            continue
+        row = _parse_cells(cells, spec, path, line, problems)
+        if row is None:
+            continue
+        rows.append(row)
+        lines.append(line)
+        if ints is not None:
+            if _INT.fullmatch(cells[0]):
+                ints.append(int(cells[0]))
+            else:
+                ints = None
+    findings: list[Finding] = []
+    group_by_message(findings, problems)
+    if findings:
+        raise InputError(findings)
+    if rows and len({len(r) for r in rows}) > 1:
+        raise InputError.single(
+            f"rows have different numbers of columns ({sorted({len(r) for r in rows})}); "
+            f"a {spec.name} file must use one layout throughout",
+            path,
+        )
+    values = np.asarray(rows, dtype=np.float64).reshape(len(rows), -1)
+    int_stamps = np.asarray(ints, dtype=np.int64) if ints else None
+    return Table(values, int_stamps, LineMap.explicit(lines))
+
+
+def _column_count_error(spec: FormatSpec, found: int, path: str, line: int) -> Finding:
+    return Finding(
+        Severity.ERROR,
+        f"expected {spec.expected_columns()} columns for {spec.summary}; found {found}",
+        path,
+        line,
+    )
+
+
+def _parse_cells(
+    cells: list[str], spec: FormatSpec, path: str, line: int, problems: list[tuple[str, Finding]]
+) -> list[float] | None:
+    row: list[float] = []
+    for column, cell in enumerate(cells, start=1):
+        value = _number(cell)
+        if value is None:
+            message = f"{spec.column_label(column)}: {cell!r} is not a number"
+            problems.append(("non-numeric cells", Finding(Severity.ERROR, message, path, line, column)))
+            return None
+        if not math.isfinite(value):
+            kind = "NaN" if math.isnan(value) else "infinite"
+            message = f"{spec.column_label(column)}: {cell!r} is {kind}; every value must be a finite number"
+            problems.append(("NaN or infinite values", Finding(Severity.ERROR, message, path, line, column)))
+            return None
+        row.append(value)
+    return row

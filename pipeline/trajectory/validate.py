@@ -1,0 +1,156 @@
+"""Checks on the poses themselves: count, stamp order, duplicates, and orientation validity.
+
+Policies (documented here because they change what gets scored):
+- Stamps must not decrease: a decrease is an error naming both lines.
+- Equal consecutive stamps are a warning. By default every pose is kept, as evo 1.38.1 keeps
+  them, so scores stay identical to evo's and pose counts match the dataset's; `duplicates="first"`
+  keeps the first pose of each stamp and `"mean"` averages the positions (and the quaternions,
+  sign-aligned, then normalised) of the poses sharing a stamp.
+- Quaternions within QUAT_SILENT of unit norm are normalised silently (text rounding); within
+  QUAT_FIXABLE they are normalised with a warning; beyond that (or zero, as in GT_road03.csv)
+  the orientation of the whole file is unusable: positions are kept, has_orientation=False, and
+  the trajectory is scored position-only.
+- KITTI rotation matrices get the same treatment by their distance from orthonormality.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from pipeline.diagnostics import Finding, InputError, Severity
+from pipeline.trajectory.report import report_rows
+
+QUAT_SILENT = 1e-5
+QUAT_FIXABLE = 1e-2
+DUPLICATE_POLICIES = ("keep", "first", "mean")
+
+LineOf = Callable[[int], int]
+
+
+def check_count(n: int, min_poses: int, path: str) -> None:
+    if n < min_poses:
+        raise InputError.single(
+            f"only {n} pose{'s' if n != 1 else ''} in the file; at least {min_poses} are needed to score it",
+            path,
+        )
+
+
+def check_stamps(stamps: np.ndarray, line_of: LineOf, path: str, findings: list[Finding]) -> np.ndarray:
+    """Append stamp-order errors and duplicate warnings; return the rows that repeat a stamp."""
+    steps = np.diff(stamps)
+    back = np.flatnonzero(steps < 0)
+    report_rows(
+        findings, Severity.ERROR, path, back + 1, line_of,
+        lambda r: (
+            f"stamp {stamps[r]!r} s is earlier than {stamps[r - 1]!r} s on line {line_of(r - 1)}: "
+            "stamps must not decrease (sort the file by time)"
+        ),
+        "decreasing stamps",
+    )  # fmt: skip
+    return np.flatnonzero(steps == 0) + 1
+
+
+def report_duplicates(
+    repeats: np.ndarray, stamps: np.ndarray, policy: str, line_of: LineOf, path: str, findings: list[Finding]
+) -> None:
+    if not len(repeats):
+        return
+    action = {
+        "keep": "all poses kept, as evo does",
+        "first": "only the first pose of each stamp kept",
+        "mean": "poses sharing a stamp averaged into one",
+    }[policy]
+    report_rows(
+        findings, Severity.WARNING, path, repeats, line_of,
+        lambda r: f"stamp {stamps[r]!r} s repeats the stamp on line {line_of(r - 1)}",
+        f"duplicate stamps ({action})",
+    )  # fmt: skip
+    if len(repeats) <= 5:
+        findings.append(Finding(Severity.WARNING, f"{len(repeats)} duplicate stamps: {action}", path))
+
+
+def apply_duplicates(
+    stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray, policy: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if policy == "keep":
+        return stamps, positions, quaternions
+    starts = np.flatnonzero(np.r_[True, np.diff(stamps) != 0])
+    if policy == "first":
+        return stamps[starts], positions[starts], quaternions[starts]
+    group = np.cumsum(np.r_[True, np.diff(stamps) != 0]) - 1
+    counts = np.bincount(group)[:, None]
+    mean_pos = np.stack([np.bincount(group, positions[:, k]) for k in range(3)], axis=1) / counts
+    # q and -q are one rotation: flip each to the hemisphere of its group's first quaternion.
+    signs = np.sign(np.einsum("ij,ij->i", quaternions, quaternions[starts][group]))
+    signs[signs == 0] = 1.0
+    aligned = quaternions * signs[:, None]
+    mean_q = np.stack([np.bincount(group, aligned[:, k]) for k in range(4)], axis=1)
+    mean_q /= np.linalg.norm(mean_q, axis=1)[:, None]
+    return stamps[starts], mean_pos, mean_q
+
+
+def check_quaternions(q: np.ndarray, line_of: LineOf, path: str, findings: list[Finding]) -> tuple[np.ndarray, bool]:
+    """Unit quaternions (identity when unusable) and whether the orientation is usable."""
+    norms = np.linalg.norm(q, axis=1)
+    off = np.abs(norms - 1.0)
+    if (off > QUAT_FIXABLE).any():
+        bad = np.flatnonzero(off > QUAT_SILENT)
+        _report_unusable(findings, path, bad, len(q), line_of, lambda r: f"quaternion norm {norms[r]:.6g}")
+        return _identity(len(q)), False
+    fixed = np.flatnonzero(off > QUAT_SILENT)
+    report_rows(
+        findings, Severity.WARNING, path, fixed, line_of,
+        lambda r: f"quaternion norm {norms[r]:.9f} is not 1: normalised",
+        "slightly non-unit quaternions (normalised)",
+    )  # fmt: skip
+    return q / norms[:, None], True
+
+
+def check_rotations(r: np.ndarray, line_of: LineOf, path: str, findings: list[Finding]) -> tuple[np.ndarray, bool]:
+    """Quaternions (x, y, z, w) of KITTI rotation matrices, and whether they are usable."""
+    gram = np.einsum("nji,njk->nik", r, r) - np.eye(3)
+    off = np.max(np.abs(gram), axis=(1, 2))
+    det = np.linalg.det(r)
+    bad = np.flatnonzero((off > QUAT_FIXABLE) | (det <= 0))
+    if len(bad):
+        _report_unusable(
+            findings, path, bad, len(r), line_of,
+            lambda k: f"rotation is not orthonormal (|RᵀR − I| = {off[k]:.3g}, det = {det[k]:.3g})",
+        )  # fmt: skip
+        return _identity(len(r)), False
+    fixed = np.flatnonzero(off > QUAT_SILENT)
+    report_rows(
+        findings, Severity.WARNING, path, fixed, line_of,
+        lambda k: f"rotation is slightly non-orthonormal (|RᵀR − I| = {off[k]:.3g}): the nearest rotation is used",
+        "slightly non-orthonormal rotations (corrected)",
+    )  # fmt: skip
+    from scipy.spatial.transform import Rotation  # only KITTI needs it; import cost 0.3 s
+
+    return Rotation.from_matrix(r).as_quat(), True
+
+
+def _report_unusable(
+    findings: list[Finding], path: str, bad: np.ndarray, n: int, line_of: LineOf, what: Callable[[int], str]
+) -> None:
+    findings.append(
+        Finding(
+            Severity.WARNING,
+            f"orientation unusable: {len(bad)} of {n} orientations are not valid rotations "
+            f"(first on line {line_of(bad[0])}: {what(bad[0])}); positions kept, scored position-only",
+            path,
+            line_of(bad[0]),
+        )
+    )
+    if len(bad) < n:  # when only some are bad, say where
+        report_rows(
+            findings, Severity.WARNING, path, bad, line_of, lambda k: f"{what(k)}: not a valid rotation",
+            "invalid orientations",
+        )  # fmt: skip
+
+
+def _identity(n: int) -> np.ndarray:
+    q = np.zeros((n, 4))
+    q[:, 3] = 1.0
+    return q
