@@ -1,0 +1,57 @@
+"""The FastAPI application: `create_app(settings)`; `lidarbench serve` runs it with uvicorn."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+
+from pipeline.manifest import load_manifest
+from server import errors
+from server.db import prepare
+from server.jobs.dispatcher import Dispatcher
+from server.jobs.store import mark_interrupted
+from server.limits import BodySizeLimit
+from server.pages import WEB
+from server.routers import jobs, leaderboard, pages, sequences, submissions, users
+from server.settings import Settings
+
+DESCRIPTION = """Scores SLAM trajectories on the TIERS multi-lidar dataset and runs the ground-truth jobs.
+
+Authenticate with `Authorization: Bearer <token>` (tokens: `lidarbench user add NAME`). Every error is a 4xx
+JSON body `{"detail": "...", "errors": [...]}`."""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings.from_env()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        engine, sessions = prepare(settings.database_url)
+        with sessions() as session:
+            interrupted = mark_interrupted(session)
+        if interrupted:
+            print(f"lidarbench: marked jobs {interrupted} interrupted (left running by a previous server)", flush=True)
+        dispatcher = Dispatcher(settings, sessions)
+        app.state.sessions = sessions
+        app.state.dispatcher = dispatcher
+        dispatcher.start()
+        try:
+            yield
+        finally:
+            dispatcher.stop()
+            engine.dispose()
+
+    app = FastAPI(title="lidarbench", description=DESCRIPTION, version="0.1.0", lifespan=lifespan)
+    app.state.settings = settings
+    app.state.manifest = load_manifest(settings.manifest_path)
+    errors.install(app)
+    for router in (sequences.router, submissions.router, leaderboard.router, jobs.router, users.router,
+                   pages.router):
+        app.include_router(router)
+    app.mount("/static", StaticFiles(directory=str(WEB / "static")), name="static")
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
+    return app

@@ -1,0 +1,36 @@
+"""Shared pieces of the HTML pages: the template environment and value formatting."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from fastapi.templating import Jinja2Templates
+
+WEB = Path(__file__).resolve().parents[1] / "web"
+
+COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("ape_mean", "APE mean (m)", "m"),
+    ("ape_std", "APE std (m)", "m"),
+    ("ape_rmse", "APE RMSE (m)", "m"),
+    ("coverage", "Coverage", "pct"),
+    ("cpu_percent", "CPU (%)", "1"),
+    ("ram_mb", "RAM (MB)", "1"),
+    ("pose_rate_hz", "Pose rate (Hz)", "1"),
+)
+
+
+def fmt(value: Any, kind: str = "m") -> str:
+    if value is None:
+        return "–"
+    if kind == "m":
+        return f"{value:.3f}"
+    if kind == "pct":
+        return f"{100 * value:.1f}%"
+    return f"{value:.1f}"
+
+
+def templates() -> Jinja2Templates:
+    t = Jinja2Templates(directory=str(WEB / "templates"))
+    t.env.globals.update(fmt=fmt, COLUMNS=COLUMNS)
+    return t

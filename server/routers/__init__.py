@@ -1,0 +1,1 @@
+"""One router per resource; pages.py holds the HTML pages."""

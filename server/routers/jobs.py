@@ -1,0 +1,98 @@
+"""Jobs: start (admin), watch progress and log tail, cancel, re-run."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request
+from sqlalchemy import select
+
+from server.deps import AdminUser, CurrentUser, ManifestDep, SessionDep, SettingsDep
+from server.jobs.kinds import job_kinds
+from server.jobs.store import create_job, request_cancel, rerun
+from server.models import Job, Submission
+from server.schemas import ErrorOut, JobCreate, JobKindOut, JobOut
+from server.views import job_out, sequence_or_404
+
+router = APIRouter(prefix="/api/jobs", tags=["jobs"])
+ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorOut} for c in (401, 403, 404, 409, 422)}
+
+
+def _job_or_404(session: SessionDep, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise HTTPException(404, f"no job {job_id}; list them with GET /api/jobs")
+    return job
+
+
+def _wake(request: Request) -> None:
+    request.app.state.dispatcher.wake()
+
+
+@router.get("/kinds", response_model=list[JobKindOut])
+def list_kinds(settings: SettingsDep) -> list[JobKindOut]:
+    """What can run here; kinds whose pipeline module is missing say so."""
+    out = []
+    for kind in job_kinds(settings.extra_job_kinds).values():
+        reason = kind.available()
+        out.append(JobKindOut(name=kind.name, description=kind.description, needs_sequence=kind.needs_sequence,
+                              available=reason is None, unavailable_reason=reason))
+    return out
+
+
+@router.get("", response_model=list[JobOut], responses=ERRORS)
+def list_jobs(_user: CurrentUser, session: SessionDep, status: str | None = None, limit: int = 100) -> list[JobOut]:
+    query = select(Job).order_by(Job.id.desc()).limit(max(1, min(limit, 1000)))
+    if status:
+        query = query.where(Job.status == status)
+    return [job_out(j) for j in session.scalars(query)]
+
+
+@router.post("", response_model=JobOut, status_code=202, responses=ERRORS)
+def start_job(body: JobCreate, request: Request, admin: AdminUser, session: SessionDep, settings: SettingsDep,
+              manifest: ManifestDep) -> JobOut:
+    """Queue a job; it runs in a worker process. Poll GET /api/jobs/{id} for progress."""
+    kinds = job_kinds(settings.extra_job_kinds)
+    kind = kinds.get(body.kind)
+    if kind is None:
+        raise HTTPException(422, f"unknown job kind {body.kind!r}; known: {', '.join(kinds)}")
+    reason = kind.available()
+    if reason:
+        raise HTTPException(409, reason)
+    sequence = sequence_or_404(manifest, body.sequence).name if body.sequence else None
+    if kind.needs_sequence and sequence is None:
+        raise HTTPException(422, f"job kind {kind.name!r} needs a sequence (field 'sequence')")
+    if kind.name == "score":
+        _check_score_params(session, body.params, sequence)
+    job = create_job(session, kind.name, sequence, body.params, admin.id)
+    _wake(request)
+    return job_out(job)
+
+
+def _check_score_params(session: SessionDep, params: dict[str, Any], sequence: str | None) -> None:
+    sub_id = params.get("submission_id")
+    if sub_id is None and sequence is None:
+        raise HTTPException(422, "a score job needs params.submission_id or a sequence (re-score all of it)")
+    if sub_id is not None and (not isinstance(sub_id, int) or session.get(Submission, sub_id) is None):
+        raise HTTPException(422, f"params.submission_id {sub_id!r} is not an existing submission id")
+
+
+@router.get("/{job_id}", response_model=JobOut, responses=ERRORS)
+def get_job(job_id: int, _user: CurrentUser, session: SessionDep) -> JobOut:
+    return job_out(_job_or_404(session, job_id))
+
+
+@router.post("/{job_id}/cancel", response_model=JobOut, responses=ERRORS)
+def cancel_job(job_id: int, _admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
+    """Queued: cancelled at once. Running: asked to stop; terminated after the grace period if it does not."""
+    job = request_cancel(session, _job_or_404(session, job_id))
+    _wake(request)
+    return job_out(job)
+
+
+@router.post("/{job_id}/rerun", response_model=JobOut, status_code=202, responses=ERRORS)
+def rerun_job(job_id: int, admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
+    """Run a finished, failed, cancelled or interrupted job again (a new job; rerun_of names this one)."""
+    job = rerun(session, _job_or_404(session, job_id), admin.id)
+    _wake(request)
+    return job_out(job)

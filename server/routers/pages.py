@@ -1,0 +1,194 @@
+"""HTML pages: leaderboard, submission page, upload form, login, my submissions. Usable without
+JavaScript (forms, links, server-rendered SVG); leaderboard.js adds client-side sorting."""
+
+from __future__ import annotations
+
+from typing import Any
+from urllib.parse import urlencode
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+
+from server import leaderboard as lb
+from server import svg
+from server.accounts import user_for_token
+from server.catalog import hidden_sequences, lidar_keys
+from server.deps import TOKEN_COOKIE, ManifestDep, SessionDep, SettingsDep, request_token
+from server.forms import meta_from_fields, read_limited
+from server.models import User
+from server.pages import templates
+from server.routers.leaderboard import parse_query, row_out
+from server.scoring import FRAMES
+from server.submitting import FieldErrors, LimitExceeded, NotAllowed, check_owner, list_for, soft_delete
+from server.views import submission_or_404, submission_out
+
+router = APIRouter(tags=["pages"], include_in_schema=False)
+TEMPLATES = templates()
+ENVIRONMENTS = ("indoor", "forest", "road")
+MODALITIES = ("spinning", "solid-state")
+
+
+def page_user(request: Request, session: SessionDep) -> User | None:
+    token = request_token(request)
+    return user_for_token(session, token) if token else None
+
+
+def render(request: Request, name: str, status: int = 200, **context: Any) -> HTMLResponse:
+    return TEMPLATES.TemplateResponse(request, name, context, status_code=status)
+
+
+@router.get("/", response_class=HTMLResponse)
+@router.get("/leaderboard", response_class=HTMLResponse)
+def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDep, manifest: ManifestDep,
+                     sequence: str = lb.OVERALL, environment: str = "", modality: str = "", sort: str = "ape_mean",
+                     order: str = "asc", platform: str = "Intel PC") -> HTMLResponse:
+    if environment and environment not in ENVIRONMENTS:
+        raise HTTPException(422, f"environment must be one of {', '.join(ENVIRONMENTS)}")
+    if modality and modality not in MODALITIES:
+        raise HTTPException(422, f"modality must be one of {', '.join(MODALITIES)}")
+    if sort not in lb.SORTABLE:
+        raise HTTPException(422, f"sort must be one of {', '.join(lb.SORTABLE)}")
+    if order not in ("asc", "desc"):
+        raise HTTPException(422, "order must be asc or desc")
+    q = parse_query(manifest, sequence, environment, modality, sort, order, platform)
+    names, rows = lb.build(session, manifest, q)
+    base = {"sequence": q.sequence, "environment": environment, "modality": modality, "platform": platform}
+
+    def sort_link(column: str) -> str:
+        flip = "desc" if q.sort == column and q.order == "asc" else "asc"
+        return "/leaderboard?" + urlencode({**{k: v for k, v in base.items() if v}, "sort": column, "order": flip})
+
+    choices = [lb.OVERALL] + [s.name for s in manifest.sequences if s.ground_truth.files]
+    return render(request, "leaderboard.html", q=q, rows=[(r, row_out(r, settings)) for r in rows], names=names,
+                  choices=choices, environments=ENVIRONMENTS, modalities=MODALITIES, platforms=lb.PLATFORMS,
+                  sort_link=sort_link, user=page_user(request, session),
+                  viewer=bool(settings.viewer_url), is_seq=q.sequence != lb.OVERALL)
+
+
+@router.get("/submissions/{submission_id}", response_class=HTMLResponse)
+def submission_page(submission_id: int, request: Request, session: SessionDep, settings: SettingsDep,
+                    manifest: ManifestDep) -> HTMLResponse:
+    sub = submission_or_404(session, submission_id)
+    hidden = sub.sequence.lower() in hidden_sequences(session)
+    plots = {}
+    score = sub.score or {}
+    if not hidden and score.get("errors"):
+        stamps, errors = np.asarray(score["stamps"]), np.asarray(score["errors"])
+        plots["errors"] = svg.error_over_time(stamps, errors)
+        plots["paths"] = svg.xy_paths(np.asarray(score["ref_positions"]), np.asarray(score["est_positions"]))
+    user = page_user(request, session)
+    can_edit = user is not None and (user.is_admin or user.id == sub.user_id)
+    stats = {k: score.get(k) for k in ("rmse", "mean", "median", "std", "min", "max")}
+    return render(request, "submission.html", sub=sub, out=submission_out(sub, settings), hidden=hidden,
+                  plots=plots, stats=stats, score=score, user=user, can_edit=can_edit,
+                  seq=manifest.sequence(sub.sequence))
+
+
+def _form_context(manifest: ManifestDep, values: dict[str, Any], user: User | None) -> dict[str, Any]:
+    from pipeline.trajectory.formats import FORMAT_NAMES
+
+    return dict(values=values, user=user, sequences=[s for s in manifest.sequences if s.ground_truth.files],
+                sensors=[manifest.sensor(k) for k in lidar_keys(manifest)], frames=FRAMES, formats=FORMAT_NAMES,
+                errors={}, lines=[])
+
+
+@router.get("/submit", response_class=HTMLResponse)
+def submit_form(request: Request, session: SessionDep, manifest: ManifestDep, sequence: str = "") -> HTMLResponse:
+    ctx = _form_context(manifest, {"sequence": sequence, "frame": "sensor"}, page_user(request, session))
+    return render(request, "submit.html", **ctx)
+
+
+@router.post("/submit", response_class=HTMLResponse)
+async def submit_post(request: Request, session: SessionDep, settings: SettingsDep,
+                      manifest: ManifestDep) -> Response:
+    form = await request.form()
+    values = {k: v for k, v in form.items() if isinstance(v, str)}
+    token = (values.get("token") or "").strip() or request_token(request)
+    user = user_for_token(session, token) if token else None
+    ctx = _form_context(manifest, values, user)
+    try:
+        if user is None:
+            raise FieldErrors({"token": "a valid API token is needed (ask an admin: `lidarbench user add NAME`)"
+                               if token else "paste your API token, or log in first"})
+        meta = meta_from_fields(values)
+        filename, data = await read_limited(form.get("file"), settings.max_upload_bytes)  # type: ignore[arg-type]
+        from server.submitting import create_submission
+
+        sub = await run_in_threadpool(create_submission, session, settings, manifest, user, meta, filename, data)
+    except FieldErrors as e:
+        return render(request, "submit.html", status=422, **{**ctx, "errors": e.fields, "lines": e.lines})
+    except LimitExceeded as e:
+        return render(request, "submit.html", status=429, **{**ctx, "errors": {"form": str(e)}})
+    response = RedirectResponse(f"/submissions/{sub.id}", status_code=303)
+    if values.get("token"):
+        response.set_cookie(TOKEN_COOKIE, values["token"].strip(), httponly=True, samesite="lax")
+    return response
+
+
+@router.get("/login", response_class=HTMLResponse)
+def login_form(request: Request, session: SessionDep, next: str = "/my") -> HTMLResponse:
+    return render(request, "login.html", user=page_user(request, session), next=_safe_next(next), error=None)
+
+
+@router.post("/login", response_class=HTMLResponse)
+async def login_post(request: Request, session: SessionDep) -> Response:
+    form = await request.form()
+    token = str(form.get("token") or "").strip()
+    target = _safe_next(str(form.get("next") or "/my"))
+    if not token or user_for_token(session, token) is None:
+        return render(request, "login.html", status=401, user=None, next=target,
+                      error="that token is not valid; ask an admin for one (`lidarbench user add NAME`)")
+    response = RedirectResponse(target, status_code=303)
+    response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="lax")
+    return response
+
+
+@router.post("/logout")
+def logout() -> Response:
+    response = RedirectResponse("/leaderboard", status_code=303)
+    response.delete_cookie(TOKEN_COOKIE)
+    return response
+
+
+@router.get("/my", response_class=HTMLResponse)
+def my_submissions(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
+    user = page_user(request, session)
+    if user is None:
+        return RedirectResponse("/login?next=/my", status_code=303)
+    subs = [submission_out(s, settings) for s in list_for(session, user, everyone=user.is_admin)]
+    return render(request, "my.html", user=user, subs=subs)
+
+
+@router.post("/submissions/{submission_id}/delete")
+def delete_from_page(submission_id: int, request: Request, session: SessionDep) -> Response:
+    user = page_user(request, session)
+    if user is None:
+        raise HTTPException(401, "log in to delete a submission")
+    try:
+        soft_delete(session, user, submission_or_404(session, submission_id))
+    except NotAllowed as e:
+        raise HTTPException(403, str(e)) from None
+    return RedirectResponse("/my", status_code=303)
+
+
+@router.post("/submissions/{submission_id}/edit")
+async def edit_from_page(submission_id: int, request: Request, session: SessionDep) -> Response:
+    user = page_user(request, session)
+    if user is None:
+        raise HTTPException(401, "log in to edit a submission")
+    sub = submission_or_404(session, submission_id)
+    check_owner(user, sub)
+    form = await request.form()
+    name = str(form.get("method") or "").strip()
+    if not name or len(name) > 80:
+        raise HTTPException(422, "the method name must be 1-80 characters")
+    sub.method = name
+    session.commit()
+    return RedirectResponse(f"/submissions/{sub.id}", status_code=303)
+
+
+def _safe_next(target: str) -> str:
+    """Only local paths: a login link must not redirect elsewhere."""
+    return target if target.startswith("/") and not target.startswith("//") else "/my"

@@ -1,0 +1,17 @@
+"""The current user (accounts are created with `lidarbench user add`)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from server.deps import CurrentUser, SessionDep, SettingsDep
+from server.schemas import UserOut
+from server.submitting import submissions_today
+
+router = APIRouter(prefix="/api/users", tags=["users"])
+
+
+@router.get("/me", response_model=UserOut)
+def me(user: CurrentUser, session: SessionDep, settings: SettingsDep) -> UserOut:
+    return UserOut(id=user.id, name=user.name, is_admin=user.is_admin,
+                   submissions_today=submissions_today(session, user), daily_limit=settings.daily_limit)

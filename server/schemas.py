@@ -1,0 +1,201 @@
+"""Pydantic request/response schemas of the JSON API (the SQLAlchemy models are in server.models)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+Frame = Literal["sensor", "base_link"]
+
+
+def _http_url(value: str | None) -> str | None:
+    if value and not value.startswith(("http://", "https://")):
+        raise ValueError("must be an http:// or https:// link")
+    return value or None
+
+
+class ErrorOut(BaseModel):
+    detail: str = Field(description="what went wrong and what to do about it")
+    errors: list[dict[str, Any]] = Field(default_factory=list, description="per-field or per-line problems")
+
+
+class SubmissionMeta(BaseModel):
+    """The form fields of an upload (everything but the file)."""
+
+    model_config = ConfigDict(str_strip_whitespace=True)
+
+    sequence: str = Field(min_length=1, max_length=40, description="sequence name, e.g. Indoor06")
+    method: str = Field(min_length=1, max_length=80, description="method name as it should appear in the ranking")
+    sensor: str = Field(min_length=1, max_length=16, description="lidar the trajectory was computed from (OS0, OS1, "
+                        "Velo, Avia, Hori)")
+    frame: Frame = Field("sensor", description="frame the poses describe: 'sensor' (the lidar's own frame; the "
+                         "server applies the sensor->base_link extrinsic) or 'base_link'")
+    format: str | None = Field(None, max_length=32, description="file format; empty = detect")
+    paper_url: str | None = Field(None, max_length=500)
+    code_url: str | None = Field(None, max_length=500)
+    cpu_percent: float | None = Field(None, ge=0, le=10000, description="self-reported CPU, % of one core")
+    ram_mb: float | None = Field(None, ge=0, le=1e7, description="self-reported RAM in MB")
+    pose_rate_hz: float | None = Field(None, ge=0, le=1e5, description="self-reported pose output rate")
+    platform: str | None = Field(None, max_length=80, description="e.g. Intel PC, AGX MAX, NX 15W")
+
+    @field_validator("paper_url", "code_url")
+    @classmethod
+    def _urls(cls, value: str | None) -> str | None:
+        return _http_url(value)
+
+    @field_validator("format", "platform")
+    @classmethod
+    def _empty_is_none(cls, value: str | None) -> str | None:
+        return value or None
+
+
+class SubmissionPatch(BaseModel):
+    """Editable after upload (the file and its score are not)."""
+
+    model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
+
+    method: str | None = Field(None, min_length=1, max_length=80)
+    paper_url: str | None = Field(None, max_length=500)
+    code_url: str | None = Field(None, max_length=500)
+    cpu_percent: float | None = Field(None, ge=0, le=10000)
+    ram_mb: float | None = Field(None, ge=0, le=1e7)
+    pose_rate_hz: float | None = Field(None, ge=0, le=1e5)
+    platform: str | None = Field(None, max_length=80)
+
+    @field_validator("paper_url", "code_url")
+    @classmethod
+    def _urls(cls, value: str | None) -> str | None:
+        return _http_url(value)
+
+
+class SubmissionOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    user: str
+    sequence: str
+    method: str
+    sensor: str
+    frame: str
+    filename: str
+    format: str
+    status: str
+    gt_file: str | None
+    ape_mean: float | None
+    ape_std: float | None
+    ape_rmse: float | None
+    coverage: float | None
+    matched: int | None
+    diverged: bool
+    diverged_reason: str | None
+    paper_url: str | None
+    code_url: str | None
+    cpu_percent: float | None
+    ram_mb: float | None
+    pose_rate_hz: float | None
+    platform: str | None
+    warnings: list[str]
+    created_at: datetime
+    page_url: str
+    viewer_url: str | None
+
+
+class SequenceOut(BaseModel):
+    name: str
+    release: str
+    environment: str
+    description: str
+    duration_s: float
+    ground_truth_kind: str
+    scorable: bool
+    hidden_ground_truth: bool
+    bags: list[str]
+    maps: list[str]
+    generated_ground_truth: list[str]
+    calibration: list[str]
+
+
+class SequencePatch(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    hidden_ground_truth: bool
+
+
+class JobCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    kind: str = Field(description="score, build-map, localize, groundtruth, calibrate (GET /api/jobs/kinds)")
+    sequence: str | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class JobOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    kind: str
+    sequence: str | None
+    params: dict[str, Any]
+    status: str
+    progress: float
+    stage: str | None
+    message: str | None
+    log_tail: str
+    error: str | None
+    result: dict[str, Any] | None
+    artifacts_dir: str | None
+    rerun_of: int | None
+    cancel_requested: bool
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+class JobKindOut(BaseModel):
+    name: str
+    description: str
+    needs_sequence: bool
+    available: bool
+    unavailable_reason: str | None
+
+
+class UserOut(BaseModel):
+    id: int
+    name: str
+    is_admin: bool
+    submissions_today: int
+    daily_limit: int
+
+
+class LeaderboardRowOut(BaseModel):
+    method: str
+    sensor: str
+    modality: str
+    source: str = Field(description="'published' (the paper's Table III/IV) or 'submission'")
+    user: str | None
+    sequences: int
+    diverged: int
+    ape_mean: float | None
+    ape_std: float | None
+    ape_rmse: float | None
+    coverage: float | None
+    cpu_percent: float | None
+    ram_mb: float | None
+    pose_rate_hz: float | None
+    platform: str | None
+    submission_id: int | None
+    page_url: str | None
+    viewer_url: str | None
+    bold: list[str]
+
+
+class LeaderboardOut(BaseModel):
+    sequence: str
+    environment: str | None
+    modality: str | None
+    sort: str
+    order: str
+    sequences: list[str]
+    rows: list[LeaderboardRowOut]

@@ -1,0 +1,142 @@
+"""Creating, listing and moderating submissions: the rules shared by the JSON API and the HTML form."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta, timezone
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from pipeline.diagnostics import InputError
+from pipeline.manifest import Manifest
+from pipeline.trajectory.formats import FORMAT_NAMES
+from server.catalog import lidar_keys
+from server.models import Submission, User, utcnow
+from server.schemas import SubmissionMeta
+from server.scoring import NotScorable, Upload, score_upload, sha256
+from server.settings import Settings
+
+
+@dataclass
+class FieldErrors(ValueError):
+    """Problems tied to form fields (HTTP 422). `lines` are the file's failing lines (number, text, message)."""
+
+    fields: dict[str, str]
+    lines: list[dict[str, Any]] = field(default_factory=list)
+
+    def __str__(self) -> str:
+        return "; ".join(f"{k}: {v}" for k, v in self.fields.items())
+
+
+class LimitExceeded(RuntimeError):
+    """Daily submission limit reached (HTTP 429)."""
+
+
+class NotAllowed(PermissionError):
+    """Not the owner and not an admin (HTTP 403)."""
+
+
+def day_start(now: datetime) -> datetime:
+    return now.replace(hour=0, minute=0, second=0, microsecond=0)
+
+
+def submissions_today(session: Session, user: User) -> int:
+    """Counted over the UTC day; deleted submissions count too, or deleting would reset the limit."""
+    since = day_start(utcnow())
+    return int(session.scalar(select(func.count(Submission.id)).where(
+        Submission.user_id == user.id, Submission.created_at >= since)) or 0)
+
+
+def check_limit(session: Session, settings: Settings, user: User) -> None:
+    if settings.daily_limit <= 0 or user.is_admin:
+        return
+    used = submissions_today(session, user)
+    if used >= settings.daily_limit:
+        reset = day_start(datetime.now(timezone.utc)) + timedelta(days=1)
+        raise LimitExceeded(
+            f"daily submission limit reached: {used} of {settings.daily_limit} today; the limit keeps the "
+            f"test set from being tuned to. Try again after {reset:%Y-%m-%d %H:%M} UTC")
+
+
+def check_meta(manifest: Manifest, meta: SubmissionMeta) -> SubmissionMeta:
+    """Resolve sequence and sensor names to their canonical spelling, or say which field is wrong."""
+    errors: dict[str, str] = {}
+    updates: dict[str, str] = {}
+    try:
+        seq = manifest.sequence(meta.sequence)
+        updates["sequence"] = seq.name
+        if not seq.ground_truth.files:
+            errors["sequence"] = str(NotScorable(f"sequence {seq.name} has no ground truth, so it cannot be scored"))
+    except KeyError as e:
+        errors["sequence"] = str(e.args[0])
+    keys = lidar_keys(manifest)
+    match = [k for k in keys if k.lower() == meta.sensor.lower() or manifest.sensor(k).name.lower() ==
+             meta.sensor.lower()]
+    if match:
+        updates["sensor"] = match[0]
+    else:
+        errors["sensor"] = f"unknown lidar {meta.sensor!r}; use one of {', '.join(keys)}"
+    if meta.format and meta.format not in FORMAT_NAMES:
+        errors["format"] = f"unknown format {meta.format!r}; use one of {', '.join(FORMAT_NAMES)} or leave it empty"
+    if errors:
+        raise FieldErrors(errors)
+    return meta.model_copy(update=updates)
+
+
+def create_submission(session: Session, settings: Settings, manifest: Manifest, user: User,
+                      meta: SubmissionMeta, filename: str, data: bytes) -> Submission:
+    meta = check_meta(manifest, meta)
+    check_limit(session, settings, user)
+    upload = Upload(data, filename or "trajectory.txt", meta.format, meta.sensor, meta.frame)
+    try:
+        score = score_upload(manifest, meta.sequence, upload)
+    except InputError as e:
+        raise file_errors(e, data) from None
+    except ValueError as e:  # EvaluationError and friends: valid file, but not scorable against this GT
+        raise FieldErrors({"file": f"{filename}: {e}"}) from None
+    sub = Submission(
+        user_id=user.id, sequence=meta.sequence, method=meta.method, sensor=meta.sensor, frame=meta.frame,
+        filename=upload.filename, format=score.format, raw=data, raw_sha256=sha256(data),
+        paper_url=meta.paper_url, code_url=meta.code_url, cpu_percent=meta.cpu_percent, ram_mb=meta.ram_mb,
+        pose_rate_hz=meta.pose_rate_hz, platform=meta.platform, warnings_json="[]",
+    )
+    score.apply_to(sub)
+    session.add(sub)
+    session.commit()
+    return sub
+
+
+def file_errors(error: InputError, data: bytes) -> FieldErrors:
+    """The findings of a rejected file, each with the text of the line it names."""
+    lines = data.decode("utf-8", errors="replace").splitlines()
+    out = []
+    for f in error.findings:
+        text = lines[f.line - 1][:200] if f.line and 0 < f.line <= len(lines) else None
+        out.append({"severity": f.severity.value, "line": f.line, "column": f.column, "message": f.message,
+                    "text": text, "finding": str(f)})
+    return FieldErrors({"file": str(error)}, out)
+
+
+def visible_to(user: User | None, sub: Submission) -> bool:
+    return sub.deleted_at is None or (user is not None and user.is_admin)
+
+
+def check_owner(user: User, sub: Submission) -> None:
+    if not (user.is_admin or sub.user_id == user.id):
+        raise NotAllowed(f"submission {sub.id} belongs to another user; only its owner or an admin may change it")
+
+
+def list_for(session: Session, user: User, everyone: bool = False) -> list[Submission]:
+    query = select(Submission).order_by(Submission.id.desc())
+    if not (everyone and user.is_admin):
+        query = query.where(Submission.user_id == user.id, Submission.deleted_at.is_(None))
+    return list(session.scalars(query))
+
+
+def soft_delete(session: Session, user: User, sub: Submission) -> None:
+    """Kept in the table (nothing stored is lost) but gone from every page and the ranking."""
+    check_owner(user, sub)
+    sub.deleted_at = utcnow()
+    session.commit()

@@ -1,0 +1,61 @@
+"""Model -> response schema conversions shared by the API and the pages."""
+
+from __future__ import annotations
+
+from sqlalchemy.orm import Session
+
+from pipeline.manifest import Manifest, Sequence
+from server.catalog import local_artifacts, scorable
+from server.models import Job, Submission
+from server.schemas import JobOut, SequenceOut, SubmissionOut
+from server.settings import Settings
+
+
+def submission_out(sub: Submission, settings: Settings) -> SubmissionOut:
+    return SubmissionOut(
+        id=sub.id, user=sub.user.name, sequence=sub.sequence, method=sub.method, sensor=sub.sensor,
+        frame=sub.frame, filename=sub.filename, format=sub.format, status=sub.status, gt_file=sub.gt_file,
+        ape_mean=sub.ape_mean, ape_std=sub.ape_std, ape_rmse=sub.ape_rmse, coverage=sub.coverage,
+        matched=sub.matched, diverged=sub.diverged, diverged_reason=sub.diverged_reason, paper_url=sub.paper_url,
+        code_url=sub.code_url, cpu_percent=sub.cpu_percent, ram_mb=sub.ram_mb, pose_rate_hz=sub.pose_rate_hz,
+        platform=sub.platform, warnings=sub.warnings, created_at=sub.created_at,
+        page_url=f"/submissions/{sub.id}", viewer_url=settings.viewer_link(sub.sequence, sub.id),
+    )
+
+
+def sequence_out(seq: Sequence, settings: Settings, hidden: set[str]) -> SequenceOut:
+    art = local_artifacts(settings.data_dir, seq.name)
+    return SequenceOut(
+        name=seq.name, release=seq.release, environment=seq.environment, description=seq.description,
+        duration_s=seq.duration_s, ground_truth_kind=seq.ground_truth.kind, scorable=scorable(seq),
+        hidden_ground_truth=seq.name.lower() in hidden, bags=art.bags, maps=art.maps,
+        generated_ground_truth=art.ground_truth, calibration=art.calibration,
+    )
+
+
+def job_out(job: Job) -> JobOut:
+    return JobOut(
+        id=job.id, kind=job.kind, sequence=job.sequence, params=job.params, status=job.status,
+        progress=job.progress, stage=job.stage, message=job.message, log_tail=job.log_tail, error=job.error,
+        result=job.result, artifacts_dir=job.artifacts_dir, rerun_of=job.rerun_of,
+        cancel_requested=job.cancel_requested, created_at=job.created_at, started_at=job.started_at,
+        finished_at=job.finished_at,
+    )
+
+
+def sequence_or_404(manifest: Manifest, name: str) -> Sequence:
+    from fastapi import HTTPException
+
+    try:
+        return manifest.sequence(name)
+    except KeyError as e:
+        raise HTTPException(404, str(e.args[0])) from None
+
+
+def submission_or_404(session: Session, submission_id: int, include_deleted: bool = False) -> Submission:
+    from fastapi import HTTPException
+
+    sub = session.get(Submission, submission_id)
+    if sub is None or (sub.deleted_at is not None and not include_deleted):
+        raise HTTPException(404, f"no submission {submission_id}; list yours with GET /api/submissions")
+    return sub
