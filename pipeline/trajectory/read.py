@@ -73,11 +73,19 @@ def parse_trajectory(
     raw = check_text(raw, name)
     layout = detect_layout(raw, name, fmt)
     spec = spec_for(layout.fmt)
+    findings = _header_note(layout, name)
     try:
         table = read_table(raw, layout, spec, name, fast=fast)
     except InputError as exc:
-        raise InputError(exc.findings + _format_hint(raw, layout, name, exc.findings)) from None
-    return _build(table, layout, name, min_poses, duplicates)
+        raise InputError(findings + exc.findings + _format_hint(raw, layout, name, exc.findings)) from None
+    return _build(table, layout, name, min_poses, duplicates, findings)
+
+
+def _header_note(layout: Layout, path: str) -> list[Finding]:
+    if layout.header is None:
+        return []
+    message = f"read as a column header and skipped: {layout.header[:80]!r}"
+    return [Finding(Severity.WARNING, message, path, layout.first_line - 1)]
 
 
 def _format_hint(raw: bytes, layout: Layout, name: str, findings: list[Finding]) -> list[Finding]:
@@ -93,16 +101,12 @@ def _format_hint(raw: bytes, layout: Layout, name: str, findings: list[Finding])
     return [Finding(Severity.ERROR, f"the file looks like {guess}, not {layout.fmt}: check the format given", name)]
 
 
-def _build(table: Table, layout: Layout, path: str, min_poses: int, duplicates: str) -> TrajectoryFile:
+def _build(
+    table: Table, layout: Layout, path: str, min_poses: int, duplicates: str, findings: list[Finding]
+) -> TrajectoryFile:
     spec = spec_for(layout.fmt)
-    findings: list[Finding] = []
-    if layout.header is not None:
-        findings.append(
-            Finding(Severity.WARNING, f"read as a column header and skipped: {layout.header[:80]!r}", path,
-                    layout.first_line - 1)
-        )  # fmt: skip
     values = table.values
-    validate.check_count(len(values), min_poses, path)
+    validate.check_count(len(values), min_poses, path, findings)
     positions, orientation = split_pose_columns(layout.fmt, values)
     if spec.stamp_unit == "index":
         stamps, unit = np.arange(len(values), dtype=np.float64), "index"
@@ -120,7 +124,7 @@ def _build(table: Table, layout: Layout, path: str, min_poses: int, duplicates: 
         quaternions, usable = validate.check_quaternions(orientation, table.line_of, path, findings)
     validate.report_duplicates(repeats, stamps, duplicates, table.line_of, path, findings)
     stamps, positions, quaternions = validate.apply_duplicates(stamps, positions, quaternions, duplicates)
-    validate.check_count(len(stamps), min_poses, path)
+    validate.check_count(len(stamps), min_poses, path, findings)
     trajectory = Trajectory(
         stamps=stamps,
         positions=np.ascontiguousarray(positions, dtype=np.float64),

@@ -72,6 +72,7 @@ def _read_fast(body: bytes, layout: Layout, spec: FormatSpec, separator: str) ->
             dtype=dtypes,
             skipinitialspace=layout.comma,
             na_filter=layout.comma,
+            low_memory=False,  # one pass instead of chunks that are concatenated afterwards
         )
     except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
         return None
@@ -79,7 +80,9 @@ def _read_fast(body: bytes, layout: Layout, spec: FormatSpec, separator: str) ->
         frame = frame.iloc[:, :n]
     if frame.shape[1] != n or list(frame.dtypes) != [dtypes[i] for i in range(n)]:
         return None
-    values = frame.to_numpy(dtype=np.float64)
+    values = np.empty((len(frame), n))
+    for i in range(n):  # column by column: faster than DataFrame.to_numpy's interleaving
+        values[:, i] = frame[i].to_numpy()
     if not np.isfinite(values).all():
         return None
     int_stamps = frame.iloc[:, 0].to_numpy() if dtypes[0] is np.int64 else None

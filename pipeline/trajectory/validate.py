@@ -29,12 +29,11 @@ DUPLICATE_POLICIES = ("keep", "first", "mean")
 LineOf = Callable[[int], int]
 
 
-def check_count(n: int, min_poses: int, path: str) -> None:
+def check_count(n: int, min_poses: int, path: str, findings: list[Finding]) -> None:
+    """Raise InputError (with the findings so far) when there are fewer than `min_poses` poses."""
     if n < min_poses:
-        raise InputError.single(
-            f"only {n} pose{'s' if n != 1 else ''} in the file; at least {min_poses} are needed to score it",
-            path,
-        )
+        message = f"only {n} pose{'s' if n != 1 else ''} in the file; at least {min_poses} are needed to score it"
+        raise InputError([*findings, Finding(Severity.ERROR, message, path)])
 
 
 def check_stamps(stamps: np.ndarray, line_of: LineOf, path: str, findings: list[Finding]) -> np.ndarray:
@@ -44,7 +43,7 @@ def check_stamps(stamps: np.ndarray, line_of: LineOf, path: str, findings: list[
     report_rows(
         findings, Severity.ERROR, path, back + 1, line_of,
         lambda r: (
-            f"stamp {stamps[r]!r} s is earlier than {stamps[r - 1]!r} s on line {line_of(r - 1)}: "
+            f"stamp {float(stamps[r])!r} s is earlier than {float(stamps[r - 1])!r} s on line {line_of(r - 1)}: "
             "stamps must not decrease (sort the file by time)"
         ),
         "decreasing stamps",
@@ -64,7 +63,7 @@ def report_duplicates(
     }[policy]
     report_rows(
         findings, Severity.WARNING, path, repeats, line_of,
-        lambda r: f"stamp {stamps[r]!r} s repeats the stamp on line {line_of(r - 1)}",
+        lambda r: f"stamp {float(stamps[r])!r} s repeats the stamp on line {line_of(r - 1)}",
         f"duplicate stamps ({action})",
     )  # fmt: skip
     if len(repeats) <= 5:
@@ -93,7 +92,7 @@ def apply_duplicates(
 
 def check_quaternions(q: np.ndarray, line_of: LineOf, path: str, findings: list[Finding]) -> tuple[np.ndarray, bool]:
     """Unit quaternions (identity when unusable) and whether the orientation is usable."""
-    norms = np.linalg.norm(q, axis=1)
+    norms = np.sqrt(np.einsum("ij,ij->i", q, q))
     off = np.abs(norms - 1.0)
     if (off > QUAT_FIXABLE).any():
         bad = np.flatnonzero(off > QUAT_SILENT)
@@ -117,13 +116,13 @@ def check_rotations(r: np.ndarray, line_of: LineOf, path: str, findings: list[Fi
     if len(bad):
         _report_unusable(
             findings, path, bad, len(r), line_of,
-            lambda k: f"rotation is not orthonormal (|RᵀR − I| = {off[k]:.3g}, det = {det[k]:.3g})",
+            lambda k: f"rotation is not orthonormal (max |R^T R - I| = {off[k]:.3g}, det = {det[k]:.3g})",
         )  # fmt: skip
         return _identity(len(r)), False
     fixed = np.flatnonzero(off > QUAT_SILENT)
     report_rows(
         findings, Severity.WARNING, path, fixed, line_of,
-        lambda k: f"rotation is slightly non-orthonormal (|RᵀR − I| = {off[k]:.3g}): the nearest rotation is used",
+        lambda k: f"rotation is slightly non-orthonormal (max |R^T R - I| = {off[k]:.3g}): nearest rotation used",
         "slightly non-orthonormal rotations (corrected)",
     )  # fmt: skip
     from scipy.spatial.transform import Rotation  # only KITTI needs it; import cost 0.3 s
@@ -143,7 +142,7 @@ def _report_unusable(
             line_of(bad[0]),
         )
     )
-    if len(bad) < n:  # when only some are bad, say where
+    if 1 < len(bad) < n:  # when only some are bad, say where
         report_rows(
             findings, Severity.WARNING, path, bad, line_of, lambda k: f"{what(k)}: not a valid rotation",
             "invalid orientations",
