@@ -1,0 +1,111 @@
+"""Ray casting of one lidar frame with motion distortion, range noise and range limits.
+
+Each ray leaves the sensor pose at that ray's own firing time, so a moving platform produces the
+same skew a real sweep has; the point is reported in the sensor frame of that instant (direction
+times measured range), which is what the drivers publish."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.twin.motion import Motion
+from pipeline.twin.patterns import FrameRays
+from pipeline.twin.scenes import Scene
+from pipeline.twin.sensors import RANGE_REFLECTANCE, LidarSpec
+
+
+class Caster:
+    """open3d's Embree ray caster over the scene mesh, with the per-triangle albedo beside it."""
+
+    def __init__(self, scene: Scene) -> None:
+        import open3d as o3d
+
+        self._o3d = o3d
+        self._scene = o3d.t.geometry.RaycastingScene()
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor(scene.vertices.astype(np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(scene.triangles.astype(np.int32))
+        self._scene.add_triangles(mesh)
+        self.albedo = scene.albedo
+        self.rays_cast = 0
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distances (inf on a miss), triangle ids, and |cos| of the incidence angle."""
+        rays = np.empty((len(origins), 6), dtype=np.float32)
+        rays[:, :3] = origins
+        rays[:, 3:] = directions
+        hit = self._scene.cast_rays(self._o3d.core.Tensor(rays))
+        self.rays_cast += len(rays)
+        t = hit["t_hit"].numpy()
+        prim = hit["primitive_ids"].numpy()
+        cos = np.abs(np.einsum("ij,ij->i", hit["primitive_normals"].numpy(), rays[:, 3:]))
+        return t, prim, cos
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance from points to the nearest surface (for free-space and on-surface checks)."""
+        query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))
+        return self._scene.compute_distance(query).numpy()
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One simulated frame in the sensor frame. Rays without a valid return have valid=False, range 0."""
+
+    stamp: float  # simulation time of the frame (first ray)
+    rays: FrameRays
+    points: np.ndarray  # (M, 3) float64 sensor frame at each ray's time (0 where invalid)
+    range_m: np.ndarray  # (M,) measured range (0 where invalid)
+    valid: np.ndarray  # (M,) bool
+    albedo: np.ndarray  # (M,) surface reflectance of the hit (0 where invalid)
+    cos_incidence: np.ndarray  # (M,)
+
+
+# Poses are evaluated exactly on this grid and interpolated linearly to each ray's time: over 0.5 ms
+# the interpolation error is below 1e-7 m and 1e-7 rad, far under the range noise and float32 precision,
+# and it makes per-point poses (Livox, VLP-16: ~30k distinct times per frame) cheap.
+POSE_GRID_S = 5e-4
+
+
+def sensor_poses(motion: Motion, mount: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_world_sensor (K, 3, 3), origin (K, 3)) of a mounted sensor at simulation times."""
+    r_wb, p_wb = _base_poses(motion, np.asarray(times, dtype=np.float64))
+    r_ws = r_wb @ mount[:3, :3]
+    return r_ws, p_wb + r_wb @ mount[:3, 3]
+
+
+def _base_poses(motion: Motion, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = float(times.min()), float(times.max())
+    n = int(np.ceil((hi - lo) / POSE_GRID_S)) + 2
+    if n >= len(times):
+        return motion.poses(times)
+    grid = lo + POSE_GRID_S * np.arange(n)
+    r, p = motion.poses(grid)
+    f = (times - lo) / POSE_GRID_S
+    i = np.clip(np.floor(f).astype(np.int64), 0, n - 2)
+    w = (f - i)[:, None]
+    return r[i] * (1 - w[..., None]) + r[i + 1] * w[..., None], p[i] * (1 - w) + p[i + 1] * w
+
+
+def scan(
+    spec: LidarSpec,
+    rays: FrameRays,
+    stamp: float,
+    motion: Motion,
+    mount: np.ndarray,
+    caster: Caster,
+    rng: np.random.Generator,
+) -> Scan:
+    r_ws, origin = sensor_poses(motion, mount, stamp + rays.pose_offsets)
+    idx = rays.pose_index
+    world_dirs = np.einsum("mij,mj->mi", r_ws[idx], rays.directions)
+    t_hit, prim, cos = caster.cast(origin[idx], world_dirs)
+    hit = np.isfinite(t_hit)
+    albedo = np.where(hit, caster.albedo[np.where(hit, prim, 0)], 0.0)
+    measured = t_hit + rng.normal(0.0, spec.sigma_m, len(t_hit)) if spec.sigma_m > 0 else t_hit
+    # Dark surfaces return from shorter distances: the link budget falls with reflectance ~ 1/r^2.
+    reach = spec.max_range_m * np.sqrt(np.clip(albedo / RANGE_REFLECTANCE, 0.0, 1.0))
+    valid = hit & (measured >= spec.min_range_m) & (measured <= reach)
+    rng_m = np.where(valid, measured, 0.0)
+    return Scan(stamp, rays, rays.directions * rng_m[:, None], rng_m, valid, np.where(valid, albedo, 0.0), cos)

@@ -1,0 +1,103 @@
+"""Scan patterns: for one frame, the ray directions in the sensor frame, each ray's time offset
+from the frame stamp, and its ring (spinning) or line (Livox) number.
+
+Spinning lidars repeat the same pattern every revolution; the Livox pattern is a function of the
+sensor's running time, so consecutive frames continue the rosette and coverage keeps growing."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+# VLP-16 laser elevations (deg) in firing order (laser id 0..15), per the VLP-16 manual.
+VLP16_ELEVATIONS = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15], dtype=np.float64)
+VLP16_FIRING_S = 2.304e-6  # one laser firing
+VLP16_SEQUENCE_S = 55.296e-6  # 16 firings plus recharge
+
+
+@dataclass(frozen=True)
+class FrameRays:
+    """One frame's rays. Rays sharing a firing time share a pose: `pose_index` maps rays to `pose_offsets`."""
+
+    directions: np.ndarray  # (M, 3) float64 unit vectors, sensor frame
+    offsets: np.ndarray  # (M,) float64 s from the frame stamp
+    ring: np.ndarray  # (M,) uint16 ring (0 = lowest beam for Velodyne, 0 = top for Ouster) or Livox line
+    pose_offsets: np.ndarray  # (K,) float64 s
+    pose_index: np.ndarray  # (M,) int
+    shape: tuple[int, int] | None = None  # (rows, columns) for organised clouds
+
+    def __post_init__(self) -> None:
+        for a in (self.directions, self.offsets, self.ring, self.pose_offsets, self.pose_index):
+            a.flags.writeable = False  # shared between frames (cached patterns)
+
+    def __len__(self) -> int:
+        return len(self.offsets)
+
+
+def _unit(azimuth: np.ndarray, elevation: np.ndarray) -> np.ndarray:
+    ce = np.cos(elevation)
+    return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), np.sin(elevation)], -1)
+
+
+@lru_cache(maxsize=8)  # the pattern is identical every revolution; build it once per mode
+def ouster_rays(channels: int, fov_v_deg: float, columns: int, rate_hz: float) -> FrameRays:
+    """Organised rows x columns; row 0 is the top beam, column 0 faces the connector (-x of os_sensor),
+    and the head turns clockwise seen from above, as in the Ouster driver's destaggered clouds."""
+    elevation = np.radians(np.linspace(fov_v_deg / 2, -fov_v_deg / 2, channels))
+    col = np.arange(columns)
+    azimuth = np.pi - 2 * np.pi * col / columns
+    az, el = np.meshgrid(azimuth, elevation)
+    col_time = col / (columns * rate_hz)
+    index = np.broadcast_to(col, (channels, columns)).ravel()
+    ring = np.repeat(np.arange(channels, dtype=np.uint16), columns)
+    return FrameRays(_unit(az.ravel(), el.ravel()), col_time[index], ring, col_time, index, (channels, columns))
+
+
+@lru_cache(maxsize=4)
+def velodyne_rays(rate_hz: float) -> FrameRays:
+    """Firing sequences of 16 lasers, azimuth advancing with time, clockwise from the rear; ring 0 is
+    the lowest beam (velodyne_pointcloud's convention). Times are from the first firing."""
+    sequences = int(1.0 / (rate_hz * VLP16_SEQUENCE_S))
+    seq_t = np.arange(sequences)[:, None] * VLP16_SEQUENCE_S
+    t = (seq_t + np.arange(16)[None, :] * VLP16_FIRING_S).ravel()
+    azimuth = np.pi - 2 * np.pi * rate_hz * t
+    elevation = np.radians(np.tile(VLP16_ELEVATIONS, sequences))
+    ring = np.tile(np.argsort(np.argsort(VLP16_ELEVATIONS)).astype(np.uint16), sequences)
+    return FrameRays(_unit(azimuth, elevation), t, ring, t, np.arange(len(t)))
+
+
+@dataclass(frozen=True)
+class RosettePattern:
+    """A Risley-prism style rosette: two counter-rotating terms with incommensurate frequencies, six
+    emitters turned 60 degrees apart. Half-FoV in degrees along y (horizontal) and z (vertical)."""
+
+    half_h_deg: float
+    half_v_deg: float
+    f1_hz: float
+    f2_hz: float
+    points_per_s: int = 240_000
+    lines: int = 6
+    line_delay_s: float = 0.37e-3
+
+    def rays(self, start_s: float, period_s: float) -> FrameRays:
+        """Rays emitted in [start_s, start_s + period_s) of sensor running time, round-robin over lines."""
+        first = int(np.ceil(start_s * self.points_per_s - 1e-9))
+        last = int(np.ceil((start_s + period_s) * self.points_per_s - 1e-9))
+        n = np.arange(first, last)
+        tau = n / self.points_per_s
+        line = (n % self.lines).astype(np.uint16)
+        phase = tau + line * self.line_delay_s
+        z = 0.5 * (np.exp(2j * np.pi * self.f1_hz * phase) + np.exp(-2j * np.pi * self.f2_hz * phase))
+        z *= np.exp(2j * np.pi * line / self.lines)
+        azimuth = np.radians(self.half_h_deg) * z.real
+        elevation = np.radians(self.half_v_deg) * z.imag
+        offsets = tau - start_s
+        return FrameRays(_unit(azimuth, elevation), offsets, line, offsets, np.arange(len(n)))
+
+
+# Frequencies chosen so coverage of the FoV keeps growing over ~1 s like the real sensors
+# (about a quarter of the Avia FoV at 0.25 deg cells in 0.1 s, most of it after 1 s).
+AVIA_PATTERN = RosettePattern(35.2, 38.6, 61.3071, 47.8937)
+HORIZON_PATTERN = RosettePattern(40.85, 12.55, 67.1093, 53.2861)
