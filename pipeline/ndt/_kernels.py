@@ -1,0 +1,291 @@
+"""Compiled inner loops of NDT: a voxel hash table, the scan voxel filter, the score with its
+gradient and Hessian, and the fitness statistics.
+
+Everything here is numba-compiled with cache=True so the JIT cost is paid once per machine.
+The hash table is open addressing with linear probing over packed integer cell coordinates;
+an empty slot holds key -1. Reductions over points are split into a fixed number of chunks
+(independent of the thread count) so results are bit-identical however many threads run."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+_BITS = 21
+_OFFSET = 1 << (_BITS - 1)
+_LIMIT = _OFFSET - 1
+N_CHUNKS = 64
+# Layout of one chunk's reduction row: score, gradient (6), Hessian row-major (36).
+ROW = 1 + 6 + 36
+
+
+@njit(cache=True, inline="always")
+def _pack(ix: int, iy: int, iz: int) -> int:
+    return ((ix + _OFFSET) << (2 * _BITS)) | ((iy + _OFFSET) << _BITS) | (iz + _OFFSET)
+
+
+@njit(cache=True, inline="always")
+def _slot(ix: int, iy: int, iz: int, mask: int) -> int:
+    h = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791)
+    return h & mask
+
+
+@njit(cache=True, inline="always")
+def _in_range(ix: int, iy: int, iz: int) -> bool:
+    return abs(ix) < _LIMIT and abs(iy) < _LIMIT and abs(iz) < _LIMIT
+
+
+@njit(cache=True)
+def table_size(n: int) -> int:
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    return size
+
+
+@njit(cache=True)
+def build_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hash table from unique integer cell coordinates (n, 3) to their row index."""
+    size = table_size(cells.shape[0])
+    mask = size - 1
+    keys = np.full(size, -1, dtype=np.int64)
+    values = np.full(size, -1, dtype=np.int32)
+    for i in range(cells.shape[0]):
+        ix, iy, iz = cells[i, 0], cells[i, 1], cells[i, 2]
+        key = _pack(ix, iy, iz)
+        s = _slot(ix, iy, iz, mask)
+        while keys[s] != -1 and keys[s] != key:
+            s = (s + 1) & mask
+        keys[s] = key
+        values[s] = i
+    return keys, values
+
+
+@njit(cache=True, inline="always")
+def lookup(keys: np.ndarray, values: np.ndarray, ix: int, iy: int, iz: int) -> int:
+    if not _in_range(ix, iy, iz):
+        return -1
+    mask = keys.shape[0] - 1
+    key = _pack(ix, iy, iz)
+    s = _slot(ix, iy, iz, mask)
+    while True:
+        k = keys[s]
+        if k == key:
+            return values[s]
+        if k == -1:
+            return -1
+        s = (s + 1) & mask
+
+
+@njit(cache=True)
+def voxel_downsample(points: np.ndarray, leaf: float, min_r2: float, max_r2: float) -> np.ndarray:
+    """Centroid of the points in each leaf-sized cell, dropping non-finite points and points
+    outside [min_range, max_range] of the sensor origin (Ouster reports misses as 0, 0, 0)."""
+    n = points.shape[0]
+    size = table_size(n)
+    mask = size - 1
+    keys = np.full(size, -1, dtype=np.int64)
+    slot_row = np.full(size, -1, dtype=np.int64)
+    sums = np.zeros((n, 3))
+    counts = np.zeros(n, dtype=np.int64)
+    rows = 0
+    inv = 1.0 / leaf
+    for i in range(n):
+        x, y, z = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+            continue
+        r2 = x * x + y * y + z * z
+        if r2 < min_r2 or r2 > max_r2 or r2 < 1e-12:
+            continue
+        ix, iy, iz = int(np.floor(x * inv)), int(np.floor(y * inv)), int(np.floor(z * inv))
+        if not _in_range(ix, iy, iz):
+            continue
+        key = _pack(ix, iy, iz)
+        s = _slot(ix, iy, iz, mask)
+        while keys[s] != -1 and keys[s] != key:
+            s = (s + 1) & mask
+        if keys[s] == -1:
+            keys[s] = key
+            slot_row[s] = rows
+            rows += 1
+        r = slot_row[s]
+        sums[r, 0] += x
+        sums[r, 1] += y
+        sums[r, 2] += z
+        counts[r] += 1
+    out = np.empty((rows, 3))
+    for r in range(rows):
+        out[r, 0] = sums[r, 0] / counts[r]
+        out[r, 1] = sums[r, 1] / counts[r]
+        out[r, 2] = sums[r, 2] / counts[r]
+    return out
+
+
+@njit(cache=True)
+def filter_range(points: np.ndarray, min_r2: float, max_r2: float) -> np.ndarray:
+    keep = np.zeros(points.shape[0], dtype=np.bool_)
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        r2 = x * x + y * y + z * z
+        keep[i] = np.isfinite(r2) and r2 >= min_r2 and r2 <= max_r2 and r2 >= 1e-12
+    return points[keep].astype(np.float64)
+
+
+@njit(cache=True, inline="always")
+def _transform(m: np.ndarray, t: np.ndarray, x0: float, x1: float, x2: float) -> tuple:
+    return (
+        m[0, 0] * x0 + m[0, 1] * x1 + m[0, 2] * x2 + t[0],
+        m[1, 0] * x0 + m[1, 1] * x1 + m[1, 2] * x2 + t[1],
+        m[2, 0] * x0 + m[2, 1] * x1 + m[2, 2] * x2 + t[2],
+    )
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def derivatives(
+    points: np.ndarray,
+    rot: np.ndarray,
+    trans: np.ndarray,
+    d_rot: np.ndarray,
+    dd_rot: np.ndarray,
+    keys: np.ndarray,
+    values: np.ndarray,
+    means: np.ndarray,
+    icovs: np.ndarray,
+    inv_res: float,
+    offsets: np.ndarray,
+    radius2: float,
+    d1: float,
+    d2: float,
+    want_hessian: bool,
+) -> np.ndarray:
+    """Per-chunk sums of the NDT score, its gradient and Hessian (Magnusson 2009, eqs. 6.10-6.13).
+
+    A scan point x maps to y = rot @ x + trans. The parameters are a translation increment in
+    the map frame and three Euler-angle increments applied in the sensor frame; d_rot[k] is
+    d(rot)/d(angle_k) and dd_rot[3*j+k] the second derivative, precomputed once per evaluation
+    so that the per-point work is only matrix-vector products."""
+    n = points.shape[0]
+    out = np.zeros((N_CHUNKS, ROW))
+    n_off = offsets.shape[0]
+    for c in prange(N_CHUNKS):
+        acc = np.zeros(ROW)
+        v = np.empty((3, 3))
+        w = np.empty((9, 3))
+        qv = np.empty(3)
+        qmv = np.empty((3, 3))
+        q = np.empty(3)
+        for i in range(c * n // N_CHUNKS, (c + 1) * n // N_CHUNKS):
+            x0, x1, x2 = points[i, 0], points[i, 1], points[i, 2]
+            y0, y1, y2 = _transform(rot, trans, x0, x1, x2)
+            for k in range(3):
+                for a in range(3):
+                    v[k, a] = d_rot[k, a, 0] * x0 + d_rot[k, a, 1] * x1 + d_rot[k, a, 2] * x2
+            if want_hessian:
+                for jk in range(9):
+                    for a in range(3):
+                        w[jk, a] = dd_rot[jk, a, 0] * x0 + dd_rot[jk, a, 1] * x1 + dd_rot[jk, a, 2] * x2
+            cx = int(np.floor(y0 * inv_res))
+            cy = int(np.floor(y1 * inv_res))
+            cz = int(np.floor(y2 * inv_res))
+            for o in range(n_off):
+                idx = lookup(keys, values, cx + offsets[o, 0], cy + offsets[o, 1], cz + offsets[o, 2])
+                if idx < 0:
+                    continue
+                e0 = y0 - means[idx, 0]
+                e1 = y1 - means[idx, 1]
+                e2 = y2 - means[idx, 2]
+                if radius2 > 0.0 and e0 * e0 + e1 * e1 + e2 * e2 > radius2:
+                    continue
+                ic = icovs[idx]
+                q[0] = ic[0, 0] * e0 + ic[0, 1] * e1 + ic[0, 2] * e2
+                q[1] = ic[1, 0] * e0 + ic[1, 1] * e1 + ic[1, 2] * e2
+                q[2] = ic[2, 0] * e0 + ic[2, 1] * e1 + ic[2, 2] * e2
+                half = 0.5 * d2 * (e0 * q[0] + e1 * q[1] + e2 * q[2])
+                if half > 40.0:  # exp(-40) ~ 4e-18: no contribution worth the work
+                    continue
+                ex = np.exp(-half)
+                acc[0] += -d1 * ex
+                f = d1 * d2 * ex
+                for k in range(3):
+                    qv[k] = q[0] * v[k, 0] + q[1] * v[k, 1] + q[2] * v[k, 2]
+                    acc[1 + k] += f * q[k]
+                    acc[4 + k] += f * qv[k]
+                if not want_hessian:
+                    continue
+                for k in range(3):
+                    for a in range(3):
+                        qmv[k, a] = ic[a, 0] * v[k, 0] + ic[a, 1] * v[k, 1] + ic[a, 2] * v[k, 2]
+                h = 7
+                for a in range(3):
+                    for b in range(a, 3):
+                        acc[h + 6 * a + b] += f * (-d2 * q[a] * q[b] + ic[a, b])
+                    for k in range(3):
+                        acc[h + 6 * a + 3 + k] += f * (-d2 * q[a] * qv[k] + qmv[k, a])
+                for j in range(3):
+                    for k in range(j, 3):
+                        jk = 3 * j + k
+                        second = q[0] * w[jk, 0] + q[1] * w[jk, 1] + q[2] * w[jk, 2]
+                        cross = v[j, 0] * qmv[k, 0] + v[j, 1] * qmv[k, 1] + v[j, 2] * qmv[k, 2]
+                        acc[h + 6 * (3 + j) + 3 + k] += f * (-d2 * qv[j] * qv[k] + cross + second)
+        for r in range(ROW):
+            out[c, r] = acc[r]
+    return out
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def fitness_stats(
+    points: np.ndarray,
+    rot: np.ndarray,
+    trans: np.ndarray,
+    keys: np.ndarray,
+    values: np.ndarray,
+    means: np.ndarray,
+    icovs: np.ndarray,
+    normals: np.ndarray,
+    inv_res: float,
+    offsets: np.ndarray,
+    radius2: float,
+    inlier_m2: float,
+) -> np.ndarray:
+    """Per chunk: inlier count, sum of squared point-to-plane distances of inliers.
+
+    A point is an inlier when its smallest Mahalanobis distance to a neighbour cell is below
+    sqrt(inlier_m2); its residual is the distance along that cell's normal (smallest eigenvector)."""
+    n = points.shape[0]
+    out = np.zeros((N_CHUNKS, 2))
+    for c in prange(N_CHUNKS):
+        inliers = 0.0
+        sq = 0.0
+        for i in range(c * n // N_CHUNKS, (c + 1) * n // N_CHUNKS):
+            y0, y1, y2 = _transform(rot, trans, points[i, 0], points[i, 1], points[i, 2])
+            cx = int(np.floor(y0 * inv_res))
+            cy = int(np.floor(y1 * inv_res))
+            cz = int(np.floor(y2 * inv_res))
+            best = inlier_m2
+            best_plane = 0.0
+            found = False
+            for o in range(offsets.shape[0]):
+                idx = lookup(keys, values, cx + offsets[o, 0], cy + offsets[o, 1], cz + offsets[o, 2])
+                if idx < 0:
+                    continue
+                e0 = y0 - means[idx, 0]
+                e1 = y1 - means[idx, 1]
+                e2 = y2 - means[idx, 2]
+                if radius2 > 0.0 and e0 * e0 + e1 * e1 + e2 * e2 > radius2:
+                    continue
+                ic = icovs[idx]
+                m2 = (
+                    e0 * (ic[0, 0] * e0 + ic[0, 1] * e1 + ic[0, 2] * e2)
+                    + e1 * (ic[1, 0] * e0 + ic[1, 1] * e1 + ic[1, 2] * e2)
+                    + e2 * (ic[2, 0] * e0 + ic[2, 1] * e1 + ic[2, 2] * e2)
+                )
+                if m2 < best:
+                    best = m2
+                    best_plane = e0 * normals[idx, 0] + e1 * normals[idx, 1] + e2 * normals[idx, 2]
+                    found = True
+            if found:
+                inliers += 1.0
+                sq += best_plane * best_plane
+        out[c, 0] = inliers
+        out[c, 1] = sq
+    return out

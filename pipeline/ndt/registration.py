@@ -1,0 +1,205 @@
+"""P2D-NDT scan-to-map registration: Newton's method on the NDT score with a More-Thuente line
+search (Magnusson 2009, Algorithm 2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.ndt import _kernels
+from pipeline.ndt.angles import rotation_derivatives
+from pipeline.ndt.config import NdtConfig, NeighborSearch
+from pipeline.ndt.line_search import more_thuente
+from pipeline.ndt.voxel_map import NdtMap
+
+# Mahalanobis distance (squared) below which a scan point counts as explained by a map cell:
+# the 99 % quantile of chi-square with 3 degrees of freedom.
+INLIER_M2 = 11.34
+
+
+@dataclass(frozen=True)
+class NdtResult:
+    """Outcome of one registration.
+
+    transform: 4x4 scan-to-map pose. score: NDT score (sum over points, higher is better).
+    fitness: fraction of the (downsampled) scan points within Mahalanobis distance sqrt(11.34) of a
+    neighbour cell. rmse: RMS point-to-plane distance (m) of those points along their cell's
+    normal. covariance: inverse of the negated score Hessian over (x, y, z, roll, pitch, yaw)
+    increments when requested (a relative, not a calibrated, uncertainty)."""
+
+    transform: np.ndarray
+    score: float
+    fitness: float
+    rmse: float
+    iterations: int
+    converged: bool
+    n_points: int
+    covariance: np.ndarray | None = None
+
+    @property
+    def mean_score(self) -> float:
+        return self.score / self.n_points if self.n_points else 0.0
+
+
+@dataclass(frozen=True)
+class _Eval:
+    score: float
+    gradient: np.ndarray
+    hessian: np.ndarray
+
+
+def preprocess_scan(scan_xyz: np.ndarray, config: NdtConfig) -> np.ndarray:
+    """Range-filtered and (when scan_voxel > 0) voxel-downsampled scan, float64 (n, 3)."""
+    pts = np.asarray(scan_xyz)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"expected scan points of shape (N, 3), got {pts.shape}")
+    pts = np.ascontiguousarray(pts[:, :3], dtype=np.float64)
+    min_r2 = config.min_range**2
+    max_r2 = config.max_range**2 if np.isfinite(config.max_range) else np.inf
+    if config.scan_voxel > 0:
+        return _kernels.voxel_downsample(pts, float(config.scan_voxel), min_r2, max_r2)
+    return _kernels.filter_range(pts, min_r2, max_r2)
+
+
+def neighbor_offsets(method: NeighborSearch) -> np.ndarray:
+    if method is NeighborSearch.DIRECT1:
+        off = [(0, 0, 0)]
+    elif method is NeighborSearch.DIRECT7:
+        off = [(0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
+    else:
+        off = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]
+    return np.asarray(off, dtype=np.int64)
+
+
+class _Problem:
+    """The NDT score of a fixed scan against a fixed map as a function of the six increments
+    (map-frame translation, sensor-frame Euler angles) applied to a base pose."""
+
+    def __init__(self, ndt_map: NdtMap, points: np.ndarray, base: np.ndarray, config: NdtConfig) -> None:
+        self.map = ndt_map
+        self.points = points
+        self.base_rot = np.ascontiguousarray(base[:3, :3], dtype=np.float64)
+        self.base_trans = np.asarray(base[:3, 3], dtype=np.float64)
+        self.d1, self.d2 = config.gaussian_constants()
+        self.offsets = neighbor_offsets(config.neighbor_search)
+        self.radius2 = ndt_map.resolution**2 if config.neighbor_search is NeighborSearch.RADIUS else 0.0
+
+    def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        rot, d_rot, dd_rot = rotation_derivatives(p[3:])
+        world = self.base_rot @ rot
+        return (
+            np.ascontiguousarray(world),
+            self.base_trans + p[:3],
+            np.ascontiguousarray(np.einsum("ab,kbc->kac", self.base_rot, d_rot)),
+            np.ascontiguousarray(np.einsum("ab,kbc->kac", self.base_rot, dd_rot)),
+        )
+
+    def matrix(self, p: np.ndarray) -> np.ndarray:
+        rot, trans, _, _ = self.pose(p)
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = rot, trans
+        return m
+
+    def evaluate(self, p: np.ndarray, hessian: bool = True) -> _Eval:
+        rot, trans, d_rot, dd_rot = self.pose(p)
+        m = self.map
+        rows = _kernels.derivatives(
+            self.points, rot, trans, d_rot, dd_rot, m.table_keys, m.table_values, m.means, m.icovs,
+            1.0 / m.resolution, self.offsets, self.radius2, self.d1, self.d2, hessian,
+        )
+        total = rows.sum(axis=0)
+        h = total[7:].reshape(6, 6)
+        h = np.triu(h) + np.triu(h, 1).T
+        return _Eval(float(total[0]), total[1:7].copy(), h)
+
+    def fitness(self, p: np.ndarray) -> tuple[float, float]:
+        rot, trans, _, _ = self.pose(p)
+        m = self.map
+        stats = _kernels.fitness_stats(
+            self.points, rot, trans, m.table_keys, m.table_values, m.means, m.icovs, m.normals,
+            1.0 / m.resolution, self.offsets, self.radius2, INLIER_M2,
+        ).sum(axis=0)
+        n = len(self.points)
+        inliers = stats[0]
+        return (inliers / n if n else 0.0), (float(np.sqrt(stats[1] / inliers)) if inliers else float("inf"))
+
+
+def newton_direction(gradient: np.ndarray, hessian: np.ndarray) -> np.ndarray:
+    """Ascent direction solving (-H) d = g, with the eigenvalues of -H replaced by their magnitudes
+    (floored) so that a saddle or a badly conditioned Hessian never points the step downhill."""
+    eigval, eigvec = np.linalg.eigh(-hessian)
+    mags = np.abs(eigval)
+    floor = max(mags.max(), 1e-12) * 1e-9
+    return eigvec @ ((eigvec.T @ gradient) / np.maximum(mags, floor))
+
+
+def register(
+    ndt_map: NdtMap,
+    scan_xyz: np.ndarray,
+    initial: np.ndarray | None = None,
+    config: NdtConfig | None = None,
+    preprocessed: bool = False,
+) -> NdtResult:
+    """Align a scan (N, 3) in its sensor frame to the map, starting from `initial` (4x4).
+
+    `preprocessed=True` skips the range and voxel filter (the points are used as given)."""
+    config = config or NdtConfig()
+    if abs(ndt_map.resolution - config.resolution) > 1e-9:
+        raise ValueError(f"map built at {ndt_map.resolution} m but config.resolution is {config.resolution} m")
+    base = np.eye(4) if initial is None else np.asarray(initial, dtype=np.float64)
+    if base.shape != (4, 4) or not np.isfinite(base).all():
+        raise ValueError("initial must be a finite 4x4 matrix")
+    points = np.ascontiguousarray(scan_xyz[:, :3], dtype=np.float64) if preprocessed else preprocess_scan(
+        scan_xyz, config
+    )
+    if len(points) == 0:
+        return NdtResult(base.copy(), 0.0, 0.0, float("inf"), 0, False, 0)
+    problem = _Problem(ndt_map, points, base, config)
+    p, current, iterations, converged = _newton(problem, config)
+    fitness, rmse = problem.fitness(p)
+    covariance = None
+    if config.compute_covariance:
+        covariance = np.linalg.pinv(-current.hessian)
+    return NdtResult(problem.matrix(p), current.score, fitness, rmse, iterations, converged, len(points), covariance)
+
+
+def _newton(problem: _Problem, config: NdtConfig) -> tuple[np.ndarray, _Eval, int, bool]:
+    p = np.zeros(6)
+    current = problem.evaluate(p)
+    for iteration in range(1, config.max_iterations + 1):
+        delta = newton_direction(current.gradient, current.hessian)
+        norm = float(np.linalg.norm(delta))
+        if not np.isfinite(norm):
+            return p, current, iteration - 1, False
+        if _small(delta, config):
+            # the full Newton increment is already below tolerance: stepping it would only probe
+            # the score's cell-boundary discontinuities
+            return p, current, iteration - 1, True
+        direction = delta / norm
+        base_p = p
+
+        def phi(step: float, base_p: np.ndarray = base_p, direction: np.ndarray = direction) -> tuple:
+            ev = problem.evaluate(base_p + step * direction)
+            # minimise the negated score
+            return -ev.score, -float(ev.gradient @ direction), ev
+
+        found = more_thuente(
+            phi, -current.score, -float(current.gradient @ direction), min(norm, config.step_size),
+            config.step_size, max_evals=config.line_search_max_evals,
+        )
+        if found.payload is None:  # no step improves the score: a (local) maximum
+            return p, current, iteration, True
+        step = found.step * direction
+        p = base_p + step
+        current = found.payload
+        if _small(step, config):
+            return p, current, iteration, True
+    return p, current, config.max_iterations, False
+
+
+def _small(increment: np.ndarray, config: NdtConfig) -> bool:
+    return bool(
+        np.linalg.norm(increment[:3]) < config.translation_tolerance
+        and np.linalg.norm(increment[3:]) < config.rotation_tolerance
+    )

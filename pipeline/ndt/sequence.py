@@ -1,0 +1,247 @@
+"""Localising a sequence of scans against an NDT map: a constant-velocity prediction per scan,
+a per-scan fitness, and poor matches flagged (and optionally re-tried) — never a silent jump."""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipeline.ndt.config import NdtConfig, NeighborSearch
+from pipeline.ndt.registration import NdtResult, preprocess_scan, register
+from pipeline.ndt.voxel_map import NdtMap
+from pipeline.progress import Progress
+from pipeline.trajectory.core import Trajectory
+
+Scan = tuple[float, np.ndarray]
+
+
+@dataclass(frozen=True)
+class PoorMatch:
+    index: int
+    stamp: float
+    reason: str
+
+
+@dataclass
+class LocalizationResult:
+    """Per scan: stamp, pose (4x4, sensor to map), NDT fitness/rmse/score/iterations, whether the
+    match converged, was flagged poor, or needed a retry, and the compute time; `warnings` lists
+    every poor match with its stamp and reason."""
+
+    stamps: np.ndarray
+    poses: np.ndarray
+    fitness: np.ndarray
+    rmse: np.ndarray
+    scores: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    poor: np.ndarray
+    retried: np.ndarray
+    seconds: np.ndarray
+    warnings: list[PoorMatch] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def trajectory(self) -> Trajectory:
+        quats = Rotation.from_matrix(self.poses[:, :3, :3]).as_quat() if len(self) else np.zeros((0, 4))
+        return Trajectory(self.stamps.copy(), self.poses[:, :3, 3].copy(), quats, meta={"source": "ndt"})
+
+    def write_fitness_csv(self, path: str | Path) -> None:
+        with open(path, "w", newline="") as fh:
+            out = csv.writer(fh)
+            out.writerow(["stamp", "fitness", "rmse", "score", "iterations", "converged", "poor", "retried",
+                          "seconds"])
+            for i in range(len(self)):
+                out.writerow([f"{self.stamps[i]:.9f}", f"{self.fitness[i]:.6f}", f"{self.rmse[i]:.6f}",
+                              f"{self.scores[i]:.4f}", int(self.iterations[i]), int(self.converged[i]),
+                              int(self.poor[i]), int(self.retried[i]), f"{self.seconds[i]:.6f}"])
+
+
+@dataclass
+class _Rows:
+    """Accumulates per-scan outcomes before they become a LocalizationResult."""
+
+    stamps: list[float] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+    results: list[NdtResult] = field(default_factory=list)
+    poor: list[bool] = field(default_factory=list)
+    retried: list[bool] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+    warnings: list[PoorMatch] = field(default_factory=list)
+
+    def add(self, stamp: float, pose: np.ndarray, res: NdtResult, poor: bool, retried: bool, secs: float) -> None:
+        self.stamps.append(float(stamp))
+        self.poses.append(pose)
+        self.results.append(res)
+        self.poor.append(poor)
+        self.retried.append(retried)
+        self.seconds.append(secs)
+
+    def finish(self) -> LocalizationResult:
+        r = self.results
+        return LocalizationResult(
+            stamps=np.asarray(self.stamps, dtype=np.float64),
+            poses=np.asarray(self.poses).reshape(-1, 4, 4),
+            fitness=np.array([x.fitness for x in r]),
+            rmse=np.array([x.rmse for x in r]),
+            scores=np.array([x.score for x in r]),
+            iterations=np.array([x.iterations for x in r], dtype=np.int64),
+            converged=np.array([x.converged for x in r], dtype=bool),
+            poor=np.asarray(self.poor, dtype=bool),
+            retried=np.asarray(self.retried, dtype=bool),
+            seconds=np.asarray(self.seconds),
+            warnings=self.warnings,
+        )
+
+
+@dataclass
+class _MotionModel:
+    """Constant velocity in the body frame, from the last two accepted poses."""
+
+    pose: np.ndarray
+    stamp: float
+    twist: np.ndarray = field(default_factory=lambda: np.zeros(6))  # (v, omega) per second
+
+    def predict(self, stamp: float) -> np.ndarray:
+        dt = stamp - self.stamp
+        step = np.eye(4)
+        step[:3, :3] = Rotation.from_rotvec(self.twist[3:] * dt).as_matrix()
+        step[:3, 3] = self.twist[:3] * dt
+        return self.pose @ step
+
+    def accept(self, pose: np.ndarray, stamp: float) -> None:
+        dt = stamp - self.stamp
+        if dt > 0:
+            rel = np.linalg.inv(self.pose) @ pose
+            self.twist = np.concatenate([rel[:3, 3], Rotation.from_matrix(rel[:3, :3]).as_rotvec()]) / dt
+        self.pose, self.stamp = pose, stamp
+
+
+def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation angle (rad) between two poses."""
+    rel = np.linalg.inv(a) @ b
+    cos = np.clip((np.trace(rel[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.arccos(cos))
+
+
+def judge(res: NdtResult, prediction: np.ndarray | None, config: NdtConfig) -> str:
+    """Why a match is poor ('' when it is fine)."""
+    reasons = []
+    if res.fitness < config.min_fitness:
+        reasons.append(f"fitness {res.fitness:.2f} < {config.min_fitness:.2f}")
+    if not res.converged:
+        reasons.append(f"no convergence in {res.iterations} iterations")
+    if prediction is not None:
+        dt, dr = pose_difference(prediction, res.transform)
+        if dt > config.max_translation_jump or dr > config.max_rotation_jump:
+            reasons.append(f"jump of {dt:.2f} m / {np.degrees(dr):.1f} deg from the motion-model prediction")
+    return "; ".join(reasons)
+
+
+def _match(
+    ndt_map: NdtMap, points: np.ndarray, guess: np.ndarray, fallback: np.ndarray | None,
+    prediction: np.ndarray | None, config: NdtConfig,
+) -> tuple[NdtResult, str, bool]:
+    """Register from `guess`; when poor and retries are on, try a wider basin (26 neighbour
+    cells, twice the iterations) from the guess and a plain match from `fallback`, keep the
+    best-fitting acceptable one."""
+    res = register(ndt_map, points, guess, config, preprocessed=True)
+    reason = judge(res, prediction, config)
+    if not reason or not config.retry_poor:
+        return res, reason, False
+    wide = replace(config, neighbor_search=NeighborSearch.DIRECT26, max_iterations=2 * config.max_iterations)
+    starts = [(guess, wide)] + ([(fallback, config)] if fallback is not None else [])
+    candidates = [(res, reason)]
+    for start, cfg in starts:
+        alt = register(ndt_map, points, start, cfg, preprocessed=True)
+        if cfg is wide:  # polish with the configured neighbourhood so all outputs are comparable
+            alt = register(ndt_map, points, alt.transform, config, preprocessed=True)
+        candidates.append((alt, judge(alt, prediction, config)))
+    good = [c for c in candidates if not c[1]]
+    pool = good or candidates
+    best = max(pool, key=lambda c: c[0].fitness)
+    return best[0], best[1], True
+
+
+def localize_sequence(
+    ndt_map: NdtMap,
+    scans: Iterable[Scan],
+    initial: np.ndarray,
+    config: NdtConfig | None = None,
+    progress: Progress | None = None,
+    total: int | None = None,
+) -> LocalizationResult:
+    """Localise scans (stamp, xyz in the sensor frame) in order, the first from `initial` (4x4),
+    each next one from the constant-velocity prediction. A poor match (fitness below
+    config.min_fitness, no convergence, or further from the prediction than max_*_jump) is
+    re-tried when config.retry_poor, then flagged in `poor`/`warnings`; it reports the prediction
+    (config.poor_pose == "prediction") or the match, and never updates the motion model.
+    `total` (the number of scans, when `scans` has no len) scales the progress."""
+    config = config or NdtConfig()
+    total = total if total is not None else (len(scans) if isinstance(scans, Sequence) else None)
+    model: _MotionModel | None = None
+    rows = _Rows()
+    for index, (stamp, xyz) in enumerate(scans):
+        _report(progress, index, total, rows)
+        start = time.perf_counter()
+        points = preprocess_scan(xyz, config)
+        prediction = model.predict(stamp) if model else np.asarray(initial, dtype=np.float64)
+        fallback = model.pose if model is not None and model.twist.any() else None
+        res, reason, retried = _match(ndt_map, points, prediction, fallback, prediction if model else None, config)
+        if reason:
+            rows.warnings.append(PoorMatch(index, float(stamp), reason))
+            pose = prediction if config.poor_pose == "prediction" else res.transform
+        else:
+            pose = res.transform
+            if model is None:
+                model = _MotionModel(pose, float(stamp))
+            else:
+                model.accept(pose, float(stamp))
+        rows.add(stamp, pose, res, bool(reason), retried, time.perf_counter() - start)
+    _report(progress, len(rows.stamps), total, rows, done=True)
+    return rows.finish()
+
+
+def localize_each(
+    ndt_map: NdtMap,
+    scans: Iterable[Scan],
+    initials: Sequence[np.ndarray],
+    config: NdtConfig | None = None,
+    progress: Progress | None = None,
+) -> LocalizationResult:
+    """Register every scan independently from its own initial guess (no motion model); a match
+    is poor on low fitness, no convergence, or a correction beyond max_*_jump from its guess."""
+    config = config or NdtConfig()
+    rows = _Rows()
+    total = len(initials)
+    for index, (stamp, xyz) in enumerate(scans):
+        if index >= total:
+            raise ValueError(f"more scans than initial guesses ({total})")
+        _report(progress, index, total, rows)
+        start = time.perf_counter()
+        guess = np.asarray(initials[index], dtype=np.float64)
+        points = preprocess_scan(xyz, config)
+        res, reason, retried = _match(ndt_map, points, guess, None, guess, config)
+        if reason:
+            rows.warnings.append(PoorMatch(index, float(stamp), reason))
+        pose = guess if reason and config.poor_pose == "prediction" else res.transform
+        rows.add(stamp, pose, res, bool(reason), retried, time.perf_counter() - start)
+    _report(progress, len(rows.stamps), total, rows, done=True)
+    return rows.finish()
+
+
+def _report(progress: Progress | None, index: int, total: int | None, rows: _Rows, done: bool = False) -> None:
+    if progress is None:
+        return
+    fraction = 1.0 if done else (index / total if total else 0.0)
+    message = f"scan {index}" + (f"/{total}" if total else "")
+    if rows.warnings:
+        message += f", {len(rows.warnings)} poor"
+    progress.update("localize", fraction, message)

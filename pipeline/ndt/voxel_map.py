@@ -1,0 +1,117 @@
+"""The NDT map: one normal distribution (mean, regularised covariance) per occupied cell."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.ndt import _kernels
+from pipeline.ndt.config import NdtConfig
+
+
+@dataclass(frozen=True)
+class NdtMap:
+    """Cells of side `resolution` holding at least `min_points_per_voxel` map points.
+
+    means (M, 3), icovs (M, 3, 3) inverse covariances after eigenvalue regularisation, normals
+    (M, 3) eigenvectors of the smallest eigenvalue, counts (M,), cells (M, 3) integer cell
+    coordinates, and the hash table (table_keys, table_values) the compiled kernels look cells up
+    in."""
+
+    resolution: float
+    means: np.ndarray
+    icovs: np.ndarray
+    normals: np.ndarray
+    counts: np.ndarray
+    cells: np.ndarray
+    table_keys: np.ndarray
+    table_values: np.ndarray
+    n_points: int
+
+    def __len__(self) -> int:
+        return len(self.means)
+
+    @classmethod
+    def build(cls, points: np.ndarray, config: NdtConfig | None = None) -> NdtMap:
+        """Voxelise map points (N, 3) and fit a Gaussian per cell, as PCL's VoxelGridCovariance:
+        sample covariance, eigenvalues below `eigenvalue_ratio` of the largest raised to it."""
+        config = config or NdtConfig()
+        pts = _finite_xyz(points)
+        if len(pts) == 0:
+            raise ValueError("cannot build an NDT map from an empty point cloud")
+        cell_of = np.floor(pts / config.resolution).astype(np.int64)
+        cells, inverse, counts = np.unique(cell_of, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
+        keep = counts >= config.min_points_per_voxel
+        means = _grouped_mean(pts, inverse, counts)
+        covs = _grouped_covariance(pts, inverse, counts, means)
+        cells, means, covs, counts = cells[keep], means[keep], covs[keep], counts[keep]
+        icovs, normals, good = _regularised_inverse(covs, config.eigenvalue_ratio)
+        cells, means, icovs, normals, counts = cells[good], means[good], icovs[good], normals[good], counts[good]
+        if len(cells) == 0:
+            raise ValueError(
+                f"no NDT cell has {config.min_points_per_voxel} points at resolution {config.resolution} m; "
+                "the map is too sparse for this resolution"
+            )
+        keys, values = _kernels.build_table(np.ascontiguousarray(cells))
+        return cls(
+            resolution=float(config.resolution),
+            means=np.ascontiguousarray(means),
+            icovs=np.ascontiguousarray(icovs),
+            normals=np.ascontiguousarray(normals),
+            counts=counts,
+            cells=cells,
+            table_keys=keys,
+            table_values=values,
+            n_points=len(pts),
+        )
+
+    @classmethod
+    def from_file(cls, path: str | Path, config: NdtConfig | None = None) -> NdtMap:
+        """Build from a PCD or PLY point cloud file (read with open3d)."""
+        from pipeline.ndt.io import read_cloud
+
+        return cls.build(read_cloud(path), config)
+
+
+def _finite_xyz(points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"expected points of shape (N, 3), got {pts.shape}")
+    pts = pts[:, :3]
+    return pts[np.isfinite(pts).all(axis=1)]
+
+
+def _grouped_mean(pts: np.ndarray, inverse: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    sums = np.stack([np.bincount(inverse, weights=pts[:, a], minlength=len(counts)) for a in range(3)], axis=1)
+    return sums / counts[:, None]
+
+
+def _grouped_covariance(
+    pts: np.ndarray, inverse: np.ndarray, counts: np.ndarray, means: np.ndarray
+) -> np.ndarray:
+    # centred second moments: numerically safe far from the origin (UTM-sized coordinates)
+    centred = pts - means[inverse]
+    covs = np.empty((len(counts), 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            s = np.bincount(inverse, weights=centred[:, a] * centred[:, b], minlength=len(counts))
+            covs[:, a, b] = covs[:, b, a] = s / np.maximum(counts - 1, 1)
+    return covs
+
+
+def _regularised_inverse(covs: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse covariances with eigenvalues floored at `ratio` times the largest; cells whose
+    points all coincide (largest eigenvalue ~0) are dropped."""
+    if len(covs) == 0:
+        return covs, np.zeros((0, 3)), np.zeros(0, dtype=bool)
+    eigval, eigvec = np.linalg.eigh(covs)
+    largest = eigval[:, 2]
+    good = largest > 1e-12
+    floored = np.maximum(eigval, ratio * largest[:, None])
+    floored[~good] = 1.0
+    icovs = np.einsum("nij,nj,nkj->nik", eigvec, 1.0 / floored, eigvec)
+    normals = eigvec[:, :, 0]
+    return icovs, normals, good
