@@ -120,10 +120,12 @@ def assign_topics(
     manifest: Manifest,
     sample_cloud: Callable[[str], tuple[np.ndarray, int, str]],
     sample_frame_id: Callable[[str], str],
+    sample_livox_xyz: Callable[[str], np.ndarray | None],
     overrides: dict[str, tuple[str, str]] | None = None,
 ) -> list[Assignment]:
     """Assign every (topic, msgtype) to a (sensor, role). `sample_cloud(topic)` returns the raw structured
-    array, height and frame id of the topic's first message; `sample_frame_id(topic)` its frame id."""
+    array, height and frame id of the topic's first message, `sample_frame_id(topic)` its frame id and
+    `sample_livox_xyz(topic)` the (N, 3) points of a livox topic's first frame (None if undecodable)."""
     overrides = overrides or {}
     tmap = TopicMap.from_manifest(release, manifest) if release else None
     out: dict[str, Assignment] = {}
@@ -147,28 +149,46 @@ def assign_topics(
             pending.append((topic, msgtype))
 
     lidar_ns: dict[str, str] = {}
-    for topic, msgtype in pending:  # lidars first: their namespaces identify IMUs and images
-        sensor = None
+    livox_hints = {t: _hint(sample_frame_id(t)) or _hint(t) for t, m in pending if is_livox(m)}
+    # Lidars first (their namespaces identify IMUs and images); named livox units before unnamed ones.
+    lidars = [(t, m) for t, m in pending if m == POINTS or is_livox(m)]
+    lidars.sort(key=lambda tm: is_livox(tm[1]) and livox_hints[tm[0]] not in ("Avia", "Horizon"))
+    for topic, msgtype in lidars:
         if msgtype == POINTS:
             raw, height, frame_id = sample_cloud(topic)
             sensor = lidar_from_cloud(raw, height, frame_id, topic)
-        elif msgtype == LIVOX:
-            sensor = _hint(sample_frame_id(topic)) or _hint(topic)
+        else:
+            sensor = livox_hints[topic]
             if sensor not in ("Avia", "Horizon"):
-                sensor = "Avia" if ("Avia", "points") not in taken else "Horizon"
-        if msgtype in (POINTS, LIVOX):
-            if sensor:
-                lidar_ns[_namespace(topic)] = sensor
-            put(topic, msgtype, sensor, "points" if sensor else None, inferred=True)
+                sensor = _livox_by_fov(sample_livox_xyz(topic), taken)
+        if sensor:
+            lidar_ns[_namespace(topic)] = sensor
+        put(topic, msgtype, sensor, "points" if sensor else None, inferred=True)
 
     for topic, msgtype in pending:
-        if msgtype in (POINTS, LIVOX):
+        if msgtype == POINTS or is_livox(msgtype):
             continue
         sensor = lidar_ns.get(_namespace(topic)) or _hint(sample_frame_id(topic)) or _hint(topic)
         sensor = sensor or {POSE: "MOCAP", FIX: "GNSS"}.get(msgtype)
         role = _role(topic, msgtype, sensor)
         put(topic, msgtype, sensor if role else None, role if sensor else None, inferred=True)
     return [out[t] for t, _ in connections]
+
+
+def is_livox(msgtype: str) -> bool:
+    return msgtype.startswith("livox") and msgtype.endswith("/CustomMsg")
+
+
+def _livox_by_fov(xyz: np.ndarray | None, taken: set[tuple[str, str]]) -> str | None:
+    """Avia (77.2 deg vertical field of view) or Horizon (25.1 deg) from a frame's elevation spread."""
+    free = [s for s in ("Avia", "Horizon") if (s, "points") not in taken]
+    if xyz is not None and len(xyz) >= 50:
+        elevation = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+        lo, hi = np.percentile(elevation, [1, 99])
+        guess = "Avia" if hi - lo > 40.0 else "Horizon"
+        if guess in free:
+            return guess
+    return free[0] if free else None
 
 
 def _role(topic: str, msgtype: str, sensor: str | None) -> str | None:

@@ -38,6 +38,7 @@ from pipeline.bags.infer import (
     POSE,
     assign_topics,
     detect_release,
+    is_livox,
     normalise_msgtype,
 )
 from pipeline.bags.topics import PSEUDO_SENSORS
@@ -73,10 +74,6 @@ class _Stream:
     inferred: bool
 
 
-def is_livox(msgtype: str) -> bool:
-    return msgtype.startswith("livox") and msgtype.endswith("/CustomMsg")
-
-
 class TiersBag:
     """An open bag. Times are float64 seconds (bag record time for indexing, header stamp in frames)."""
 
@@ -87,8 +84,10 @@ class TiersBag:
         manifest: Manifest | None = None,
         release: Release | None = None,
         topics: dict[str, tuple[str, str]] | None = None,
+        bundled_msgs: bool = True,
     ) -> None:
         self.manifest = manifest or load_manifest()
+        self._bundled = bundled_msgs
         self._backend = Backend(Path(path))
         self.path = self._backend.path
         self.fmt = self._backend.fmt
@@ -105,7 +104,7 @@ class TiersBag:
             for c in conns
             if c.msgdef is not None and c.msgdef.data
         ]
-        self.typestore = build_typestore(self.fmt, embedded)
+        self.typestore = build_typestore(self.fmt, embedded, bundled=self._bundled)
         self._livox_fast = {c.msgtype: _standard_livox(self.typestore, c.msgtype) for c in conns if is_livox(c.msgtype)}
         self.release: Release | None = release or detect_release({c.topic for c in conns}, self.manifest)
         by_topic = {c.topic: c for c in conns}
@@ -115,6 +114,7 @@ class TiersBag:
             self.manifest,
             sample_cloud=lambda topic: self._sample_cloud(by_topic[topic]),
             sample_frame_id=lambda topic: self._sample_frame_id(by_topic[topic]),
+            sample_livox_xyz=lambda topic: self._sample_livox_xyz(by_topic[topic]),
             overrides=topics,
         )
         self._streams = [
@@ -298,11 +298,13 @@ class TiersBag:
             return RawFrame(message=msg, **base)
         return decoder(self, s, msg, stamp_ns, base)
 
+    def _livox_message(self, conn: Any, raw: bytes) -> dec.LivoxMessage:
+        if self._livox_fast.get(conn.msgtype):
+            return dec.livox_from_bytes(raw, self.fmt)
+        return dec.livox_from_message(self._deserialize(raw, conn.msgtype))
+
     def _livox_frame(self, s: _Stream, raw: bytes, base: dict[str, Any]) -> PointFrame:
-        if self._livox_fast.get(s.conn.msgtype):
-            m = dec.livox_from_bytes(raw, self.fmt)
-        else:
-            m = dec.livox_from_message(self._deserialize(raw, s.conn.msgtype))
+        m = self._livox_message(s.conn, raw)
         base.update(stamp=m.stamp_ns * 1e-9, frame_id=m.frame_id)
         return PointFrame(
             points=dec.normalise_livox(m),
@@ -339,12 +341,25 @@ class TiersBag:
             return np.zeros(0, np.dtype([("x", "<f4")])), 1, ""
         return dec.pointcloud2_raw(msg), int(msg.height), msg.header.frame_id
 
+    def _sample_livox_xyz(self, conn: Any) -> np.ndarray | None:
+        if self._backend.times(conn).size == 0:
+            return None
+        _, raw = self._backend.raw(conn, 0)
+        try:
+            points = self._livox_message(conn, raw).points
+        except Exception:  # no usable definition: inference falls back to order
+            return None
+        return np.stack([points["x"], points["y"], points["z"]], axis=1)
+
     def _sample_frame_id(self, conn: Any) -> str:
         if self._backend.times(conn).size == 0:
             return ""
         if is_livox(conn.msgtype):
             _, raw = self._backend.raw(conn, 0)
-            return dec.livox_from_bytes(raw, self.fmt).frame_id if self._livox_fast.get(conn.msgtype) else ""
+            try:
+                return self._livox_message(conn, raw).frame_id
+            except Exception:  # no usable definition: no frame id hint
+                return ""
         try:
             msg = self._sample_msg(conn)
         except Exception:  # an undecodable type tells us nothing about its sensor
@@ -448,8 +463,10 @@ def open_bag(
     manifest: Manifest | None = None,
     release: Release | None = None,
     topics: dict[str, tuple[str, str]] | None = None,
+    bundled_msgs: bool = True,
 ) -> TiersBag:
     """Open a ROS1 .bag, a ROS2 bag folder or a .db3/.mcap file. `release` forces a topic map; `topics`
-    maps extra topic names to (sensor, role). Raises InputError with the file and problem when the bag
-    cannot be read."""
-    return TiersBag(path, manifest=manifest, release=release, topics=topics)
+    maps extra topic names to (sensor, role); `bundled_msgs=False` decodes livox messages only with the
+    definitions embedded in the bag. Raises InputError with the file and problem when the bag cannot be
+    read."""
+    return TiersBag(path, manifest=manifest, release=release, topics=topics, bundled_msgs=bundled_msgs)

@@ -14,13 +14,23 @@ class TopicMap:
     release: Release
     entries: tuple[Topic, ...]
     manifest: Manifest
+    overrides: tuple[tuple[str, str, str], ...] = ()  # (sensor name, role, topic) replacing the release's
 
     @classmethod
-    def from_manifest(cls, release: Release, manifest: Manifest | None = None) -> TopicMap:
+    def from_manifest(
+        cls,
+        release: Release,
+        manifest: Manifest | None = None,
+        overrides: dict[tuple[str, str], str] | None = None,
+    ) -> TopicMap:
         manifest = manifest or load_manifest()
         if release not in manifest.topics:
             raise KeyError(f"unknown release {release!r}; known: {', '.join(manifest.topics)}")
-        return cls(release, tuple(manifest.topics_for(release)), manifest)
+        tmap = cls(release, tuple(manifest.topics_for(release)), manifest)
+        if overrides:
+            named = tuple((tmap.sensor_name(s), r, t) for (s, r), t in overrides.items())
+            tmap = cls(release, tmap.entries, manifest, named)
+        return tmap
 
     def sensor_name(self, sensor: str) -> str:
         """Table I name of a sensor given by name or key ('OS0' -> 'OS0-128'); MOCAP/GNSS pass through."""
@@ -30,6 +40,9 @@ class TopicMap:
 
     def topic(self, sensor: str, role: str) -> str:
         name = self.sensor_name(sensor)
+        for s, r, topic in self.overrides:
+            if s == name and r == role:
+                return topic
         for t in self.entries:
             if t.sensor == name and t.role == role:
                 return t.topic

@@ -52,7 +52,7 @@ class BagWriter:
     """Context manager writing one bag. Connections are created on a topic's first message.
 
     `fmt` 'ros1' writes a chunked .bag (uncompressed unless `compression` is 'lz4' or 'bz2'); 'ros2' writes
-    a rosbag2 folder (`storage` sqlite3 or mcap)."""
+    a rosbag2 folder (`storage` sqlite3 or mcap). `topics` renames streams: {(sensor, role): topic}."""
 
     def __init__(
         self,
@@ -64,6 +64,7 @@ class BagWriter:
         storage: Storage = "sqlite3",
         manifest: Manifest | None = None,
         chunk_threshold: int | None = None,
+        topics: dict[tuple[str, str], str] | None = None,
     ) -> None:
         if fmt not in ("ros1", "ros2"):
             raise ValueError(f"unknown bag format {fmt!r}; expected 'ros1' or 'ros2'")
@@ -71,7 +72,7 @@ class BagWriter:
         self.release = release
         self.fmt = fmt
         self.manifest = manifest or load_manifest()
-        self.topics = TopicMap.from_manifest(release, self.manifest)
+        self.topics = TopicMap.from_manifest(release, self.manifest, overrides=topics)
         self.typestore = build_typestore(fmt)
         self._types = self.typestore.types
         self._writer = self._make_writer(compression, storage, chunk_threshold)
