@@ -1,0 +1,342 @@
+"""The viser application: one ViewerApp per process, one ClientSession per browser tab.
+
+Every tab gets its own GUI and scene (client.gui / client.scene), its own clock and camera, and a
+render thread of its own, so several tabs can browse different sequences and moments at once."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from pipeline.manifest import Manifest, load_manifest
+from web.viewer.context import ViewContext, extrinsic_sets
+from web.viewer.data import ViewerSettings, sequence_files, sequence_names
+from web.viewer.links import Selection, parse_selection
+from web.viewer.map_view import MapCache
+from web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, step_stamp
+
+VIEWS = ("Browse", "Calibration", "Map", "Compare")
+SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
+
+
+def _request_path(server: viser.ViserServer, client_id: int) -> str:
+    """The websocket request path of a client (carries the link's selection, see links.py)."""
+    ws = getattr(server, "_websock_server", None)
+    conn = getattr(ws, "_live_connections", {}).get(client_id) if ws is not None else None
+    request = getattr(conn, "request", None)
+    return str(getattr(request, "path", "") or "")
+
+
+def read_ground_truth(path: Path) -> Any:
+    from pipeline.trajectory import read_trajectory
+
+    return read_trajectory(path).trajectory
+
+
+class ClientSession:
+    """One browser tab: GUI, scene, clock and the views."""
+
+    def __init__(self, app: ViewerApp, client: viser.ClientHandle, selection: Selection) -> None:
+        from web.viewer.browser import BrowserView
+        from web.viewer.calibration_view import CalibrationView
+        from web.viewer.compare_view import CompareView
+        from web.viewer.map_view import MapView
+
+        self.app, self.client, self.selection = app, client, selection
+        self.lock = threading.RLock()
+        self.clock = Clock(0.0, 0.0)
+        self.fps = FpsMeter()
+        self.context: ViewContext | None = None
+        self.active_view = selection.view if selection.view in VIEWS else "Browse"
+        self._syncing = False
+        self._dirty = True
+        self._pending_sequence: str | None = None
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self.last_error: str | None = None
+        self._build_gui()
+        self.views = {
+            "Browse": BrowserView(self), "Calibration": CalibrationView(self),
+            "Map": MapView(self), "Compare": CompareView(self),
+        }
+        names = self.sequence_dropdown.options
+        wanted = selection.sequence
+        match = next((n for n in names if wanted and n.lower() == wanted.lower()), None)
+        if wanted and match is None:
+            self.last_error = f"unknown sequence {wanted!r} in the link"
+        self._pending_sequence = match or names[0]
+        self.sequence_dropdown.value = self._pending_sequence
+        self._thread = threading.Thread(target=self._loop, name=f"viewer-client-{client.client_id}", daemon=True)
+        self._thread.start()
+
+    # --- GUI -------------------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        gui = self.client.gui
+        settings = self.app.settings
+        link = ""
+        if settings.leaderboard_url:
+            link = f' · <a href="{settings.leaderboard_url}" target="_blank">leaderboard</a>'
+        self.header = gui.add_html(f"<b>lidarbench viewer</b>{link}", order=0)
+        names = sequence_names(settings, self.app.manifest)
+        self.sequence_dropdown = gui.add_dropdown("Sequence", tuple(names), order=1)
+        self.view_buttons = gui.add_button_group("View", VIEWS, order=2)
+        with gui.add_folder("Timeline", order=3):
+            self.status = gui.add_html("t = 0.00 s", order=0)
+            self.slider = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0)
+            self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+            self.step_buttons = gui.add_button_group("Frame step", ("◀ prev", "next ▶"))
+            self.speed = gui.add_dropdown("Speed (×)", SPEEDS, initial_value="1")
+
+        self.sequence_dropdown.on_update(lambda _: self._request_sequence(self.sequence_dropdown.value))
+        self.view_buttons.on_click(lambda e: self.show_view(str(e.target.value)))
+        self.slider.on_update(lambda _: self._on_slider())
+        self.play_button.on_click(lambda _: self.set_playing(not self.clock.playing))
+        self.step_buttons.on_click(lambda e: self.step(1 if "next" in str(e.target.value) else -1))
+        self.speed.on_update(lambda _: self._set_speed())
+
+    def _request_sequence(self, name: str) -> None:
+        with self.lock:
+            if self.context is not None and self.context.files.name == name:
+                return
+            self._pending_sequence = name
+        self._wake.set()
+
+    def _on_slider(self) -> None:
+        if self._syncing:
+            return
+        with self.lock:
+            self.clock.seek(self.clock.start + float(self.slider.value))
+            self._dirty = True
+        self._wake.set()
+
+    def _set_speed(self) -> None:
+        with self.lock:
+            self.clock.speed = float(self.speed.value)
+
+    def set_playing(self, playing: bool) -> None:
+        with self.lock:
+            self.clock.playing = playing
+            self.play_button.label = "Pause" if playing else "Play"
+            self.play_button.icon = viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY
+        self._wake.set()
+
+    def seek(self, t: float) -> None:
+        """Jump to absolute sequence time t (seconds)."""
+        with self.lock:
+            self.clock.seek(t)
+            self._dirty = True
+        self._wake.set()
+
+    def step(self, direction: int) -> None:
+        """One frame of the reference stream (the first lidar, else the ground truth) forward/back."""
+        with self.lock:
+            self.set_playing(False)
+            self.clock.seek(step_stamp(self.step_stamps(), self.clock.t, direction))
+            self._dirty = True
+        self._wake.set()
+
+    def step_stamps(self) -> Any:
+        import numpy as np
+
+        ctx = self.context
+        if ctx is not None and ctx.source is not None and ctx.source.lidars():
+            return ctx.source.stamps(ctx.source.lidars()[0])
+        if ctx is not None and ctx.track is not None:
+            return ctx.track.stamps
+        return np.zeros(0)
+
+    def show_view(self, name: str) -> None:
+        if name not in VIEWS:
+            return
+        with self.lock:
+            self.active_view = name
+            for view_name, view in self.views.items():
+                view.set_active(view_name == name)
+            self._dirty = True
+            if self.context is not None:
+                self.views[name].frame_camera()
+        self._wake.set()
+
+    # --- sequence --------------------------------------------------------------------------------
+
+    def _load_sequence(self, name: str) -> None:
+        from web.viewer.source import SequenceSource
+
+        app = self.app
+        files = sequence_files(app.settings, name, app.manifest)
+        ctx = ViewContext(self.client, app.settings, app.manifest, files, selection=self.selection)
+        ctx.extrinsic_sets, ctx.errors = extrinsic_sets(app.manifest, files)
+        if files.bag is not None:
+            try:
+                ctx.source = SequenceSource(files.bag, app.manifest)
+            except Exception as exc:  # a broken bag must not take the tab down
+                ctx.errors.append(f"{files.bag}: {exc}")
+        if files.ground_truth is not None:
+            try:
+                ctx.ground_truth = read_ground_truth(files.ground_truth)
+                ctx.track = PoseTrack(ctx.ground_truth)
+            except Exception as exc:
+                ctx.errors.append(f"{files.ground_truth}: {exc}")
+        start, end = self._time_range(ctx)
+        if ctx.track is None:
+            ctx.track = identity_track(start, end)
+        old = self.context
+        with self.lock:
+            self.context = ctx
+            self.clock = Clock(start, end, speed=float(self.speed.value))
+            self.set_playing(False)
+            self._syncing = True
+            self.slider.max = max(end - start, 0.01)
+            self.slider.value = 0.0
+            self._syncing = False
+            for view_name, view in self.views.items():
+                view.load(ctx)
+                view.set_active(view_name == self.active_view)
+            self.views[self.active_view].frame_camera()
+            self._dirty = True
+        if old is not None and old.source is not None:
+            old.source.close()
+
+    @staticmethod
+    def _time_range(ctx: ViewContext) -> tuple[float, float]:
+        if ctx.source is not None:
+            return ctx.source.start, ctx.source.end
+        if ctx.ground_truth is not None and len(ctx.ground_truth):
+            return float(ctx.ground_truth.stamps.min()), float(ctx.ground_truth.stamps.max())
+        return 0.0, 1.0
+
+    # --- render loop -----------------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        last = time.perf_counter()
+        while not self._stop.is_set():
+            self._wake.wait(timeout=1 / 60 if self.clock.playing else 0.25)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            try:
+                self._tick(last)
+            except Exception as exc:  # keep the tab alive; show what went wrong
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self.status.content = f"<span style='color:#e55'>{self.last_error}</span>"
+            last = time.perf_counter()
+
+    def _tick(self, last: float) -> None:
+        pending, self._pending_sequence = self._pending_sequence, None
+        if pending is not None:
+            self.status.content = f"loading {pending} …"
+            self._load_sequence(pending)
+        with self.lock:
+            if self.context is None:
+                return
+            moved = self.clock.advance(time.perf_counter() - last)
+            if moved or self._dirty:
+                self._syncing = True
+                self.slider.value = round(self.clock.t - self.clock.start, 2)
+                self._syncing = False
+            if not (moved or self._dirty):
+                return
+            self._dirty = False
+            view = self.views[self.active_view]
+            with self.client.atomic():
+                rendered = view.update(self.clock.t)
+            if rendered:
+                self.fps.tick()
+            self._show_status()
+
+    def _show_status(self) -> None:
+        ctx = self.context
+        rel = self.clock.t - self.clock.start
+        parts = [f"<b>{ctx.files.name if ctx else ''}</b> t = {rel:7.2f} s / {self.clock.end - self.clock.start:.2f} s",
+                 f"{self.fps.fps:4.1f} fps"]
+        if ctx is not None and ctx.errors:
+            parts.append("<br><span style='color:#e95'>" + "<br>".join(ctx.errors[-3:]) + "</span>")
+        self.status.content = " · ".join(parts[:2]) + "".join(parts[2:])
+
+    def render_now(self) -> None:
+        """Render the active view at the current time synchronously (tests, bench)."""
+        with self.lock:
+            self._dirty = True
+        self._tick(time.perf_counter())
+
+    def wait_loaded(self, timeout: float = 30.0) -> ViewContext:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            if self.context is not None and self._pending_sequence is None:
+                return self.context
+            time.sleep(0.05)
+        raise TimeoutError(f"sequence did not load within {timeout}s ({self.last_error})")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5)
+        for view in self.views.values():
+            view.close()
+        if self.context is not None and self.context.source is not None:
+            self.context.source.close()
+
+
+class ViewerApp:
+    """The viser server and its per-tab sessions. Non-blocking: viser serves from its own thread."""
+
+    def __init__(self, settings: ViewerSettings, manifest: Manifest | None = None) -> None:
+        self.settings = settings
+        self.manifest = manifest or load_manifest(settings.manifest_path)
+        self.server = viser.ViserServer(host=settings.host, port=settings.port, label="lidarbench",
+                                        verbose=settings.verbose)
+        self.sessions: dict[int, ClientSession] = {}
+        self.maps = MapCache()
+        self._lock = threading.Lock()
+        self.server.gui.configure_theme(dark_mode=True, control_width="large")
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.settings.host if self.settings.host not in ("0.0.0.0", "::") else "localhost"
+        return f"http://{host}:{self.port}/"
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        selection = parse_selection(_request_path(self.server, client.client_id))
+        session = ClientSession(self, client, selection)
+        with self._lock:
+            self.sessions[client.client_id] = session
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            session = self.sessions.pop(client.client_id, None)
+        if session is not None:
+            session.close()
+
+    def wait_for_sessions(self, count: int, timeout: float = 30.0) -> list[ClientSession]:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            with self._lock:
+                if len(self.sessions) >= count:
+                    return list(self.sessions.values())
+            time.sleep(0.05)
+        raise TimeoutError(f"{count} viewer tab(s) did not connect within {timeout}s")
+
+    def stop(self) -> None:
+        with self._lock:
+            sessions = list(self.sessions.values())
+            self.sessions.clear()
+        for s in sessions:
+            s.close()
+        self.server.stop()
+
+
+def start_viewer(settings: ViewerSettings) -> ViewerApp:
+    """Start the viewer in the background and return it (`.url`, `.stop()`); for `lidarbench serve`."""
+    return ViewerApp(settings)

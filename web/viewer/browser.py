@@ -1,0 +1,295 @@
+"""The sequence browser: every lidar's frames over time in one scene, the platform and its trail,
+images and IMU signals of the moment in the side panel."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+
+from web.viewer.playback import (
+    COLOUR_MODES,
+    DEFAULT_POINT_BUDGET,
+    CloudFrame,
+    Downsampler,
+    colour_frames,
+    frames_window,
+    polyline_segments,
+    precision_for,
+    prepare_cloud,
+    sensor_colour,
+)
+from web.viewer.source import ImuSeries, image_to_rgb
+from web.viewer.view import View
+
+IMAGE_PERIOD_S = 0.2  # wall seconds between image refreshes (JPEG encoding is the cost)
+PLOT_PERIOD_S = 0.25
+IMU_WINDOW_S = 10.0
+
+
+class FrameCache:
+    """Prepared frames by (sensor, stamp, budget); the accumulate window re-uses older frames."""
+
+    def __init__(self, capacity: int = 96) -> None:
+        self.capacity = capacity
+        self._items: OrderedDict[tuple, CloudFrame] = OrderedDict()
+
+    def get(self, key: tuple) -> CloudFrame | None:
+        item = self._items.get(key)
+        if item is not None:
+            self._items.move_to_end(key)
+        return item
+
+    def put(self, key: tuple, frame: CloudFrame) -> None:
+        self._items[key] = frame
+        while len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+
+    def clear(self) -> None:
+        self._items.clear()
+
+
+class BrowserView(View):
+    title = "Browse"
+    root_name = "/browse"
+
+    def __init__(self, session: Any) -> None:
+        super().__init__(session)
+        self.cache = FrameCache()
+        self.sampler = Downsampler()
+        self.toggles: dict[str, Any] = {}
+        self.images: dict[tuple[str, str], Any] = {}
+        self._image_stamps: dict[tuple[str, str], float] = {}
+        self._last_images = 0.0
+        self._last_plot = 0.0
+        self._rendered: dict[str, tuple] = {}
+        self._imu: dict[str, ImuSeries | None] = {}
+        self._imu_loading: set[str] = set()
+        self.imu_plot: Any = None
+        self.frames_sent = 0
+        self.points_sent = 0
+
+    # --- GUI ---------------------------------------------------------------------------------------
+
+    def build_gui(self) -> None:
+        gui, ctx = self.client.gui, self.ctx
+        assert ctx is not None
+        self.toggles.clear()
+        self.images.clear()
+        self._rendered.clear()
+        self._image_stamps.clear()
+        self.cache.clear()
+        lidars = ctx.source.lidars() if ctx.source is not None else []
+        if not lidars:
+            gui.add_html("<i>No bag for this sequence: nothing to play back.</i>")
+        legend = " ".join(
+            f"<span style='color:rgb{sensor_colour(k)}'>■</span> {k}" for k in lidars
+        )
+        if legend:
+            gui.add_html(legend)
+        for key in lidars:
+            self.toggles[key] = gui.add_checkbox(f"{key} ({ctx.manifest.sensor(key).name})", True)
+        self.colour_by = gui.add_dropdown("Colour by", COLOUR_MODES, initial_value="sensor")
+        self.point_size = gui.add_slider("Point size", min=0.005, max=0.1, step=0.005, initial_value=0.02)
+        self.budget = gui.add_slider("Point budget", min=5_000, max=400_000, step=5_000,
+                                     initial_value=DEFAULT_POINT_BUDGET)
+        self.full_res = gui.add_checkbox("Full resolution (no budget)", False)
+        self.accumulate = gui.add_slider("Accumulate frames", min=1, max=20, step=1, initial_value=1)
+        self.show_trail = gui.add_checkbox("Platform trail", True)
+        self.follow = gui.add_checkbox("Follow camera", False)
+        for handle in [*self.toggles.values(), self.colour_by, self.point_size, self.budget, self.full_res,
+                       self.accumulate, self.show_trail, self.follow]:
+            handle.on_update(lambda _: self._mark())
+        self._build_side_panel()
+
+    def _build_side_panel(self) -> None:
+        gui, ctx = self.client.gui, self.ctx
+        assert ctx is not None
+        roles = ctx.source.image_roles() if ctx.source is not None else []
+        if roles:
+            with gui.add_folder("Images"):
+                for key, role in roles:
+                    blank = np.zeros((8, 8, 3), np.uint8)
+                    self.images[(key, role)] = gui.add_image(blank, label=f"{key} {role.replace('_', ' ')}")
+        imus = [k for k in (ctx.source.sensors if ctx.source is not None else []) if ctx.source.has(k, "imu")]
+        self.imu_plot = None
+        if imus:
+            from viser import uplot
+
+            with gui.add_folder("IMU"):
+                self.imu_sensor = gui.add_dropdown("IMU", tuple(imus))
+                self.imu_signal = gui.add_dropdown("Signal", ("gyro", "accel"))
+                zeros = np.zeros(2)
+                self.imu_plot = gui.add_uplot(
+                    (np.array([-IMU_WINDOW_S, 0.0]), zeros, zeros, zeros),
+                    (uplot.Series(label="t (s)"), uplot.Series(label="x", stroke="#e55"),
+                     uplot.Series(label="y", stroke="#5c5"), uplot.Series(label="z", stroke="#59f")),
+                    title="IMU", aspect=1.6, scales={"x": {"time": False}},
+                )
+                for h in (self.imu_sensor, self.imu_signal):
+                    h.on_update(lambda _: self._mark())
+
+    def _mark(self) -> None:
+        self._rendered.clear()
+        self.session._dirty = True
+        self.session._wake.set()
+
+    def build_scene(self) -> None:
+        scene = self.client.scene
+        self.node("grid", scene.add_grid(f"{self.root_name}/grid", width=40, height=40, cell_size=1.0,
+                                         section_size=5.0, plane="xy"))
+        self.node("platform", scene.add_frame(f"{self.root_name}/platform", axes_length=0.6, axes_radius=0.02))
+        self.node("trail", scene.add_line_segments(f"{self.root_name}/trail", polyline_segments(np.zeros((2, 3))),
+                                                   (255, 230, 80), thickness=3.0, thickness_units="screen"))
+
+    def frame_camera(self) -> None:
+        if self.ctx is not None and self.ctx.track is not None:
+            self.look(self.ctx.track.pose(self.session.clock.t)[:3, 3], 14.0)
+
+    # --- rendering -----------------------------------------------------------------------------------
+
+    def _per_frame_budget(self, n_sensors: int) -> int | None:
+        if self.full_res.value:
+            return None
+        return max(500, int(self.budget.value) // max(1, n_sensors * int(self.accumulate.value)))
+
+    def _prepared(self, key: str, stamp: float, budget: int | None) -> CloudFrame:
+        ctx = self.ctx
+        assert ctx is not None and ctx.source is not None and ctx.track is not None
+        cache_key = (key, stamp, budget)
+        frame = self.cache.get(cache_key)
+        if frame is None:
+            raw = ctx.source.frame(key, stamp)
+            extrinsic = ctx.extrinsics().get(key, np.eye(4))
+            frame = prepare_cloud(np.asarray(raw.points), key, float(raw.stamp),
+                                  ctx.track.pose(float(raw.stamp)) @ extrinsic, budget, self.sampler,
+                                  t0=ctx.source.start)
+            self.cache.put(cache_key, frame)
+        return frame
+
+    def update(self, t: float) -> bool:
+        ctx = self.ctx
+        if ctx is None:
+            return False
+        changed = self._update_clouds(t)
+        self._update_platform(t)
+        self._update_images(t)
+        self._update_imu(t)
+        return changed
+
+    def _update_clouds(self, t: float) -> bool:
+        ctx = self.ctx
+        if ctx is None or ctx.source is None:
+            return False
+        visible = [k for k, cb in self.toggles.items() if cb.value]
+        budget = self._per_frame_budget(len(visible))
+        changed = False
+        for key in self.toggles:
+            name = f"lidar/{key}"
+            if key not in visible:
+                if name in self.nodes:
+                    self.nodes[name].visible = False
+                continue
+            window = frames_window(ctx.source.stamps(key), t, int(self.accumulate.value))
+            state = (tuple(window.tolist()), budget)
+            if self._rendered.get(key) == state and name in self.nodes:
+                self.nodes[name].visible = True
+                continue
+            frames = [self._prepared(key, float(s), budget) for s in window]
+            xyz = np.concatenate([f.xyz for f in frames]) if frames else np.zeros((0, 3), np.float32)
+            colours = colour_frames(frames, self.colour_by.value, key)
+            self._send_cloud(name, xyz, colours)
+            self._rendered[key] = state
+            self.frames_sent += 1
+            self.points_sent += len(xyz)
+            changed = True
+        return changed
+
+    def _send_cloud(self, name: str, xyz: np.ndarray, colours: np.ndarray) -> None:
+        handle = self.nodes.get(name)
+        precision = precision_for(xyz)
+        size = float(self.point_size.value)
+        if handle is None or handle.precision != precision:
+            if handle is not None:
+                handle.remove()
+            self.node(name, self.client.scene.add_point_cloud(
+                f"{self.root_name}/{name}", xyz, colours, point_size=size, precision=precision,
+                point_shape="square", point_shading="flat"))
+            return
+        handle.points = xyz
+        handle.colors = colours
+        handle.point_size = size
+        handle.visible = True
+
+    def _update_platform(self, t: float) -> None:
+        ctx = self.ctx
+        assert ctx is not None and ctx.track is not None
+        pose = ctx.track.pose(t)
+        from scipy.spatial.transform import Rotation
+
+        x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat()
+        platform = self.nodes["platform"]
+        platform.position = tuple(pose[:3, 3])
+        platform.wxyz = (w, x, y, z)
+        trail = self.nodes["trail"]
+        trail.visible = bool(self.show_trail.value)
+        if self.show_trail.value:
+            trail.points = polyline_segments(ctx.track.trail(t))
+        if self.follow.value:
+            cam = self.client.camera
+            offset = np.asarray(cam.position) - np.asarray(cam.look_at)
+            cam.look_at = tuple(pose[:3, 3])
+            cam.position = tuple(pose[:3, 3] + offset)
+
+    def _update_images(self, t: float) -> None:
+        ctx = self.ctx
+        now = time.perf_counter()
+        if not self.images or ctx is None or ctx.source is None or now - self._last_images < IMAGE_PERIOD_S:
+            return
+        self._last_images = now
+        for (key, role), handle in self.images.items():
+            frame = ctx.source.frame(key, t, role=role)
+            stamp = float(getattr(frame, "stamp", t))
+            if self._image_stamps.get((key, role)) == stamp:
+                continue
+            self._image_stamps[(key, role)] = stamp
+            handle.image = image_to_rgb(frame)
+
+    def _imu_series(self, key: str) -> ImuSeries | None:
+        """IMU arrays load in the background the first time (a long bag has many samples)."""
+        if key in self._imu:
+            return self._imu[key]
+        if key not in self._imu_loading and self.ctx is not None and self.ctx.source is not None:
+            self._imu_loading.add(key)
+            source = self.ctx.source
+
+            def load() -> None:
+                try:
+                    self._imu[key] = source.imu(key)
+                except Exception:
+                    self._imu[key] = None
+                self._mark()
+
+            threading.Thread(target=load, daemon=True).start()
+        return None
+
+    def _update_imu(self, t: float) -> None:
+        now = time.perf_counter()
+        if self.imu_plot is None or now - self._last_plot < PLOT_PERIOD_S:
+            return
+        series = self._imu_series(str(self.imu_sensor.value))
+        if series is None:
+            return
+        self._last_plot = now
+        lo, hi = np.searchsorted(series.stamps, [t - IMU_WINDOW_S, t])
+        lo, hi = int(lo), max(int(hi), int(lo) + 2)
+        values = series.gyro if self.imu_signal.value == "gyro" else series.accel
+        xs = series.stamps[lo:hi] - t
+        v = values[lo:hi]
+        if len(xs) < 2:
+            return
+        self.imu_plot.data = (xs, v[:, 0], v[:, 1], v[:, 2])
+        self.imu_plot.title = f"{series.sensor} {self.imu_signal.value} (last {IMU_WINDOW_S:.0f} s)"

@@ -1,0 +1,147 @@
+"""Calibration overlay (the paper's Fig. 2): every lidar at one moment in base_link, with a
+switch between extrinsic sets and the residual figures of each."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from web.viewer.playback import Downsampler, prepare_cloud, sensor_colour
+from web.viewer.view import View
+
+REFERENCE = "OS0"
+POINTS_PER_SENSOR = 25_000
+GATE_M = 0.3
+
+
+@dataclass(frozen=True)
+class LiveResidual:
+    """Nearest-neighbour distance from a sensor's points to the reference's, within GATE_M."""
+
+    median_m: float
+    overlap: float
+    points: int
+
+
+def nn_residual(reference: np.ndarray, points: np.ndarray, gate: float = GATE_M) -> LiveResidual:
+    if len(reference) == 0 or len(points) == 0:
+        return LiveResidual(float("nan"), 0.0, len(points))
+    d, _ = cKDTree(reference).query(points, distance_upper_bound=gate)
+    ok = np.isfinite(d)
+    return LiveResidual(float(np.median(d[ok])) if ok.any() else float("nan"), float(ok.mean()), len(points))
+
+
+def difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(translation cm, rotation deg) between two extrinsics."""
+    delta = np.linalg.inv(b) @ a
+    return (float(np.linalg.norm(a[:3, 3] - b[:3, 3]) * 100),
+            float(np.degrees(np.linalg.norm(Rotation.from_matrix(delta[:3, :3]).as_rotvec()))))
+
+
+class CalibrationView(View):
+    title = "Calibration"
+    root_name = "/calib"
+
+    def __init__(self, session: Any) -> None:
+        super().__init__(session)
+        self.sampler = Downsampler(seed=7)
+        self._rendered: tuple | None = None
+        self.residuals: dict[str, LiveResidual] = {}
+
+    def build_gui(self) -> None:
+        gui, ctx = self.client.gui, self.ctx
+        assert ctx is not None
+        kinds = [k for k in ("nominal", "published", "calibrated", "twin") if k in ctx.extrinsic_sets]
+        default = "calibrated" if "calibrated" in kinds else kinds[-1]
+        gui.add_html("All lidars at the timeline's moment, in base_link (OS0 rotated 45° about z).")
+        self.kind = gui.add_dropdown("Extrinsics", tuple(kinds), initial_value=default)
+        self.point_size = gui.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.02)
+        self.table = gui.add_html("")
+        for h in (self.kind, self.point_size):
+            h.on_update(lambda _: self._mark())
+        self._rendered = None
+
+    def _mark(self) -> None:
+        self._rendered = None
+        self.session._dirty = True
+        self.session._wake.set()
+
+    def frame_camera(self) -> None:
+        self.look(np.zeros(3), 8.0)
+
+    def build_scene(self) -> None:
+        self.node("base_link", self.client.scene.add_frame(f"{self.root_name}/base_link", axes_length=0.4,
+                                                           axes_radius=0.015))
+
+    def update(self, t: float) -> bool:
+        ctx = self.ctx
+        if ctx is None or ctx.source is None:
+            self.table.content = "<i>No bag for this sequence.</i>"
+            return False
+        lidars = ctx.source.lidars()
+        stamps = tuple(float(ctx.source.frame(k, t).stamp) for k in lidars)
+        state = (self.kind.value, stamps, self.point_size.value)
+        if state == self._rendered:
+            return False
+        extrinsics = ctx.extrinsics(self.kind.value)
+        clouds = {}
+        for key in lidars:
+            frame = ctx.source.frame(key, t)
+            e = extrinsics.get(key, np.eye(4))
+            clouds[key] = prepare_cloud(np.asarray(frame.points), key, float(frame.stamp), e,
+                                        POINTS_PER_SENSOR, self.sampler).xyz
+            self._draw(key, clouds[key], e)
+        ref = clouds.get(REFERENCE, np.zeros((0, 3)))
+        self.residuals = {k: nn_residual(ref, v) for k, v in clouds.items() if k != REFERENCE}
+        self.table.content = self._table(lidars, extrinsics)
+        self._rendered = state
+        return True
+
+    def _draw(self, key: str, xyz: np.ndarray, extrinsic: np.ndarray) -> None:
+        scene = self.client.scene
+        x, y, z, w = Rotation.from_matrix(extrinsic[:3, :3]).as_quat()
+        name = f"cloud/{key}"
+        old = self.nodes.get(name)
+        if old is not None:
+            old.remove()
+        self.node(name, scene.add_point_cloud(f"{self.root_name}/{name}", xyz, sensor_colour(key),
+                                              point_size=float(self.point_size.value), point_shading="flat"))
+        frame = self.nodes.get(f"sensor/{key}")
+        if frame is None:
+            frame = self.node(f"sensor/{key}", scene.add_frame(f"{self.root_name}/sensor/{key}", axes_length=0.15,
+                                                               axes_radius=0.008))
+            self.node(f"label/{key}", scene.add_label(f"{self.root_name}/sensor/{key}/label", key))
+        frame.position = tuple(extrinsic[:3, 3])
+        frame.wxyz = (w, x, y, z)
+
+    def _table(self, lidars: list[str], extrinsics: dict[str, np.ndarray]) -> str:
+        ctx = self.ctx
+        assert ctx is not None
+        from web.viewer.data import read_calibration_residuals
+
+        stored = read_calibration_residuals(ctx.files.calibration) if ctx.files.calibration else {}
+        by_key = {}
+        for name, values in stored.items():
+            try:
+                by_key[ctx.manifest.sensor(name).key] = values
+            except KeyError:
+                continue
+        published = ctx.extrinsic_sets["published"]
+        rows = ["<tr><th>lidar</th><th>NN med. (cm)</th><th>overlap</th><th>Δ publ. (cm / °)</th>"
+                "<th>job p2plane (cm)</th></tr>"]
+        for key in lidars:
+            live = self.residuals.get(key)
+            nn = "ref." if key == REFERENCE else f"{live.median_m * 100:.1f}" if live else "–"
+            ov = "" if key == REFERENCE or live is None else f"{live.overlap:.0%}"
+            dt, dr = difference(extrinsics.get(key, np.eye(4)), published.get(key, np.eye(4)))
+            job = by_key.get(key, {}).get("residuals", {}).get("median_point_to_plane_m")
+            job_s = f"{job * 100:.1f}" if isinstance(job, int | float) else "–"
+            colour = f"rgb{sensor_colour(key)}"
+            rows.append(f"<tr><td><span style='color:{colour}'>■</span> {key}</td><td>{nn}</td><td>{ov}</td>"
+                        f"<td>{dt:.1f} / {dr:.2f}</td><td>{job_s}</td></tr>")
+        return ("<table style='font-size:0.8em;width:100%'>" + "".join(rows) + "</table>"
+                f"<small>NN: median distance to the {REFERENCE} cloud within {GATE_M * 100:.0f} cm.</small>")

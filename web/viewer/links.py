@@ -1,0 +1,60 @@
+"""Links between the leaderboard and the viewer (pure string work, no heavy imports).
+
+viser's page opens its websocket on the page URL *without* the query string, so a plain
+`?sequence=...` never reaches the server. The link therefore carries the selection in the
+websocket path, using viser's own `?websocket=` parameter:
+
+    http://HOST:PORT/?websocket=ws://HOST:PORT/sequence=Indoor06/submission=3,5
+
+`parse_selection` reads that path back on the server side. Plain `?sequence=` links still open
+the viewer; the user then picks the sequence in the panel."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from urllib.parse import parse_qsl, quote, unquote, urlsplit
+
+
+@dataclass(frozen=True)
+class Selection:
+    """What a link asks the viewer to show."""
+
+    sequence: str | None = None
+    submissions: tuple[int, ...] = field(default_factory=tuple)
+    view: str | None = None
+
+
+def viewer_link(
+    base_url: str, sequence: str | None = None, submissions: tuple[int, ...] | list[int] = (), view: str | None = None
+) -> str:
+    """The URL the leaderboard puts behind a "view" link. base_url: e.g. http://host:8080."""
+    base = base_url.rstrip("/")
+    parts = []
+    if sequence:
+        parts.append(f"sequence={quote(sequence, safe='')}")
+    if submissions:
+        parts.append("submission=" + ",".join(str(int(s)) for s in submissions))
+    if view:
+        parts.append(f"view={quote(view, safe='')}")
+    if not parts:
+        return base + "/"
+    scheme, rest = base.split("://", 1) if "://" in base else ("http", base)
+    ws_scheme = "wss" if scheme == "https" else "ws"
+    return f"{base}/?websocket={ws_scheme}://{rest}/" + "/".join(parts)
+
+
+def parse_selection(request_path: str) -> Selection:
+    """Read a selection from a websocket request path such as `/sequence=X/submission=1,2`
+    (a query string `?sequence=X&submission=1` is accepted too)."""
+    split = urlsplit(request_path)
+    pairs = [tuple(seg.split("=", 1)) for seg in split.path.split("/") if "=" in seg]
+    pairs += parse_qsl(split.query)
+    values: dict[str, str] = {}
+    subs: list[int] = []
+    for key, value in pairs:
+        key, value = unquote(key).lower(), unquote(value)
+        if key in ("submission", "submissions"):
+            subs += [int(v) for v in value.split(",") if v.strip().isdigit()]
+        else:
+            values[key] = value
+    return Selection(values.get("sequence") or None, tuple(dict.fromkeys(subs)), values.get("view") or None)

@@ -1,0 +1,87 @@
+"""The part every view shares: a GUI folder and a scene root of its own in one tab."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from web.viewer.context import ViewContext
+
+if TYPE_CHECKING:
+    from web.viewer.app import ClientSession
+
+
+class View:
+    """Subclasses fill `build_gui`, `build_scene`, `update`; nodes live under /<root>/ and are kept in
+    `self.nodes` by name (tests read them)."""
+
+    title = "view"
+    root_name = "/view"
+
+    def __init__(self, session: ClientSession) -> None:
+        self.session = session
+        self.client = session.client
+        self.ctx: ViewContext | None = None
+        self.folder: Any = None
+        self.root: Any = None
+        self.nodes: dict[str, Any] = {}
+        self.active = False
+
+    def load(self, ctx: ViewContext) -> None:
+        self.close()
+        self.ctx = ctx
+        order = {"Browse": 10, "Calibration": 11, "Map": 12, "Compare": 13}.get(self.title, 20)
+        self.folder = self.client.gui.add_folder(self.title, order=order, visible=False)
+        self.root = self.client.scene.add_frame(self.root_name, show_axes=False, visible=False)
+        with self.folder:
+            self.build_gui()
+        self.build_scene()
+
+    def build_gui(self) -> None:
+        return None
+
+    def build_scene(self) -> None:
+        return None
+
+    def node(self, name: str, handle: Any) -> Any:
+        self.nodes[name] = handle
+        return handle
+
+    def set_active(self, active: bool) -> None:
+        self.active = active
+        if self.folder is not None:
+            self.folder.visible = active
+        if self.root is not None:
+            self.root.visible = active
+
+    def update(self, t: float) -> bool:
+        return False
+
+    def frame_camera(self) -> None:
+        return None
+
+    def look(self, target: np.ndarray, distance: float) -> None:
+        """Put this tab's camera at `distance` from target, looking down at 35 degrees."""
+        target = np.asarray(target, dtype=float)
+        offset = np.array([-0.8, -0.8, 1.0])
+        offset = offset / np.linalg.norm(offset) * max(distance, 1.0)
+        cam = self.client.camera
+        cam.up_direction = (0.0, 0.0, 1.0)
+        cam.position = tuple(target + offset)
+        cam.look_at = tuple(target)
+
+    def close(self) -> None:
+        for handle in self.nodes.values():
+            try:
+                handle.remove()
+            except Exception:  # already removed with its parent
+                pass
+        self.nodes.clear()
+        for h in (self.root, self.folder):
+            if h is not None:
+                try:
+                    h.remove()
+                except Exception:
+                    pass
+        self.root = self.folder = None
