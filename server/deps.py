@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Request
 from sqlalchemy.orm import Session
 
 from pipeline.manifest import Manifest
@@ -71,3 +71,7 @@ def require_admin(user: Annotated[User, Depends(require_user)]) -> User:
 OptionalUser = Annotated[User | None, Depends(optional_user)]
 CurrentUser = Annotated[User, Depends(require_user)]
 AdminUser = Annotated[User, Depends(require_admin)]
+
+
+MAX_ID = 2**53  # ids beyond this overflow SQLite's INTEGER: refuse them as a validation error, not a 500
+IdPath = Annotated[int, Path(ge=1, le=MAX_ID, description="numeric id")]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from fastapi import UploadFile
 from pydantic import ValidationError
+from starlette.datastructures import UploadFile
 
 from server.schemas import SubmissionMeta
 from server.submitting import FieldErrors

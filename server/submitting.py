@@ -86,9 +86,10 @@ def check_meta(manifest: Manifest, meta: SubmissionMeta) -> SubmissionMeta:
 
 
 def create_submission(session: Session, settings: Settings, manifest: Manifest, user: User,
-                      meta: SubmissionMeta, filename: str, data: bytes) -> Submission:
+                      meta: SubmissionMeta, filename: str, data: bytes, enforce_limit: bool = True) -> Submission:
     meta = check_meta(manifest, meta)
-    check_limit(session, settings, user)
+    if enforce_limit:
+        check_limit(session, settings, user)
     upload = Upload(data, filename or "trajectory.txt", meta.format, meta.sensor, meta.frame)
     try:
         score = score_upload(manifest, meta.sequence, upload)

@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request
 from sqlalchemy import select
 
-from server.deps import AdminUser, CurrentUser, ManifestDep, SessionDep, SettingsDep
+from server.deps import MAX_ID, AdminUser, CurrentUser, IdPath, ManifestDep, SessionDep, SettingsDep
 from server.jobs.kinds import job_kinds
 from server.jobs.store import create_job, request_cancel, rerun
 from server.models import Job, Submission
@@ -18,7 +18,7 @@ router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorOut} for c in (401, 403, 404, 409, 422)}
 
 
-def _job_or_404(session: SessionDep, job_id: int) -> Job:
+def _job_or_404(session: SessionDep, job_id: IdPath) -> Job:
     job = session.get(Job, job_id)
     if job is None:
         raise HTTPException(404, f"no job {job_id}; list them with GET /api/jobs")
@@ -73,17 +73,18 @@ def _check_score_params(session: SessionDep, params: dict[str, Any], sequence: s
     sub_id = params.get("submission_id")
     if sub_id is None and sequence is None:
         raise HTTPException(422, "a score job needs params.submission_id or a sequence (re-score all of it)")
-    if sub_id is not None and (not isinstance(sub_id, int) or session.get(Submission, sub_id) is None):
+    if sub_id is not None and (not isinstance(sub_id, int) or not 0 < sub_id <= MAX_ID
+                               or session.get(Submission, sub_id) is None):
         raise HTTPException(422, f"params.submission_id {sub_id!r} is not an existing submission id")
 
 
 @router.get("/{job_id}", response_model=JobOut, responses=ERRORS)
-def get_job(job_id: int, _user: CurrentUser, session: SessionDep) -> JobOut:
+def get_job(job_id: IdPath, _user: CurrentUser, session: SessionDep) -> JobOut:
     return job_out(_job_or_404(session, job_id))
 
 
 @router.post("/{job_id}/cancel", response_model=JobOut, responses=ERRORS)
-def cancel_job(job_id: int, _admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
+def cancel_job(job_id: IdPath, _admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
     """Queued: cancelled at once. Running: asked to stop; terminated after the grace period if it does not."""
     job = request_cancel(session, _job_or_404(session, job_id))
     _wake(request)
@@ -91,7 +92,7 @@ def cancel_job(job_id: int, _admin: AdminUser, session: SessionDep, request: Req
 
 
 @router.post("/{job_id}/rerun", response_model=JobOut, status_code=202, responses=ERRORS)
-def rerun_job(job_id: int, admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
+def rerun_job(job_id: IdPath, admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
     """Run a finished, failed, cancelled or interrupted job again (a new job; rerun_of names this one)."""
     job = rerun(session, _job_or_404(session, job_id), admin.id)
     _wake(request)

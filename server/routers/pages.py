@@ -15,7 +15,7 @@ from server import leaderboard as lb
 from server import svg
 from server.accounts import user_for_token
 from server.catalog import hidden_sequences, lidar_keys
-from server.deps import TOKEN_COOKIE, ManifestDep, SessionDep, SettingsDep, request_token
+from server.deps import TOKEN_COOKIE, IdPath, ManifestDep, SessionDep, SettingsDep, request_token
 from server.forms import meta_from_fields, read_limited
 from server.models import User
 from server.pages import templates
@@ -68,7 +68,7 @@ def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDe
 
 
 @router.get("/submissions/{submission_id}", response_class=HTMLResponse)
-def submission_page(submission_id: int, request: Request, session: SessionDep, settings: SettingsDep,
+def submission_page(submission_id: IdPath, request: Request, session: SessionDep, settings: SettingsDep,
                     manifest: ManifestDep) -> HTMLResponse:
     sub = submission_or_404(session, submission_id)
     hidden = sub.sequence.lower() in hidden_sequences(session)
@@ -162,7 +162,7 @@ def my_submissions(request: Request, session: SessionDep, settings: SettingsDep)
 
 
 @router.post("/submissions/{submission_id}/delete")
-def delete_from_page(submission_id: int, request: Request, session: SessionDep) -> Response:
+def delete_from_page(submission_id: IdPath, request: Request, session: SessionDep) -> Response:
     user = page_user(request, session)
     if user is None:
         raise HTTPException(401, "log in to delete a submission")
@@ -174,7 +174,7 @@ def delete_from_page(submission_id: int, request: Request, session: SessionDep) 
 
 
 @router.post("/submissions/{submission_id}/edit")
-async def edit_from_page(submission_id: int, request: Request, session: SessionDep) -> Response:
+async def edit_from_page(submission_id: IdPath, request: Request, session: SessionDep) -> Response:
     user = page_user(request, session)
     if user is None:
         raise HTTPException(401, "log in to edit a submission")

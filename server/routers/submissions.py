@@ -8,7 +8,7 @@ from fastapi import APIRouter, File, Form, HTTPException, Response, UploadFile
 from fastapi.concurrency import run_in_threadpool
 
 from server.catalog import is_hidden
-from server.deps import CurrentUser, ManifestDep, SessionDep, SettingsDep
+from server.deps import CurrentUser, IdPath, ManifestDep, SessionDep, SettingsDep
 from server.forms import meta_from_fields, read_limited
 from server.schemas import ErrorOut, SubmissionOut, SubmissionPatch
 from server.submitting import FieldErrors, check_owner, create_submission, list_for, soft_delete
@@ -49,13 +49,13 @@ def list_submissions(user: CurrentUser, session: SessionDep, settings: SettingsD
 
 
 @router.get("/{submission_id}", response_model=SubmissionOut, responses=ERRORS)
-def get_submission(submission_id: int, session: SessionDep, settings: SettingsDep) -> SubmissionOut:
+def get_submission(submission_id: IdPath, session: SessionDep, settings: SettingsDep) -> SubmissionOut:
     """The scores as the leaderboard shows them (public, like the ranking)."""
     return submission_out(submission_or_404(session, submission_id), settings)
 
 
 @router.get("/{submission_id}/score", responses=ERRORS)
-def get_score(submission_id: int, session: SessionDep) -> dict[str, Any]:
+def get_score(submission_id: IdPath, session: SessionDep) -> dict[str, Any]:
     """The full evaluation: statistics, per-pose errors, matched stamps, aligned estimate, reference.
     Not served for sequences whose ground truth is hidden."""
     sub = submission_or_404(session, submission_id)
@@ -66,7 +66,7 @@ def get_score(submission_id: int, session: SessionDep) -> dict[str, Any]:
 
 
 @router.get("/{submission_id}/file", responses=ERRORS)
-def get_file(submission_id: int, user: CurrentUser, session: SessionDep) -> Response:
+def get_file(submission_id: IdPath, user: CurrentUser, session: SessionDep) -> Response:
     """The uploaded file as it was received (owner or admin)."""
     sub = submission_or_404(session, submission_id)
     check_owner(user, sub)
@@ -76,7 +76,7 @@ def get_file(submission_id: int, user: CurrentUser, session: SessionDep) -> Resp
 
 
 @router.patch("/{submission_id}", response_model=SubmissionOut, responses=ERRORS)
-def edit_submission(submission_id: int, patch: SubmissionPatch, user: CurrentUser, session: SessionDep,
+def edit_submission(submission_id: IdPath, patch: SubmissionPatch, user: CurrentUser, session: SessionDep,
                     settings: SettingsDep) -> SubmissionOut:
     """Change the name, links or self-reported resources (owner or admin); the file and score stay."""
     sub = submission_or_404(session, submission_id)
@@ -91,7 +91,7 @@ def edit_submission(submission_id: int, patch: SubmissionPatch, user: CurrentUse
 
 
 @router.delete("/{submission_id}", status_code=204, responses=ERRORS)
-def delete_submission(submission_id: int, user: CurrentUser, session: SessionDep) -> Response:
+def delete_submission(submission_id: IdPath, user: CurrentUser, session: SessionDep) -> Response:
     """Remove from the ranking and every page (owner or admin). The row is kept for the daily limit."""
     soft_delete(session, user, submission_or_404(session, submission_id))
     return Response(status_code=204)
