@@ -5,7 +5,7 @@
 """
 
 from pipeline.twin.config import LIDAR_KEYS, RESOLUTIONS, SCENES, MotionConfig, NoiseConfig, SceneConfig, SimConfig
-from pipeline.twin.simulate import SimResult, output_paths, simulate
+from pipeline.twin.simulate import SimResult, output_paths, rebuild, simulate
 
 __all__ = [
     "LIDAR_KEYS",
@@ -17,5 +17,6 @@ __all__ = [
     "SimConfig",
     "SimResult",
     "output_paths",
+    "rebuild",
     "simulate",
 ]

@@ -97,7 +97,16 @@ class RosettePattern:
         return FrameRays(_unit(azimuth, elevation), offsets, line, offsets, np.arange(len(n)))
 
 
-# Frequencies chosen so coverage of the FoV keeps growing over ~1 s like the real sensors
-# (about a quarter of the Avia FoV at 0.25 deg cells in 0.1 s, most of it after 1 s).
-AVIA_PATTERN = RosettePattern(35.2, 38.6, 61.3071, 47.8937)
-HORIZON_PATTERN = RosettePattern(40.85, 12.55, 67.1093, 53.2861)
+def _golden_rosette(half_h_deg: float, half_v_deg: float, sweep_hz: float, petals: int) -> RosettePattern:
+    """A rosette whose radial sweep (sum frequency) and precession (difference frequency) have the ratio
+    petals + 1/golden: the least rational choice, so successive sweeps keep falling between earlier ones
+    and coverage grows steadily instead of saturating on a near-repeating pattern."""
+    golden = (5**0.5 - 1) / 2
+    diff = sweep_hz / (petals + golden)
+    return RosettePattern(half_h_deg, half_v_deg, (sweep_hz + diff) / 2, (sweep_hz - diff) / 2)
+
+
+# Coverage at 0.25 deg cells (tests/test_twin_patterns.py): Avia about 1/4 of the FoV in one 0.1 s
+# frame, 70 % in 0.5 s, 95 % in 1 s; the flatter Horizon about 40 %, 87 %, ~100 %.
+AVIA_PATTERN = _golden_rosette(35.2, 38.6, 109.2, 8)
+HORIZON_PATTERN = _golden_rosette(40.85, 12.55, 90.0, 5)

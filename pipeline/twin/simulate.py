@@ -86,12 +86,18 @@ def output_paths(config: SimConfig, out_dir: Path) -> dict[str, Path]:
     }
 
 
+def rebuild(config: SimConfig) -> tuple[Scene, Motion, dict[str, Mount]]:
+    """The scene, platform motion and sensor mounts of a run, exactly as `simulate` used them (e.g. from
+    the config in its .sim.json): the truth at any time, with velocities and rates."""
+    scene = build_scene(config.scene)
+    motion = Motion(scene, config.motion, config.duration_s, _rng(config.seed, "motion"))
+    return scene, motion, mounts(load_manifest(), config, _rng(config.seed, "extrinsics"))
+
+
 def _prepare(config: SimConfig, timer: _Timer) -> _Run:
     start = time.perf_counter()
     manifest = load_manifest()
-    scene = build_scene(config.scene)
-    motion = Motion(scene, config.motion, config.duration_s, _rng(config.seed, "motion"))
-    used = mounts(manifest, config, _rng(config.seed, "extrinsics"))
+    scene, motion, used = rebuild(config)
     specs = {k: lidar_spec(manifest, k, config.noise) for k in config.sensors}
     timer.add("scene+motion", start)
     start = time.perf_counter()
