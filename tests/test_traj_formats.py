@@ -36,13 +36,14 @@ def _same_rotation(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("fmt", FORMAT_NAMES)
-@pytest.mark.parametrize("fast", [True, False], ids=["fast", "slow"])
-def test_round_trip(fmt, fast, tmp_path):
+@pytest.mark.parametrize("engine", ["numpy", "pandas", "python"])
+def test_round_trip(fmt, engine, tmp_path):
     t0 = 3131.131520832 if fmt == "fastlio_csv" else 1654618298.56
     traj = _synthetic(t0=t0)
     path = write_trajectory(tmp_path / f"est.{fmt}", traj, fmt)
-    back = parse_trajectory(path.read_bytes(), str(path), fast=fast)
+    back = parse_trajectory(path.read_bytes(), str(path), engine=engine)
     assert back.format == fmt and back.detected
+    assert back.trajectory.meta["parser"] == engine
     got = back.trajectory
     assert len(got) == len(traj)
     np.testing.assert_allclose(got.positions, traj.positions, rtol=0, atol=1e-9)
@@ -143,10 +144,11 @@ def _expected() -> Trajectory:
     ids=["crlf", "comments-blank-lines", "comma", "comma-space-no-final-newline", "tabs", "many-spaces",
          "inline-comments", "bom"],
 )  # fmt: skip
-@pytest.mark.parametrize("fast", [True, False], ids=["fast", "slow"])
-def test_tum_layout_variants(text, fast):
-    tf = parse_trajectory(text.encode(), "variant.tum", fast=fast)
+@pytest.mark.parametrize("engine", ["numpy", "pandas", "python"])
+def test_tum_layout_variants(text, engine):
+    tf = parse_trajectory(text.encode(), "variant.tum", engine=engine)
     assert tf.format == "tum" and tf.detected and tf.time_unit == "s"
+    assert tf.trajectory.meta["parser"] == engine
     assert tf.findings == []
     want = _expected()
     np.testing.assert_array_equal(tf.trajectory.stamps, want.stamps)

@@ -41,14 +41,18 @@ def test_shipped_file_reads_with_detected_format(gt):
     assert 1.0 < traj.duration < 1000.0
 
 
+@pytest.mark.parametrize("engine", ["numpy", "pandas"])
 @pytest.mark.parametrize("gt", GT_FILES, ids=lambda f: f.path.rsplit("/", 1)[-1])
-def test_slow_parser_agrees_with_fast_parser(gt):
+def test_vectorised_parsers_agree_with_the_line_parser(gt, engine):
     data = load_manifest().resolve(gt.path).read_bytes()
-    fast = parse_trajectory(data, gt.path).trajectory
-    slow = parse_trajectory(data, gt.path, fast=False).trajectory
-    np.testing.assert_array_equal(fast.stamps, slow.stamps)
-    np.testing.assert_array_equal(fast.positions, slow.positions)
-    np.testing.assert_array_equal(fast.quaternions, slow.quaternions)
+    fast = parse_trajectory(data, gt.path, engine=engine)
+    slow = parse_trajectory(data, gt.path, engine="python")
+    assert fast.trajectory.meta["parser"] == engine  # the clean files never need the slow pass
+    assert slow.trajectory.meta["parser"] == "python"
+    np.testing.assert_array_equal(fast.trajectory.stamps, slow.trajectory.stamps)
+    np.testing.assert_array_equal(fast.trajectory.positions, slow.trajectory.positions)
+    np.testing.assert_array_equal(fast.trajectory.quaternions, slow.trajectory.quaternions)
+    assert fast.findings == slow.findings
 
 
 def test_nanosecond_stamps_keep_full_precision():

@@ -20,14 +20,14 @@ def _errors(data: bytes | str, name: str = "est.tum", **kwargs) -> list[tuple[in
     return [(f.line, f.column, f.message) for f in err.value.findings if f.severity is Severity.ERROR]
 
 
-@pytest.fixture(params=[True, False], ids=["fast", "slow"])
-def fast(request):
+@pytest.fixture(params=["numpy", "pandas", "python"])
+def engine(request):
     return request.param
 
 
-def test_wrong_column_count_says_expected_and_found(fast):
+def test_wrong_column_count_says_expected_and_found(engine):
     text = GOOD + "1.2 0 0 0 0 0 1\n1.3 0 0 0 0 0 0 1 5\n"
-    assert _errors(text, fast=fast) == [
+    assert _errors(text, engine=engine) == [
         (3, None, "expected 8 columns for TUM: stamp x y z qx qy qz qw; found 7"),
         (4, None, "expected 8 columns for TUM: stamp x y z qx qy qz qw; found 9"),
     ]
@@ -40,8 +40,8 @@ def test_wrong_column_count_in_tiers_csv():
                                 "qx, qy, qz, qw,; found 10")]  # fmt: skip
 
 
-def test_non_numeric_cell_is_quoted_with_its_column(fast):
-    assert _errors(GOOD + "1.2 0 abc 0 0 0 0 1\n", fast=fast) == [(3, 3, "column 3 (y): 'abc' is not a number")]
+def test_non_numeric_cell_is_quoted_with_its_column(engine):
+    assert _errors(GOOD + "1.2 0 abc 0 0 0 0 1\n", engine=engine) == [(3, 3, "column 3 (y): 'abc' is not a number")]
 
 
 def test_non_numeric_stamp_in_csv():
@@ -54,14 +54,14 @@ def test_non_numeric_stamp_in_csv():
     ("cell", "kind"),
     [("nan", "NaN"), ("NaN", "NaN"), ("inf", "infinite"), ("-Infinity", "infinite"), ("1e400", "infinite")],
 )
-def test_nan_and_inf_are_errors(cell, kind, fast):
-    errors = _errors(GOOD + f"1.2 0 0 {cell} 0 0 0 1\n", fast=fast)
+def test_nan_and_inf_are_errors(cell, kind, engine):
+    errors = _errors(GOOD + f"1.2 0 0 {cell} 0 0 0 1\n", engine=engine)
     assert errors == [(3, 4, f"column 4 (z): '{cell}' is {kind}; every value must be a finite number")]
 
 
-def test_decreasing_stamps_name_both_lines(fast):
+def test_decreasing_stamps_name_both_lines(engine):
     text = GOOD + "# comment\n1.05 0 0 0 0 0 0 1\n1.3 0 0 0 0 0 0 1\n"
-    assert _errors(text, fast=fast) == [
+    assert _errors(text, engine=engine) == [
         (4, None, "stamp 1.05 s is earlier than 1.1 s on line 2: stamps must not decrease (sort the file by time)")
     ]
 
@@ -86,8 +86,8 @@ def test_all_kinds_of_errors_are_reported_together():
     assert [(e[0], e[1]) for e in errors] == [(3, None), (4, 3), (5, 2)]
 
 
-def test_duplicate_stamps_are_a_warning_with_lines(fast):
-    tf = parse_trajectory(GOOD + "1.1 0.2 0 0 0 0 0 1\n1.2 0 0 0 0 0 0 1\n", "dup.tum", fast=fast)
+def test_duplicate_stamps_are_a_warning_with_lines(engine):
+    tf = parse_trajectory(GOOD + "1.1 0.2 0 0 0 0 0 1\n1.2 0 0 0 0 0 0 1\n", "dup.tum", engine=engine)
     assert len(tf.trajectory) == 4
     assert [(f.severity, f.line, f.message) for f in tf.findings] == [
         (Severity.WARNING, 3, "stamp 1.1 s repeats the stamp on line 2"),
@@ -106,9 +106,9 @@ def test_duplicate_policy_first_and_mean():
         parse_trajectory(text, "dup.tum", duplicates="drop")
 
 
-def test_too_few_poses(fast):
+def test_too_few_poses(engine):
     one = "only 1 pose in the file; at least 2 are needed to score it"
-    assert _errors("1.0 0 0 0 0 0 0 1\n", fast=fast) == [(None, None, one)]
+    assert _errors("1.0 0 0 0 0 0 0 1\n", engine=engine) == [(None, None, one)]
     assert _errors(GOOD, min_poses=3) == [(None, None, "only 2 poses in the file; at least 3 are needed to score it")]
     assert len(parse_trajectory(GOOD, "ok.tum", min_poses=2).trajectory) == 2
 
@@ -164,8 +164,8 @@ def test_wrong_given_format_gets_a_hint():
     assert errors[-1] == (None, None, "the file looks like kitti, not tum: check the format given")
 
 
-def test_slightly_off_unit_quaternion_is_normalised_with_a_warning(fast):
-    tf = parse_trajectory(GOOD + "1.2 0 0 0 0 0 0 1.001\n", "q.tum", fast=fast)
+def test_slightly_off_unit_quaternion_is_normalised_with_a_warning(engine):
+    tf = parse_trajectory(GOOD + "1.2 0 0 0 0 0 0 1.001\n", "q.tum", engine=engine)
     assert tf.trajectory.has_orientation
     np.testing.assert_array_equal(tf.trajectory.quaternions[2], [0, 0, 0, 1])
     assert [(f.line, f.message) for f in tf.findings] == [(3, "quaternion norm 1.001000000 is not 1: normalised")]
@@ -177,8 +177,8 @@ def test_text_rounding_of_quaternions_is_silent():
     assert np.linalg.norm(tf.trajectory.quaternions[2]) == pytest.approx(1.0, abs=1e-15)
 
 
-def test_zero_quaternion_makes_the_file_position_only(fast):
-    tf = parse_trajectory(GOOD + "1.2 5 6 7 0 0 0 0\n", "q.tum", fast=fast)
+def test_zero_quaternion_makes_the_file_position_only(engine):
+    tf = parse_trajectory(GOOD + "1.2 5 6 7 0 0 0 0\n", "q.tum", engine=engine)
     assert not tf.trajectory.has_orientation
     np.testing.assert_array_equal(tf.trajectory.positions[2], [5, 6, 7])
     assert [(f.line, f.message) for f in tf.findings] == [

@@ -21,7 +21,8 @@ class Layout:
 
     body_offset/first_line: where the data rows start (after a non-comment header line, if any).
     comma: values separated by commas (else white space); single_space: exactly one space between
-    values on the sniffed line (lets the fast parser use a plain ' ' separator).
+    values on the sniffed line (lets the fast parser use a plain ' ' separator); trailing_comma:
+    the sniffed line ends with a separator (the TIERS CSVs).
     int_stamps: the first stamp is an integer (nanoseconds keep full precision as int64).
     """
 
@@ -31,6 +32,7 @@ class Layout:
     first_line: int
     comma: bool
     single_space: bool
+    trailing_comma: bool
     int_stamps: bool
     n_values: int
     sniffed_line: int
@@ -114,6 +116,7 @@ def detect_layout(data: bytes, path: str, fmt: str | None = None) -> Layout:
         first_line=first_line,
         comma=comma,
         single_space=not comma and " ".join(cells) == content,
+        trailing_comma=comma and content.rstrip().endswith(","),
         int_stamps=bool(_INT.fullmatch(cells[0])),
         n_values=len(cells),
         sniffed_line=index + 1,

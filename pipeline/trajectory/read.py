@@ -60,12 +60,13 @@ def parse_trajectory(
     *,
     min_poses: int = 2,
     duplicates: str = "keep",
-    fast: bool = True,
+    engine: str = "auto",
 ) -> TrajectoryFile:
     """Parse trajectory file contents (e.g. upload bytes); `name` is used in messages.
 
     duplicates: "keep" (default, as evo), "first" or "mean" — see pipeline.trajectory.validate.
-    fast=False forces the line-by-line parser (the fast one gives the same result; tests compare).
+    engine: "auto" (numpy for small files, pandas for large ones), or force "numpy", "pandas" or
+    "python" (the line-by-line pass); all give the same result, which the tests check.
     """
     if duplicates not in validate.DUPLICATE_POLICIES:
         raise ValueError(f"duplicates must be one of {validate.DUPLICATE_POLICIES}, not {duplicates!r}")
@@ -75,7 +76,7 @@ def parse_trajectory(
     spec = spec_for(layout.fmt)
     findings = _header_note(layout, name)
     try:
-        table = read_table(raw, layout, spec, name, fast=fast)
+        table = read_table(raw, layout, spec, name, engine=engine)
     except InputError as exc:
         raise InputError(findings + exc.findings + _format_hint(raw, layout, name, exc.findings)) from None
     return _build(table, layout, name, min_poses, duplicates, findings)
@@ -131,6 +132,6 @@ def _build(
         quaternions=np.ascontiguousarray(quaternions, dtype=np.float64),
         has_orientation=usable,
         has_stamps=spec.stamp_unit != "index",
-        meta={"source": path, "format": layout.fmt, "time_unit": unit},
+        meta={"source": path, "format": layout.fmt, "time_unit": unit, "parser": table.engine},
     )
     return TrajectoryFile(trajectory, layout.fmt, unit, findings, layout.detected, path)

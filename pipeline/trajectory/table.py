@@ -1,8 +1,10 @@
 """Reading the numbers of a trajectory file into a table, fast when the file is clean.
 
-The fast path hands the bytes to pandas' C parser and checks the result with whole-array
-operations. Only when that fails (or finds something odd) does a line-by-line pass run, which is
-slow but knows, for every problem, the line, the column and the offending cell.
+Two vectorised parsers: numpy's C `loadtxt` for small files, where pandas' import (0.2-0.5 s)
+would cost more than the parse, and pandas' C parser for large ones (about 6x faster per line).
+Their result is checked with whole-array operations. Only when they fail (or find something odd)
+does a line-by-line pass run, which is slow but knows, for every problem, the line, the column and
+the offending cell.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 import re
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,28 +23,82 @@ from pipeline.trajectory.formats import FormatSpec
 from pipeline.trajectory.report import group_by_message
 from pipeline.trajectory.text import LineMap, physical_lines, strip_comment
 
+ENGINES = ("auto", "numpy", "pandas", "python")
+# Below this size numpy's loadtxt plus no pandas import is faster than pandas (measured break-even
+# ~5 MB, i.e. ~50,000 TUM lines).
+SMALL_FILE_BYTES = 4_000_000
 _INT = re.compile(r"[+-]?\d+")
 
 
 @dataclass
 class Table:
     """values: (N, k) float64 with k one of the format's column counts; int_stamps: the exact
-    integer stamps (int64) when the file's stamps are integers, else None; line_of: row -> line."""
+    integer stamps (int64) when the file's stamps are integers, else None; line_of: row -> line;
+    engine: the parser that produced it ("numpy", "pandas" or "python")."""
 
     values: np.ndarray
     int_stamps: np.ndarray | None
     line_of: LineMap
+    engine: str = "python"
 
 
-def read_table(data: bytes, layout: Layout, spec: FormatSpec, path: str, fast: bool = True) -> Table:
+def read_table(data: bytes, layout: Layout, spec: FormatSpec, path: str, engine: str = "auto") -> Table:
     """The numeric table of `data`; raises InputError with every problem found."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
     body = data[layout.body_offset :]
-    if fast:
-        for separator in _separators(layout):
-            table = _read_fast(body, layout, spec, separator)
-            if table is not None:
-                return table
-    return _read_slow(body, layout, spec, path)
+    if engine == "auto":
+        engine = "numpy" if len(body) <= SMALL_FILE_BYTES else "pandas"
+    if layout.n_values in spec.column_counts:
+        table = None
+        if engine == "numpy":
+            table = _read_numpy(body, layout, spec)
+        elif engine == "pandas":
+            table = next(filter(None, (_read_pandas(body, layout, spec, sep) for sep in _separators(layout))), None)
+        if table is not None:
+            table.engine = engine
+            return table
+    return _read_lines(body, layout, spec, path)
+
+
+def _wants_int_stamps(layout: Layout, spec: FormatSpec) -> bool:
+    return layout.int_stamps and spec.stamp_unit != "index"
+
+
+def _checked(values: np.ndarray, int_stamps: np.ndarray | None, body: bytes, layout: Layout) -> Table | None:
+    if values.ndim != 2 or values.shape[1] != layout.n_values or not np.isfinite(values).all():
+        return None
+    return Table(values, int_stamps, LineMap(body, layout.first_line, len(values)))
+
+
+def _read_numpy(body: bytes, layout: Layout, spec: FormatSpec) -> Table | None:
+    """The table via numpy.loadtxt, or None when anything is off (the line pass then says what)."""
+    n = layout.n_values
+    int_stamps = _wants_int_stamps(layout, spec)
+    fields: list[tuple] = [("s", np.int64), ("v", np.float64, (n - 1,))] if int_stamps else [("v", np.float64, (n,))]
+    if layout.trailing_comma:
+        fields.append(("end", "U1"))  # the cell after the trailing comma; must be empty
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data" is reported by the line pass
+            rows = np.loadtxt(
+                io.BytesIO(body),
+                dtype=np.dtype(fields),
+                delimiter="," if layout.comma else None,
+                comments="#",
+                encoding="utf-8",
+                ndmin=1,
+            )
+    except ValueError:
+        return None
+    if layout.trailing_comma and np.char.strip(rows["end"]).any():
+        return None
+    if int_stamps:
+        values = np.empty((len(rows), n))
+        values[:, 0] = rows["s"]
+        values[:, 1:] = rows["v"]
+        return _checked(values, rows["s"].copy(), body, layout)
+    return _checked(np.ascontiguousarray(rows["v"]), None, body, layout)
 
 
 def _separators(layout: Layout) -> list[str]:
@@ -50,15 +107,13 @@ def _separators(layout: Layout) -> list[str]:
     return [" ", r"\s+"] if layout.single_space else [r"\s+"]
 
 
-def _read_fast(body: bytes, layout: Layout, spec: FormatSpec, separator: str) -> Table | None:
-    """The table via pandas, or None when anything is off (the slow pass then says what)."""
-    import pandas as pd  # imported here: 0.3 s that only reading a file should pay
+def _read_pandas(body: bytes, layout: Layout, spec: FormatSpec, separator: str) -> Table | None:
+    """The table via pandas, or None when anything is off (the line pass then says what)."""
+    import pandas as pd  # imported here: only reading a large file should pay for it
 
     n = layout.n_values
-    if n not in spec.column_counts:
-        return None
     dtypes: dict[int, object] = {i: np.float64 for i in range(n)}
-    if layout.int_stamps and spec.stamp_unit != "index":
+    if _wants_int_stamps(layout, spec):
         dtypes[0] = np.int64
     if layout.comma:
         dtypes[n] = object  # the empty cell after a trailing comma, if any
@@ -83,10 +138,8 @@ def _read_fast(body: bytes, layout: Layout, spec: FormatSpec, separator: str) ->
     values = np.empty((len(frame), n))
     for i in range(n):  # column by column: faster than DataFrame.to_numpy's interleaving
         values[:, i] = frame[i].to_numpy()
-    if not np.isfinite(values).all():
-        return None
     int_stamps = frame.iloc[:, 0].to_numpy() if dtypes[0] is np.int64 else None
-    return Table(values, int_stamps, LineMap(body, layout.first_line, len(values)))
+    return _checked(values, int_stamps, body, layout)
 
 
 def _number(cell: str) -> float | None:
@@ -99,13 +152,12 @@ def _number(cell: str) -> float | None:
         return None
 
 
-def _read_slow(body: bytes, layout: Layout, spec: FormatSpec, path: str) -> Table:
+def _read_lines(body: bytes, layout: Layout, spec: FormatSpec, path: str) -> Table:
     rows: list[list[float]] = []
     ints: list[int] | None = [] if spec.stamp_unit != "index" else None
     lines: list[int] = []
     problems: list[tuple[str, Finding]] = []
-    text = body.decode("utf-8")
-    for index, raw in enumerate(physical_lines(text)):
+    for index, raw in enumerate(physical_lines(body.decode("utf-8"))):
         content = strip_comment(raw)
         if not content:
             continue
@@ -123,12 +175,12 @@ def _read_slow(body: bytes, layout: Layout, spec: FormatSpec, path: str) -> Tabl
             if _INT.fullmatch(cells[0]):
                 ints.append(int(cells[0]))
             else:
-                ints = None
+                ints = None  # some stamp is not an integer: use the float values throughout
     findings: list[Finding] = []
     group_by_message(findings, problems)
     if findings:
         raise InputError(findings)
-    if rows and len({len(r) for r in rows}) > 1:
+    if len({len(r) for r in rows}) > 1:
         raise InputError.single(
             f"rows have different numbers of columns ({sorted({len(r) for r in rows})}); "
             f"a {spec.name} file must use one layout throughout",
