@@ -140,3 +140,17 @@ def test_ros2_folder_without_metadata_is_explained(tmp_path):
     (db3,) = path.glob("*.db3")
     with open_bag(db3) as bag:  # the storage file alone is still readable
         assert bag.frame_at("OS0", 100.2).points["x"][0] == 2
+
+
+def test_frames_outlive_the_bag(tmp_path):
+    """Frames are zero-copy views of the mapped file; they must stay valid after the bag is closed."""
+    path = tmp_path / "seq.bag"
+    write_sequence(path)
+    with open_bag(path) as bag:
+        kept = [bag.frame_at("OS0", 100.9), *bag.frames(["Avia"])]
+    import gc
+
+    gc.collect()
+    assert kept[0].raw["x"][0] == 5 and kept[0].points["x"].sum() == 5 * 2048
+    assert [f.raw["x"][0] for f in kept[1:]] == [0, 1, 2, 3]
+    assert not kept[0].raw.flags.writeable

@@ -3,7 +3,9 @@ one message by index without reading from the start, and time-ordered iteration.
 
 from __future__ import annotations
 
+import mmap
 import sqlite3
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -29,8 +31,14 @@ class Backend:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._times: dict[int, np.ndarray] = {}
+        self._map: mmap.mmap | None = None
         self.reader = self._open()
         self.connections = list(self.reader.connections)
+        if self.fmt == "ros1":
+            # Uncompressed messages are served straight from a read-only map of the file: no copy of a
+            # 12 MB cloud through a read buffer, and frames can keep zero-copy views of their bytes.
+            with self.path.open("rb") as f:
+                self._map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
 
     # -- opening -------------------------------------------------------------------------------------
     def _open(self) -> Any:
@@ -85,6 +93,10 @@ class Backend:
         return reader
 
     def close(self) -> None:
+        # The map is not closed explicitly: decoded frames may still hold zero-copy arrays on it (numpy
+        # keeps the mmap object as their base), and closing would leave them dangling. Dropping our
+        # reference unmaps it as soon as the last such array is gone.
+        self._map = None
         self.reader.close()
 
     # -- time index ----------------------------------------------------------------------------------
@@ -133,8 +145,12 @@ class Backend:
         return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
     # -- reading -------------------------------------------------------------------------------------
-    def raw(self, conn: Any, index: int) -> tuple[int, bytes]:
+    def raw(self, conn: Any, index: int) -> tuple[int, bytes | memoryview]:
         """(record time ns, serialised bytes) of message `index` of `conn`; reads only its chunk/rows."""
+        if self.fmt == "ros1":
+            direct = self._ros1_direct(conn, index)
+            if direct is not None:
+                return direct
         times = self.times(conn)
         t = int(times[index])
         # Several messages may share a record time: skip to the right one among them.
@@ -144,9 +160,62 @@ class Backend:
                 return ts, data
         raise _bag_error(self.path, f"message {index} of {conn.topic} is listed in the index but missing")
 
-    def messages(self, conns: list[Any], start: int | None, stop: int | None) -> Iterator[tuple[Any, int, bytes]]:
-        """(connection, time ns, bytes) in record-time order."""
+    def _ros1_direct(self, conn: Any, index: int) -> tuple[int, memoryview] | None:
+        """One message record of an uncompressed chunk as a view of the mapped file. None when the chunk
+        is compressed or the record is not where the index says, so the caller falls back to rosbags."""
+        return self._ros1_entry(self.reader.indexes[conn.id][index])
+
+    def _ros1_entry(self, entry: Any) -> tuple[int, memoryview] | None:
+        from rosbags.rosbag1.reader import decompressors
+
+        chunk = self.reader.chunks[entry.chunk_pos]
+        mm = self._map
+        if mm is None or chunk.decompressor is not decompressors["none"]:
+            return None
+        pos, end = chunk.datapos + entry.offset, min(chunk.datapos + chunk.datasize, len(mm))
+        while pos + 8 <= end:
+            (hlen,) = struct.unpack_from("<I", mm, pos)
+            if pos + 8 + hlen > end:
+                return None
+            op = _header_op(mm[pos + 4 : pos + 4 + hlen])
+            (dlen,) = struct.unpack_from("<I", mm, pos + 4 + hlen)
+            data_pos = pos + 8 + hlen
+            if op == 0x07:  # a connection record precedes the message: skip it
+                pos = data_pos + dlen
+                continue
+            if op != 0x02 or data_pos + dlen > end:
+                return None
+            return entry.time, memoryview(mm)[data_pos : data_pos + dlen]
+        return None
+
+    def messages(
+        self, conns: list[Any], start: int | None, stop: int | None
+    ) -> Iterator[tuple[Any, int, bytes | memoryview]]:
+        """(connection, time ns, bytes) in record-time order (file order among equal times)."""
+        if self.fmt == "ros1" and self._all_uncompressed():
+            return self._ros1_messages(conns, start, stop)
         return self._messages(conns, start, stop)
+
+    def _all_uncompressed(self) -> bool:
+        from rosbags.rosbag1.reader import decompressors
+
+        return all(c.decompressor is decompressors["none"] for c in self.reader.chunks.values())
+
+    def _ros1_messages(
+        self, conns: list[Any], start: int | None, stop: int | None
+    ) -> Iterator[tuple[Any, int, memoryview]]:
+        entries = [(e, c) for c in conns for e in self.reader.indexes[c.id]]
+        lo = -(2**63) if start is None else start
+        hi = 2**63 - 1 if stop is None else stop
+        entries = [ec for ec in entries if lo <= ec[0].time < hi]
+        entries.sort(key=lambda ec: (ec[0].time, ec[0].chunk_pos, ec[0].offset))
+        for entry, conn in entries:
+            got = self._ros1_entry(entry)
+            if got is None:
+                raise _bag_error(
+                    self.path, f"message of {conn.topic} at {entry.time} ns is not where the bag index says"
+                )
+            yield conn, got[0], got[1]
 
     def _messages(self, conns: list[Any], start: int | None, stop: int | None) -> Iterator[tuple[Any, int, bytes]]:
         try:
@@ -157,6 +226,17 @@ class Backend:
             raise _bag_error(
                 self.path, f"cannot read message data: {_describe(err)}", "the bag is truncated or damaged"
             ) from None
+
+
+def _header_op(header: bytes) -> int | None:
+    pos = 0
+    while pos + 4 <= len(header):
+        (size,) = struct.unpack_from("<I", header, pos)
+        field = header[pos + 4 : pos + 4 + size]
+        if field.startswith(b"op="):
+            return field[3]
+        pos += 4 + size
+    return None
 
 
 def _describe(err: BaseException) -> str:

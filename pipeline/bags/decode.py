@@ -29,6 +29,9 @@ def pointcloud2_raw(msg: Any) -> np.ndarray:
         return np.zeros(0, dtype_from_pointfields(fields, max(step, 1), bool(msg.is_bigendian)))
     dtype = dtype_from_pointfields(fields, step, bool(msg.is_bigendian))
     data = np.asarray(msg.data, dtype=np.uint8)
+    if data.ctypes.data % 8:
+        # Field reads from a misaligned buffer take numpy's slow path; one memcpy is cheaper.
+        data = data.copy()
     row_step = row_step or w * step
     if data.size < (h - 1) * row_step + w * step:
         raise DecodeError(f"PointCloud2 has {data.size} data bytes, {h}x{w} points of {step} bytes need more")
@@ -42,7 +45,9 @@ def _time_seconds(raw: np.ndarray, stamp_ns: int) -> np.ndarray | None:
     names = raw.dtype.names or ()
     if "t" in names:  # Ouster: ns since the scan start (the stamp)
         t = raw["t"]
-        return (t * 1e-9 if t.dtype.kind in "iu" or float(np.max(t, initial=0)) > 1e3 else t).astype(np.float32)
+        if t.dtype.kind in "iu" or float(np.max(t, initial=0)) > 1e3:
+            return np.multiply(t, np.float32(1e-9), dtype=np.float32)
+        return t.astype(np.float32)
     if "time" in names:
         t = raw["time"]
         if t.dtype.kind in "iu":

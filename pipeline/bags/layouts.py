@@ -99,9 +99,18 @@ LIVOX_POINT_DTYPE = _dtype(
     19,
 )
 
-# The normalised per-frame cloud every reader returns (see ARCHITECTURE.md "Clouds").
-NORMALISED_DTYPE = np.dtype(
-    [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("time", "<f4"), ("ring", "<u2")]
+# The normalised per-frame cloud every reader returns (see ARCHITECTURE.md "Clouds"); padded to 24 bytes
+# so every member is aligned, which makes filling and using it several times faster than a packed layout.
+NORMALISED_DTYPE = _dtype(
+    [
+        ("x", "<f4", 0),
+        ("y", "<f4", 4),
+        ("z", "<f4", 8),
+        ("intensity", "<f4", 12),
+        ("time", "<f4", 16),  # s relative to the message stamp
+        ("ring", "<u2", 20),  # ring / laser line; 0 where the sensor has none
+    ],
+    24,
 )
 
 
