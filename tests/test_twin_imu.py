@@ -1,0 +1,98 @@
+"""IMU data integrate back to the truth; still periods are still; MOCAP and GNSS follow the truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.bags.geodesy import geodetic_to_enu
+from pipeline.bags.reader import open_bag
+from pipeline.twin import MotionConfig, NoiseConfig, SceneConfig, SimConfig, rebuild, simulate
+from pipeline.twin.imu import ideal_imu, integrate_imu, synthesize_imu
+
+QUICK_MOTION = MotionConfig(initial_still_s=0.5, ramp_s=0.5, stop_every_s=30.0)
+
+
+def _sensor_state(motion, mount, t0):
+    k = motion.kinematics(np.array([t0]))
+    r_wb, p_wb, v_wb, w_b = k.rotation[0], k.position[0], k.velocity[0], k.omega_body[0]
+    lever = mount[:3, 3]
+    return r_wb @ mount[:3, :3], p_wb + r_wb @ lever, v_wb + r_wb @ np.cross(w_b, lever)
+
+
+def _rotation_error_deg(a, b):
+    c = (np.trace(a.T @ b) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+@pytest.mark.parametrize("key", ["OS0", "OS1", "Avia", "Hori"])
+def test_imu_integrates_back_to_truth(key):
+    """Dead reckoning over 1 s of turning, forest motion (terrain pitch/roll, sway) from the truth state."""
+    config = SimConfig(scene=SceneConfig("forest", seed=1), duration_s=12.0, seed=1, sensors=(key,))
+    _, motion, mounts = rebuild(config)
+    mount = mounts[key].matrix
+    rate = 200.0 if key in ("Avia", "Hori") else 100.0
+    imu = synthesize_imu(motion, mount, rate, 12.0, 0.0, NoiseConfig(), np.random.default_rng(2))
+    sel = (imu.t >= 7.0) & (imu.t <= 8.0)
+    t = imu.t[sel]
+    assert np.linalg.norm(motion.kinematics(t).velocity, axis=1).min() > 0.5
+    r0, p0, v0 = _sensor_state(motion, mount, t[0])
+    rot, pos, _ = integrate_imu(t, imu.gyro[sel] - imu.gyro_bias, imu.accel[sel] - imu.accel_bias, r0, p0, v0)
+    r1, p1, _ = _sensor_state(motion, mount, t[-1])
+    assert np.linalg.norm(pos[-1] - p1) < 0.01
+    assert _rotation_error_deg(rot[-1], r1) < 0.1
+    # without the lever arm and rotation into the sensor frame, the same integration is far off
+    rot_b, pos_b, _ = integrate_imu(t, imu.gyro[sel] @ mount[:3, :3].T, imu.accel[sel], r0, p0, v0)
+    assert np.linalg.norm(pos_b[-1] - p1) > 0.03
+
+
+def test_still_start_is_still():
+    config = SimConfig(scene=SceneConfig("indoor_lab", seed=0), duration_s=30.0)
+    _, motion, mounts = rebuild(config)
+    still = motion.profile.still_intervals(30.0)
+    assert still[0] == (0.0, 5.0) and len(still) >= 2
+    assert all(2.0 <= b - a <= 5.0 + 1e-9 for a, b in still[1:-1])
+    t = np.linspace(0.0, 5.0, 200)
+    k = motion.kinematics(t)
+    assert np.ptp(k.position, axis=0).max() == 0.0 and np.abs(k.omega_body).max() == 0.0
+    gyro, accel = ideal_imu(motion, mounts["Avia"].matrix, t)
+    assert np.abs(gyro).max() < 1e-12 and np.allclose(np.linalg.norm(accel, axis=1), 9.80665)
+    speed = np.linalg.norm(motion.kinematics(np.linspace(0, 30, 3000)).velocity, axis=1)
+    assert 0.5 <= speed.max() <= 1.0  # pushed-cart speed
+
+
+def test_imu_mocap_gnss_in_the_bag(tmp_path):
+    """The bag's IMU, MOCAP and GNSS messages agree with the truth (units, frames, stamps)."""
+    config = SimConfig(
+        scene=SceneConfig("road", seed=2), duration_s=3.0, seed=2, sensors=("Avia", "OS0"),
+        resolution="512x10", mocap=True, motion=QUICK_MOTION, ouster_images=False,
+    )  # fmt: skip
+    res = simulate(config, tmp_path)
+    derived = json.loads(res.config.read_text())["derived"]
+    _, motion, mounts = rebuild(SimConfig.from_dict(json.loads(res.config.read_text())["config"]))
+    with open_bag(res.bag) as bag:
+        imu = list(bag.frames(["Avia"], roles=("imu",)))
+        assert len(imu) == pytest.approx(3.0 * 200, abs=2)
+        t = np.array([f.stamp for f in imu]) - config.start_time
+        accel_g = np.array([f.linear_acceleration for f in imu])
+        gyro = np.array([f.angular_velocity for f in imu])
+        assert imu[0].frame_id == mounts["Avia"].frame_id and imu[0].orientation_xyzw is None
+        assert derived["imu"]["Avia"]["accel_unit"] == "g"
+        true_gyro, true_accel = ideal_imu(motion, mounts["Avia"].matrix, t)
+        assert np.abs(gyro - derived["imu"]["Avia"]["gyro_bias"] - true_gyro).max() < 6 * config.noise.gyro_sigma
+        accel = accel_g * 9.80665 - derived["imu"]["Avia"]["accel_bias"]
+        assert np.abs(accel - true_accel).max() < 6 * config.noise.accel_sigma
+        poses = list(bag.frames(["MOCAP"], roles=("pose",)))
+        assert len(poses) == pytest.approx(3.0 * 120, abs=2)
+        tm = np.array([p.stamp for p in poses]) - config.start_time
+        _, truth = motion.poses(tm)
+        assert np.abs(np.array([p.position for p in poses]) - truth).max() < 0.005
+        fixes = list(bag.frames(["GNSS"], roles=("fix",)))
+        assert len(fixes) == pytest.approx(3.0 * 5, abs=1)
+        lat = np.array([[f.latitude, f.longitude, f.altitude] for f in fixes])
+        assert np.allclose(lat[:, :2], [60.45, 22.28], atol=0.01)
+        enu = geodetic_to_enu(lat[:, 0], lat[:, 1], lat[:, 2], config.gnss_origin)
+        _, truth = motion.poses(np.array([f.stamp for f in fixes]) - config.start_time)
+        assert np.abs(enu - truth)[:, :2].max() < 0.08 and np.abs(enu - truth)[:, 2].max() < 0.15
