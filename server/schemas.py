@@ -148,6 +148,7 @@ class JobOut(BaseModel):
     artifacts_dir: str | None
     rerun_of: int | None
     cancel_requested: bool
+    pid: int | None = Field(description="worker process id while it runs")
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None

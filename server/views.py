@@ -38,7 +38,7 @@ def job_out(job: Job) -> JobOut:
         id=job.id, kind=job.kind, sequence=job.sequence, params=job.params, status=job.status,
         progress=job.progress, stage=job.stage, message=job.message, log_tail=job.log_tail, error=job.error,
         result=job.result, artifacts_dir=job.artifacts_dir, rerun_of=job.rerun_of,
-        cancel_requested=job.cancel_requested, created_at=job.created_at, started_at=job.started_at,
+        cancel_requested=job.cancel_requested, pid=job.pid, created_at=job.created_at, started_at=job.started_at,
         finished_at=job.finished_at,
     )
 
