@@ -1,0 +1,31 @@
+"""`lidarbench rpe REF EST`: relative pose error over pose pairs `--delta` apart, as evo_rpe
+(consecutive pairs chosen on the aligned estimate). Same options and exit codes as `ape`."""
+
+from __future__ import annotations
+
+import argparse
+
+from lidarbench.commands.ape import add_common_arguments, execute
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "rpe",
+        help="relative pose error (drift) of a trajectory against a reference (evo_rpe-identical numbers)",
+        description="Associate, align and score the relative motion of EST against REF over pairs DELTA apart; "
+        "numbers identical to evo 1.38.1's evo_rpe with consecutive pairs.",
+        epilog="exit codes: 0 scored, 1 cannot be scored with these settings, 2 invalid input",
+    )
+    add_common_arguments(parser)
+    parser.add_argument("--delta", type=float, default=1.0, help="distance between the poses of a pair (default 1)")
+    parser.add_argument(
+        "--delta-unit",
+        choices=("frames", "m"),
+        default="frames",
+        help="unit of --delta: frames or metres of travelled path (default frames)",
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    return execute(args, "rpe")
