@@ -24,7 +24,7 @@ import numpy as np
 from rosbags.rosbag1 import Reader
 
 from pipeline.bags.decode import normalise, pointcloud2_raw
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE
+from pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, pointfields
 from pipeline.bags.reader import open_bag
 from pipeline.bags.typestore import build_typestore
 from pipeline.bags.writer import BagWriter
@@ -161,6 +161,60 @@ def bench_random_access(path: Path, repeats: int, frames: int) -> None:
     print(f"  speed-up vs reference                   {statistics.median(ref) / statistics.median(lat):8.1f} x")
 
 
+def bench_write(directory: Path, repeats: int, frames: int) -> None:
+    """BagWriter against rosbags' Writer + serialize_ros1 of the same PointCloud2 messages."""
+    from rosbags.rosbag1 import Writer
+
+    cloud = np.zeros(2048 * 128, OUSTER_DTYPE)
+    cloud["x"] = np.arange(cloud.size)
+    store = build_typestore("ros1")
+    t = store.types
+    counter = iter(range(10**6))
+
+    def ours() -> None:
+        path = directory / f"w{next(counter)}.bag"
+        with BagWriter(path) as w:
+            for k in range(frames):
+                w.pointcloud2("OS0", 1.0 + 0.1 * k, cloud, "os0_sensor", height=128)
+        path.unlink()
+
+    def reference() -> None:
+        path = directory / f"w{next(counter)}.bag"
+        fields = [
+            t["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset, datatype=f.datatype, count=f.count)
+            for f in pointfields(OUSTER_DTYPE)
+        ]
+        with Writer(path) as w:
+            conn = w.add_connection("/os0_cloud_node/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+            for k in range(frames):
+                ns = 1_000_000_000 + k * 100_000_000
+                header = t["std_msgs/msg/Header"](
+                    seq=k,
+                    stamp=t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                    frame_id="os0_sensor",
+                )
+                msg = t["sensor_msgs/msg/PointCloud2"](
+                    header=header,
+                    height=128,
+                    width=2048,
+                    fields=fields,
+                    is_bigendian=False,
+                    point_step=48,
+                    row_step=48 * 2048,
+                    data=cloud.view(np.uint8),
+                    is_dense=False,
+                )
+                w.write(conn, ns, store.serialize_ros1(msg, "sensor_msgs/msg/PointCloud2"))
+        path.unlink()
+
+    mb = frames * cloud.nbytes / 1e6
+    mine, ref = median_time(ours, repeats), median_time(reference, repeats)
+    print(f"writing {frames} OS0-128 clouds ({mb:.0f} MB):")
+    print(f"  BagWriter.pointcloud2                   {mb / mine:8.0f} MB/s  {mine / frames * 1e3:8.2f} ms/frame")
+    print(f"  rosbags Writer + serialize_ros1 (ref)   {mb / ref:8.0f} MB/s  {ref / frames * 1e3:8.2f} ms/frame")
+    print(f"  speed-up vs reference                   {ref / mine:8.1f} x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=20)
@@ -178,6 +232,7 @@ def main() -> None:
         bench_os0(path, args.repeats, args.frames)
         bench_livox(path, args.repeats, args.frames)
         bench_random_access(path, args.repeats, args.frames)
+        bench_write(path.parent, args.repeats, args.frames)
 
 
 if __name__ == "__main__":

@@ -103,3 +103,41 @@ def test_dtype_from_pointfields_inverts_pointfields():
     for dtype, _, step in DRIVER_LAYOUTS.values():
         rebuilt = dtype_from_pointfields(pointfields(dtype), step)
         assert rebuilt == dtype
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_large_clouds_are_serialised_exactly_as_rosbags_would(tmp_path, fmt):
+    """Clouds above the chunk size take the writer's no-copy path; rosbags' plain reader must read them
+    back and the bytes must equal rosbags' own serialisation of the same message."""
+    from rosbags.rosbag2 import Reader as Reader2
+
+    from pipeline.bags.typestore import build_typestore
+
+    big = np.zeros(2048 * 16, OUSTER_DTYPE)  # 1.5 MB > 1 MB chunk threshold
+    big["x"] = np.arange(big.size)
+    small = np.zeros(10, VELODYNE_DTYPE)
+    path = tmp_path / ("big.bag" if fmt == "ros1" else "big")
+    with BagWriter(path, fmt=fmt) as w:
+        w.pointcloud2("Velo", 1.0, small, "velodyne")
+        w.pointcloud2("OS0", 1.05, big, "os0_sensor", height=16)
+        w.imu("OS0", 1.07, [0, 0, 0], [0, 0, 9.8])
+        w.pointcloud2("OS0", 1.15, big, "os0_sensor", height=16)
+        w.pointcloud2("Velo", 1.2, small, "velodyne")
+
+    store = build_typestore(fmt)
+    with Reader(path) if fmt == "ros1" else Reader2(path) as reader:
+        got = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+    assert [(topic, t) for topic, t, _ in got] == [
+        ("/velodyne_points", 1_000_000_000),
+        ("/os0_cloud_node/points", 1_050_000_000),
+        ("/os0_cloud_node/imu", 1_070_000_000),
+        ("/os0_cloud_node/points", 1_150_000_000),
+        ("/velodyne_points", 1_200_000_000),
+    ]
+    deser = store.deserialize_ros1 if fmt == "ros1" else store.deserialize_cdr
+    ser = store.serialize_ros1 if fmt == "ros1" else store.serialize_cdr
+    for topic, _, data in got:
+        msgtype = "sensor_msgs/msg/Imu" if topic.endswith("imu") else "sensor_msgs/msg/PointCloud2"
+        assert bytes(ser(deser(data, msgtype), msgtype)) == data
+    cloud = deser(got[1][2], "sensor_msgs/msg/PointCloud2")
+    assert bytes(cloud.data) == big.tobytes() and cloud.height == 16

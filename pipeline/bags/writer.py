@@ -82,11 +82,11 @@ class BagWriter:
 
     def _make_writer(self, compression: str | None, storage: Storage, chunk_threshold: int | None) -> Any:
         if self.fmt == "ros1":
-            from rosbags.rosbag1 import Writer as Writer1
+            from pipeline.bags.rosbag1_out import Rosbag1Writer
 
-            writer = Writer1(self.path)
+            writer = Rosbag1Writer(self.path)
             if compression:
-                writer.set_compression(Writer1.CompressionFormat[compression.upper()])
+                writer.set_compression(Rosbag1Writer.CompressionFormat[compression.upper()])
             if chunk_threshold:
                 writer.chunk_threshold = chunk_threshold
             return writer
@@ -160,6 +160,14 @@ class BagWriter:
         """Write already serialised bytes (ROS1 or CDR, matching this writer's format)."""
         self._writer.write(self._connection(topic, msgtype), _ns(stamp), data)
 
+    def write_parts(self, topic: str, msgtype: str, stamp: float, parts: list[bytes | memoryview]) -> None:
+        """Write a serialised message given as consecutive parts (large payloads are not joined in ROS1)."""
+        conn = self._connection(topic, msgtype)
+        if self.fmt == "ros1":
+            self._writer.write_parts(conn, _ns(stamp), parts)
+        else:
+            self._writer.write(conn, _ns(stamp), b"".join(parts))
+
     # -- message helpers ---------------------------------------------------------------------------
     def pointcloud2(
         self,
@@ -194,10 +202,14 @@ class BagWriter:
             is_bigendian=False,
             point_step=points.dtype.itemsize,
             row_step=points.dtype.itemsize * width,
-            data=data,
+            data=np.zeros(0, np.uint8),
             is_dense=height == 1,
         )
-        self.write_message(topic, "sensor_msgs/msg/PointCloud2", stamp, msg)
+        # Serialised with empty data, the message ends in uint32 length 0 + the is_dense byte (ROS1 and
+        # CDR alike: uint8 sequences and bools need no alignment); the points go in between, uncopied.
+        empty = bytes(self._serialize(msg, "sensor_msgs/msg/PointCloud2"))
+        parts = [empty[:-5], struct.pack("<I", data.size), memoryview(data), empty[-1:]]
+        self.write_parts(topic, "sensor_msgs/msg/PointCloud2", stamp, parts)
 
     def livox(
         self,
@@ -225,8 +237,7 @@ class BagWriter:
         head = bytes(self._serialize(head_msg, LIVOX_MSG))
         # The empty points array serialises as a trailing uint32 count 0; replace it with the real count.
         body = _livox_points_bytes(points, self.fmt)
-        data = head[:-4] + struct.pack("<I", points.size) + body
-        self.write_raw(topic, LIVOX_MSG, stamp, data)
+        self.write_parts(topic, LIVOX_MSG, stamp, [head[:-4], struct.pack("<I", points.size), body])
 
     def imu(
         self,
@@ -365,10 +376,10 @@ def _to_livox(points: np.ndarray) -> np.ndarray:
     return out
 
 
-def _livox_points_bytes(points: np.ndarray, fmt: Format) -> bytes:
+def _livox_points_bytes(points: np.ndarray, fmt: Format) -> bytes | memoryview:
     packed = np.ascontiguousarray(points)
     if fmt == "ros1" or packed.size == 0:
-        return packed.tobytes()
+        return memoryview(packed.view(np.uint8).reshape(-1))
     padded = np.zeros((packed.size, _LIVOX_CDR_STRIDE), np.uint8)
     padded[:, : LIVOX_POINT_DTYPE.itemsize] = packed.view(np.uint8).reshape(packed.size, -1)
     # No padding after the last point: CDR pads before a member, not at the end of the message.
