@@ -16,6 +16,7 @@ import pytest
 from pipeline.bags.layouts import OUSTER_DTYPE, VELODYNE_DTYPE
 from pipeline.bags.reader import open_bag
 from pipeline.manifest import load_manifest
+from pipeline.progress import Cancelled, Progress
 from pipeline.twin import MotionConfig, SceneConfig, SimConfig, rebuild, simulate
 from pipeline.twin.encode import RANGE_IMAGE_MM_PER_COUNT
 
@@ -172,3 +173,12 @@ def test_cli_simulate(tmp_path):
     assert again.returncode == 2 and "already exists" in again.stderr
     bad = subprocess.run([*cmd, "--out", str(tmp_path), "--sensors", "OS9"], capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown sensor 'OS9'" in bad.stderr
+
+
+def test_cancel_leaves_no_partial_bag(tmp_path):
+    seen = []
+    progress = Progress(report=lambda stage, f, m: seen.append(f), should_stop=lambda: len(seen) >= 3)
+    with pytest.raises(Cancelled):
+        simulate(_config(sensors=("Velo",), duration_s=1.0), tmp_path, progress)
+    assert seen and max(seen) < 1.0
+    assert not list(tmp_path.glob("*.bag"))

@@ -99,7 +99,12 @@ def scan(
 ) -> Scan:
     r_ws, origin = sensor_poses(motion, mount, stamp + rays.pose_offsets)
     idx = rays.pose_index
-    world_dirs = np.einsum("mij,mj->mi", r_ws[idx], rays.directions)
+    if rays.shape is not None and len(rays.pose_offsets) == rays.shape[1]:
+        # organised: one pose per column, so rotate a (rows, columns) grid without gathering matrices
+        grid = rays.directions.reshape(*rays.shape, 3)
+        world_dirs = np.einsum("wij,hwj->hwi", r_ws, grid).reshape(-1, 3)
+    else:
+        world_dirs = np.einsum("mij,mj->mi", r_ws[idx], rays.directions)
     t_hit, prim, cos = caster.cast(origin[idx], world_dirs)
     hit = np.isfinite(t_hit)
     albedo = np.where(hit, caster.albedo[np.where(hit, prim, 0)], 0.0)

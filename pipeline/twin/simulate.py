@@ -72,6 +72,7 @@ class _Run:
     lidar_phase: dict[str, float]
     sensor_clock: dict[str, float]
     imus: dict[str, ImuSeries]
+    points: Counter = field(default_factory=Counter)  # valid returns per lidar key
 
 
 def output_paths(config: SimConfig, out_dir: Path) -> dict[str, Path]:
@@ -235,22 +236,40 @@ def _grid(lo: float, hi: float, rate: float) -> np.ndarray:
 
 
 def simulate(config: SimConfig, out_dir: Path, progress: Progress | None = None, overwrite: bool = False) -> SimResult:
-    """Simulate `config` into `out_dir`: the bag and its truth files (see `output_paths`)."""
-    from pipeline.bags.writer import BagWriter
-
+    """Simulate `config` into `out_dir`: the bag and its truth files (see `output_paths`). Progress is
+    reported per 0.1 s window; on cancellation or error the partial bag is removed."""
     progress = progress or Progress()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = output_paths(config, out_dir)
     _claim(paths["bag"], overwrite)
     timer = _Timer()
+    try:
+        messages, run = _simulate_into(config, paths, progress, timer)
+    except BaseException:
+        _claim(paths["bag"], overwrite=True)  # a partial bag would pass for a complete recording
+        raise
+    t0 = time.perf_counter()
+    _write_truth(run, paths)
+    timer.add("truth", t0)
+    return SimResult(
+        paths["bag"], paths["trajectory"], paths["mesh"], paths["extrinsics"], paths["config"],
+        messages, dict(run.points), run.caster.rays_cast, timer.seconds,
+    )  # fmt: skip
+
+
+def _simulate_into(
+    config: SimConfig, paths: dict[str, Path], progress: Progress, timer: _Timer
+) -> tuple[dict[str, int], _Run]:
+    from pipeline.bags.writer import BagWriter
+
     progress.update("scene", 0.0, config.scene.name)
     run = _prepare(config, timer)
     stamps = {k: _frame_stamps(run, k) for k in config.sensors}
     rngs = {k: _rng(config.seed, "lidar", LIDAR_KEYS.index(k)) for k in config.sensors}
     amb = _rng(config.seed, "ambient")
     mocap_rng, gnss_rng = _rng(config.seed, "mocap"), _rng(config.seed, "gnss")
-    counts: Counter = Counter()
+    counts = run.points
     sources: Counter = Counter()
     windows = int(np.ceil(config.duration_s / WINDOW_S))
     with BagWriter(paths["bag"], config.release, config.fmt) as writer:
@@ -272,14 +291,7 @@ def simulate(config: SimConfig, out_dir: Path, progress: Progress | None = None,
                 sources[m.source] += 1
             timer.add("write", t0)
             progress.update("simulate", (w + 1) / windows, f"{hi:.1f}/{config.duration_s:.1f} s")
-    messages = {topic_of(*src): n for src, n in sources.items()}
-    t0 = time.perf_counter()
-    _write_truth(run, paths)
-    timer.add("truth", t0)
-    return SimResult(
-        paths["bag"], paths["trajectory"], paths["mesh"], paths["extrinsics"], paths["config"],
-        messages, dict(counts), run.caster.rays_cast, timer.seconds,
-    )  # fmt: skip
+    return {topic_of(*src): n for src, n in sources.items()}, run
 
 
 def _claim(bag: Path, overwrite: bool) -> None:

@@ -1,0 +1,112 @@
+"""Digital-twin speed: rays/s and seconds per simulated second, against the bounds on this machine.
+
+References measured in the same script, on the same scene:
+  * raycast bound: open3d RaycastingScene.cast_rays alone on the same number of rays (Ouster-sized
+    batches of 262k rays) — what the twin would take if ray casting were all it did;
+  * write bound: writing the same number of bytes as the bag to the same disk with numpy.tofile.
+The twin's time over (raycast bound + write bound) is the overhead of everything else (patterns, poses,
+noise, encoding, serialisation). Medians over --runs; CPU time is printed because the machine is shared.
+
+    .venv/bin/python bench/simulate.py                       # 20 s, all lidars at 2048x10, IMUs, MOCAP
+    .venv/bin/python bench/simulate.py --duration 5 --resolution 1024x10 --runs 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.twin import LIDAR_KEYS, SceneConfig, SimConfig, simulate  # noqa: E402
+from pipeline.twin.lidar import Caster  # noqa: E402
+from pipeline.twin.scenes import build_scene  # noqa: E402
+
+
+def raycast_bound(config: SimConfig, rays: int, repeats: int = 3) -> float:
+    """rays/s of open3d cast_rays alone, from inside the scene, in batches like an OS0 frame."""
+    scene = build_scene(config.scene)
+    caster = Caster(scene)
+    rng = np.random.default_rng(0)
+    batch = 262_144
+    d = rng.normal(size=(batch, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    origin = np.tile(np.r_[scene.path[0], 1.1], (batch, 1))
+    n_batches = max(1, min(rays // batch, 40))
+    speeds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n_batches):
+            caster.cast(origin, d)
+        speeds.append(n_batches * batch / (time.perf_counter() - t0))
+    return statistics.median(speeds)
+
+
+def write_bound(directory: Path, nbytes: int) -> float:
+    """bytes/s of writing (and fsync-free closing) a file of nbytes in 16 MB blocks."""
+    block = np.random.default_rng(0).integers(0, 255, 16 << 20, dtype=np.uint8)
+    path = directory / "write_bound.bin"
+    t0 = time.perf_counter()
+    with open(path, "wb") as f:
+        for _ in range(max(1, nbytes // block.size)):
+            block.tofile(f)
+    elapsed = time.perf_counter() - t0
+    path.unlink()
+    return max(1, nbytes // block.size) * block.size / elapsed
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="indoor_lab")
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--resolution", default="2048x10")
+    ap.add_argument("--sensors", default=",".join(LIDAR_KEYS))
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--dir", type=Path, default=None, help="scratch directory (default: system temp)")
+    args = ap.parse_args()
+    config = SimConfig(
+        scene=SceneConfig(args.scene), duration_s=args.duration, resolution=args.resolution,
+        sensors=tuple(args.sensors.split(",")),
+    )  # fmt: skip
+    walls, cpus, results = [], [], []
+    for i in range(args.runs):
+        scratch = Path(tempfile.mkdtemp(dir=args.dir))
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = simulate(config, scratch)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        size = res.bag.stat().st_size
+        results.append((res, size))
+        shutil.rmtree(scratch)
+        print(f"run {i + 1}: {walls[-1]:.1f} s wall, {cpus[-1]:.1f} s CPU, {res.rays:,} rays, {size / 1e9:.2f} GB bag")
+    res, size = results[0]
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
+    scratch = Path(tempfile.mkdtemp(dir=args.dir))
+    cast_rate = raycast_bound(config, res.rays)
+    write_rate = write_bound(scratch, size)
+    shutil.rmtree(scratch)
+    bound = res.rays / cast_rate + size / write_rate
+    stages = {k: statistics.median(r.timings.get(k, 0.0) for r, _ in results) for k in res.timings}
+    print(f"\nscenario: {args.scene}, {args.duration:g} s, sensors {args.sensors}, Ouster {args.resolution}")
+    print(f"twin:            {wall:8.1f} s wall (median of {args.runs}), {cpu:.1f} s CPU")
+    print(f"  rays/s:        {res.rays / wall / 1e6:8.2f} M  ({res.rays:,} rays)")
+    print(f"  s per sim s:   {wall / args.duration:8.2f}   (CPU {cpu / args.duration:.2f})")
+    print(f"  bag:           {size / 1e9:8.2f} GB, {size / wall / 1e6:.0f} MB/s")
+    print("  stages (median s): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
+    print(f"reference raycast alone: {cast_rate / 1e6:.2f} M rays/s -> {res.rays / cast_rate:.1f} s")
+    print(f"reference disk write:    {write_rate / 1e6:.0f} MB/s -> {size / write_rate:.1f} s")
+    print(f"ratio twin / (raycast + write bound): {wall / bound:.2f}x")
+    print(f"target: 20 s of all five lidars at full resolution in <= 120 s -> {'met' if wall <= 120 else 'NOT met'}"
+          if args.duration == 20 and args.resolution == "2048x10" else "")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
