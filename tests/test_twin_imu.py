@@ -49,17 +49,19 @@ def test_imu_integrates_back_to_truth(key):
 
 
 def test_still_start_is_still():
-    config = SimConfig(scene=SceneConfig("indoor_lab", seed=0), duration_s=30.0)
+    """The first 10 s are still (the paper's stationary window), then stop-and-go with 2-5 s stops."""
+    config = SimConfig(scene=SceneConfig("indoor_lab", seed=0), duration_s=60.0)
     _, motion, mounts = rebuild(config)
-    still = motion.profile.still_intervals(30.0)
-    assert still[0] == (0.0, 5.0) and len(still) >= 2
+    still = motion.profile.still_intervals(60.0)
+    assert still[0] == (0.0, 10.0) and len(still) >= 3
     assert all(2.0 <= b - a <= 5.0 + 1e-9 for a, b in still[1:-1])
-    t = np.linspace(0.0, 5.0, 200)
+    assert SimConfig(duration_s=8.0).motion.initial_still_s == 10.0
+    t = np.linspace(0.0, 10.0, 400)
     k = motion.kinematics(t)
     assert np.ptp(k.position, axis=0).max() == 0.0 and np.abs(k.omega_body).max() == 0.0
     gyro, accel = ideal_imu(motion, mounts["Avia"].matrix, t)
     assert np.abs(gyro).max() < 1e-12 and np.allclose(np.linalg.norm(accel, axis=1), 9.80665)
-    speed = np.linalg.norm(motion.kinematics(np.linspace(0, 30, 3000)).velocity, axis=1)
+    speed = np.linalg.norm(motion.kinematics(np.linspace(0, 60, 6000)).velocity, axis=1)
     assert 0.5 <= speed.max() <= 1.0  # pushed-cart speed
 
 

@@ -33,7 +33,7 @@ class MotionConfig:
     """Pushed-cart motion: cruise speed, stop-and-go pauses, still start."""
 
     speed_mps: float = 0.8
-    initial_still_s: float = 5.0  # capped to a quarter of the duration for short runs
+    initial_still_s: float = 10.0  # as the paper's first 10 s; capped to a quarter of short runs
     stop_every_s: float = 12.0  # mean driving time between stops
     stop_duration_s: tuple[float, float] = (2.0, 5.0)
     ramp_s: float = 1.5  # time to accelerate from still to cruise speed
