@@ -1,0 +1,134 @@
+"""`lidarbench ape` / `lidarbench rpe` as a user runs them: real processes, real files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_eval_support import assert_stats_equal, evo_ape, noisy, rigid
+
+from pipeline.evaluation import ApeConfig, evaluate_ape
+from pipeline.manifest import REPO_ROOT
+from pipeline.trajectory import read_trajectory, write_trajectory
+
+GT = REPO_ROOT / "data" / "tiers" / "ground_truth"
+REF = GT / "GT_indoor08.csv"
+JSON_KEYS = {"rmse", "mean", "median", "std", "min", "max", "sse", "matched", "coverage", "ref_format",
+             "est_format", "warnings"}
+
+
+def _run(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "lidarbench", *map(str, args)], capture_output=True, text=True,
+                          cwd=REPO_ROOT, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def est_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A noisy estimate of Indoor08 in the TIERS CSV format."""
+    gt = read_trajectory(REF).trajectory
+    path = tmp_path_factory.mktemp("cli") / "est_indoor08.csv"
+    return write_trajectory(path, noisy(gt, np.random.default_rng(8)), "tiers_csv")
+
+
+def test_ape_json_has_the_documented_keys_and_evo_numbers(est_csv: Path) -> None:
+    proc = _run("ape", REF, est_csv, "--align", "sim3", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert JSON_KEYS <= set(out)
+    assert (out["ref_format"], out["est_format"]) == ("tum", "tiers_csv")
+    assert out["ref_time_unit"] == "s" and out["est_time_unit"] == "ns"
+    ref, est = read_trajectory(REF).trajectory, read_trajectory(est_csv).trajectory
+    evo = evo_ape(ref, est, "sim3")
+    assert out["matched"] == evo.matched
+    assert_stats_equal(out, evo.stats, "cli sim3")
+    assert any("nanoseconds" in w for w in out["warnings"])  # the reader's unit note reaches the user
+    assert 0.99 < out["coverage"] <= 1.0 and out["diverged"] is False
+
+
+def test_ape_table_shows_stats_formats_and_warnings(est_csv: Path) -> None:
+    proc = _run("ape", REF, est_csv, "--pose-relation", "rot", "--align", "origin")
+    assert proc.returncode == 0, proc.stderr
+    text = proc.stdout
+    assert "APE w.r.t. rot (deg), origin alignment" in text
+    assert "[tum, 900 poses, stamps s]" in text and "[tiers_csv, 900 poses, stamps ns]" in text
+    for key in ("rmse", "mean", "median", "std", "min", "max", "sse"):
+        assert f"  {key:>7}  " in text
+    assert "warnings:" in text and "nanoseconds" in text
+
+
+def test_offset_n_to_align_and_formats_are_passed_through(tmp_path: Path) -> None:
+    gt = read_trajectory(REF).trajectory
+    shifted = rigid(gt, np.random.default_rng(2))
+    shifted = type(shifted)(shifted.stamps + 2.5, shifted.positions, shifted.quaternions)
+    est = write_trajectory(tmp_path / "est.txt", shifted, "tum")
+    proc = _run("ape", REF, est, "--offset", "-2.5", "--n-to-align", "300", "--max-diff", "0.02",
+                "--ref-format", "tum", "--est-format", "tum", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    ours = evaluate_ape(gt, read_trajectory(est).trajectory, ApeConfig(offset=-2.5, n_to_align=300, max_diff=0.02))
+    assert out["matched"] == ours.matched == len(gt) and out["aligned_poses"] == 300
+    assert out["rmse"] == pytest.approx(ours.stats["rmse"], abs=1e-12) and out["rmse"] < 1e-9
+
+
+def test_rpe_json_in_metres(est_csv: Path) -> None:
+    proc = _run("rpe", REF, est_csv, "--delta", "1", "--delta-unit", "m", "--pose-relation", "rot", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert JSON_KEYS <= set(out) and out["metric"] == "rpe" and out["unit"] == "deg"
+    assert out["delta_unit"] == "m" and out["pairs"] > 10
+
+
+def test_invalid_input_prints_file_line_problem_and_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.txt"
+    bad.write_text("0.0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n0.2 0 zero 0 0 0 0 1\n0.3 0 0 0 0 0 0 1\n")
+    proc = _run("ape", REF, bad, "--json")
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert f"{bad}:3" in proc.stderr and "zero" in proc.stderr
+    missing = _run("ape", REF, tmp_path / "nope.txt")
+    assert missing.returncode == 2 and "nope.txt" in missing.stderr
+
+
+def test_unscorable_settings_exit_1_with_the_reason(est_csv: Path) -> None:
+    proc = _run("ape", REF, est_csv, "--offset", "1000")
+    assert proc.returncode == 1 and "no matching stamps" in proc.stderr
+    road03 = GT / "GT_road03.csv"
+    proc = _run("ape", road03, road03, "--pose-relation", "full")
+    assert proc.returncode == 1 and "no usable orientation" in proc.stderr
+    proc = _run("ape", REF, est_csv, "--extrinsic", "NoSuchLidar")
+    assert proc.returncode == 2 and "unknown sensor" in proc.stderr
+
+
+def test_extrinsic_from_the_manifest(est_csv: Path) -> None:
+    plain = json.loads(_run("ape", REF, est_csv, "--align", "none", "--json").stdout)
+    proc = _run("ape", REF, est_csv, "--align", "none", "--extrinsic", "OS1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["extrinsic"] == "OS1" and out["rmse"] > plain["rmse"] + 0.3  # OS1 sits ~0.58 m off base_link
+
+
+def test_plot_writes_a_png(est_csv: Path, tmp_path: Path) -> None:
+    for metric in ("ape", "rpe"):
+        out = tmp_path / f"{metric}.png"
+        proc = _run(metric, REF, est_csv, "--plot", out)
+        assert proc.returncode == 0, proc.stderr
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
+
+
+def test_ape_imports_neither_open3d_nor_viser_nor_server(est_csv: Path) -> None:
+    code = (
+        "import json, sys\n"
+        "from lidarbench.cli import main\n"
+        f"code = main(['ape', {str(REF)!r}, {str(est_csv)!r}, '--json'])\n"
+        "print(json.dumps({'code': code, 'modules': sorted(sys.modules)}))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert last["code"] == 0
+    top = {m.split(".")[0] for m in last["modules"]}
+    assert not top & {"open3d", "viser", "server", "web"}
+    assert "matplotlib" not in top  # only with --plot
