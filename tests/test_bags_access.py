@@ -31,6 +31,8 @@ def livox(tag: int, n: int = 500) -> np.ndarray:
 
 
 def write_sequence(path, fmt="ros1", **kw):
+    if fmt == "mcap":
+        fmt, kw = "ros2", {**kw, "storage": "mcap"}
     with BagWriter(path, fmt=fmt, **kw) as w:
         for i, t in enumerate(OS0_TIMES):
             w.pointcloud2("OS0", t, ouster(i), "os0_sensor", height=16)
@@ -39,7 +41,7 @@ def write_sequence(path, fmt="ros1", **kw):
             w.livox("Avia", t, livox(i), "avia_frame")
 
 
-@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+@pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])
 def test_frame_at_returns_the_nearest_frame(tmp_path, fmt):
     path = tmp_path / ("seq.bag" if fmt == "ros1" else "seq")
     write_sequence(path, fmt)
@@ -55,7 +57,7 @@ def test_frame_at_returns_the_nearest_frame(tmp_path, fmt):
         assert bag.start == pytest.approx(100.0) and bag.end == pytest.approx(100.901)
 
 
-@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+@pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])
 def test_frames_iterate_across_sensors_in_time_order(tmp_path, fmt):
     path = tmp_path / ("seq.bag" if fmt == "ros1" else "seq")
     write_sequence(path, fmt)

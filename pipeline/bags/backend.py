@@ -128,8 +128,30 @@ class Backend:
         files = [f for f in files if f.suffix == ".db3"]
         if files:
             return self._sqlite_times(files, conn.topic)
-        # MCAP: no per-message index is exposed by rosbags, so scan this connection once.
+        times = self._mcap_times(conn.topic)
+        if times is not None:
+            return times
+        # No usable message index: scan this connection once.
         return np.fromiter((t for _, t, _ in self.reader.messages([conn])), dtype=np.int64)
+
+    def _mcap_times(self, topic: str) -> np.ndarray | None:
+        """Log times of `topic` from the MCAP message-index records that follow each chunk (no chunk is
+        decompressed). None when the file has no chunk index."""
+        from rosbags.rosbag2.storage_mcap import McapReader
+
+        storage = self.reader.storage
+        storages = [storage] if isinstance(storage, McapReader) else list(getattr(storage, "storages", []))
+        parts = []
+        for st in storages:
+            if not isinstance(st, McapReader) or not st.chunks or st.bio is None:
+                return None
+            channels = [c.id for c in st.connections if c.topic == topic]
+            for chunk in st.chunks:
+                for cid in channels:
+                    offset = chunk.message_index_offsets.get(cid)
+                    if offset is not None:
+                        parts.append(_mcap_index_times(st.bio, offset))
+        return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
     @staticmethod
     def _sqlite_times(files: list[Path], topic: str) -> np.ndarray:
@@ -226,6 +248,17 @@ class Backend:
             raise _bag_error(
                 self.path, f"cannot read message data: {_describe(err)}", "the bag is truncated or damaged"
             ) from None
+
+
+def _mcap_index_times(bio: Any, offset: int) -> np.ndarray:
+    """Times of one MCAP MessageIndex record (op 0x07: channel u16, then (log_time u64, offset u64)[])."""
+    bio.seek(offset)
+    head = bio.read(1 + 8 + 2 + 4)
+    if len(head) < 15 or head[0] != 0x07:
+        raise ValueError(f"no MCAP message index at byte {offset}")
+    (size,) = struct.unpack_from("<I", head, 11)
+    entries = np.frombuffer(bio.read(size), dtype=np.dtype([("t", "<u8"), ("o", "<u8")]))
+    return entries["t"].astype(np.int64)
 
 
 def _header_op(header: bytes) -> int | None:
