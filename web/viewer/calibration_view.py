@@ -14,7 +14,8 @@ from web.viewer.playback import Downsampler, prepare_cloud, sensor_colour
 from web.viewer.view import View
 
 REFERENCE = "OS0"
-POINTS_PER_SENSOR = 25_000
+POINTS_PER_SENSOR = 25_000  # drawn per lidar
+REFERENCE_POINTS = 150_000  # of the OS0 for the residual: dense, so the figure measures fit, not spacing
 GATE_M = 0.3
 
 
@@ -89,13 +90,15 @@ class CalibrationView(View):
             return False
         extrinsics = ctx.extrinsics(self.kind.value)
         clouds = {}
+        ref = np.zeros((0, 3), np.float32)
         for key in lidars:
             frame = ctx.source.frame(key, t)
             e = extrinsics.get(key, np.eye(4))
-            clouds[key] = prepare_cloud(np.asarray(frame.points), key, float(frame.stamp), e,
-                                        POINTS_PER_SENSOR, self.sampler).xyz
+            points = np.asarray(frame.points)
+            clouds[key] = prepare_cloud(points, key, float(frame.stamp), e, POINTS_PER_SENSOR, self.sampler).xyz
+            if key == REFERENCE:
+                ref = prepare_cloud(points, key, float(frame.stamp), e, REFERENCE_POINTS, self.sampler).xyz
             self._draw(key, clouds[key], e)
-        ref = clouds.get(REFERENCE, np.zeros((0, 3)))
         self.residuals = {k: nn_residual(ref, v) for k, v in clouds.items() if k != REFERENCE}
         self.table.content = self._table(lidars, extrinsics)
         self._rendered = state

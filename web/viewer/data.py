@@ -17,7 +17,8 @@ from pipeline.manifest import Manifest, load_manifest
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 MAP_SUFFIXES = (".pcd", ".ply")
-GT_PATTERNS = ("groundtruth*.tum", "ground_truth*.tum", "gt*.tum", "truth*.tum", "*truth*.tum")
+GT_PATTERNS = ("groundtruth*.tum", "ground_truth*.tum", "gt*.tum", "*truth*.tum", "*.base_link.tum")
+NOT_MAPS = (".scene.ply",)  # the digital twin's scene mesh is not a built map
 
 
 @dataclass(frozen=True)
@@ -101,7 +102,8 @@ def find_bag(directory: Path) -> Path | None:
 
 def find_map(directory: Path) -> Path | None:
     """The built ground-truth map: prefer a name with "map" in it, then any .pcd/.ply."""
-    clouds = [p for p in directory.rglob("*") if p.suffix.lower() in MAP_SUFFIXES and p.is_file()]
+    clouds = [p for p in directory.rglob("*") if p.suffix.lower() in MAP_SUFFIXES and p.is_file()
+              and not p.name.endswith(NOT_MAPS)]
     named = [p for p in clouds if "map" in p.name.lower()]
     return _first(named or clouds)
 

@@ -39,7 +39,7 @@ class SequenceSource:
     """Frames of one bag on demand. Thread-safe: one lock around the reader."""
 
     def __init__(self, path: Path, manifest: Manifest) -> None:
-        from pipeline.bags import open_bag
+        from pipeline.bags.reader import open_bag
 
         self.path = Path(path)
         self._manifest = manifest
@@ -107,7 +107,7 @@ class SequenceSource:
             return None
         stamps, gyro, accel = [], [], []
         with self._lock:
-            for sample in self._bag.frames(name, role="imu"):
+            for sample in self._bag.frames([name], roles=("imu",)):
                 stamps.append(float(sample.stamp))
                 gyro.append(_vector(sample, "angular_velocity", "gyro"))
                 accel.append(_vector(sample, "linear_acceleration", "accel"))

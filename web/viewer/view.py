@@ -72,7 +72,8 @@ class View:
         cam.look_at = tuple(target)
 
     def close(self) -> None:
-        for handle in self.nodes.values():
+        # Children were added after their parents: remove them first so no removal cascades twice.
+        for handle in reversed(list(self.nodes.values())):
             try:
                 handle.remove()
             except Exception:  # already removed with its parent

@@ -1,0 +1,269 @@
+"""The viewer in headless Chromium against a digital-twin bag, a built map and a real SQLite
+database: each view opens, the timeline is driven from the page, the scene nodes are checked on
+the server side (the ViewerApp in this process) and screenshots must not be blank."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.trajectory import read_trajectory
+from pipeline.trajectory.core import Trajectory
+from pipeline.trajectory.write import format_trajectory
+from web.viewer.app import ViewerApp
+from web.viewer.data import ViewerSettings
+from web.viewer.headless import canvas_variance, chromium
+from web.viewer.links import viewer_link
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+SEQ = "Twin01"
+
+
+def _simulate(out: Path) -> None:
+    subprocess.run([sys.executable, "-m", "lidarbench", "simulate", "--scene", "indoor_lab", "--duration", "3",
+                    "--seed", "1", "--resolution", "1024x10", "--sensors", "OS0,OS1,Velo,Avia", "--out", str(out)],
+                   check=True, capture_output=True)
+
+
+def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
+    """A built map as the mapping job would leave it: OS0 clouds placed by the truth, as PCD,
+    shifted far from the origin (as a georeferenced map is) to exercise the re-centring."""
+    import open3d as o3d
+
+    from pipeline.bags.reader import open_bag
+    from web.viewer.data import read_extrinsics_json
+    from web.viewer.playback import Downsampler, PoseTrack, prepare_cloud
+
+    extr = read_extrinsics_json(next(seq_dir.glob("*.extrinsics.json")))["OS0"]
+    track = PoseTrack(truth, origin=np.zeros(3))
+    clouds = []
+    with open_bag(next(seq_dir.glob("*.bag"))) as bag:
+        for t in bag.stamps("OS0")[::5]:
+            f = bag.frame_at("OS0", float(t))
+            clouds.append(prepare_cloud(f.points, "OS0", f.stamp, track.pose(f.stamp) @ extr, None, Downsampler()).xyz)
+    xyz = np.concatenate(clouds).astype(np.float64) + np.array([4.0e5, 6.6e6, 30.0])
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    path = seq_dir / "map.pcd"
+    o3d.io.write_point_cloud(str(path), pcd)
+    # The map's ground truth lives in the same (shifted) frame.
+    shifted = Trajectory(truth.stamps, truth.positions + np.array([4.0e5, 6.6e6, 30.0]), truth.quaternions)
+    (seq_dir / "groundtruth.tum").write_text(format_trajectory(shifted, "tum"))
+    return path
+
+
+def _make_db(url: str, gt: Trajectory) -> list[int]:
+    """Two submissions in the server's own schema (migrations of server/), stored as raw uploads."""
+    from server.db import prepare
+    from server.models import Submission, User
+
+    _, session_factory = prepare(url)
+    rng = np.random.default_rng(3)
+    ids = []
+    with session_factory() as db:
+        user = User(name="alice", token_hash="0" * 64)
+        db.add(user)
+        db.flush()
+        for n, noise in enumerate((0.02, 0.10)):
+            est = Trajectory(gt.stamps, gt.positions + rng.normal(0, noise, gt.positions.shape) + [1.0, -2.0, 0.5],
+                             gt.quaternions)
+            raw = format_trajectory(est, "tum").encode()
+            sub = Submission(user_id=user.id, sequence=SEQ, method=f"method{n}", sensor="OS0", frame="base_link",
+                             filename=f"est{n}.tum", format="tum", raw=raw, raw_sha256="0" * 64, status="scored")
+            db.add(sub)
+            db.flush()
+            ids.append(sub.id)
+        db.commit()
+    return ids
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    data = tmp_path_factory.mktemp("viewer") / "data"
+    seq_dir = data / "sequences" / SEQ
+    _simulate(seq_dir)
+    truth = read_trajectory(next(seq_dir.glob("*.base_link.tum"))).trajectory
+    _write_map(seq_dir, truth)
+    url = f"sqlite:///{data / 'lidarbench.db'}"
+    ids = _make_db(url, truth)
+    settings = ViewerSettings(data_dir=data, db_url=url, port=0, leaderboard_url="http://127.0.0.1:1/leaderboard")
+    app = ViewerApp(settings)
+    with chromium() as browser:
+        yield {"app": app, "browser": browser, "ids": ids, "data": data}
+    app.stop()
+
+
+def _open(world, link: str):
+    app: ViewerApp = world["app"]
+    before = set(app.sessions)
+    page = world["browser"].new_page(viewport={"width": 1100, "height": 750})
+    page.goto(link)
+    deadline = time.time() + 30
+    while time.time() < deadline:
+        new = set(app.sessions) - before
+        if new:
+            session = app.sessions[max(new)]
+            session.wait_loaded()
+            return page, session
+        time.sleep(0.05)
+    raise TimeoutError("the page did not connect")
+
+
+def _until(predicate, timeout: float = 20.0, what: str = "condition") -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _not_blank(page, path: Path) -> float:
+    time.sleep(1.5)  # SwiftShader draws a few frames behind
+    variance = canvas_variance(page.locator("canvas").first.screenshot(path=str(path)))
+    assert variance > 50.0, f"canvas looks blank (pixel variance {variance:.1f}), see {path}"
+    return variance
+
+
+def test_browse_playback_from_the_page(world, tmp_path):
+    app = world["app"]
+    page, s = _open(world, viewer_link(app.url, SEQ))
+    view = s.views["Browse"]
+    assert s.active_view == "Browse"
+    assert set(view.toggles) == {"OS0", "OS1", "Velo", "Avia"}
+    _until(lambda: all(f"lidar/{k}" in view.nodes for k in view.toggles), what="a cloud per lidar")
+    budget = int(view.budget.value)
+    assert sum(len(view.nodes[f"lidar/{k}"].points) for k in view.toggles) <= budget
+
+    page.get_by_role("button", name="Play").click()
+    _until(lambda: s.clock.playing, what="Play from the page")
+    t_play = s.clock.t
+    _until(lambda: s.clock.t > t_play + 1.0, what="time to advance while playing")
+    sent = view.frames_sent
+    _until(lambda: view.frames_sent > sent + 5, what="frames to stream")
+    assert s.fps.fps > 0
+    page.get_by_role("button", name="Pause").click()
+    _until(lambda: not s.clock.playing, what="Pause from the page")
+
+    # Frame step lands exactly on the next OS0 frame stamp.
+    s.seek(s.clock.start + 1.0)
+    page.get_by_role("button", name="next ▶").click()
+    stamps = s.step_stamps()
+    _until(lambda: s.clock.t in set(stamps.tolist()) and s.clock.t > s.clock.start + 1.0, what="frame step")
+
+    # Accumulation, colouring, platform and trail, side-panel images and the IMU plot.
+    view.accumulate.value = 4
+    view.colour_by.value = "intensity"
+    _until(lambda: view._rendered.get("OS0", ((),))[0].__len__() == 4, what="4 accumulated frames")
+    colours = view.nodes["lidar/OS0"].colors
+    assert len(np.unique(colours.reshape(-1, 3), axis=0)) > 10
+    assert {"platform", "trail", "grid"} <= set(view.nodes)
+    assert np.allclose(view.nodes["platform"].position, s.context.track.pose(s.clock.t)[:3, 3], atol=1e-4)
+    assert {("OS0", "range_image"), ("OS0", "reflectivity_image")} <= set(view.images)
+    s.seek(s.clock.start + 2.0)
+    _until(lambda: all(img.image.shape[0] > 8 for img in view.images.values()), what="images")
+    _until(lambda: view.imu_plot is not None and len(view.imu_plot.data[0]) > 50, what="IMU plot")
+    assert view.imu_plot.data[0][-1] <= 0.0 + 1e-6 and view.imu_plot.data[0][0] >= -10.0
+
+    # Per-lidar toggle hides that lidar.
+    view.toggles["Velo"].value = False
+    _until(lambda: not view.nodes["lidar/Velo"].visible, what="Velo hidden")
+    _not_blank(page, tmp_path / "browse.png")
+    page.close()
+
+
+def test_calibration_overlay_switches_extrinsics(world, tmp_path):
+    app = world["app"]
+    page, s = _open(world, viewer_link(app.url, SEQ))
+    page.get_by_role("button", name="Calibration").click()
+    _until(lambda: s.active_view == "Calibration", what="the calibration view")
+    view = s.views["Calibration"]
+    _until(lambda: view._rendered is not None and len(view.residuals) == 3, what="calibration clouds")
+    assert {f"sensor/{k}" for k in ("OS0", "OS1", "Velo", "Avia")} <= set(view.nodes)
+    assert not s.views["Browse"].root.visible and view.root.visible
+    assert view.kind.value == "twin"
+    good = dict(view.residuals)
+    assert "twin" in view.kind.options and "nominal" in view.kind.options
+    # The twin was simulated with the published extrinsics: nominal ones fit measurably worse.
+    view.kind.value = "nominal"
+    _until(lambda: view._rendered is not None and view._rendered[0] == "nominal", what="nominal extrinsics")
+    worse = dict(view.residuals)
+    assert worse["OS1"].median_m > good["OS1"].median_m
+    assert "NN med." in view.table.content and "Avia" in view.table.content
+    _not_blank(page, tmp_path / "calibration.png")
+    page.close()
+
+
+def test_map_view_recentred_with_ground_truth(world, tmp_path):
+    app = world["app"]
+    page, s = _open(world, viewer_link(app.url, SEQ, view="Map"))
+    view = s.views["Map"]
+    _until(lambda: "points" in view.nodes and "gt" in view.nodes, what="map and trajectory")
+    levels = view.levels
+    assert levels is not None and levels.centre[1] > 6.5e6
+    node = view.nodes["points"]
+    assert node.precision == "float32" and float(np.abs(node.points).max()) < 100.0
+    # Re-centred float32 keeps the map to well below a millimetre, 6600 km from the origin.
+    shown = levels.levels[view.level_index].xyz.astype(np.float64) + levels.centre
+    assert len(shown) == len(node.points)
+    gt_first = s.context.track.positions[0] + s.context.track.origin - levels.centre
+    assert np.allclose(view.nodes["gt"].points[0, 0], gt_first, atol=1e-3)
+    # A small budget forces a coarser level.
+    index = view.level_index
+    view.budget.value = 50_000
+    _until(lambda: view.level_index is not None and len(view.nodes["points"].points) <= 50_000, what="budget")
+    assert view.level_index >= index
+    _not_blank(page, tmp_path / "map.png")
+    page.close()
+
+
+def test_compare_view_from_a_leaderboard_link(world, tmp_path):
+    app, ids = world["app"], world["ids"]
+    page, s = _open(world, viewer_link(app.url, SEQ, ids, view="Compare"))
+    view = s.views["Compare"]
+    assert s.selection.submissions == tuple(ids) and s.active_view == "Compare"
+    _until(lambda: len(view.overlays) == 2, what="both submissions overlaid")
+    for i in ids:
+        assert f"est/sub:{i}" in view.nodes and f"marker/sub:{i}" in view.nodes
+    rmse = [view.overlays[f"sub:{i}"].stats["rmse"] for i in ids]
+    assert rmse[0] < rmse[1] < 0.5  # aligned: the constant offset is gone, the noise remains
+    assert "APE rmse" in view.legend.content and "method1" in view.legend.content
+    assert "leaderboard" in s.header.content
+    # The error plot's cursor follows the timeline.
+    s.seek(s.clock.start + 2.0)
+    _until(lambda: abs(view.plot.data[0][np.isfinite(view.plot.data[-1])][0] - 2.0) < 1e-6, what="cursor")
+    marker = np.array(view.nodes[f"marker/sub:{ids[0]}"].position, copy=True)
+    s.seek(s.clock.start + 0.5)
+    _until(lambda: not np.allclose(view.nodes[f"marker/sub:{ids[0]}"].position, marker),
+           what=f"marker move ({s.last_error}, t={s.clock.t - s.clock.start})")
+    view.by_error.value = True
+    _until(lambda: view._drawn is not None and view._drawn[2], what="colour by error")
+    assert len(np.unique(view.nodes[f"est/sub:{ids[1]}"].colors.reshape(-1, 3), axis=0)) > 5
+    _not_blank(page, tmp_path / "compare.png")
+    page.close()
+
+
+def test_two_tabs_keep_their_own_time_and_camera(world):
+    app = world["app"]
+    page_a, a = _open(world, viewer_link(app.url, SEQ))
+    page_b, b = _open(world, viewer_link(app.url, SEQ, view="Map"))
+    assert a is not b and a.client.client_id != b.client.client_id
+    a.seek(a.clock.start + 2.5)
+    b.seek(b.clock.start + 0.5)
+    _until(lambda: a.slider.value == 2.5 and b.slider.value == 0.5, what="independent sliders")
+    assert a.active_view == "Browse" and b.active_view == "Map"
+    _until(lambda: not np.allclose(a.client.camera.position, b.client.camera.position), what="own cameras")
+    # Each tab's nodes are its own: hiding a lidar in tab A leaves tab B's browser alone.
+    b.show_view("Browse")
+    _until(lambda: "lidar/OS0" in b.views["Browse"].nodes, what="tab B browsing")
+    a.views["Browse"].toggles["OS0"].value = False
+    _until(lambda: not a.views["Browse"].nodes["lidar/OS0"].visible, what="tab A hides OS0")
+    assert b.views["Browse"].nodes["lidar/OS0"].visible
+    page_a.close()
+    page_b.close()
+    _until(lambda: a.client.client_id not in app.sessions and b.client.client_id not in app.sessions,
+           what="sessions closed with their tabs")
