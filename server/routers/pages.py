@@ -11,6 +11,7 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from pipeline.diagnostics import InputError
 from server import leaderboard as lb
 from server import svg
 from server.accounts import user_for_token
@@ -20,8 +21,18 @@ from server.forms import meta_from_fields, read_limited
 from server.models import User
 from server.pages import templates
 from server.routers.leaderboard import parse_query, row_out
-from server.scoring import FRAMES
-from server.submitting import FieldErrors, LimitExceeded, NotAllowed, check_owner, list_for, soft_delete
+from server.schemas import SubmissionMeta
+from server.scoring import FRAMES, Upload, read_upload
+from server.submitting import (
+    FieldErrors,
+    LimitExceeded,
+    NotAllowed,
+    check_owner,
+    create_submission,
+    file_errors,
+    list_for,
+    soft_delete,
+)
 from server.views import submission_or_404, submission_out
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
@@ -109,13 +120,7 @@ async def submit_post(request: Request, session: SessionDep, settings: SettingsD
     user = user_for_token(session, token) if token else None
     ctx = _form_context(manifest, values, user)
     try:
-        if user is None:
-            raise FieldErrors({"token": "a valid API token is needed (ask an admin: `lidarbench user add NAME`)"
-                               if token else "paste your API token, or log in first"})
-        meta = meta_from_fields(values)
-        filename, data = await read_limited(form.get("file"), settings.max_upload_bytes)  # type: ignore[arg-type]
-        from server.submitting import create_submission
-
+        meta, filename, data = await _checked_form(form, values, token, user, settings.max_upload_bytes)
         sub = await run_in_threadpool(create_submission, session, settings, manifest, user, meta, filename, data)
     except FieldErrors as e:
         return render(request, "submit.html", status=422, **{**ctx, "errors": e.fields, "lines": e.lines})
@@ -125,6 +130,37 @@ async def submit_post(request: Request, session: SessionDep, settings: SettingsD
     if values.get("token"):
         response.set_cookie(TOKEN_COOKIE, values["token"].strip(), httponly=True, samesite="lax")
     return response
+
+
+async def _checked_form(form: Any, values: dict[str, str], token: str | None, user: User | None,
+                        max_bytes: int) -> tuple[SubmissionMeta, str, bytes]:
+    """Every problem of the form at once: fields, token, and the file's failing lines."""
+    errors: dict[str, str] = {}
+    lines: list[dict[str, Any]] = []
+    meta = filename = data = None
+    if user is None:
+        errors["token"] = ("a valid API token is needed (ask an admin: `lidarbench user add NAME`)" if token
+                           else "paste your API token, or log in first")
+    try:
+        meta = meta_from_fields(values)
+    except FieldErrors as e:
+        errors.update(e.fields)
+    try:
+        filename, data = await read_limited(form.get("file"), max_bytes)
+    except FieldErrors as e:
+        errors.update(e.fields)
+    if errors and data is not None and filename is not None:
+        try:
+            read_upload(Upload(data, filename, values.get("format") or None, "OS0", "sensor"))
+        except InputError as e:
+            found = file_errors(e, data)
+            errors.update(found.fields)
+            lines = found.lines
+        except ValueError:  # an unknown format name: already reported on its field
+            pass
+    if errors or meta is None or data is None or filename is None:
+        raise FieldErrors(errors, lines)
+    return meta, filename, data
 
 
 @router.get("/login", response_class=HTMLResponse)
