@@ -18,6 +18,7 @@ import statistics
 import struct
 import tempfile
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,10 @@ def make_bag(path: Path, frames: int) -> None:
             w.livox("Avia", t, avia, "avia_frame")
             for j in range(20):
                 w.imu("OS0", t + 0.005 * j, [0, 0, 0], [0, 0, 9.8])
+
+
+def drain(items) -> None:
+    deque(items, maxlen=0)
 
 
 def median_time(fn, repeats: int) -> float:
@@ -96,13 +101,16 @@ def bench_os0(path: Path, repeats: int, frames: int) -> None:
                 normalise(pointcloud2_raw(msg), 0)
 
     with open_bag(path) as bag:
-        ours = median_time(lambda: [bag.frame("OS0", i) for i in range(frames)], repeats) / frames
+        # Frames are dropped as they come, as in the rosbags loop below.
+        ours = median_time(lambda: drain(bag.frame("OS0", i) for i in range(frames)), repeats) / frames
+        ordered = median_time(lambda: drain(bag.frames(["OS0"])), repeats) / frames
     via_rosbags = median_time(rosbags_fields, repeats) / frames
     deser = median_time(lambda: [store.deserialize_ros1(d, t) for t, d in msgs], repeats) / frames
     one = msgs[0]
     per_point = median_time(lambda: ref_read_points(store.deserialize_ros1(one[1], one[0])), max(1, repeats // 2))
     print("OS0-128 frames (2048x128 = 262144 points, 12.6 MB each), read + decode + normalise:")
-    row("lidarbench frame()", ours, n_points)
+    row("lidarbench frame(i) (random access)", ours, n_points)
+    row("lidarbench frames() (in order)", ordered, n_points)
     row("rosbags messages()+deserialize+numpy", via_rosbags, n_points)
     row("rosbags deserialize_ros1 only (bound)", deser)
     row("rosbags + per-point read_points (ref)", per_point, n_points)
@@ -121,12 +129,36 @@ def bench_livox(path: Path, repeats: int, frames: int) -> None:
             np.array([(p.offset_time, p.x, p.y, p.z, p.reflectivity, p.line) for p in pts], dtype=np.float64)
 
     with open_bag(path) as bag:
-        ours = median_time(lambda: [bag.frame("Avia", i) for i in range(frames)], repeats) / frames
+        ours = median_time(lambda: drain(bag.frame("Avia", i) for i in range(frames)), repeats) / frames
     ref = median_time(reference, max(1, repeats // 2)) / frames
     print(f"livox CustomMsg frames ({AVIA_POINTS} points each):")
     row("lidarbench frame() (bytes -> numpy)", ours, AVIA_POINTS)
     row("rosbags deserialize + to numpy (ref)", ref, AVIA_POINTS)
     print(f"  speed-up vs reference                   {ref / ours:8.1f} x")
+
+
+def bench_imu(path: Path, repeats: int) -> None:
+    store = build_typestore("ros1")
+    with open_bag(path) as bag:
+        n = bag.count("OS0", "imu")
+        ours = median_time(lambda: bag.imu_series("OS0"), repeats) / n
+        frames = median_time(lambda: list(bag.frames(["OS0"], roles=("imu",))), repeats) / n
+    msgs = raw_messages(path, "/os0_cloud_node/imu")
+
+    def reference() -> None:
+        rows = []
+        for t, d in msgs:
+            m = store.deserialize_ros1(d, t)
+            a, g = m.linear_acceleration, m.angular_velocity
+            rows.append((a.x, a.y, a.z, g.x, g.y, g.z))
+        np.array(rows)
+
+    ref = median_time(reference, repeats) / n
+    print(f"IMU ({n} sensor_msgs/Imu messages):")
+    print(f"  lidarbench imu_series (arrays)          {ours * 1e6:8.2f} us/message")
+    print(f"  lidarbench frames() (ImuFrame objects)  {frames * 1e6:8.2f} us/message")
+    print(f"  rosbags deserialize_ros1 (ref, no read) {ref * 1e6:8.2f} us/message")
+    print(f"  speed-up of imu_series vs reference     {ref / ours:8.1f} x")
 
 
 def bench_random_access(path: Path, repeats: int, frames: int) -> None:
@@ -231,6 +263,7 @@ def main() -> None:
             print(f"wrote {path.name}: {size / 1e6:.0f} MB in {dt:.2f} s ({size / dt / 1e6:.0f} MB/s)")
         bench_os0(path, args.repeats, args.frames)
         bench_livox(path, args.repeats, args.frames)
+        bench_imu(path, args.repeats)
         bench_random_access(path, args.repeats, args.frames)
         bench_write(path.parent, args.repeats, args.frames)
 

@@ -46,7 +46,7 @@ def test_frame_at_returns_the_nearest_frame(tmp_path, fmt):
     path = tmp_path / ("seq.bag" if fmt == "ros1" else "seq")
     write_sequence(path, fmt)
     with open_bag(path) as bag:
-        np.testing.assert_allclose(bag.stamps("OS0"), OS0_TIMES)
+        np.testing.assert_allclose(bag.stamps("OS0"), OS0_TIMES, rtol=0, atol=1e-9)
         for t in [99.0, 100.04, 100.06, 100.27, 100.28, 100.62, 100.66, 250.0]:
             expect = int(np.argmin(np.abs(np.array(OS0_TIMES) - t)))
             f = bag.frame_at("OS0", t)

@@ -218,3 +218,27 @@ def test_enu_conversion_inverts():
     enu = np.array([[100.0, -250.0, 3.0], [0.0, 0.0, 0.0], [-1234.5, 987.6, -12.0]])
     llh = enu_to_geodetic(enu, origin)
     np.testing.assert_allclose(geodetic_to_enu(llh[:, 0], llh[:, 1], llh[:, 2], origin), enu, atol=1e-6)
+
+
+@pytest.mark.parametrize(("fmt", "storage", "name"), FORMATS)
+def test_imu_series_matches_message_by_message_decoding(tmp_path, fmt, storage, name):
+    t = T0 + np.arange(50) * 0.01
+    gyro, accel = rng.normal(size=(50, 3)), rng.normal(size=(50, 3)) + [0, 0, 9.81]
+    quats = rng.normal(size=(50, 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    path = tmp_path / name
+    with BagWriter(path, fmt=fmt, storage=storage) as w:
+        for i in range(50):
+            w.imu("OS1", t[i], gyro[i], accel[i], None, "os1_imu_frame_with_a_long_name")
+            w.imu("Avia", t[i], gyro[i], accel[i], quats[i], "a")  # short frame id: other CDR padding
+    with open_bag(path) as bag:
+        series = bag.imu_series("OS1")
+        assert len(series) == 50 and series.frame_id == "os1_imu_frame_with_a_long_name"
+        np.testing.assert_allclose(series.stamps, t, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(series.angular_velocity, gyro)
+        np.testing.assert_array_equal(series.linear_acceleration, accel)
+        assert np.isnan(series.orientation_xyzw).all()
+        avia = bag.imu_series("Avia", start=t[10], stop=t[20])
+        np.testing.assert_array_equal(avia.orientation_xyzw, quats[10:20])
+        one = bag.frame("Avia", 15, role="imu")
+        np.testing.assert_array_equal(avia.linear_acceleration[5], one.linear_acceleration)

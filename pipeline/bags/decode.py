@@ -205,3 +205,23 @@ def image_array(msg: Any) -> np.ndarray:
         flat = np.frombuffer(rows, dtype=dtype)
     shape = (h, w) if channels == 1 else (h, w, channels)
     return flat.reshape(shape)
+
+
+# -- sensor_msgs/Imu -----------------------------------------------------------------------------------
+_IMU_DOUBLES = 37  # orientation 4, covariance 9, angular velocity 3, covariance 9, acceleration 3, covariance 9
+
+
+def imu_from_bytes(raw: bytes | memoryview, fmt: Format) -> tuple[int, str, np.ndarray]:
+    """(stamp ns, frame id, the 37 float64 of a serialised sensor_msgs/Imu) without a message object."""
+    buf = memoryview(raw)
+    if fmt == "ros1":
+        _seq, sec, nsec, flen = struct.unpack_from("<IIII", buf, 0)
+        frame = bytes(buf[16 : 16 + flen])
+        pos = 16 + flen
+    else:
+        body = buf[4:]
+        sec, nsec, flen = struct.unpack_from("<iII", body, 0)
+        frame = bytes(body[12 : 12 + flen - 1])
+        pos = 4 + ((12 + flen + 7) & ~7)
+    values = np.frombuffer(buf, dtype="<f8", count=_IMU_DOUBLES, offset=pos)
+    return int(sec) * 1_000_000_000 + int(nsec), frame.decode("utf-8", "replace"), values

@@ -94,3 +94,21 @@ class RawFrame(Frame):
     """A message of a type this package does not decode: the rosbags message object."""
 
     message: object
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImuSeries:
+    """Every IMU sample of one stream as arrays: header stamps (N,) float64 s, angular velocity and linear
+    acceleration (N, 3), orientation (N, 4) xyzw with NaN rows where the driver publishes none."""
+
+    sensor: str
+    role: str
+    topic: str
+    frame_id: str
+    stamps: np.ndarray
+    angular_velocity: np.ndarray
+    linear_acceleration: np.ndarray
+    orientation_xyzw: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.stamps.size)

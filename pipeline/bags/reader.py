@@ -8,6 +8,7 @@ with open_bag("Indoor01.bag") as bag:
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ from pipeline.bags.frames import (
     Frame,
     ImageFrame,
     ImuFrame,
+    ImuSeries,
     OdometryFrame,
     PointFrame,
     PoseFrame,
@@ -235,6 +237,37 @@ class TiersBag:
         index %= n
         t_ns, raw = self._backend.raw(s.conn, index)
         return self._decode(s, index, t_ns, raw)
+
+    def imu_series(
+        self, sensor: str, role: str = "imu", start: float | None = None, stop: float | None = None
+    ) -> ImuSeries:
+        """All IMU samples of a stream as arrays (one pass, no message objects)."""
+        s = self._stream(sensor, role)
+        if s.msgtype != IMU:
+            raise KeyError(f"{s.conn.topic} carries {s.msgtype}, not sensor_msgs/Imu")
+        start_ns = None if start is None else int(round(start * 1e9))
+        stop_ns = None if stop is None else int(round(stop * 1e9))
+        stamps, rows, frame_id = [], [], ""
+        try:
+            for _, _, raw in self._backend.messages([s.conn], start_ns, stop_ns):
+                stamp, frame_id, values = dec.imu_from_bytes(raw, self.fmt)
+                stamps.append(stamp)
+                rows.append(values)
+        except (struct.error, ValueError) as err:
+            raise InputError.single(f"cannot decode {s.conn.topic}: {err}", self.path) from None
+        v = np.array(rows, dtype=np.float64).reshape(-1, 37)
+        orientation = v[:, 0:4].copy()
+        orientation[v[:, 4] == -1.0] = np.nan  # REP 145: covariance[0] = -1 means no orientation
+        return ImuSeries(
+            sensor=s.sensor or "",
+            role=role,
+            topic=s.conn.topic,
+            frame_id=frame_id,
+            stamps=np.array(stamps, dtype=np.int64) * 1e-9,
+            angular_velocity=v[:, 13:16].copy(),
+            linear_acceleration=v[:, 25:28].copy(),
+            orientation_xyzw=orientation,
+        )
 
     def frames(
         self,
