@@ -73,5 +73,5 @@ CurrentUser = Annotated[User, Depends(require_user)]
 AdminUser = Annotated[User, Depends(require_admin)]
 
 
-MAX_ID = 2**53  # ids beyond this overflow SQLite's INTEGER: refuse them as a validation error, not a 500
+MAX_ID = 2**31 - 1  # ids are INTEGER columns (32-bit in PostgreSQL): larger ones are a 422, not a 500
 IdPath = Annotated[int, Path(ge=1, le=MAX_ID, description="numeric id")]
