@@ -66,6 +66,9 @@ def _print(summary: dict[str, Any]) -> None:
         ppf = summary["points_per_frame"].get(name)
         extra = f"  ~{ppf['mean']:.0f} points/frame (min {ppf['min']}, max {ppf['max']})" if ppf else ""
         print(f"  {name:<9} {', '.join(roles)}{extra}")
+    if "bz2" in summary["compression"]:
+        print("note:        bz2 chunks are decompressed whole on every random access, which is slow;")
+        print("             `rosbag decompress FILE` (or `rosbag compress --lz4`) makes browsing interactive")
     if summary["missing_sensors"]:
         print(f"not present: {', '.join(summary['missing_sensors'])}")
     print("topics:")
@@ -85,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         with open_bag(args.bag, release=args.release) as bag:
             summary = summarise(bag, max(1, args.samples))
     except InputError as err:
-        return fail(str(err))
+        first = err.findings[0]
+        return fail(f"{first.path}: {first.message}" if first.path else first.message)
     if args.json:
         print_json(summary)
     else:

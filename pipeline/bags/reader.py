@@ -322,7 +322,7 @@ class TiersBag:
         }
         if is_livox(s.msgtype):
             return self._livox_frame(s, raw, base)
-        msg = self._deserialize(raw, s.conn.msgtype if "/msg/" in s.conn.msgtype else s.msgtype)
+        msg = self._deserialize(raw, s.conn.msgtype)
         header = getattr(msg, "header", None)
         stamp_ns = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec) if header else t_ns
         base.update(stamp=stamp_ns * 1e-9, frame_id=header.frame_id if header else "")

@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE, layout_for, pointfields
+from pipeline.bags.layouts import LIVOX_POINT_DTYPE, pointfields
 from pipeline.bags.topics import TopicMap
 from pipeline.bags.typestore import LIVOX_MSG, Format, build_typestore
 from pipeline.manifest import Manifest, Release, load_manifest
@@ -385,7 +385,3 @@ def _livox_points_bytes(points: np.ndarray, fmt: Format) -> bytes | memoryview:
     # No padding after the last point: CDR pads before a member, not at the end of the message.
     return padded.tobytes()[: -(_LIVOX_CDR_STRIDE - LIVOX_POINT_DTYPE.itemsize)]
 
-
-def layout(sensor: str) -> np.dtype:
-    """Re-exported for the twin: the driver dtype to fill for `sensor`."""
-    return layout_for(sensor)
