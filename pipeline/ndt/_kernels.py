@@ -289,3 +289,27 @@ def fitness_stats(
         out[c, 0] = inliers
         out[c, 1] = sq
     return out
+
+
+@njit(cache=True, parallel=True)
+def deskew(points: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """Points measured at `times` (s after the scan stamp) moved into the sensor frame at the
+    stamp, for a constant body twist (vx, vy, vz, wx, wy, wz): x' = exp([w] t) x + v t."""
+    n = points.shape[0]
+    out = np.empty((n, 3))
+    for i in prange(n):
+        t = times[i]
+        ax, ay, az = twist[3] * t, twist[4] * t, twist[5] * t
+        theta = np.sqrt(ax * ax + ay * ay + az * az)
+        x0, x1, x2 = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
+        if theta > 1e-12:
+            kx, ky, kz = ax / theta, ay / theta, az / theta
+            c, s = np.cos(theta), np.sin(theta)
+            dot = kx * x0 + ky * x1 + kz * x2
+            cx, cy, cz = ky * x2 - kz * x1, kz * x0 - kx * x2, kx * x1 - ky * x0
+            x0, x1, x2 = (x0 * c + cx * s + kx * dot * (1 - c), x1 * c + cy * s + ky * dot * (1 - c),
+                          x2 * c + cz * s + kz * dot * (1 - c))
+        out[i, 0] = x0 + twist[0] * t
+        out[i, 1] = x1 + twist[1] * t
+        out[i, 2] = x2 + twist[2] * t
+    return out

@@ -47,6 +47,8 @@ class NdtConfig:
     compute_covariance: bool = False
 
     # sequential localisation
+    deskew: bool = True  # undo motion within a sweep (scans with per-point times) by the motion model
+    deskew_passes: int = 2  # >1: re-deskew with the velocity implied by the match itself, and re-match
     min_fitness: float = 0.5  # fraction of scan points within reach of a map cell
     max_translation_jump: float = 0.5  # metres between the motion-model prediction and the match
     max_rotation_jump: float = math.radians(10.0)

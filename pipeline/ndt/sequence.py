@@ -12,13 +12,15 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from pipeline.ndt import _kernels
 from pipeline.ndt.config import NdtConfig, NeighborSearch
 from pipeline.ndt.registration import NdtResult, preprocess_scan, register
 from pipeline.ndt.voxel_map import NdtMap
 from pipeline.progress import Progress
 from pipeline.trajectory.core import Trajectory
 
-Scan = tuple[float, np.ndarray]
+# (stamp, xyz) or (stamp, xyz, per-point times in s after the stamp, for deskewing)
+Scan = tuple[float, np.ndarray] | tuple[float, np.ndarray, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -116,11 +118,16 @@ class _MotionModel:
         step[:3, 3] = self.twist[:3] * dt
         return self.pose @ step
 
-    def accept(self, pose: np.ndarray, stamp: float) -> None:
+    def twist_to(self, pose: np.ndarray, stamp: float) -> np.ndarray:
+        """The body twist that carries the last accepted pose to `pose` at `stamp`."""
         dt = stamp - self.stamp
-        if dt > 0:
-            rel = np.linalg.inv(self.pose) @ pose
-            self.twist = np.concatenate([rel[:3, 3], Rotation.from_matrix(rel[:3, :3]).as_rotvec()]) / dt
+        if dt <= 0:
+            return self.twist
+        rel = np.linalg.inv(self.pose) @ pose
+        return np.concatenate([rel[:3, 3], Rotation.from_matrix(rel[:3, :3]).as_rotvec()]) / dt
+
+    def accept(self, pose: np.ndarray, stamp: float) -> None:
+        self.twist = self.twist_to(pose, stamp)
         self.pose, self.stamp = pose, stamp
 
 
@@ -178,9 +185,10 @@ def localize_sequence(
     progress: Progress | None = None,
     total: int | None = None,
 ) -> LocalizationResult:
-    """Localise scans (stamp, xyz in the sensor frame) in order, the first from `initial` (4x4),
-    each next one from the constant-velocity prediction. A poor match (fitness below
-    config.min_fitness, no convergence, or further from the prediction than max_*_jump) is
+    """Localise scans (stamp, xyz in the sensor frame[, per-point times]) in order, the first from
+    `initial` (4x4), each next one from the constant-velocity prediction; with per-point times and
+    config.deskew, each scan is first deskewed to its stamp with the motion model's velocity.
+    A poor match (fitness below config.min_fitness, no convergence, or further from the prediction than max_*_jump) is
     re-tried when config.retry_poor, then flagged in `poor`/`warnings`; it reports the prediction
     (config.poor_pose == "prediction") or the match, and never updates the motion model.
     `total` (the number of scans, when `scans` has no len) scales the progress."""
@@ -188,13 +196,22 @@ def localize_sequence(
     total = total if total is not None else (len(scans) if isinstance(scans, Sequence) else None)
     model: _MotionModel | None = None
     rows = _Rows()
-    for index, (stamp, xyz) in enumerate(scans):
+    for index, item in enumerate(scans):
         _report(progress, index, total, rows)
         start = time.perf_counter()
-        points = preprocess_scan(xyz, config)
+        stamp, xyz, times = _unpack(item)
+        moving = config.deskew and times is not None and model is not None and model.twist.any()
+        points = preprocess_scan(_deskewed(xyz, times, model.twist) if moving else xyz, config)
         prediction = model.predict(stamp) if model else np.asarray(initial, dtype=np.float64)
         fallback = model.pose if model is not None and model.twist.any() else None
         res, reason, retried = _match(ndt_map, points, prediction, fallback, prediction if model else None, config)
+        for _ in range(config.deskew_passes - 1 if moving and not reason else 0):
+            # the motion over this sweep is better told by this match than by the previous two
+            twist = model.twist_to(res.transform, stamp)
+            points = preprocess_scan(_deskewed(xyz, times, twist), config)
+            again = register(ndt_map, points, res.transform, config, preprocessed=True)
+            if not judge(again, prediction, config):
+                res = again
         if reason:
             rows.warnings.append(PoorMatch(index, float(stamp), reason))
             pose = prediction if config.poor_pose == "prediction" else res.transform
@@ -221,7 +238,8 @@ def localize_each(
     config = config or NdtConfig()
     rows = _Rows()
     total = len(initials)
-    for index, (stamp, xyz) in enumerate(scans):
+    for index, item in enumerate(scans):
+        stamp, xyz, _ = _unpack(item)
         if index >= total:
             raise ValueError(f"more scans than initial guesses ({total})")
         _report(progress, index, total, rows)
@@ -235,6 +253,17 @@ def localize_each(
         rows.add(stamp, pose, res, bool(reason), retried, time.perf_counter() - start)
     _report(progress, len(rows.stamps), total, rows, done=True)
     return rows.finish()
+
+
+def _deskewed(xyz: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    pts = np.ascontiguousarray(np.asarray(xyz)[:, :3], dtype=np.float64)
+    return _kernels.deskew(pts, np.ascontiguousarray(times, dtype=np.float64).ravel(), twist)
+
+
+def _unpack(item: Scan) -> tuple[float, np.ndarray, np.ndarray | None]:
+    if len(item) == 3:
+        return float(item[0]), item[1], item[2]  # type: ignore[misc]
+    return float(item[0]), item[1], None
 
 
 def _report(progress: Progress | None, index: int, total: int | None, rows: _Rows, done: bool = False) -> None:

@@ -28,10 +28,14 @@ class InitialPose:
     warning: str = ""
 
 
-def bag_scans(bag: Any, sensor: str = "OS0") -> Iterator[tuple[float, np.ndarray]]:
-    """(header stamp, xyz) of every points message of `sensor`, in record order."""
+def bag_scans(bag: Any, sensor: str = "OS0") -> Iterator[tuple]:
+    """(header stamp, xyz[, per-point times]) of every points message of `sensor`, in record order;
+    the times (s after the stamp) come with drivers that publish them, for deskewing."""
     for frame in bag.frames(sensors=[sensor], roles=("points",)):
-        yield frame.stamp, frame.xyz()
+        if frame.has_time:
+            yield frame.stamp, frame.xyz(), frame.points["time"].ravel()
+        else:
+            yield frame.stamp, frame.xyz()
 
 
 def initial_from_trajectory(traj: Trajectory, stamp: float, source: str) -> InitialPose:
@@ -41,19 +45,23 @@ def initial_from_trajectory(traj: Trajectory, stamp: float, source: str) -> Init
     return InitialPose(pose, f"{source} (pose at {traj.stamps[i]:.3f} s)")
 
 
-def initial_from_bag(bag: Any) -> InitialPose:
-    """The first MOCAP pose, else the first GNSS fix (ENU position, identity orientation), else
-    identity — each with a note. The pose is taken as the lidar's pose in the map frame, which
-    holds when the map was built in the MOCAP/GNSS frame."""
+def initial_from_bag(bag: Any, sensor: str = "OS0") -> InitialPose:
+    """The lidar's pose at its first scan from the MOCAP pose nearest in time (MOCAP poses are of
+    base_link), else from the first GNSS fix (ENU position, no heading: identity base
+    orientation), else identity; base_link poses are carried to the lidar with its published
+    extrinsic. This is the lidar's pose in the map frame when the map is in the MOCAP/GNSS frame."""
+    extrinsic = bag.manifest.extrinsic(sensor).matrix()
+    first = float(bag.stamps(sensor)[0]) if bag.has(sensor) and bag.count(sensor) else bag.start
     if bag.has("MOCAP", "pose"):
-        f = bag.frame("MOCAP", 0, "pose")
-        return InitialPose(pose_matrix(f.position, f.quaternion_xyzw), f"first MOCAP pose ({f.topic})")
+        f = bag.frame_at("MOCAP", first, "pose")
+        base = pose_matrix(f.position, f.quaternion_xyzw)
+        return InitialPose(base @ extrinsic, f"MOCAP pose at {f.stamp:.3f} s ({f.topic}) with the {sensor} extrinsic")
     if bag.has("GNSS", "fix"):
         f = bag.frame("GNSS", 0, "fix")
-        pose = np.eye(4)
-        pose[:3, 3] = f.enu
-        note = "GNSS gives no heading: initial orientation is identity"
-        return InitialPose(pose, f"first GNSS fix ({f.topic})", note)
+        base = np.eye(4)
+        base[:3, 3] = f.enu
+        note = "GNSS gives no heading: initial orientation is the identity"
+        return InitialPose(base @ extrinsic, f"first GNSS fix ({f.topic})", note)
     return InitialPose(np.eye(4), "identity", "no --init, MOCAP pose or GNSS fix: starting from the identity pose")
 
 
@@ -66,7 +74,7 @@ def localize_bag(
     progress: Progress | None = None,
 ) -> LocalizationResult:
     """Sequential localisation of a bag's `sensor` scans (stamps: the messages' header stamps)."""
-    start = initial or initial_from_bag(bag)
+    start = initial or initial_from_bag(bag, sensor)
     if progress is not None and start.warning:
         progress.log(f"warning: {start.warning}")
     return localize_sequence(ndt_map, bag_scans(bag, sensor), start.pose, config, progress, total=bag.count(sensor))
