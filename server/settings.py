@@ -59,16 +59,14 @@ class Settings:
         return self.data_dir / "sequences" / name
 
     def viewer_link(self, sequence: str, submission_id: int | None = None) -> str | None:
-        """The 3D comparison URL served by the viewer, or None when no viewer is configured."""
+        """The 3D comparison URL served by the viewer, or None when no viewer is configured.
+        The URL pattern is the viewer's (web.viewer.links: the selection travels in viser's websocket path)."""
         if not self.viewer_url:
             return None
-        from urllib.parse import urlencode
+        from web.viewer.links import viewer_link
 
-        query = {"sequence": sequence}
-        if submission_id is not None:
-            query["submission"] = str(submission_id)
-        sep = "&" if "?" in self.viewer_url else "?"
-        return f"{self.viewer_url}{sep}{urlencode(query)}"
+        return viewer_link(self.viewer_url, sequence, [submission_id] if submission_id is not None else [],
+                           view="Compare")
 
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None, **overrides: object) -> Settings:

@@ -15,6 +15,7 @@ from pipeline.manifest import REPO_ROOT, load_manifest
 from pipeline.trajectory import parse_trajectory
 from server.scoring import load_ground_truth
 from server.seed import DEMO_RUNS, DemoRun, demo_trajectory
+from web.viewer.links import Selection, parse_selection, viewer_link
 
 VIEWER = "http://viewer.test:8080/"
 
@@ -89,7 +90,9 @@ def test_upload_is_scored_like_the_evaluation_with_the_sensor_extrinsic(server, 
     assert sub["ape_rmse"] == pytest.approx(expected.stats["rmse"], rel=1e-12)
     assert sub["matched"] == expected.matched and not sub["diverged"]
     assert sub["gt_file"] == manifest.sequence("Indoor07").ground_truth.files[0].path
-    assert sub["viewer_url"] == f"{VIEWER}?sequence=Indoor07&submission={sub['id']}"
+    assert sub["viewer_url"] == viewer_link(VIEWER, "Indoor07", [sub["id"]], view="Compare")
+    assert parse_selection(sub["viewer_url"].split("/", 3)[3].split("ws://viewer.test:8080", 1)[1]) == Selection(
+        "Indoor07", (sub["id"],), "Compare")
     assert len(full["errors"]) == expected.matched
     np.testing.assert_allclose(full["errors"], expected.errors)
     # without the extrinsic the lever arm of the Avia is left in: a different (worse) score
@@ -251,7 +254,8 @@ def test_leaderboard_ranks_published_and_submitted_rows(server, tokens):
     assert velo["ape_mean"] == pytest.approx((0.072 + 0.093 + 0.472 + 0.698 + 0.911 + 1.001) / 6)
     subs = [r for r in board["rows"] if r["source"] == "submission"]
     assert subs and all(r["page_url"] == f"/submissions/{r['submission_id']}" for r in subs)
-    assert all(r["viewer_url"].startswith(VIEWER + "?sequence=Indoor06&submission=") for r in subs)
+    assert all(r["viewer_url"] == viewer_link(VIEWER, "Indoor06", [r["submission_id"]], view="Compare")
+               for r in subs)
 
 
 def test_leaderboard_html_works_without_javascript(server):
