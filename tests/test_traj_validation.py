@@ -236,3 +236,44 @@ def test_input_error_after_parsing_keeps_the_unit_note():
     messages = [f.message for f in err.value.findings]
     assert messages[0].startswith("stamp 1654618297.0 s is earlier than 1654618298.0 s on line 1")
     assert messages[1].startswith("stamps read as nanoseconds")
+
+
+def test_a_real_ros_bag_is_rejected_as_binary(tmp_path):
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = tmp_path / "run.bag"
+    typestore = get_typestore(Stores.ROS1_NOETIC)
+    with Writer(bag) as writer:
+        conn = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=typestore)
+        msg = typestore.types["std_msgs/msg/String"](data="hello")
+        writer.write(conn, 1, typestore.serialize_ros1(msg, "std_msgs/msg/String"))
+    with pytest.raises(InputError) as err:
+        read_trajectory(bag)
+    finding = err.value.findings[0]
+    assert finding.path == str(bag) and finding.line is not None
+    assert "binary data (a NUL byte) at byte offset" in finding.message
+    assert "this is not a text trajectory file" in finding.message
+
+
+def test_line_numbers_skip_comments_and_blank_lines_in_vectorised_parsers(engine):
+    text = "# recorded 2022-06-07\n1.0 0 0 0 0 0 0 1\n\n# pause\n1.0 0.1 0 0 0 0 0 1\n1.2 0 0 0 0 0 0 1\n"
+    tf = parse_trajectory(text, "c.tum", engine=engine)
+    assert tf.trajectory.meta["parser"] == engine
+    assert [(f.line, f.message) for f in tf.findings][0] == (5, "stamp 1.0 s repeats the stamp on line 2")
+
+
+def test_errors_after_a_header_name_the_right_line_in_every_engine(engine):
+    text = "# comment\ntimestamp x y z qx qy qz qw\n" + GOOD + "1.05 0 0 0 0 0 0 1\n"
+    errors = _errors(text, engine=engine)
+    assert errors == [
+        (5, None, "stamp 1.05 s is earlier than 1.1 s on line 4: stamps must not decrease (sort the file by time)")
+    ]
+
+
+def test_nanosecond_csv_problems_are_located(engine):
+    row = "{},1,2,3,0,0,0,0,0,0,1, \n"
+    text = row.format(1645961844820816858) + row.format(1645961844830816858) + row.format(1645961844825816858)
+    errors = _errors(text, "gt.csv", engine=engine)
+    assert errors[0][0] == 3
+    assert errors[0][2].startswith("stamp 1645961844.8258169 s is earlier than 1645961844.8308167 s on line 2")

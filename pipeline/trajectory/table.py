@@ -1,7 +1,7 @@
 """Reading the numbers of a trajectory file into a table, fast when the file is clean.
 
 Two vectorised parsers: numpy's C `loadtxt` for small files, where pandas' import (0.2-0.5 s)
-would cost more than the parse, and pandas' C parser for large ones (about 6x faster per line).
+would cost more than the parse, and pandas' C parser for large ones (3-6x faster per line).
 Their result is checked with whole-array operations. Only when they fail (or find something odd)
 does a line-by-line pass run, which is slow but knows, for every problem, the line, the column and
 the offending cell.
@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 import re
+import sys
 import warnings
 from dataclasses import dataclass
 
@@ -48,7 +49,7 @@ def read_table(data: bytes, layout: Layout, spec: FormatSpec, path: str, engine:
         raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
     body = data[layout.body_offset :]
     if engine == "auto":
-        engine = "numpy" if len(body) <= SMALL_FILE_BYTES else "pandas"
+        engine = _auto_engine(len(body))
     if layout.n_values in spec.column_counts:
         table = None
         if engine == "numpy":
@@ -59,6 +60,14 @@ def read_table(data: bytes, layout: Layout, spec: FormatSpec, path: str, engine:
             table.engine = engine
             return table
     return _read_lines(body, layout, spec, path)
+
+
+def _auto_engine(size: int) -> str:
+    # pandas parses ~3x faster per line; only its import makes numpy the better choice, so once
+    # some other code has imported it (a server, a notebook) pandas wins at every size.
+    if size > SMALL_FILE_BYTES or "pandas" in sys.modules:
+        return "pandas"
+    return "numpy"
 
 
 def _wants_int_stamps(layout: Layout, spec: FormatSpec) -> bool:
