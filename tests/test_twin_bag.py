@@ -145,6 +145,10 @@ def test_seeded_runs_are_reproducible(run, tmp_path):
     again = simulate(_config(), tmp_path / "a")
     for name in ("bag", "trajectory", "mesh", "extrinsics", "config"):
         assert _sha(getattr(again, name)) == _sha(getattr(run, name)), name
+    alone = simulate(_config(sensors=("Velo",)), tmp_path / "c")  # a sensor subset leaves Velo unchanged
+    with open_bag(alone.bag) as b, open_bag(run.bag) as a:
+        assert b.count("Velo") == a.count("Velo")
+        assert all(np.array_equal(a.frame("Velo", i).raw, b.frame("Velo", i).raw) for i in (0, 7))
     other = simulate(_config(seed=4, duration_s=0.5, sensors=("Avia",)), tmp_path / "b")
     with open_bag(other.bag) as b, open_bag(run.bag) as a:
         assert not np.array_equal(a.frame("Avia", 0).xyz()[:100], b.frame("Avia", 0).xyz()[:100])

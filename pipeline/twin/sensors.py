@@ -3,6 +3,7 @@ the table leaves out (minimum range, range noise, IMU rates), and their mounting
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -84,7 +85,9 @@ def lidar_spec(manifest: Manifest, key: str, noise: NoiseConfig) -> LidarSpec:
     )
 
 
-def mounts(manifest: Manifest, config: SimConfig, rng: np.random.Generator) -> dict[str, Mount]:
+def mounts(
+    manifest: Manifest, config: SimConfig, rng_for: Callable[[str], np.random.Generator]
+) -> dict[str, Mount]:
     """The extrinsics used for the run: published (calibration tool), nominal (hand-measured URDF), or
     published with a seeded perturbation (to test calibration methods against known errors)."""
     kind: ExtrinsicsKind = config.extrinsics
@@ -95,7 +98,7 @@ def mounts(manifest: Manifest, config: SimConfig, rng: np.random.Generator) -> d
         m = e.matrix()
         source = e.source
         if kind == "perturbed":
-            m = _perturb(m, config.noise, rng)
+            m = _perturb(m, config.noise, rng_for(key))
             source = f"{e.source}, perturbed by the twin (seeded)"
         out[key] = Mount(key, e.sensor, e.frame_id, m, source)
     return out

@@ -92,7 +92,8 @@ def rebuild(config: SimConfig) -> tuple[Scene, Motion, dict[str, Mount]]:
     the config in its .sim.json): the truth at any time, with velocities and rates."""
     scene = build_scene(config.scene)
     motion = Motion(scene, config.motion, config.duration_s, _rng(config.seed, "motion"))
-    return scene, motion, mounts(load_manifest(), config, _rng(config.seed, "extrinsics"))
+    used = mounts(load_manifest(), config, lambda key: _rng(config.seed, "extrinsics", LIDAR_KEYS.index(key)))
+    return scene, motion, used
 
 
 def _prepare(config: SimConfig, timer: _Timer) -> _Run:
@@ -120,8 +121,7 @@ def _prepare(config: SimConfig, timer: _Timer) -> _Run:
 
 def _frame_stamps(run: _Run, key: str) -> np.ndarray:
     period = run.specs[key].period_s
-    stamps = np.arange(run.lidar_phase[key], run.config.duration_s - period + 1e-9, period)
-    return stamps
+    return np.arange(run.lidar_phase[key], run.config.duration_s - period + 1e-9, period)
 
 
 @dataclass(frozen=True)
@@ -266,8 +266,8 @@ def _simulate_into(
     progress.update("scene", 0.0, config.scene.name)
     run = _prepare(config, timer)
     stamps = {k: _frame_stamps(run, k) for k in config.sensors}
-    rngs = {k: _rng(config.seed, "lidar", LIDAR_KEYS.index(k)) for k in config.sensors}
-    amb = _rng(config.seed, "ambient")
+    rngs = {k: (_rng(config.seed, "lidar", LIDAR_KEYS.index(k)), _rng(config.seed, "ambient", LIDAR_KEYS.index(k)))
+            for k in config.sensors}  # fmt: skip
     mocap_rng, gnss_rng = _rng(config.seed, "mocap"), _rng(config.seed, "gnss")
     counts = run.points
     sources: Counter = Counter()
@@ -279,7 +279,7 @@ def _simulate_into(
             msgs: list[_Msg] = []
             for key in config.sensors:
                 for stamp in stamps[key][(stamps[key] >= lo) & (stamps[key] < hi)]:
-                    msgs += _lidar_messages(run, writer, key, float(stamp), timer, (rngs[key], amb), counts)
+                    msgs += _lidar_messages(run, writer, key, float(stamp), timer, rngs[key], counts)
             msgs += _imu_messages(run, lo, hi)
             if config.with_mocap:
                 msgs += _mocap_messages(run, lo, hi, mocap_rng)
