@@ -156,3 +156,38 @@ def test_frames_outlive_the_bag(tmp_path):
     assert kept[0].raw["x"][0] == 5 and kept[0].points["x"].sum() == 5 * 2048
     assert [f.raw["x"][0] for f in kept[1:]] == [0, 1, 2, 3]
     assert not kept[0].raw.flags.writeable
+
+
+def test_a_topic_recorded_on_two_connections_is_one_stream(tmp_path):
+    """Two publishers (or two recording sessions) on one topic: one stream, merged in time order."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    t = store.types
+    path = tmp_path / "two.bag"
+    with Writer(path) as w:
+        conns = [
+            w.add_connection("/mavros/imu/data", "sensor_msgs/msg/Imu", typestore=store, callerid=name)
+            for name in ("/node_a", "/node_b")
+        ]
+        for k in range(6):
+            ns = 10**9 + k * 10**7
+            stamp = t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+            vec = t["geometry_msgs/msg/Vector3"](x=float(k), y=0.0, z=0.0)
+            msg = t["sensor_msgs/msg/Imu"](
+                header=t["std_msgs/msg/Header"](seq=k, stamp=stamp, frame_id="imu"),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                orientation_covariance=np.zeros(9),
+                angular_velocity=vec,
+                angular_velocity_covariance=np.zeros(9),
+                linear_acceleration=vec,
+                linear_acceleration_covariance=np.zeros(9),
+            )
+            w.write(conns[k % 2], ns, store.serialize_ros1(msg, "sensor_msgs/msg/Imu"))
+    with open_bag(path) as bag:
+        assert bag.count("GNSS", "imu") == 6
+        assert [f.angular_velocity[0] for f in bag.frames(["GNSS"], roles=("imu",))] == [0, 1, 2, 3, 4, 5]
+        assert [bag.frame("GNSS", i, "imu").angular_velocity[0] for i in range(6)] == [0, 1, 2, 3, 4, 5]
+        assert bag.frame_at("GNSS", 1.031, "imu").index == 3
+        np.testing.assert_array_equal(bag.imu_series("GNSS").angular_velocity[:, 0], np.arange(6))

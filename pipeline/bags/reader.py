@@ -69,11 +69,26 @@ class StreamInfo:
 
 @dataclass
 class _Stream:
-    conn: Any
+    """One topic; several connections when a bag has more than one publisher or recording session on it."""
+
+    conns: list[Any]
     sensor: str | None
     role: str | None
     msgtype: str
     inferred: bool
+
+    @property
+    def conn(self) -> Any:
+        return self.conns[0]
+
+
+@dataclass(frozen=True)
+class _Index:
+    """A stream's record times in order, and for each the connection and its index in that connection."""
+
+    times: np.ndarray  # int64 ns
+    owner: np.ndarray  # position in _Stream.conns
+    local: np.ndarray
 
 
 class TiersBag:
@@ -109,9 +124,13 @@ class TiersBag:
         self.typestore = build_typestore(self.fmt, embedded, bundled=self._bundled)
         self._livox_fast = {c.msgtype: _standard_livox(self.typestore, c.msgtype) for c in conns if is_livox(c.msgtype)}
         self.release: Release | None = release or detect_release({c.topic for c in conns}, self.manifest)
-        by_topic = {c.topic: c for c in conns}
+        by_topic: dict[str, Any] = {}
+        grouped: dict[str, list[Any]] = {}
+        for c in conns:
+            by_topic.setdefault(c.topic, c)
+            grouped.setdefault(c.topic, []).append(c)
         assignments = assign_topics(
-            [(c.topic, c.msgtype) for c in conns],
+            [(t, c.msgtype) for t, c in by_topic.items()],
             self.release,
             self.manifest,
             sample_cloud=lambda topic: self._sample_cloud(by_topic[topic]),
@@ -120,8 +139,10 @@ class TiersBag:
             overrides=topics,
         )
         self._streams = [
-            _Stream(by_topic[a.topic], a.sensor, a.role, normalise_msgtype(a.msgtype), a.inferred) for a in assignments
+            _Stream(grouped[a.topic], a.sensor, a.role, normalise_msgtype(a.msgtype), a.inferred) for a in assignments
         ]
+        self._by_topic = {s.conn.topic: s for s in self._streams}
+        self._indexes: dict[str, _Index] = {}
         self._by_key = {(s.sensor, s.role): s for s in self._streams if s.sensor and s.role}
         self._enu_origin: dict[str, tuple[float, float, float]] = {}
 
@@ -136,6 +157,25 @@ class TiersBag:
 
     def close(self) -> None:
         self._backend.close()
+
+    def _index(self, s: _Stream) -> _Index:
+        index = self._indexes.get(s.conn.topic)
+        if index is None:
+            parts = [self._backend.times(c) for c in s.conns]
+            times = np.concatenate(parts) if len(parts) > 1 else parts[0]
+            owner = np.repeat(np.arange(len(parts)), [p.size for p in parts])
+            local = np.concatenate([np.arange(p.size) for p in parts])
+            order = np.argsort(times, kind="stable")
+            index = _Index(times[order], owner[order], local[order])
+            self._indexes[s.conn.topic] = index
+        return index
+
+    def _times(self, s: _Stream) -> np.ndarray:
+        return self._index(s).times
+
+    def _raw(self, s: _Stream, index: int) -> tuple[int, bytes | memoryview]:
+        ix = self._index(s)
+        return self._backend.raw(s.conns[int(ix.owner[index])], int(ix.local[index]))
 
     # -- overview ------------------------------------------------------------------------------------
     @property
@@ -170,7 +210,7 @@ class TiersBag:
         return out
 
     def _info(self, s: _Stream) -> StreamInfo:
-        times = self._backend.times(s.conn) * 1e-9
+        times = self._times(s) * 1e-9
         n = times.size
         rate = (n - 1) / (times[-1] - times[0]) if n > 1 and times[-1] > times[0] else None
         return StreamInfo(
@@ -208,14 +248,14 @@ class TiersBag:
 
     def stamps(self, sensor: str, role: str = "points") -> np.ndarray:
         """Record times (float64 s) of every message of the stream, from the bag index (no data read)."""
-        return self._backend.times(self._stream(sensor, role).conn) * 1e-9
+        return self._times(self._stream(sensor, role)) * 1e-9
 
     def count(self, sensor: str, role: str = "points") -> int:
-        return int(self._backend.times(self._stream(sensor, role).conn).size)
+        return int(self._times(self._stream(sensor, role)).size)
 
     def index_at(self, sensor: str, t: float, role: str = "points") -> int:
         """Index of the message whose record time is nearest to t (ties go to the earlier one)."""
-        times = self._backend.times(self._stream(sensor, role).conn)
+        times = self._times(self._stream(sensor, role))
         if times.size == 0:
             raise KeyError(f"{self.path.name}: stream {sensor}/{role} has no messages")
         t_ns = int(round(t * 1e9))
@@ -231,11 +271,11 @@ class TiersBag:
     def frame(self, sensor: str, index: int, role: str = "points") -> Frame:
         """Message number `index` (negative counts from the end) of the stream."""
         s = self._stream(sensor, role)
-        n = self._backend.times(s.conn).size
+        n = self._times(s).size
         if not -n <= index < n:
             raise IndexError(f"{sensor}/{role} has {n} messages; index {index} is out of range")
         index %= n
-        t_ns, raw = self._backend.raw(s.conn, index)
+        t_ns, raw = self._raw(s, index)
         return self._decode(s, index, t_ns, raw)
 
     def imu_series(
@@ -249,7 +289,7 @@ class TiersBag:
         stop_ns = None if stop is None else int(round(stop * 1e9))
         stamps, rows, frame_id = [], [], ""
         try:
-            for _, _, raw in self._backend.messages([s.conn], start_ns, stop_ns):
+            for _, _, raw in self._backend.messages(s.conns, start_ns, stop_ns):
                 stamp, frame_id, values = dec.imu_from_bytes(raw, self.fmt)
                 stamps.append(stamp)
                 rows.append(values)
@@ -284,15 +324,12 @@ class TiersBag:
             return
         start_ns = None if start is None else int(round(start * 1e9))
         stop_ns = None if stop is None else int(round(stop * 1e9))
-        by_id = {s.conn.id: s for s in chosen}
-        counters = {
-            s.conn.id: 0 if start_ns is None else int(np.searchsorted(self._backend.times(s.conn), start_ns))
-            for s in chosen
-        }
-        for conn, t_ns, raw in self._backend.messages([s.conn for s in chosen], start_ns, stop_ns):
-            s = by_id[conn.id]
-            index = counters[conn.id]
-            counters[conn.id] = index + 1
+        counters = {id(s): 0 if start_ns is None else int(np.searchsorted(self._times(s), start_ns)) for s in chosen}
+        conns = [c for s in chosen for c in s.conns]
+        for conn, t_ns, raw in self._backend.messages(conns, start_ns, stop_ns):
+            s = self._by_topic[conn.topic]
+            index = counters[id(s)]
+            counters[id(s)] = index + 1
             yield self._decode(s, index, t_ns, raw)
 
     # -- decoding ------------------------------------------------------------------------------------
@@ -353,7 +390,7 @@ class TiersBag:
         origin = self._enu_origin.get(s.conn.topic)
         if origin is None:
             if first is None:
-                _, raw0 = self._backend.raw(s.conn, 0)
+                _, raw0 = self._raw(s, 0)
                 first = self._deserialize(raw0, s.conn.msgtype)
             origin = (float(first.latitude), float(first.longitude), float(first.altitude))
             self._enu_origin[s.conn.topic] = origin

@@ -384,4 +384,3 @@ def _livox_points_bytes(points: np.ndarray, fmt: Format) -> bytes | memoryview:
     padded[:, : LIVOX_POINT_DTYPE.itemsize] = packed.view(np.uint8).reshape(packed.size, -1)
     # No padding after the last point: CDR pads before a member, not at the end of the message.
     return padded.tobytes()[: -(_LIVOX_CDR_STRIDE - LIVOX_POINT_DTYPE.itemsize)]
-
