@@ -235,7 +235,7 @@ def test_compare_view_from_a_leaderboard_link(world, tmp_path):
     assert "leaderboard" in s.header.content
     # The error plot's cursor follows the timeline.
     s.seek(s.clock.start + 2.0)
-    _until(lambda: abs(view.plot.data[0][np.isfinite(view.plot.data[-1])][0] - 2.0) < 1e-6, what="cursor")
+    _until(lambda: abs(view.plot.data[0][np.argmax(view.plot.data[-1])] - 2.0) < 1e-6, what="cursor")
     marker = np.array(view.nodes[f"marker/sub:{ids[0]}"].position, copy=True)
     s.seek(s.clock.start + 0.5)
     _until(lambda: not np.allclose(view.nodes[f"marker/sub:{ids[0]}"].position, marker),
@@ -244,6 +244,25 @@ def test_compare_view_from_a_leaderboard_link(world, tmp_path):
     _until(lambda: view._drawn is not None and view._drawn[2], what="colour by error")
     assert len(np.unique(view.nodes[f"est/sub:{ids[1]}"].colors.reshape(-1, 3), axis=0)) > 5
     _not_blank(page, tmp_path / "compare.png")
+    page.close()
+
+
+@pytest.mark.parametrize("form", ["server", "plain query"])
+def test_links_into_the_viewer(world, form):
+    """The leaderboard's link (server.settings) and a hand-written plain `?sequence=` link both
+    open the viewer on the linked sequence, submission and view."""
+    from server.settings import Settings
+
+    app, ids = world["app"], world["ids"]
+    if form == "server":
+        link = Settings(viewer_url=app.url).viewer_link(SEQ, ids[1])
+    else:
+        link = f"{app.url}?sequence={SEQ}&submission={ids[1]}&view=Compare"
+    page, s = _open(world, link)
+    assert s.selection.sequence == SEQ and s.selection.submissions == (ids[1],)
+    assert s.context.files.name == SEQ and s.active_view == "Compare"
+    view = s.views["Compare"]
+    _until(lambda: list(view.overlays) == [f"sub:{ids[1]}"], what="the linked submission overlaid")
     page.close()
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import threading
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,25 @@ def _request_path(server: viser.ViserServer, client_id: int) -> str:
     conn = getattr(ws, "_live_connections", {}).get(client_id) if ws is not None else None
     request = getattr(conn, "request", None)
     return str(getattr(request, "path", "") or "")
+
+
+def _page_query(client: viser.ClientHandle, timeout: float = 3.0) -> str:
+    """The page's own query string (`?sequence=...&submission=...`), read in the browser: viser
+    drops it from the websocket URL. A line of JavaScript copies it into a one-off localStorage key
+    under viser's user prefix, then the server reads that key back. "" when the browser does not
+    answer (the user then picks in the panel)."""
+    from viser import _messages
+
+    key = f"lidarbench-query-{uuid.uuid4().hex}"
+    source = f"try {{ localStorage.setItem('viser-user:{key}', window.location.search); }} catch (e) {{}}"
+    try:
+        client._websock_connection.queue_message(_messages.RunJavascriptMessage(source=source))
+        client.flush()
+        value = client.local_storage.get_item(key, timeout=timeout)
+        client.local_storage.remove_item(key)
+    except (AttributeError, RuntimeError, TimeoutError):
+        return ""
+    return value or ""
 
 
 def read_ground_truth(path: Path) -> Any:
@@ -309,6 +329,8 @@ class ViewerApp:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         selection = parse_selection(_request_path(self.server, client.client_id))
+        if selection == Selection():
+            selection = parse_selection(_page_query(client))
         session = ClientSession(self, client, selection)
         with self._lock:
             self.sessions[client.client_id] = session

@@ -68,22 +68,21 @@ def compute_overlay(ref: Any, est: Any, candidate: Candidate, colour: tuple[int,
 
 def error_plot_data(overlays: list[Overlay], t0: float, t1: float, now: float) -> tuple[np.ndarray, ...]:
     """uPlot data: a shared time axis (relative s), one error series per overlay and a cursor
-    series that is a vertical line at `now` (two samples at the same x, NaN elsewhere)."""
+    series drawn as a spike at `now` (three samples at x = now: 0, top, 0; zero elsewhere, on the
+    axis). uPlot has no gaps in numeric arrays (NaN breaks its autoscale), so nothing is NaN:
+    errors before/after an overlay's span hold its first/last value."""
     grid = np.linspace(t0, t1, PLOT_SAMPLES)
     now = float(np.clip(now, t0, t1))
     i = int(np.searchsorted(grid, now))
-    xs = np.insert(grid, i, [now, now])
+    xs = np.insert(grid, i, [now, now, now])
     series = []
     top = 0.0
     for o in overlays:
-        y = np.full(len(xs), np.nan)
-        if len(o.stamps) > 1:
-            y = np.interp(xs, o.stamps, o.errors, left=np.nan, right=np.nan)
+        y = np.interp(xs, o.stamps, o.errors) if len(o.stamps) else np.zeros(len(xs))
         series.append(y)
-        if np.isfinite(y).any():
-            top = max(top, float(np.nanmax(y)))
-    cursor = np.full(len(xs), np.nan)
-    cursor[i], cursor[i + 1] = 0.0, top * 1.05 if top > 0 else 1.0
+        top = max(top, float(y.max()) if len(y) else 0.0)
+    cursor = np.zeros(len(xs))
+    cursor[i + 1] = top * 1.05 if top > 0 else 1.0
     return (xs - t0, *series, cursor)
 
 

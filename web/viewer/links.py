@@ -1,13 +1,14 @@
 """Links between the leaderboard and the viewer (pure string work, no heavy imports).
 
-viser's page opens its websocket on the page URL *without* the query string, so a plain
-`?sequence=...` never reaches the server. The link therefore carries the selection in the
-websocket path, using viser's own `?websocket=` parameter:
+Two link forms open the viewer on a selection:
 
+    http://HOST:PORT/?sequence=Indoor06&submission=3,5&view=Compare        (plain query)
     http://HOST:PORT/?websocket=ws://HOST:PORT/sequence=Indoor06/submission=3,5
 
-`parse_selection` reads that path back on the server side. Plain `?sequence=` links still open
-the viewer; the user then picks the sequence in the panel."""
+viser's page opens its websocket on the page URL *without* the query string, so the plain form
+is read back from the browser after connecting (app._page_query); the second form carries the
+selection in the websocket path itself (viser's own `?websocket=` parameter) and needs no round
+trip. `parse_selection` reads either."""
 
 from __future__ import annotations
 
