@@ -219,3 +219,9 @@ def test_kitti_comma_and_space_variants():
     b = parse_trajectory(text.replace(" ", ","), "k.txt").trajectory
     np.testing.assert_array_equal(a.positions, b.positions)
     assert parse_trajectory(text.replace(" ", ","), "k.txt").format == "kitti"
+
+
+def test_data_after_a_long_comment_block_is_found():
+    comments = "".join(f"# calibration note {i:05d} " + "x" * 60 + "\n" for i in range(2000))  # > 64 KiB
+    tf = parse_trajectory(comments + "\n".join(TUM_LINES) + "\n", "long.tum")
+    assert tf.format == "tum" and len(tf.trajectory) == 3

@@ -49,10 +49,19 @@ def split_fields(line: str, comma: bool) -> list[str]:
     return cells
 
 
-def _first_data_line(head: str, path: str) -> tuple[int, str, list[str], str | None]:
-    """(0-based index, content, comment lines before it, header line or None)."""
+@dataclass(frozen=True)
+class _Head:
+    index: int  # 0-based line of the first data row
+    content: str  # that row without comment and surrounding white space
+    comments: list[str]  # comment lines before it
+    header: str | None  # a column-name row before it, if any
+    header_index: int | None
+
+
+def _first_data_line(head: str, path: str) -> _Head | None:
+    """The first data row of `head`; None when `head` holds none."""
     comments: list[str] = []
-    header: str | None = None
+    header: tuple[int, str] | None = None
     for i, raw in enumerate(physical_lines(head)):
         content = strip_comment(raw)
         if not content:
@@ -61,13 +70,26 @@ def _first_data_line(head: str, path: str) -> tuple[int, str, list[str], str | N
             continue
         first = re.split(r"[,\s]+", content)[0]
         if header is None and not _NUMBER.fullmatch(first):
-            header = content  # a column-name row such as "timestamp,x,y,z,..."
+            header = (i, content)  # a column-name row such as "timestamp,x,y,z,..."
             continue
-        return i, content, comments, header
-    raise InputError.single(
-        "the file is empty" if not head.strip() else "no data rows: the file has only comments or blank lines",
-        path,
-    )
+        return _Head(i, content, comments, header[1] if header else None, header[0] if header else None)
+    return None
+
+
+def _sniff(data: bytes, path: str) -> _Head:
+    """The first data row, looking at the first HEAD_BYTES (complete lines) and, if needed, all of it."""
+    head_bytes = data[:HEAD_BYTES]
+    if len(data) > HEAD_BYTES:
+        head_bytes = head_bytes[: head_bytes.rfind(b"\n") + 1] or head_bytes
+    found = _first_data_line(head_bytes.decode("utf-8", errors="replace"), path)
+    if found is None and len(head_bytes) < len(data):
+        found = _first_data_line(data.decode("utf-8", errors="replace"), path)
+    if found is None:
+        empty = not data.strip()
+        raise InputError.single(
+            "the file is empty" if empty else "no data rows: the file has only comments or blank lines", path
+        )
+    return found
 
 
 def _guess_format(n: int, cells: list[str], headers: str, line: int, path: str) -> str:
@@ -95,32 +117,27 @@ def detect_layout(data: bytes, path: str, fmt: str | None = None) -> Layout:
     """The layout of `data` (checked text bytes); the format is detected unless `fmt` is given."""
     if fmt is not None:
         spec_for(fmt)
-    head_bytes = data[:HEAD_BYTES]
-    if len(data) > HEAD_BYTES:  # only complete lines
-        head_bytes = head_bytes[: head_bytes.rfind(b"\n") + 1] or head_bytes
-    head = head_bytes.decode("utf-8", errors="replace")
-    index, content, comments, header = _first_data_line(head, path)
-    comma = "," in content
-    cells = split_fields(content, comma)
-    headers = "\n".join([*comments, header or ""])
-    chosen = fmt or _guess_format(len(cells), cells, headers, index + 1, path)
+    head = _sniff(data, path)
+    comma = "," in head.content
+    cells = split_fields(head.content, comma)
+    headers = "\n".join([*head.comments, head.header or ""])
+    chosen = fmt or _guess_format(len(cells), cells, headers, head.index + 1, path)
     body_offset, first_line = 0, 1
-    if header is not None:
-        header_index = next(i for i, ln in enumerate(physical_lines(head)) if strip_comment(ln) == header)
-        body_offset = _offset_of_line(data, header_index + 1)
-        first_line = header_index + 2
+    if head.header_index is not None:
+        body_offset = _offset_of_line(data, head.header_index + 1)
+        first_line = head.header_index + 2
     return Layout(
         fmt=chosen,
         detected=fmt is None,
         body_offset=body_offset,
         first_line=first_line,
         comma=comma,
-        single_space=not comma and " ".join(cells) == content,
-        trailing_comma=comma and content.rstrip().endswith(","),
+        single_space=not comma and " ".join(cells) == head.content,
+        trailing_comma=comma and head.content.endswith(","),
         int_stamps=bool(_INT.fullmatch(cells[0])),
         n_values=len(cells),
-        sniffed_line=index + 1,
-        header=header,
+        sniffed_line=head.index + 1,
+        header=head.header,
     )
 
 
