@@ -40,8 +40,8 @@ def geodetic_to_enu(
 
 
 def enu_to_geodetic(enu: np.ndarray, origin: tuple[float, float, float]) -> np.ndarray:
-    """Inverse of geodetic_to_enu: (..., 3) lat, lon (degrees), alt (m). Iterative latitude (Bowring-free,
-    converges to < 1e-9 deg in a handful of steps for terrestrial altitudes)."""
+    """Inverse of geodetic_to_enu: (..., 3) lat, lon (degrees), alt (m). Latitude by fixed-point iteration,
+    which settles well below 1e-9 deg within eight steps at terrestrial altitudes."""
     lat0, lon0, alt0 = origin
     la, lo = np.radians(lat0), np.radians(lon0)
     rot = np.array(
