@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
-from pipeline.ndt import NdtConfig, NdtMap, preprocess_scan, register  # noqa: E402
+from pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register  # noqa: E402
 from pipeline.ndt.io import write_cloud  # noqa: E402
 from pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory  # noqa: E402
 
@@ -233,26 +234,33 @@ def main() -> int:
     import numba
 
     threads = numba.config.NUMBA_NUM_THREADS
-    for n in sorted({1, threads}):
-        secs, cpu, poses, iters = run_ours(ndt_map, scans, guesses, cfg, args.repeats, n)
-        rows.append(summary(f"ours NDT direct7, {n} thread{'s' if n > 1 else ''}", secs, cpu, poses, truth, iters))
+    ours = {}
+    for n, method in [(1, NeighborSearch.DIRECT7), (threads, NeighborSearch.DIRECT7), (threads, NeighborSearch.RADIUS)]:
+        run_cfg = replace(cfg, neighbor_search=method)
+        secs, cpu, poses, iters = run_ours(ndt_map, scans, guesses, run_cfg, args.repeats, n)
+        label = f"ours NDT {method.value}, {n} thread{'s' if n > 1 else ''}"
+        ours[(n, method)] = summary(label, secs, cpu, poses, truth, iters)
+        rows.append(ours[(n, method)])
     secs, cpu, poses, iters = run_gicp(map_points, scans, guesses, args.voxel, args.repeats, threads)
     rows.append(summary(f"small_gicp GICP, {threads} threads", secs, cpu, poses, truth, iters))
     print_table(rows)
 
-    pcl, ours, gicp = rows[0], rows[-2], rows[-1]
-    ratios = {"pcl_over_ours_time": pcl["median_ms"] / ours["median_ms"],
-              "gicp_over_ours_time": gicp["median_ms"] / ours["median_ms"],
-              "pcl_over_ours_time_1_thread": pcl["median_ms"] / rows[2]["median_ms"],
-              "pcl_over_ours_cpu_1_thread": pcl["cpu_median_ms"] / rows[2]["cpu_median_ms"],
-              "ours_over_pcl_t_rmse": ours["t_rmse_mm"] / pcl["t_rmse_mm"],
-              "ours_over_gicp_t_rmse": ours["t_rmse_mm"] / gicp["t_rmse_mm"]}
-    print(f"ours ({threads} threads) is {ratios['pcl_over_ours_time']:.1f}x faster than PCL NDT "
-          f"({ratios['pcl_over_ours_time_1_thread']:.1f}x on 1 thread each; "
-          f"{ratios['pcl_over_ours_cpu_1_thread']:.1f}x in CPU time), "
-          f"{ratios['gicp_over_ours_time']:.2f}x the speed of small_gicp GICP; "
-          f"translation RMSE ours/PCL = {ratios['ours_over_pcl_t_rmse']:.2f}, "
-          f"ours/GICP = {ratios['ours_over_gicp_t_rmse']:.2f}")
+    pcl, gicp = rows[0], rows[-1]
+    best, single = ours[(threads, NeighborSearch.DIRECT7)], ours[(1, NeighborSearch.DIRECT7)]
+    ratios = {"pcl_over_ours_time": pcl["median_ms"] / best["median_ms"],
+              "pcl_over_ours_cpu_1_thread": pcl["cpu_median_ms"] / single["cpu_median_ms"],
+              "pcl_over_ours_time_1_thread": pcl["median_ms"] / single["median_ms"],
+              "gicp_over_ours_time": gicp["median_ms"] / best["median_ms"],
+              "ours_over_pcl_t_rmse": best["t_rmse_mm"] / pcl["t_rmse_mm"],
+              "ours_over_pcl_r_rmse": best["r_rmse_deg"] / pcl["r_rmse_deg"],
+              "ours_over_gicp_t_rmse": best["t_rmse_mm"] / gicp["t_rmse_mm"]}
+    print(f"PCL/ours time: {ratios['pcl_over_ours_time']:.1f}x (ours {threads} threads, wall), "
+          f"{ratios['pcl_over_ours_time_1_thread']:.1f}x (1 thread each, wall), "
+          f"{ratios['pcl_over_ours_cpu_1_thread']:.1f}x (1 thread each, CPU time); "
+          f"GICP/ours time: {ratios['gicp_over_ours_time']:.2f}x; "
+          f"RMSE ours/PCL: translation {ratios['ours_over_pcl_t_rmse']:.2f},"
+          f" rotation {ratios['ours_over_pcl_r_rmse']:.2f};"
+          f" translation RMSE ours/GICP: {ratios['ours_over_gicp_t_rmse']:.2f}")
     (work / "results.json").write_text(json.dumps({"args": vars(args), "rows": rows, "ratios": ratios}, indent=2))
     print(f"wrote {work / 'results.json'}")
     return 0

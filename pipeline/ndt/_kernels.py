@@ -8,8 +8,15 @@ an empty slot holds key -1. Reductions over points are split into a fixed number
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit, prange
+import os
+
+# GNU OpenMP (numba's threading layer here, as open3d's TBB is too old for numba) spins idle
+# threads by default; on a machine shared with other work that makes 2 threads 5x slower than 1.
+# Must be set before the first parallel kernel starts the thread pool.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 _BITS = 21
 _OFFSET = 1 << (_BITS - 1)
