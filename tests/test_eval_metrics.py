@@ -97,11 +97,14 @@ def test_kitti_needs_100_m() -> None:
 
 
 def test_points_score_bands() -> None:
-    errors = np.array([0.005, 0.01, 0.02, 0.05, 0.08, 0.2, 0.5])
+    """Hilti 2023 bands, strict: exactly 1 cm is not "< 1 cm"."""
+    errors = np.array([0.001, 0.005, 0.01, 0.02, 0.05, 0.08, 0.2, 0.4, 0.5])
     s = points_score(errors)
-    assert s.points == 10 + 10 + 6 + 5 + 3 + 1 + 0
-    assert s.max_points == 70 and s.score_percent == pytest.approx(100 * 35 / 70)
+    assert s.points == 20 + 10 + 6 + 6 + 5 + 3 + 1 + 0 + 0
+    assert s.max_points == 20 * 9 and s.score_percent == pytest.approx(100 * 51 / 180)
     assert points_score(np.linspace(0, 1, 1001), checkpoints=11).checkpoints == 11
+    custom = points_score(errors, bands=((0.1, 1),))
+    assert custom.points == 6 and custom.max_points == 9
 
 
 def test_diverged_rule_coverage_and_bound() -> None:
