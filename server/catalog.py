@@ -34,7 +34,8 @@ def local_artifacts(data_dir: Path, name: str) -> LocalArtifacts:
     bags += sorted({str(r.parent) for r in rel if r.name == "metadata.yaml"})  # ROS 2 bag folders
     maps = [str(r) for r in rel if r.suffix in MAP_SUFFIXES]
     gt = [str(r) for r in rel if r.suffix == ".tum" and ("ground" in str(r).lower() or "gt" in r.stem.lower())]
-    calib = [str(r) for r in rel if r.suffix == ".urdf" or (r.suffix == ".json" and "extrinsic" in r.name)]
+    calib = [str(r) for r in rel if r.suffix == ".urdf" or (r.suffix == ".json" and
+                                                           ("extrinsic" in r.name or "calibration" in r.name))]
     return LocalArtifacts(bags, maps, gt, calib)
 
 

@@ -34,13 +34,13 @@ class JobKind:
 BUILTIN = (
     JobKind("score", "server.jobs.runners:score", False, "pipeline.evaluation",
             "re-score one submission (params.submission_id) or every submission of a sequence"),
-    JobKind("build-map", "server.jobs.runners:build_map", True, "pipeline.mapping",
+    JobKind("build-map", "server.jobs.runners:build_map", True, "pipeline.mapping.build",
             "build the prior map of a sequence from its bag (Algorithm 1)"),
-    JobKind("localize", "server.jobs.runners:localize", True, "pipeline.ndt",
+    JobKind("localize", "server.jobs.runners:localize", True, "pipeline.ndt.sources",
             "localise every scan of a bag in the sequence's built map with NDT"),
-    JobKind("groundtruth", "server.jobs.runners:groundtruth", True, "pipeline.ndt",
+    JobKind("groundtruth", "server.jobs.runners:groundtruth", True, "pipeline.mapping.groundtruth",
             "build the map, then localise: a regenerated ground-truth trajectory"),
-    JobKind("calibrate", "server.jobs.runners:calibrate", True, "pipeline.calibration",
+    JobKind("calibrate", "server.jobs.runners:calibrate", True, "pipeline.calibration.run",
             "estimate the lidar extrinsics of a sequence's bag against OS0"),
 )
 

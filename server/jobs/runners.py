@@ -6,12 +6,14 @@ JSON-able summary stored as the job's result."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
 
 from pipeline.diagnostics import InputError
 from pipeline.manifest import load_manifest
+from server.catalog import local_artifacts
 from server.jobs.context import JobContext
 from server.models import Submission
 from server.scoring import Upload, score_upload
@@ -54,3 +56,83 @@ def score(ctx: JobContext) -> dict[str, Any]:
             ctx.progress.log(f"submission {sub_id}: APE mean {result.ape_mean} m, std {result.ape_std} m")
     ctx.progress.update("score", 1.0, f"{len(summary['scored'])} scored")
     return summary
+
+
+# --- the ground-truth pipeline (issues 4 and 5): bags and maps found under <data>/sequences/<Name>/ -------
+
+
+def _find(ctx: JobContext, key: str, found: list[str], what: str) -> Path:
+    """params[key] (relative to the sequence folder, or absolute), else the newest of `found`."""
+    root = ctx.sequence_dir()
+    if ctx.params.get(key):
+        path = Path(str(ctx.params[key]))
+        path = path if path.is_absolute() else root / path
+        if not path.exists():
+            raise InputError.single(f"params.{key}: {path} does not exist", path)
+        return path
+    if not found:
+        raise InputError.single(f"no {what} under {root}; put one there or name it in params.{key}", root)
+    return max((root / f for f in found), key=lambda p: p.stat().st_mtime)
+
+
+def _bag(ctx: JobContext) -> Path:
+    return _find(ctx, "bag", local_artifacts(ctx.data_dir, str(ctx.sequence)).bags, "bag (.bag, .db3, .mcap)")
+
+
+def build_map(ctx: JobContext) -> dict[str, Any]:
+    """Algorithm 1 on the sequence's bag; map files in the job folder. params: bag, config (MapConfig)."""
+    from pipeline.mapping.build import build_map as run
+    from pipeline.mapping.build import summary
+    from pipeline.mapping.config import MapConfig
+
+    config = MapConfig.from_dict(dict(ctx.params.get("config") or {}))
+    return summary(run(_bag(ctx), ctx.artifacts, config, ctx.progress))
+
+
+def groundtruth(ctx: JobContext) -> dict[str, Any]:
+    """build-map then NDT of every scan: groundtruth.tum, ndt_fitness.csv, map and report in the job folder.
+    params: bag, config ({"map": MapConfig, "ndt": NdtConfig fields})."""
+    from pipeline.mapping.build import summary
+    from pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
+
+    config = GroundTruthConfig.from_dict(dict(ctx.params.get("config") or {}))
+    gt = generate_ground_truth(_bag(ctx), ctx.artifacts, config, ctx.progress)
+    return {"poses": len(gt.trajectory), "timings_s": gt.timings, "map": summary(gt.map),
+            "poor_matches": len(gt.localization.warnings), "files": {k: str(v) for k, v in gt.files.items()}}
+
+
+def localize(ctx: JobContext) -> dict[str, Any]:
+    """NDT of a bag's scans in a built map (params: bag, map, sensor (default OS0), ndt: NdtConfig fields).
+    Writes localization.tum (sensor poses in the map frame) and ndt_fitness.csv."""
+    from pipeline.bags.reader import open_bag
+    from pipeline.ndt import NdtConfig, NdtMap
+    from pipeline.ndt.sources import localize_bag
+    from pipeline.trajectory.write import write_tum
+
+    maps = [m for m in local_artifacts(ctx.data_dir, str(ctx.sequence)).maps if "scans" not in m]
+    map_path = _find(ctx, "map", maps, "built map (.pcd/.ply; run a build-map job first)")
+    config = NdtConfig(**dict(ctx.params.get("ndt") or {}))
+    ctx.progress.update("map", 0.0, f"NDT cells of {map_path.name}")
+    ndt_map = NdtMap.from_file(map_path, config)
+    with open_bag(_bag(ctx)) as bag:
+        result = localize_bag(ndt_map, bag, str(ctx.params.get("sensor") or "OS0"), None, config, ctx.progress)
+    tum = write_tum(ctx.artifacts / "localization.tum", result.trajectory())
+    result.write_fitness_csv(ctx.artifacts / "ndt_fitness.csv")
+    return {"poses": len(result), "map": str(map_path), "poor_matches": len(result.warnings),
+            "files": {"localization_tum": str(tum), "ndt_fitness_csv": str(ctx.artifacts / "ndt_fitness.csv")}}
+
+
+def calibrate(ctx: JobContext) -> dict[str, Any]:
+    """Extrinsics of the bag's lidars against the OS0: calibration.json and .urdf in the job folder.
+    params: bag, config (CalibrationConfig fields: sensors, initial, moments, ...)."""
+    from pipeline.calibration import CalibrationConfig
+    from pipeline.calibration.run import calibrate_bag
+
+    fields = dict(ctx.params.get("config") or {})
+    if "sensors" in fields:
+        fields["sensors"] = tuple(fields["sensors"])
+    result, warnings = calibrate_bag(_bag(ctx), CalibrationConfig(**fields), ctx.progress)
+    json_path, urdf_path = result.write(ctx.artifacts)
+    for w in warnings:
+        ctx.progress.log(f"warning: {w}")
+    return {**result.to_dict(), "warnings": warnings, "files": {"json": str(json_path), "urdf": str(urdf_path)}}
