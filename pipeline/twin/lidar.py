@@ -28,8 +28,17 @@ class Caster:
         mesh.vertex.positions = o3d.core.Tensor(scene.vertices.astype(np.float32))
         mesh.triangle.indices = o3d.core.Tensor(scene.triangles.astype(np.int32))
         self._scene.add_triangles(mesh)
-        self.albedo = scene.albedo
+        self.albedo = scene.albedo.astype(np.float32)
         self.rays_cast = 0
+        self._reach: dict[float, np.ndarray] = {}
+
+    def reach(self, max_range_m: float) -> np.ndarray:
+        """Per-triangle maximum detection range: the datasheet range at 80 % reflectance, shorter on dark
+        surfaces because the return's energy falls as reflectance / r^2."""
+        if max_range_m not in self._reach:
+            ratio = np.clip(self.albedo / RANGE_REFLECTANCE, 0.0, 1.0)
+            self._reach[max_range_m] = (max_range_m * np.sqrt(ratio)).astype(np.float32)
+        return self._reach[max_range_m]
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distances (inf on a miss), triangle ids, and |cos| of the incidence angle."""
@@ -55,8 +64,8 @@ class Scan:
 
     stamp: float  # simulation time of the frame (first ray)
     rays: FrameRays
-    points: np.ndarray  # (M, 3) float64 sensor frame at each ray's time (0 where invalid)
-    range_m: np.ndarray  # (M,) measured range (0 where invalid)
+    points: np.ndarray  # (M, 3) float32 sensor frame at each ray's time (0 where invalid)
+    range_m: np.ndarray  # (M,) float32 measured range (0 where invalid)
     valid: np.ndarray  # (M,) bool
     albedo: np.ndarray  # (M,) surface reflectance of the hit (0 where invalid)
     cos_incidence: np.ndarray  # (M,)
@@ -102,15 +111,15 @@ def scan(
     if rays.shape is not None and len(rays.pose_offsets) == rays.shape[1]:
         # organised: one pose per column, so rotate a (rows, columns) grid without gathering matrices
         grid = rays.directions.reshape(*rays.shape, 3)
-        world_dirs = np.einsum("wij,hwj->hwi", r_ws, grid).reshape(-1, 3)
+        world_dirs = np.einsum("wij,hwj->hwi", r_ws.astype(np.float32), grid).reshape(-1, 3)
     else:
-        world_dirs = np.einsum("mij,mj->mi", r_ws[idx], rays.directions)
+        world_dirs = np.einsum("mij,mj->mi", r_ws[idx].astype(np.float32), rays.directions)
     t_hit, prim, cos = caster.cast(origin[idx], world_dirs)
-    hit = np.isfinite(t_hit)
-    albedo = np.where(hit, caster.albedo[np.where(hit, prim, 0)], 0.0)
-    measured = t_hit + rng.normal(0.0, spec.sigma_m, len(t_hit)) if spec.sigma_m > 0 else t_hit
-    # Dark surfaces return from shorter distances: the link budget falls with reflectance ~ 1/r^2.
-    reach = spec.max_range_m * np.sqrt(np.clip(albedo / RANGE_REFLECTANCE, 0.0, 1.0))
-    valid = hit & (measured >= spec.min_range_m) & (measured <= reach)
-    rng_m = np.where(valid, measured, 0.0)
-    return Scan(stamp, rays, rays.directions * rng_m[:, None], rng_m, valid, np.where(valid, albedo, 0.0), cos)
+    tri = np.where(np.isfinite(t_hit), prim, 0)  # misses carry an invalid id; they fail the range test anyway
+    measured = t_hit
+    if spec.sigma_m > 0:
+        measured = t_hit + np.float32(spec.sigma_m) * rng.standard_normal(len(t_hit), dtype=np.float32)
+    valid = (measured >= spec.min_range_m) & (measured <= caster.reach(spec.max_range_m)[tri])
+    rng_m = np.where(valid, measured, np.float32(0))
+    albedo = np.where(valid, caster.albedo[tri], np.float32(0))
+    return Scan(stamp, rays, rays.directions * rng_m[:, None], rng_m, valid, albedo, cos)

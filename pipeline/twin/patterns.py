@@ -21,7 +21,7 @@ VLP16_SEQUENCE_S = 55.296e-6  # 16 firings plus recharge
 class FrameRays:
     """One frame's rays. Rays sharing a firing time share a pose: `pose_index` maps rays to `pose_offsets`."""
 
-    directions: np.ndarray  # (M, 3) float64 unit vectors, sensor frame
+    directions: np.ndarray  # (M, 3) float32 unit vectors, sensor frame (the precision of the published clouds)
     offsets: np.ndarray  # (M,) float64 s from the frame stamp
     ring: np.ndarray  # (M,) uint16 ring (0 = lowest beam for Velodyne, 0 = top for Ouster) or Livox line
     pose_offsets: np.ndarray  # (K,) float64 s
@@ -38,7 +38,7 @@ class FrameRays:
 
 def _unit(azimuth: np.ndarray, elevation: np.ndarray) -> np.ndarray:
     ce = np.cos(elevation)
-    return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), np.sin(elevation)], -1)
+    return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), np.sin(elevation)], -1).astype(np.float32)
 
 
 @lru_cache(maxsize=8)  # the pattern is identical every revolution; build it once per mode
