@@ -195,3 +195,14 @@ def test_more_thuente_meets_strong_wolfe_conditions():
         f, g, _ = phi(res.step)
         assert f <= f0 + 1e-4 * res.step * g0
         assert abs(g) <= 0.9 * abs(g0)
+
+
+def test_hessian_covariance_on_request(scene, ndt_map):
+    truth = ypr_matrix(0.5, 0.3, 1.1, 0.2, 0.02, 0.01)
+    rng = np.random.default_rng(8)
+    dense = scene.scan(truth, SCAN, range_noise=0.01, rng=rng)
+    config = NdtConfig(compute_covariance=True)
+    full = register(ndt_map, dense, truth, config)
+    assert full.covariance is not None and full.covariance.shape == (6, 6)
+    assert np.all(np.linalg.eigvalsh(full.covariance) > 0)  # at a maximum the score Hessian is negative definite
+    assert register(ndt_map, dense, truth).covariance is None

@@ -23,7 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("bag", nargs="?", help="ROS1 .bag file, ROS2 bag folder, or .db3/.mcap file")
     p.add_argument("--map", required=True, type=Path, help="prior map (.pcd or .ply)")
     p.add_argument("--scans", type=Path, help="folder of .pcd/.ply scans (file-name order) instead of a bag")
-    p.add_argument("--init", type=Path, help="TUM file of initial pose(s)")
+    p.add_argument("--init", type=Path,
+                   help="TUM file of initial lidar pose(s) in the map frame; BAG mode uses the pose nearest the first"
+                        " scan (default: the bag's MOCAP pose or GNSS fix through the lidar's extrinsic)")
     p.add_argument("--sensor", default="OS0", help="lidar of the bag to localise (default OS0)")
     p.add_argument("--out", required=True, type=Path, help="output TUM trajectory")
     p.add_argument("--resolution", type=float, default=1.0, help="NDT cell size in metres (default 1.0)")
@@ -31,6 +33,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--neighbors", choices=("direct1", "direct7", "direct26", "radius"), default="direct7")
     p.add_argument("--max-iterations", type=int, default=35)
     p.add_argument("--min-fitness", type=float, default=0.5, help="flag matches with a lower inlier fraction")
+    p.add_argument("--max-jump", type=float, default=0.5,
+                   help="flag matches further than this (m) from the prediction / initial guess")
+    p.add_argument("--max-jump-deg", type=float, default=10.0, help="the same for rotation (degrees)")
+    p.add_argument("--no-deskew", action="store_true", help="do not deskew scans that carry per-point times")
     p.add_argument("--rate", type=float, default=10.0,
                    help="scan rate (Hz) for stamps in sequential folder mode when file names are not stamps")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
@@ -42,6 +48,7 @@ def fitness_path(out: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
     import warnings
 
     from pipeline.diagnostics import InputError
@@ -54,7 +61,9 @@ def run(args: argparse.Namespace) -> int:
         return fail("--scans needs --init INIT.tum (one pose per scan, or one pose for sequential mode)")
     try:
         config = NdtConfig(resolution=args.resolution, scan_voxel=args.scan_voxel, neighbor_search=args.neighbors,
-                           max_iterations=args.max_iterations, min_fitness=args.min_fitness)
+                           max_iterations=args.max_iterations, min_fitness=args.min_fitness,
+                           max_translation_jump=args.max_jump, max_rotation_jump=math.radians(args.max_jump_deg),
+                           deskew=not args.no_deskew)
     except ValueError as exc:
         return fail(str(exc))
     # open3d ships an older TBB than numba wants; numba then uses OpenMP, which is fine
@@ -74,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _localize(args: argparse.Namespace, config: Any, progress: Any) -> tuple[Any, list[str]]:
     from pipeline.ndt import NdtMap
-    from pipeline.ndt.sources import initial_from_trajectory, localize_bag, localize_folder
+    from pipeline.ndt.sources import initial_from_bag, initial_from_trajectory, localize_bag, localize_folder
     from pipeline.trajectory import read_trajectory
 
     init = read_trajectory(args.init, "tum", min_poses=1).trajectory if args.init else None
@@ -86,12 +95,14 @@ def _localize(args: argparse.Namespace, config: Any, progress: Any) -> tuple[Any
     from pipeline.bags.reader import open_bag
 
     with open_bag(args.bag) as bag:
-        start = None
+        if not bag.has(args.sensor):
+            raise ValueError(f"{args.bag}: no points stream for sensor {args.sensor!r}")
         if init is not None:
-            first = float(bag.stamps(args.sensor)[0]) if bag.count(args.sensor) else 0.0
-            start = initial_from_trajectory(init, first, str(args.init))
+            start = initial_from_trajectory(init, float(bag.stamps(args.sensor)[0]), str(args.init))
+        else:
+            start = initial_from_bag(bag, args.sensor)
+        notes.append(f"initial pose: {start.source}" + (f" (warning: {start.warning})" if start.warning else ""))
         result = localize_bag(ndt_map, bag, args.sensor, start, config, progress)
-        notes.append(f"initial pose: {start.source if start else 'from the bag (MOCAP/GNSS/identity)'}")
     return result, notes
 
 

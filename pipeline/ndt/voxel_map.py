@@ -41,9 +41,7 @@ class NdtMap:
         pts = _finite_xyz(points)
         if len(pts) == 0:
             raise ValueError("cannot build an NDT map from an empty point cloud")
-        cell_of = np.floor(pts / config.resolution).astype(np.int64)
-        cells, inverse, counts = np.unique(cell_of, axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
+        cells, inverse, counts = _cells_of(pts, config.resolution)
         keep = counts >= config.min_points_per_voxel
         means = _grouped_mean(pts, inverse, counts)
         covs = _grouped_covariance(pts, inverse, counts, means)
@@ -82,6 +80,21 @@ def _finite_xyz(points: np.ndarray) -> np.ndarray:
         raise ValueError(f"expected points of shape (N, 3), got {pts.shape}")
     pts = pts[:, :3]
     return pts[np.isfinite(pts).all(axis=1)]
+
+
+def _cells_of(pts: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unique integer cells (M, 3), each point's cell row, and points per cell; 1-D unique on
+    packed keys (much faster than a row-wise unique on millions of points)."""
+    cell_of = np.floor(pts / resolution).astype(np.int64)
+    offset = 1 << 20
+    if np.abs(cell_of).max(initial=0) >= offset:
+        raise ValueError(f"map extends beyond {offset * resolution:.0f} m from the origin at {resolution} m cells")
+    c = cell_of + offset
+    keys = (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
+    unique, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    mask = (1 << 21) - 1
+    cells = np.stack([unique >> 42, (unique >> 21) & mask, unique & mask], axis=1) - offset
+    return cells, inverse.ravel(), counts
 
 
 def _grouped_mean(pts: np.ndarray, inverse: np.ndarray, counts: np.ndarray) -> np.ndarray:
