@@ -142,3 +142,19 @@ def _kill_and_restart(server, admin):
         c.post(f"/api/jobs/{new['id']}/cancel")  # it runs; no need to wait 15 s for it
         assert wait_job(c, new["id"], ("cancelled", "succeeded"))["status"] == "cancelled"
         assert c.get(f"/api/jobs/{job['id']}").json()["status"] == "interrupted"  # the record stays
+
+
+def test_jobs_page_shows_progress_and_takes_actions_without_javascript(server, admin):
+    with server.client(admin) as c:
+        r = c.post("/jobs", data={"kind": "steps", "sequence": "Indoor06", "params": '{"steps": 40, "step_s": 0.05}'})
+        assert r.status_code == 303
+        job = c.get("/api/jobs").json()[0]
+        wait_job(c, job["id"], ("running",))
+        page = c.get("/jobs").text
+        assert 'http-equiv="refresh"' in page and "<progress" in page and f"/jobs/{job['id']}/cancel" in page
+        assert c.post(f"/jobs/{job['id']}/cancel").status_code == 303
+        assert wait_job(c, job["id"], ("cancelled", "succeeded"))["status"] == "cancelled"
+        assert c.post(f"/jobs/{job['id']}/rerun").status_code == 303
+        bad = c.post("/jobs", data={"kind": "steps", "params": "{oops"}, headers={"Accept": "text/html"})
+        assert bad.status_code == 422 and "not JSON" in bad.text
+        c.post(f"/api/jobs/{c.get('/api/jobs').json()[0]['id']}/cancel")

@@ -228,3 +228,66 @@ async def edit_from_page(submission_id: IdPath, request: Request, session: Sessi
 def _safe_next(target: str) -> str:
     """Only local paths: a login link must not redirect elsewhere."""
     return target if target.startswith("/") and not target.startswith("//") else "/my"
+
+
+@router.get("/jobs", response_class=HTMLResponse)
+def jobs_page(request: Request, session: SessionDep, settings: SettingsDep, manifest: ManifestDep) -> Response:
+    """Jobs with progress and log tail; admins start, cancel and re-run them. Refreshes itself while busy."""
+    from sqlalchemy import select
+
+    from server.jobs.kinds import job_kinds
+    from server.jobs.store import ACTIVE
+    from server.models import Job
+    from server.views import job_out
+
+    user = page_user(request, session)
+    if user is None:
+        return RedirectResponse("/login?next=/jobs", status_code=303)
+    jobs = [job_out(j) for j in session.scalars(select(Job).order_by(Job.id.desc()).limit(50))]
+    kinds = [(k, k.available()) for k in job_kinds(settings.extra_job_kinds).values()]
+    return render(request, "jobs.html", user=user, jobs=jobs, kinds=kinds, sequences=manifest.sequences,
+                  busy=any(j.status in ACTIVE for j in jobs), error=None)
+
+
+@router.post("/jobs")
+async def start_job_from_page(request: Request, session: SessionDep, settings: SettingsDep,
+                              manifest: ManifestDep) -> Response:
+    import json
+
+    from server.routers.jobs import start_job
+    from server.schemas import JobCreate
+
+    user = page_user(request, session)
+    if user is None or not user.is_admin:
+        raise HTTPException(403, "only admins start jobs; log in with an admin token")
+    form = await request.form()
+    try:
+        params = json.loads(str(form.get("params") or "{}"))
+    except json.JSONDecodeError as e:
+        raise HTTPException(422, f"params: not JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    if not isinstance(params, dict):
+        raise HTTPException(422, "params must be a JSON object, e.g. {\"bag\": \"my.bag\"}")
+    body = JobCreate(kind=str(form.get("kind") or ""), sequence=str(form.get("sequence") or "") or None, params=params)
+    start_job(body, request, user, session, settings, manifest)
+    return RedirectResponse("/jobs", status_code=303)
+
+
+@router.post("/jobs/{job_id}/{action}")
+def job_action_from_page(job_id: IdPath, action: str, request: Request, session: SessionDep) -> Response:
+    from server.jobs.store import request_cancel, rerun
+    from server.models import Job
+
+    user = page_user(request, session)
+    if user is None or not user.is_admin:
+        raise HTTPException(403, "only admins cancel or re-run jobs; log in with an admin token")
+    job = session.get(Job, job_id)
+    if job is None:
+        raise HTTPException(404, f"no job {job_id}")
+    if action not in ("cancel", "rerun"):
+        raise HTTPException(404, "the job actions are cancel and rerun")
+    if action == "cancel":
+        request_cancel(session, job)
+    else:
+        rerun(session, job, user.id)
+    request.app.state.dispatcher.wake()
+    return RedirectResponse("/jobs", status_code=303)
