@@ -17,7 +17,7 @@ from pipeline.bags.layouts import OUSTER_DTYPE, VELODYNE_DTYPE
 from pipeline.bags.reader import open_bag
 from pipeline.manifest import load_manifest
 from pipeline.progress import Cancelled, Progress
-from pipeline.twin import MotionConfig, SceneConfig, SimConfig, rebuild, simulate
+from pipeline.twin import MotionConfig, SceneConfig, SimConfig, cached, rebuild, simulate
 from pipeline.twin.encode import RANGE_IMAGE_MM_PER_COUNT
 
 QUICK_MOTION = MotionConfig(initial_still_s=0.5, ramp_s=0.5, stop_every_s=30.0)
@@ -154,6 +154,13 @@ def test_seeded_runs_are_reproducible(run, tmp_path):
         assert not np.array_equal(a.frame("Avia", 0).xyz()[:100], b.frame("Avia", 0).xyz()[:100])
 
 
+def test_cached_result_matches_only_the_same_config(run):
+    hit = cached(_config(), run.bag.parent)
+    assert hit is not None and hit.bag == run.bag and hit.messages == run.messages and hit.rays == run.rays
+    assert cached(_config(duration_s=1.0), run.bag.parent) is None
+    assert cached(_config(extrinsics="nominal"), run.bag.parent) is None
+
+
 def test_ros2_output(tmp_path):
     res = simulate(_config(sensors=("OS1", "Hori"), duration_s=0.5, fmt="ros2"), tmp_path)
     assert res.bag.is_dir()
@@ -175,6 +182,10 @@ def test_cli_simulate(tmp_path):
     assert "/vrpn_client_node/optitest/pose" not in summary["messages"]
     again = subprocess.run([*cmd, "--out", str(tmp_path)], capture_output=True, text=True)
     assert again.returncode == 2 and "already exists" in again.stderr
+    bag = Path(summary["bag"])
+    mtime = bag.stat().st_mtime_ns
+    reused = subprocess.run([*cmd, "--out", str(tmp_path), "--sensors", "velo,Avia", "--reuse"], capture_output=True)
+    assert reused.returncode == 0 and bag.stat().st_mtime_ns == mtime  # same config: kept, not rebuilt
     bad = subprocess.run([*cmd, "--out", str(tmp_path), "--sensors", "OS9"], capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown sensor 'OS9'" in bad.stderr
 

@@ -30,7 +30,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--extrinsics", choices=("published", "nominal", "perturbed"), default="published")
     p.add_argument("--no-imu", action="store_true", help="leave out the lidars' IMUs")
     p.add_argument("--no-images", action="store_true", help="leave out the Ouster range/reflectivity/near-IR images")
+    p.add_argument("--scale", type=float, default=1.0, help="scene size factor (default 1.0)")
+    p.add_argument("--clutter", type=float, default=1.0, help="factor on furniture/trunks/undergrowth counts")
     p.add_argument("--force", action="store_true", help="overwrite an existing bag of the same name")
+    p.add_argument("--reuse", action="store_true", help="keep an existing run of the same config instead of failing")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -49,11 +52,11 @@ def _sensors(text: str) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.progress import TqdmProgress
-    from pipeline.twin import SceneConfig, SimConfig, simulate
+    from pipeline.twin import SceneConfig, SimConfig, cached, simulate
 
     try:
         config = SimConfig(
-            scene=SceneConfig(args.scene, seed=args.seed),
+            scene=SceneConfig(args.scene, seed=args.seed, size_scale=args.scale, clutter=args.clutter),
             duration_s=args.duration,
             seed=args.seed,
             sensors=_sensors(args.sensors),
@@ -65,13 +68,15 @@ def run(args: argparse.Namespace) -> int:
         )
     except ValueError as e:
         return fail(str(e))
-    bar = TqdmProgress(desc="simulate")
-    try:
-        result = simulate(config, args.out, bar.as_progress(), overwrite=args.force)
-    except FileExistsError as e:
-        return fail(str(e))
-    finally:
-        bar.close()
+    result = cached(config, args.out) if args.reuse else None
+    if result is None:
+        bar = TqdmProgress(desc="simulate")
+        try:
+            result = simulate(config, args.out, bar.as_progress(), overwrite=args.force or args.reuse)
+        except FileExistsError as e:
+            return fail(str(e))
+        finally:
+            bar.close()
     summary = {
         "bag": str(result.bag),
         "truth": {k: str(getattr(result, k)) for k in ("trajectory", "mesh", "extrinsics", "config")},

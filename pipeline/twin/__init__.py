@@ -5,7 +5,7 @@ result = simulate(SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=20
 """
 
 from pipeline.twin.config import LIDAR_KEYS, RESOLUTIONS, SCENES, MotionConfig, NoiseConfig, SceneConfig, SimConfig
-from pipeline.twin.simulate import SimResult, output_paths, rebuild, simulate
+from pipeline.twin.simulate import SimResult, cached, output_paths, rebuild, simulate
 
 __all__ = [
     "LIDAR_KEYS",
@@ -16,6 +16,7 @@ __all__ = [
     "SceneConfig",
     "SimConfig",
     "SimResult",
+    "cached",
     "output_paths",
     "rebuild",
     "simulate",

@@ -27,6 +27,10 @@ class SceneConfig:
     size_scale: float = 1.0
     clutter: float = 1.0  # multiplier on the number of furniture / trunks / undergrowth items
 
+    def __post_init__(self) -> None:
+        if not self.size_scale > 0 or not self.clutter >= 0:
+            raise ValueError(f"scene size_scale must be > 0 and clutter >= 0, got {self.size_scale}, {self.clutter}")
+
 
 @dataclass(frozen=True)
 class MotionConfig:

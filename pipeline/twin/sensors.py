@@ -85,9 +85,7 @@ def lidar_spec(manifest: Manifest, key: str, noise: NoiseConfig) -> LidarSpec:
     )
 
 
-def mounts(
-    manifest: Manifest, config: SimConfig, rng_for: Callable[[str], np.random.Generator]
-) -> dict[str, Mount]:
+def mounts(manifest: Manifest, config: SimConfig, rng_for: Callable[[str], np.random.Generator]) -> dict[str, Mount]:
     """The extrinsics used for the run: published (calibration tool), nominal (hand-measured URDF), or
     published with a seeded perturbation (to test calibration methods against known errors)."""
     kind: ExtrinsicsKind = config.extrinsics

@@ -243,18 +243,40 @@ def simulate(config: SimConfig, out_dir: Path, progress: Progress | None = None,
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = output_paths(config, out_dir)
     _claim(paths["bag"], overwrite)
+    paths["config"].unlink(missing_ok=True)
     timer = _Timer()
     try:
         messages, run = _simulate_into(config, paths, progress, timer)
     except BaseException:
         _claim(paths["bag"], overwrite=True)  # a partial bag would pass for a complete recording
         raise
-    t0 = time.perf_counter()
-    _write_truth(run, paths)
-    timer.add("truth", t0)
-    return SimResult(
+    result = SimResult(
         paths["bag"], paths["trajectory"], paths["mesh"], paths["extrinsics"], paths["config"],
         messages, dict(run.points), run.caster.rays_cast, timer.seconds,
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    _write_truth(run, result)
+    timer.add("truth", t0)
+    return result
+
+
+def cached(config: SimConfig, out_dir: Path) -> SimResult | None:
+    """The result of an earlier `simulate(config, out_dir)` when its files are all there and its recorded
+    config equals `config` (so a demo can build its sequence once and reuse it), else None."""
+    paths = output_paths(config, Path(out_dir))
+    if not all(p.exists() for p in paths.values()):
+        return None
+    try:
+        recorded = json.loads(paths["config"].read_text(encoding="utf-8"))
+        same = SimConfig.from_dict(recorded["config"]) == config
+        summary = recorded["result"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    if not same:
+        return None
+    return SimResult(
+        paths["bag"], paths["trajectory"], paths["mesh"], paths["extrinsics"], paths["config"],
+        summary["messages"], summary["points"], summary["rays"], {},
     )  # fmt: skip
 
 
@@ -307,8 +329,10 @@ def _claim(bag: Path, overwrite: bool) -> None:
         bag.unlink()
 
 
-def _write_truth(run: _Run, paths: dict[str, Path]) -> None:
+def _write_truth(run: _Run, result: SimResult) -> None:
+    """Truth beside the bag; the .sim.json is written last, so its presence marks a complete run."""
     cfg = run.config
+    paths = {k: getattr(result, k) for k in ("trajectory", "mesh", "extrinsics", "config")}
     t = np.arange(0.0, cfg.duration_s + 1e-9, 1.0 / cfg.truth_rate_hz)
     r, p = run.motion.poses(t)
     q = Rotation.from_matrix(r).as_quat()
@@ -342,4 +366,6 @@ def _write_truth(run: _Run, paths: dict[str, Path]) -> None:
         "range_image_mm_per_count": RANGE_IMAGE_MM_PER_COUNT,
         "ouster_columns": cfg.columns,
     }
-    paths["config"].write_text(json.dumps({"config": cfg.to_dict(), "derived": derived}, indent=2) + "\n")
+    summary = {"messages": result.messages, "points": result.points, "rays": result.rays}
+    doc = {"config": cfg.to_dict(), "derived": derived, "result": summary}
+    paths["config"].write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
