@@ -77,6 +77,7 @@ class ClientSession:
         self._pending_sequence: str | None = None
         self._stop = threading.Event()
         self._wake = threading.Event()
+        self._loaded = threading.Event()
         self.last_error: str | None = None
         self._build_gui()
         self.views = {
@@ -207,6 +208,7 @@ class ClientSession:
             ctx.track = identity_track(start, end)
         old = self.context
         with self.lock:
+            self._loaded.clear()
             self.context = ctx
             self.clock = Clock(start, end, speed=float(self.speed.value))
             self.set_playing(False)
@@ -219,6 +221,7 @@ class ClientSession:
                 view.set_active(view_name == self.active_view)
             self.views[self.active_view].frame_camera()
             self._dirty = True
+            self._loaded.set()
         if old is not None and old.source is not None:
             old.source.close()
 
@@ -287,9 +290,8 @@ class ClientSession:
     def wait_loaded(self, timeout: float = 30.0) -> ViewContext:
         deadline = time.time() + timeout
         while time.time() < deadline:
-            if self.context is not None and self._pending_sequence is None:
+            if self._loaded.wait(0.05) and self._pending_sequence is None and self.context is not None:
                 return self.context
-            time.sleep(0.05)
         raise TimeoutError(f"sequence did not load within {timeout}s ({self.last_error})")
 
     def close(self) -> None:
@@ -299,6 +301,7 @@ class ClientSession:
             self._thread.join(timeout=5)
         for view in self.views.values():
             view.close()
+            view.shutdown()
         if self.context is not None and self.context.source is not None:
             self.context.source.close()
 

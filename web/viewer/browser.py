@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -31,25 +32,30 @@ IMU_WINDOW_S = 10.0
 
 
 class FrameCache:
-    """Prepared frames by (sensor, stamp, budget); the accumulate window re-uses older frames."""
+    """Prepared frames by (sensor, stamp, budget); the accumulate window re-uses older frames and
+    the prefetch thread fills in the next ones."""
 
     def __init__(self, capacity: int = 96) -> None:
         self.capacity = capacity
         self._items: OrderedDict[tuple, CloudFrame] = OrderedDict()
+        self._lock = threading.Lock()
 
     def get(self, key: tuple) -> CloudFrame | None:
-        item = self._items.get(key)
-        if item is not None:
-            self._items.move_to_end(key)
-        return item
+        with self._lock:
+            item = self._items.get(key)
+            if item is not None:
+                self._items.move_to_end(key)
+            return item
 
     def put(self, key: tuple, frame: CloudFrame) -> None:
-        self._items[key] = frame
-        while len(self._items) > self.capacity:
-            self._items.popitem(last=False)
+        with self._lock:
+            self._items[key] = frame
+            while len(self._items) > self.capacity:
+                self._items.popitem(last=False)
 
     def clear(self) -> None:
-        self._items.clear()
+        with self._lock:
+            self._items.clear()
 
 
 class BrowserView(View):
@@ -71,6 +77,10 @@ class BrowserView(View):
         self.imu_plot: Any = None
         self.frames_sent = 0
         self.points_sent = 0
+        # Decoding the next frames while the current one is sent keeps both cores busy in playback.
+        self._prefetch = ThreadPoolExecutor(max_workers=1, thread_name_prefix="viewer-prefetch")
+        self._pending: dict[tuple, Future] = {}
+        self._pending_lock = threading.Lock()
 
     # --- GUI ---------------------------------------------------------------------------------------
 
@@ -82,6 +92,8 @@ class BrowserView(View):
         self._rendered.clear()
         self._image_stamps.clear()
         self.cache.clear()
+        with self._pending_lock:
+            self._pending.clear()
         lidars = ctx.source.lidars() if ctx.source is not None else []
         if not lidars:
             gui.add_html("<i>No bag for this sequence: nothing to play back.</i>")
@@ -156,9 +168,7 @@ class BrowserView(View):
             return None
         return max(500, int(self.budget.value) // max(1, n_sensors * int(self.accumulate.value)))
 
-    def _prepared(self, key: str, stamp: float, budget: int | None) -> CloudFrame:
-        ctx = self.ctx
-        assert ctx is not None and ctx.source is not None and ctx.track is not None
+    def _compute(self, ctx: Any, key: str, stamp: float, budget: int | None) -> CloudFrame:
         cache_key = (key, stamp, budget)
         frame = self.cache.get(cache_key)
         if frame is None:
@@ -169,6 +179,31 @@ class BrowserView(View):
                                   t0=ctx.source.start)
             self.cache.put(cache_key, frame)
         return frame
+
+    def _prepared(self, key: str, stamp: float, budget: int | None) -> CloudFrame:
+        with self._pending_lock:
+            future = self._pending.pop((key, stamp, budget), None)
+        if future is not None:
+            try:
+                return future.result()
+            except Exception:  # decode again in this thread and let the error surface here
+                pass
+        return self._compute(self.ctx, key, stamp, budget)
+
+    def _prefetch_next(self, key: str, t: float, budget: int | None) -> None:
+        ctx = self.ctx
+        if ctx is None or ctx.source is None or not self.session.clock.playing:
+            return
+        stamps = ctx.source.stamps(key)
+        i = int(np.searchsorted(stamps, t, side="right"))
+        for stamp in stamps[i : i + 2]:
+            cache_key = (key, float(stamp), budget)
+            with self._pending_lock:
+                if len(self._pending) > 32:  # seeks leave unused prefetches behind
+                    self._pending.clear()
+                if cache_key in self._pending or self.cache.get(cache_key) is not None:
+                    continue
+                self._pending[cache_key] = self._prefetch.submit(self._compute, ctx, key, float(stamp), budget)
 
     def update(self, t: float) -> bool:
         ctx = self.ctx
@@ -203,6 +238,7 @@ class BrowserView(View):
             colours = colour_frames(frames, self.colour_by.value, key)
             self._send_cloud(name, xyz, colours)
             self._rendered[key] = state
+            self._prefetch_next(key, t, budget)
             self.frames_sent += 1
             self.points_sent += len(xyz)
             changed = True
@@ -223,6 +259,9 @@ class BrowserView(View):
         handle.colors = colours
         handle.point_size = size
         handle.visible = True
+
+    def shutdown(self) -> None:
+        self._prefetch.shutdown(wait=False, cancel_futures=True)
 
     def _update_platform(self, t: float) -> None:
         ctx = self.ctx

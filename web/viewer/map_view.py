@@ -38,14 +38,14 @@ class MapLevels:
         return len(self.levels[0].xyz)
 
     def choose(self, camera_distance: float, budget: int) -> int:
-        """Index of the level to show: the finest within budget whose voxel is not finer than the
-        camera distance makes visible."""
+        """Index of the level to show: the coarsest whose voxel is still finer than what the camera
+        distance can resolve, or else the finest level that fits the point budget."""
         wanted = camera_distance * DETAIL_PER_METRE
-        for i, level in enumerate(self.levels):
-            if len(level.xyz) <= budget and level.voxel >= wanted * 0.5:
+        ideal = max(i for i, lv in enumerate(self.levels) if lv.voxel <= wanted or i == 0)
+        for i in range(ideal, len(self.levels)):
+            if len(self.levels[i].xyz) <= budget:
                 return i
-        fits = [i for i, lv in enumerate(self.levels) if len(lv.xyz) <= budget]
-        return fits[0] if fits else len(self.levels) - 1
+        return len(self.levels) - 1
 
 
 def _voxel_downsample(xyz: np.ndarray, voxel: float) -> np.ndarray:

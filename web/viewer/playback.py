@@ -75,28 +75,48 @@ class CloudFrame:
 
 @dataclass
 class Downsampler:
-    """Keeps at most `budget` points of a frame, by a fixed random permutation per frame size:
-    cheap (one gather), spatially uniform, and stable from frame to frame (no flicker pattern)."""
+    """Keeps at most `budget` valid points of a frame through a fixed random permutation per frame
+    size: one gather, spatially uniform, and the same subset for every frame of a sensor (no
+    flicker, and the permutation is built once per sensor, not per frame)."""
 
     seed: int = 0
     _perms: dict[int, np.ndarray] = field(default_factory=dict)
 
-    def indices(self, n: int, budget: int | None) -> np.ndarray | None:
-        if budget is None or n <= budget:
-            return None
+    def _perm(self, n: int) -> np.ndarray:
         perm = self._perms.get(n)
         if perm is None:
-            perm = np.random.default_rng(self.seed + n).permutation(n).astype(np.int64)
-            if len(self._perms) > 64:
+            perm = np.random.default_rng(self.seed + n).permutation(n).astype(np.intp)
+            if len(self._perms) > 32:
                 self._perms.clear()
             self._perms[n] = perm
-        return np.sort(perm[:budget])
+        return perm
+
+    def select(self, valid: np.ndarray, budget: int | None) -> np.ndarray:
+        """Indices of at most `budget` points where `valid` is True."""
+        if budget is None or int(np.count_nonzero(valid)) <= budget:
+            return np.flatnonzero(valid)
+        perm = self._perm(len(valid))
+        return perm[valid[perm]][:budget]
 
 
-def _field(points: np.ndarray, name: str, default: float = 0.0) -> np.ndarray:
+def _field(points: np.ndarray, name: str, index: np.ndarray, default: float = 0.0) -> np.ndarray:
+    """points[name][index] as float32; gathering field by field is several times faster than
+    gathering whole structured records."""
     if points.dtype.names and name in points.dtype.names:
-        return np.asarray(points[name], dtype=np.float32)
-    return np.full(len(points), default, np.float32)
+        return np.asarray(points[name][index], dtype=np.float32)
+    return np.full(len(index), default, np.float32)
+
+
+def rigid_transform(x: np.ndarray, y: np.ndarray, z: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 of m applied to the points, written out per row of m: a (N,3)@(3,3) BLAS
+    call costs tens of ms on a busy machine (thread start-up), this stays at about a millisecond."""
+    x, y, z = (np.asarray(v, dtype=np.float32) for v in (x, y, z))
+    out = np.empty((len(x), 3), np.float32)
+    r = m[:3, :3].astype(np.float32)
+    t = m[:3, 3].astype(np.float32)
+    for i in range(3):
+        out[:, i] = x * r[i, 0] + y * r[i, 1] + z * r[i, 2] + t[i]
+    return out
 
 
 def prepare_cloud(
@@ -109,30 +129,28 @@ def prepare_cloud(
     t0: float = 0.0,
 ) -> CloudFrame:
     """Drop invalid returns, downsample to `budget`, transform to the scene frame."""
-    x, y, z = (_field(points, c) for c in ("x", "y", "z"))
+    points = points.reshape(-1)
+    x, y, z = points["x"], points["y"], points["z"]
     valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ((x != 0) | (y != 0) | (z != 0))
-    keep = np.flatnonzero(valid)
-    sub = sampler.indices(len(keep), budget)
-    if sub is not None:
-        keep = keep[sub]
-    xyz = np.stack([x[keep], y[keep], z[keep]], axis=1)
-    r = sensor_to_world[:3, :3].astype(np.float32)
-    xyz = xyz @ r.T + sensor_to_world[:3, 3].astype(np.float32)
-    point_time = _field(points, "time")[keep]
+    keep = sampler.select(valid, budget)
+    xyz = rigid_transform(x[keep], y[keep], z[keep], sensor_to_world)
+    point_time = _field(points, "time", keep)
     # Per-point offsets come in seconds or nanoseconds depending on the driver.
     if len(point_time) and float(np.abs(point_time).max()) > 10.0:
         point_time = point_time * 1e-9
     return CloudFrame(
-        sensor, stamp, xyz.astype(np.float32), _field(points, "intensity")[keep],
+        sensor, stamp, xyz.astype(np.float32, copy=False), _field(points, "intensity", keep),
         (point_time + np.float32(stamp - t0)).astype(np.float32),
     )
 
 
 def colour_frames(frames: list[CloudFrame], mode: ColourMode, sensor_key: str) -> np.ndarray:
-    """Colours for the concatenation of `frames` (all from one sensor)."""
+    """Colours for the concatenation of `frames` (all from one sensor): (N, 3) uint8, or one (3,)
+    colour in "sensor" mode."""
     n = sum(len(f.xyz) for f in frames)
     if mode == "sensor" or n == 0:
-        return np.broadcast_to(np.array(sensor_colour(sensor_key), np.uint8), (n, 3)).copy()
+        # One colour for the whole cloud: viser takes a single (3,) colour, a third less to send.
+        return np.array(sensor_colour(sensor_key), np.uint8)
     if mode == "intensity":
         return colour_scalar(np.concatenate([f.intensity for f in frames]))
     if mode == "height":

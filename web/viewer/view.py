@@ -71,6 +71,10 @@ class View:
         cam.position = tuple(target + offset)
         cam.look_at = tuple(target)
 
+    def shutdown(self) -> None:
+        """The tab is gone: stop background work (after close())."""
+        return None
+
     def close(self) -> None:
         # Children were added after their parents: remove them first so no removal cascades twice.
         for handle in reversed(list(self.nodes.values())):

@@ -1,0 +1,214 @@
+"""The viewer's plain parts: links, clock, downsampling, colouring, pose track, map levels, the
+error plot's cursor, and reading the data directory and the server's database."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.trajectory.core import Trajectory
+from pipeline.trajectory.write import format_trajectory
+from web.viewer.compare_view import Overlay, error_plot_data
+from web.viewer.data import (
+    ViewerSettings,
+    list_submissions,
+    read_extrinsics_json,
+    sequence_files,
+    sequence_names,
+    submission_file,
+)
+from web.viewer.links import Selection, parse_selection, viewer_link
+from web.viewer.map_view import build_levels
+from web.viewer.playback import (
+    Clock,
+    Downsampler,
+    FpsMeter,
+    PoseTrack,
+    colour_frames,
+    frames_window,
+    precision_for,
+    prepare_cloud,
+    step_stamp,
+)
+
+
+def _ws_path(link: str) -> str:
+    """What the browser puts on the websocket request line for a `?websocket=` link."""
+    ws = link.split("?websocket=", 1)[1]
+    return "/" + ws.split("://", 1)[1].split("/", 1)[1]
+
+
+def test_link_round_trip_through_the_websocket_path():
+    link = viewer_link("http://h:8080/", "Indoor 06", [3, 5], view="Compare")
+    assert link.startswith("http://h:8080/?websocket=ws://h:8080/")
+    assert parse_selection(_ws_path(link)) == Selection("Indoor 06", (3, 5), "Compare")
+    assert viewer_link("https://x.org/v", "A").split("?websocket=")[1].startswith("wss://x.org/v/")
+    assert viewer_link("http://h:1") == "http://h:1/"
+
+
+def test_parse_selection_plain_query_and_junk():
+    assert parse_selection("?sequence=Road03&submission=7,x,7&view=Map") == Selection("Road03", (7,), "Map")
+    assert parse_selection("") == Selection()
+    assert parse_selection("/favicon.ico") == Selection()
+
+
+def test_clock_plays_loops_and_steps():
+    c = Clock(10.0, 20.0)
+    assert c.t == 10.0 and not c.advance(1.0)
+    c.playing, c.speed = True, 4.0
+    assert c.advance(1.0) and c.t == pytest.approx(14.0)
+    c.advance(2.0)
+    assert c.t == pytest.approx(12.0)  # looped past the end
+    c.loop = False
+    c.advance(100.0)
+    assert c.t == 20.0 and not c.playing
+    stamps = np.array([10.0, 10.1, 10.2, 10.3])
+    assert step_stamp(stamps, 10.1, 1) == 10.2 and step_stamp(stamps, 10.1, -1) == 10.0
+    assert step_stamp(stamps, 10.3, 1) == 10.3
+    assert frames_window(stamps, 10.25, 2).tolist() == [10.1, 10.2]
+    assert frames_window(stamps, 9.0, 3).tolist() == [10.0]
+
+
+def _cloud(n: int) -> np.ndarray:
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("time", "<f4")])
+    rng = np.random.default_rng(1)
+    c = np.zeros(n, dt)
+    c["x"], c["y"], c["z"] = rng.uniform(-20, 20, (3, n))
+    c["intensity"] = rng.uniform(0, 100, n)
+    c["time"] = np.linspace(0, 0.1, n)
+    c[:100]["x"] = c[:100]["y"] = c[:100]["z"] = 0  # no-return points
+    return c
+
+
+def test_prepare_cloud_budget_validity_and_transform():
+    cloud = _cloud(131_072)
+    m = np.eye(4)
+    m[:3, 3] = [1.0, 2.0, 3.0]
+    sampler = Downsampler()
+    f = prepare_cloud(cloud, "OS0", 5.0, m, 20_000, sampler, t0=4.0)
+    assert len(f.xyz) == 20_000 and f.xyz.dtype == np.float32
+    assert not np.any(np.all(f.xyz == m[:3, 3], axis=1))  # zero returns dropped before the transform
+    assert f.time.min() >= 1.0 and f.time.max() <= 1.1 + 1e-6
+    again = prepare_cloud(cloud, "OS0", 5.0, m, 20_000, sampler, t0=4.0)
+    assert np.array_equal(f.xyz, again.xyz)  # stable subset: no flicker between identical frames
+    full = prepare_cloud(cloud, "OS0", 5.0, m, None, sampler)
+    assert len(full.xyz) == 131_072 - 100
+    colours = colour_frames([f], "intensity", "OS0")
+    assert colours.shape == (20_000, 3) and len(np.unique(colours, axis=0)) > 50
+    assert colour_frames([f], "sensor", "OS0").shape == (3,)  # one colour for the cloud
+
+
+def test_precision_switches_far_from_origin():
+    assert precision_for(np.array([[30.0, 0, 0]], np.float32)) == "float16"
+    assert precision_for(np.array([[300.0, 0, 0]], np.float32)) == "float32"
+
+
+def test_pose_track_interpolates_and_recentres():
+    stamps = np.array([0.0, 1.0, 2.0])
+    pos = np.array([[1000.0, 0, 0], [1001.0, 0, 0], [1001.0, 1.0, 0]])
+    yaw90 = [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)]
+    quats = np.array([[0, 0, 0, 1.0], yaw90, yaw90])
+    track = PoseTrack(Trajectory(stamps, pos, quats))
+    assert np.allclose(track.origin, [1000, 0, 0])
+    m = track.pose(0.5)
+    assert np.allclose(m[:3, 3], [0.5, 0, 0])
+    assert np.isclose(np.degrees(np.arctan2(m[1, 0], m[0, 0])), 45.0)
+    assert np.allclose(track.pose(9.0)[:3, 3], [1.0, 1.0, 0])
+    assert np.allclose(track.trail(1.5)[-1], [1.0, 0.5, 0])
+
+
+def test_fps_meter():
+    meter = FpsMeter(window_s=2.0)
+    for i in range(21):
+        meter.tick(100.0 + i * 0.1)
+    assert meter.fps == pytest.approx(10.0)
+
+
+def test_map_levels_for_a_multi_million_point_map_far_from_origin():
+    rng = np.random.default_rng(0)
+    n = 2_000_000
+    xyz = rng.uniform([0, 0, 0], [200, 200, 10], (n, 3)) + np.array([4.0e5, 6.6e6, 0.0])
+    levels = build_levels(Path("big.pcd"), xyz)
+    sizes = [len(lv.xyz) for lv in levels.levels]
+    assert sizes[0] == n and sizes == sorted(sizes, reverse=True) and sizes[-1] <= 50_000
+    # Re-centred float32 positions keep sub-millimetre accuracy 6600 km from the origin;
+    # float32 without re-centring would be off by up to 25 cm there.
+    back = levels.levels[0].xyz.astype(np.float64) + levels.centre
+    assert np.abs(back - xyz).max() < 1e-3
+    assert np.abs(xyz.astype(np.float32).astype(np.float64) - xyz).max() > 0.05
+    near, far = levels.choose(5.0, 3_000_000), levels.choose(2_000.0, 3_000_000)
+    assert near == 0 and far > near
+    small = levels.choose(5.0, 100_000)
+    assert len(levels.levels[small].xyz) <= 100_000
+
+
+def test_error_plot_cursor_follows_time():
+    o = Overlay(None, (1, 2, 3), np.array([0.0, 10.0]), np.array([0.1, 0.3]), np.zeros((2, 3)), {}, 1.0, [])
+    data = error_plot_data([o], 0.0, 10.0, 4.0)
+    xs, err, cursor = data
+    assert len(xs) == len(err) == len(cursor) and np.all(np.diff(xs) >= 0)
+    assert all(np.isfinite(a).all() for a in data)  # uPlot's autoscale breaks on NaN
+    peak = int(np.argmax(cursor))
+    assert xs[peak] == 4.0 and cursor[peak] >= err.max() and err[peak] == pytest.approx(0.18)
+
+
+def _twin_like_folder(root: Path) -> Path:
+    seq = root / "sequences" / "Twin07"
+    seq.mkdir(parents=True)
+    (seq / "twin.bag").write_bytes(b"")
+    (seq / "twin.scene.ply").write_text("ply\n")
+    (seq / "twin.base_link.tum").write_text("0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n")
+    (seq / "twin.extrinsics.json").write_text(
+        '{"sensors": {"OS1": {"translation": [0, 1, 0], "quaternion_xyzw": [0, 0, 0, 1]}}}')
+    return seq
+
+
+def test_sequence_files_in_the_data_directory(tmp_path):
+    seq = _twin_like_folder(tmp_path)
+    settings = ViewerSettings(data_dir=tmp_path)
+    names = sequence_names(settings)
+    assert names[0] == "Twin07" and "Indoor06" in names
+    f = sequence_files(settings, "twin07")
+    assert f.bag == seq / "twin.bag" and f.map is None  # the twin's scene mesh is not a map
+    assert f.ground_truth == seq / "twin.base_link.tum" and not f.in_manifest
+    assert np.allclose(read_extrinsics_json(f.extrinsics_json)["OS1"][:3, 3], [0, 1, 0])
+    (seq / "maps").mkdir()
+    (seq / "maps" / "gt_map.pcd").write_text("")
+    assert sequence_files(settings, "Twin07").map == seq / "maps" / "gt_map.pcd"
+    shipped = sequence_files(settings, "Indoor06")
+    assert shipped.directory is None and shipped.ground_truth.name == "GT_indoor06.csv"
+    bad = seq / "bad_extrinsics.json"
+    bad.write_text("[1, 2")
+    with pytest.raises(ValueError, match="bad_extrinsics.json"):
+        read_extrinsics_json(bad)
+
+
+def test_submissions_from_the_servers_database(tmp_path):
+    from server.db import prepare
+    from server.models import Submission, User
+
+    url = f"sqlite:///{tmp_path / 'lidarbench.db'}"
+    assert list_submissions(url) == []  # no database yet
+    _, factory = prepare(url)
+    traj = Trajectory(np.array([0.0, 1.0]), np.zeros((2, 3)), np.tile([0, 0, 0, 1.0], (2, 1)))
+    raw = format_trajectory(traj, "tum").encode()
+    with factory() as db:
+        u = User(name="bob", token_hash="1" * 64)
+        db.add(u)
+        db.flush()
+        for seq in ("Indoor06", "Indoor06", "Road03"):
+            db.add(Submission(user_id=u.id, sequence=seq, method="kiss", sensor="OS0", frame="base_link",
+                              filename="a.tum", format="tum", raw=raw, raw_sha256="0" * 64, ape_rmse=0.12))
+        db.commit()
+        from datetime import datetime
+
+        db.get(Submission, 2).deleted_at = datetime(2026, 1, 1)
+        db.commit()
+    subs = list_submissions(url, "indoor06")
+    assert [s.id for s in subs] == [1] and subs[0].user == "bob" and subs[0].ape_rmse == 0.12
+    info, data = submission_file(url, 1)
+    assert data == raw and info.filename == "a.tum"
+    with pytest.raises(KeyError, match="#2"):
+        submission_file(url, 2)
