@@ -170,6 +170,19 @@ def test_ros2_output(tmp_path):
         assert len(bag.frame("Hori", 0)) > 1000
 
 
+def test_cli_choices_match_the_library():
+    """The command keeps its own copies (to stay import-light); they must not drift from the twin's."""
+    from lidarbench.commands import simulate as cmd
+    from pipeline.twin import LIDAR_KEYS, RESOLUTIONS, SCENES
+
+    assert cmd.SCENES == SCENES and cmd.SENSORS == LIDAR_KEYS and cmd.RESOLUTIONS == tuple(RESOLUTIONS)
+    out = subprocess.run(
+        [sys.executable, "-c", "import sys, lidarbench.cli as c; c.build_parser(); print('open3d' in sys.modules)"],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    assert out.stdout.strip() == "False"
+
+
 def test_cli_simulate(tmp_path):
     cmd = [sys.executable, "-m", "lidarbench", "simulate", "--scene", "road", "--duration", "0.5", "--seed", "7"]
     out = subprocess.run(
