@@ -1,0 +1,189 @@
+"""Algorithm 1 on a bag: odometry -> still detection -> submaps -> GICP merge -> (OS0 fill) -> denoise,
+and the files it writes (map PCD/PLY, submap poses TUM, per-submap fitness CSV/JSON)."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.mapping.config import MapConfig
+from pipeline.mapping.denoise import denoise
+from pipeline.mapping.fill import fill_from_spinning
+from pipeline.mapping.merge import merge_submaps
+from pipeline.mapping.odometry import Odometry, run_odometry
+from pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
+from pipeline.mapping.still import StillPeriod, detect_still
+from pipeline.mapping.submaps import integrate_submaps
+from pipeline.mapping.write import write_map_outputs
+from pipeline.progress import Progress, silent
+
+# share of the whole run per stage, for one progress bar
+STAGES = {
+    "odometry": (0.0, 0.45),
+    "still detection": (0.45, 0.5),
+    "submaps": (0.5, 0.65),
+    "merge": (0.65, 0.8),
+    "fill": (0.8, 0.85),
+    "denoise": (0.85, 1.0),
+}
+
+
+@dataclass(frozen=True)
+class SubmapRecord:
+    index: int
+    start: float
+    stop: float
+    frames: int
+    raw_points: int
+    points: int
+    rough_pose: np.ndarray
+    pose: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    iterations: int
+    converged: bool
+    poor: bool
+
+    @property
+    def stamp(self) -> float:
+        return 0.5 * (self.start + self.stop)
+
+
+@dataclass
+class MapResult:
+    points: np.ndarray  # (N, 3) map in the odometry frame (base_link at the first spinning-lidar frame)
+    odometry: Odometry
+    periods: list[StillPeriod]
+    submaps: list[SubmapRecord]
+    extrinsics: dict[str, np.ndarray]  # sensor name -> sensor->base_link used
+    fill_frames: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def _stage(progress: Progress, name: str) -> Progress:
+    start, end = STAGES[name]
+    return progress.sub(name, start, end)
+
+
+def build_map(
+    bag_path: str | Path,
+    out_dir: str | Path | None = None,
+    config: MapConfig | None = None,
+    progress: Progress | None = None,
+    extrinsics_path: str | Path | None = None,
+) -> MapResult:
+    """The prior map of a bag (Algorithm 1). Extrinsics: `extrinsics_path`, else the twin's JSON beside
+    the bag, else the manifest's published ones. Files are written when `out_dir` is given."""
+    from pipeline.bags.reader import open_bag
+
+    config = config or MapConfig()
+    progress = progress or silent()
+    bag_path = Path(bag_path)
+    timings: dict[str, float] = {}
+    with open_bag(bag_path) as bag:
+        manifest = bag.manifest
+        source = Path(extrinsics_path) if extrinsics_path else twin_extrinsics_path(bag_path)
+        overrides = read_extrinsics_json(source) if source else {}
+        spin = manifest.sensor(config.spinning).name
+        solid = manifest.sensor(config.solid_state).name
+        e_spin, e_solid = extrinsic_for(spin, manifest, overrides), extrinsic_for(solid, manifest, overrides)
+        for sensor, role in ((spin, "points"), (solid, "points"), (config.imu, "imu")):
+            if not bag.has(sensor, role):
+                raise ValueError(f"{bag_path}: no {role} stream of {sensor}, which the prior map needs")
+
+        t = time.perf_counter()
+        odometry = run_odometry(
+            bag.frames([spin]), e_spin, config.odometry, _stage(progress, "odometry"), total=bag.count(spin)
+        )
+        timings["odometry"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        still_progress = _stage(progress, "still detection")
+        still_progress.update("still detection", 0.0, "reading IMU")
+        imu = read_imu(bag, config.imu)
+        lin, ang = odometry.velocities(config.still.velocity_span_s)
+        periods = detect_still(imu, odometry.stamps, lin, ang, config.still)
+        still_progress.update("still detection", 1.0, f"{len(periods)} still periods")
+        timings["still detection"] = time.perf_counter() - t
+        if not periods:
+            raise ValueError(f"{bag_path}: no still period found (thresholds: {config.still})")
+
+        t = time.perf_counter()
+        frames = bag.frames([solid], start=periods[0].start - 0.5, stop=periods[-1].stop + 0.5)
+        submaps = integrate_submaps(frames, periods, odometry, e_solid, config.submap, _stage(progress, "submaps"))
+        timings["submaps"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        merged = merge_submaps(submaps, config.merge, _stage(progress, "merge"))
+        timings["merge"] = time.perf_counter() - t
+
+        points, used = merged.points, 0
+        if config.fill.enabled:
+            t = time.perf_counter()
+            mids = np.array([0.5 * (s.period.start + s.period.stop) for s in submaps])
+            points, used = fill_from_spinning(
+                bag.frames([spin]), odometry, e_spin, merged, mids, config.fill, config.merge, _stage(progress, "fill")
+            )
+            timings["fill"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    points = denoise(points, config.denoise, _stage(progress, "denoise"))
+    timings["denoise"] = time.perf_counter() - t
+
+    records = [
+        SubmapRecord(
+            i,
+            s.period.start,
+            s.period.stop,
+            s.frames,
+            s.raw_points,
+            len(s.points),
+            s.rough_pose,
+            p.pose,
+            p.fitness,
+            p.inlier_rmse,
+            p.iterations,
+            p.converged,
+            i > 0 and p.fitness < config.merge.min_fitness,
+        )
+        for i, (s, p) in enumerate(zip(submaps, merged.placements, strict=True))
+    ]
+    result = MapResult(points, odometry, periods, records, {spin: e_spin, solid: e_solid}, used, timings)
+    if out_dir is not None:
+        result.files = write_map_outputs(result, Path(out_dir), config, bag_path)
+    return result
+
+
+def summary(result: MapResult) -> dict[str, object]:
+    """Plain data for JSON output and the server."""
+    return {
+        "points": len(result.points),
+        "odometry_frames": len(result.odometry.stamps),
+        "still_periods": [[p.start, p.stop] for p in result.periods],
+        "submaps": [
+            {
+                "index": s.index,
+                "start": s.start,
+                "stop": s.stop,
+                "frames": s.frames,
+                "points": s.points,
+                "fitness": s.fitness,
+                "inlier_rmse": s.inlier_rmse,
+                "converged": s.converged,
+                "poor": s.poor,
+            }
+            for s in result.submaps
+        ],
+        "fill_frames": result.fill_frames,
+        "timings_s": result.timings,
+        "files": {k: str(v) for k, v in result.files.items()},
+    }
+
+
+def summary_json(result: MapResult) -> str:
+    return json.dumps(summary(result), indent=2)

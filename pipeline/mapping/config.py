@@ -1,0 +1,136 @@
+"""Settings of the prior-map pipeline, one dataclass per stage, loadable from JSON."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class OdometryConfig:
+    """KISS-ICP on the spinning lidar; our own constant-velocity deskew from per-point times."""
+
+    min_range: float = 0.5
+    max_range: float = 60.0
+    voxel_size: float | None = None  # None: KISS-ICP's rule, max_range / 100
+    deskew: bool = True
+    max_points_per_voxel: int = 20
+    # KISS-ICP's adaptive threshold starts at 2 m and grows with jerky hand-held motion, which makes
+    # point-to-point ICP slow and biased indoors; a fixed correspondence threshold suits slow platforms.
+    fixed_threshold: float | None = 0.3
+    initial_threshold: float = 1.0
+    num_threads: int = 2
+
+
+@dataclass
+class StillConfig:
+    """When the platform is still: IMU quiet and odometry not moving, for long enough.
+
+    The paper thresholds the Avia IMU acceleration at 0.01 m/s^2; a real BMI088 has a noise floor above
+    that per sample, so the test is on the acceleration smoothed over `smooth_s` and its spread over a
+    window of `window_s` around each sample."""
+
+    gyro_threshold: float = 0.03  # rad/s, max |w| (smoothed) over the window; MEMS biases reach 0.01
+    accel_threshold: float = 0.04  # m/s^2, max deviation of smoothed acceleration from the window mean
+    velocity_threshold: float = 0.05  # m/s, odometry speed over velocity_span_s
+    angular_velocity_threshold: float = 0.03  # rad/s, odometry angular speed over velocity_span_s
+    velocity_span_s: float = 0.5
+    smooth_s: float = 0.05
+    window_s: float = 0.5
+    min_duration_s: float = 1.0
+    margin_s: float = 0.1  # trimmed from both ends of each period
+
+
+@dataclass
+class SubmapConfig:
+    min_range: float = 0.5
+    max_range: float = 60.0
+    max_frames: int = 0  # 0: every frame of the still period
+    voxel: float = 0.0  # voxel-mean per submap to bound memory, 0 keeps every return (best for the surface fit)
+
+
+@dataclass
+class MergeConfig:
+    """GICP of each submap against the growing map, coarse to fine."""
+
+    registration_type: str = "GICP"
+    coarse_resolution: float = 0.2
+    coarse_max_distance: float = 1.0
+    fine_resolution: float = 0.05
+    fine_max_distance: float = 0.25
+    max_iterations: int = 50
+    fitness_distance: float = 0.05
+    num_threads: int = 2
+    min_fitness: float = 0.3  # a submap below this is reported as poorly matched
+
+
+@dataclass
+class FillConfig:
+    """Optional OS0 frames filling what the Avia never faced."""
+
+    enabled: bool = False
+    stride: int = 10
+    min_gap: float = 0.1  # only OS0 points farther than this from the map are added
+
+
+@dataclass
+class DenoiseConfig:
+    """Outlier removal, then each map point projected on the plane fitted to its neighbourhood (this is
+    what averages the range noise of many frames away), then a voxel mean."""
+
+    nb_neighbors: int = 20
+    std_ratio: float = 2.5
+    surface_cell: float = 0.07  # plane-fit cell (m), fitted over its 3x3x3 block; 0 disables the projection
+    surface_max_curvature: float = 0.1  # lambda_min / sum(lambda); above it a point is left as it is
+    surface_min_points: int = 10
+    voxel: float = 0.01
+
+
+@dataclass
+class MapConfig:
+    spinning: str = "OS0-128"
+    solid_state: str = "Avia"
+    imu: str = "Avia"
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    still: StillConfig = field(default_factory=StillConfig)
+    submap: SubmapConfig = field(default_factory=SubmapConfig)
+    merge: MergeConfig = field(default_factory=MergeConfig)
+    fill: FillConfig = field(default_factory=FillConfig)
+    denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MapConfig:
+        return _build(cls, data, "config")
+
+    @classmethod
+    def load(cls, path: Path) -> MapConfig:
+        try:
+            data = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+
+def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(data) - set(known)
+    if unknown:
+        raise ValueError(f"{where}: unknown setting(s) {', '.join(sorted(unknown))}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        default = getattr(cls(), name)
+        if is_dataclass(default):
+            kwargs[name] = _build(type(default), value, f"{where}.{name}")
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)

@@ -1,0 +1,117 @@
+"""Map clean-up: statistical outliers, surface projection (noise averaging), voxel mean."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pipeline.mapping.config import DenoiseConfig
+from pipeline.progress import Progress, silent
+
+
+def voxel_mean(points: np.ndarray, voxel: float) -> np.ndarray:
+    """The mean of the points in each occupied voxel of edge `voxel` (float64 (M, 3))."""
+    if voxel <= 0 or len(points) == 0:
+        return np.asarray(points, dtype=np.float64)
+    cells = np.floor(points / voxel).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]  # one int64 per cell: fast unique
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    sums = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], axis=1)
+    return sums / counts[:, None]
+
+
+def remove_statistical_outliers(points: np.ndarray, nb_neighbors: int, std_ratio: float) -> np.ndarray:
+    """Points whose mean distance to their neighbours is within `std_ratio` std of the global mean."""
+    if len(points) <= nb_neighbors or nb_neighbors <= 0:
+        return points
+    distances, _ = cKDTree(points).query(points, k=nb_neighbors + 1, workers=-1)
+    mean = distances[:, 1:].mean(axis=1)
+    return points[mean <= mean.mean() + std_ratio * mean.std()]
+
+
+_OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
+
+
+def _cell_moments(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Occupied cells (M, 3) int, per point its cell index, and per cell: count, sum of offsets from
+    the cell centre (M, 3), sum of their outer products (M, 3, 3)."""
+    cells = np.floor(points / cell).astype(np.int64)
+    occupied, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    m = len(counts)
+    local = points - (occupied[inverse] + 0.5) * cell
+    s1 = np.stack([np.bincount(inverse, weights=local[:, k], minlength=m) for k in range(3)], axis=1)
+    s2 = np.empty((m, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            s2[:, i, j] = s2[:, j, i] = np.bincount(inverse, weights=local[:, i] * local[:, j], minlength=m)
+    return occupied, inverse, np.column_stack([counts.astype(np.float64), s1]), s2
+
+
+def _block_planes(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per point: (centre, normal, curvature, count) of the plane fitted to the points of the 3x3x3
+    block of cells around its own. The block reaches at least one cell beyond the point on every side,
+    so the range noise is not cut off along the normal (a single grid cell would cut it at its faces and
+    pull the fit towards the cell's middle)."""
+    occupied, inverse, first, s2 = _cell_moments(points, cell)
+    span = occupied.max(axis=0) - occupied.min(axis=0) + 3
+    base = occupied.min(axis=0) - 1
+
+    def key(c: np.ndarray) -> np.ndarray:
+        c = c - base
+        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    keys = key(occupied)  # sorted, as np.unique sorted the cells lexicographically
+    n = np.zeros(len(occupied))
+    s1 = np.zeros((len(occupied), 3))
+    ss = np.zeros((len(occupied), 3, 3))
+    for offset in _OFFSETS:
+        nb = key(occupied + offset)
+        at = np.clip(np.searchsorted(keys, nb), 0, len(keys) - 1)
+        hit = keys[at] == nb
+        j = at[hit]
+        d = (offset * cell)[None, :]  # neighbour centre relative to this cell's centre
+        cnt, t1 = first[j, 0], first[j, 1:]
+        n[hit] += cnt
+        s1[hit] += t1 + cnt[:, None] * d
+        ss[hit] += (
+            s2[j] + t1[:, :, None] * d[:, None, :] + d[:, :, None] * t1[:, None, :] + cnt[:, None, None] * (d.T @ d)
+        )
+    mean = s1 / n[:, None]
+    cov = ss / n[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    values, vectors = np.linalg.eigh(cov)
+    curvature = values[:, 0] / np.maximum(values.sum(axis=1), 1e-12)
+    centre = mean + (occupied + 0.5) * cell
+    return centre[inverse], vectors[inverse, :, 0], curvature[inverse], n[inverse]
+
+
+def project_to_surfaces(points: np.ndarray, cell: float, max_curvature: float, min_points: int = 10) -> np.ndarray:
+    """Each point moved onto the plane fitted to the points around it (a 3x3x3 block of `cell`), where
+    that neighbourhood is flat enough and dense enough; elsewhere (edges, corners, thin structures) it
+    stays. Many noisy returns per plane make the projected point far more precise than any one return;
+    `cell` should be at least ~2.5x the range noise so the block holds the noise's full depth."""
+    if len(points) == 0 or cell <= 0:
+        return points
+    centre, normal, curvature, count = _block_planes(points, cell)
+    use = (curvature <= max_curvature) & (count >= min_points)
+    out = points.copy()
+    offset = np.einsum("ni,ni->n", points[use] - centre[use], normal[use])
+    out[use] = points[use] - offset[:, None] * normal[use]
+    return out
+
+
+def denoise(points: np.ndarray, config: DenoiseConfig, progress: Progress | None = None) -> np.ndarray:
+    progress = progress or silent()
+    progress.update("denoise", 0.0, f"{len(points)} points")
+    points = remove_statistical_outliers(points, config.nb_neighbors, config.std_ratio)
+    progress.update("denoise", 0.3, "outliers removed")
+    if config.surface_cell > 0:
+        progress.update("denoise", 0.5, "surface fit")
+        points = project_to_surfaces(
+            points, config.surface_cell, config.surface_max_curvature, config.surface_min_points
+        )
+    fine = voxel_mean(points, config.voxel)
+    progress.update("denoise", 1.0, f"{len(fine)} points")
+    return fine

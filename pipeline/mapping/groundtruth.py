@@ -1,0 +1,106 @@
+"""Ground truth the paper's way: the prior map (Algorithm 1), then NDT localisation of every spinning-lidar
+scan against it; the trajectory is of base_link in the map frame, written as TUM with the scan stamps."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline.geometry import invert
+from pipeline.mapping.build import MapResult, build_map
+from pipeline.mapping.config import MapConfig
+from pipeline.mapping.write import poses_trajectory
+from pipeline.progress import Progress, silent
+from pipeline.trajectory import Trajectory, write_tum
+
+
+@dataclass
+class GroundTruthConfig:
+    map: MapConfig = field(default_factory=MapConfig)
+    # NDT settings (pipeline.ndt.NdtConfig fields); the finer cells suit a dense prior map
+    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.5, "scan_voxel": 0.15})
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GroundTruthConfig:
+        unknown = set(data) - {"map", "ndt"}
+        if unknown:
+            raise ValueError(f"config: unknown setting(s) {', '.join(sorted(unknown))}")
+        defaults = cls()
+        return cls(MapConfig.from_dict(data.get("map", {})), {**defaults.ndt, **data.get("ndt", {})})
+
+    @classmethod
+    def load(cls, path: Path) -> GroundTruthConfig:
+        """A JSON file with "map" and/or "ndt" sections, or a bare MapConfig object."""
+        try:
+            data = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+        try:
+            if isinstance(data, dict) and set(data) <= {"map", "ndt"}:
+                return cls.from_dict(data)
+            return cls(MapConfig.from_dict(data))
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+
+@dataclass
+class GroundTruthResult:
+    map: MapResult
+    trajectory: Trajectory  # base_link in the map frame, at the spinning-lidar scan stamps
+    localization: Any  # pipeline.ndt.LocalizationResult (sensor poses)
+    timings: dict[str, float]
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def localize_scans(
+    bag_path: Path, result: MapResult, config: GroundTruthConfig, progress: Progress
+) -> tuple[Trajectory, Any]:
+    """NDT of every spinning-lidar scan against the map, from the odometry frame's origin."""
+    import warnings
+
+    from pipeline.bags.reader import open_bag
+    from pipeline.ndt import NdtConfig, NdtMap, localize_sequence
+    from pipeline.ndt.sources import bag_scans
+
+    warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
+    ndt_config = NdtConfig(**config.ndt)
+    spin = next(iter(result.extrinsics))
+    extrinsic = result.extrinsics[spin]
+    progress.update("ndt", 0.0, "building the NDT map")
+    ndt_map = NdtMap.build(result.points, ndt_config)
+    initial = result.odometry.poses[0] @ extrinsic
+    with open_bag(bag_path) as bag:
+        loc = localize_sequence(ndt_map, bag_scans(bag, spin), initial, ndt_config, progress, total=bag.count(spin))
+    base = loc.poses @ invert(extrinsic)
+    return poses_trajectory(loc.stamps, base, "ndt"), loc
+
+
+def generate_ground_truth(
+    bag_path: str | Path,
+    out_dir: str | Path,
+    config: GroundTruthConfig | None = None,
+    progress: Progress | None = None,
+) -> GroundTruthResult:
+    """build-map then localize; writes map files, groundtruth.tum, ndt_fitness.csv and the report."""
+    from pipeline.mapping.report import write_report
+
+    config = config or GroundTruthConfig()
+    progress = progress or silent()
+    bag_path, out_dir = Path(bag_path), Path(out_dir)
+    t = time.perf_counter()
+    result = build_map(bag_path, out_dir / "map", config.map, progress.sub("build-map", 0.0, 0.6))
+    timings = {"build-map": time.perf_counter() - t}
+    t = time.perf_counter()
+    trajectory, loc = localize_scans(bag_path, result, config, progress.sub("ndt", 0.6, 0.95))
+    timings["ndt"] = time.perf_counter() - t
+    files = {"groundtruth_tum": out_dir / "groundtruth.tum", "ndt_fitness_csv": out_dir / "ndt_fitness.csv"}
+    write_tum(files["groundtruth_tum"], trajectory)
+    loc.write_fitness_csv(files["ndt_fitness_csv"])
+    gt = GroundTruthResult(result, trajectory, loc, timings, files)
+    progress.update("report", 0.95, "report")
+    files.update(write_report(bag_path, gt, out_dir))
+    progress.update("report", 1.0, "done")
+    return gt

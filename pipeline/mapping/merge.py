@@ -1,0 +1,109 @@
+"""Submaps merged into one map by GICP against the growing map, each starting from its rough pose."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pipeline.mapping.config import MergeConfig
+from pipeline.mapping.submaps import Submap
+from pipeline.progress import Progress, silent
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a submap went: refined pose, and how well it matched the map before it."""
+
+    pose: np.ndarray  # 4x4 base_link -> map
+    correction: np.ndarray  # refined @ inv(rough): what GICP changed
+    fitness: float  # fraction of (downsampled) submap points within fitness_distance of the map
+    inlier_rmse: float  # m, over those points
+    iterations: int
+    converged: bool
+
+
+@dataclass
+class MergedMap:
+    points: np.ndarray  # (N, 3) float64 in the map frame
+    placements: list[Placement]
+
+
+def gicp(target: np.ndarray, source: np.ndarray, init: np.ndarray, config: MergeConfig) -> tuple[np.ndarray, int, bool]:
+    """T_target_source, coarse then fine; returns (T, iterations, converged of the fine stage)."""
+    import small_gicp
+
+    transform = init
+    iterations, converged = 0, False
+    stages = [
+        (config.coarse_resolution, config.coarse_max_distance),
+        (config.fine_resolution, config.fine_max_distance),
+    ]
+    for resolution, max_distance in stages:
+        result = small_gicp.align(
+            target,
+            source,
+            init_T_target_source=transform,
+            registration_type=config.registration_type,
+            downsampling_resolution=resolution,
+            voxel_resolution=max(resolution * 2, max_distance),
+            max_correspondence_distance=max_distance,
+            num_threads=config.num_threads,
+            max_iterations=config.max_iterations,
+        )
+        transform = np.asarray(result.T_target_source)
+        iterations += int(result.iterations)
+        converged = bool(result.converged)
+    return transform, iterations, converged
+
+
+def fitness(target_tree: cKDTree, source: np.ndarray, distance: float) -> tuple[float, float]:
+    """(fraction of source points with a target point within `distance`, RMSE over those)."""
+    if len(source) == 0:
+        return 0.0, float("nan")
+    d, _ = target_tree.query(source, k=1, distance_upper_bound=distance, workers=-1)
+    inliers = np.isfinite(d)
+    rmse = float(np.sqrt(np.mean(d[inliers] ** 2))) if inliers.any() else float("nan")
+    return float(inliers.mean()), rmse
+
+
+def _transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    return points @ pose[:3, :3].T + pose[:3, 3]
+
+
+def _sample(points: np.ndarray, resolution: float) -> np.ndarray:
+    from pipeline.mapping.denoise import voxel_mean
+
+    return voxel_mean(points, resolution)
+
+
+def merge_submaps(submaps: list[Submap], config: MergeConfig, progress: Progress | None = None) -> MergedMap:
+    """The first submap stays at its rough pose and fixes the map frame; each next one is registered to
+    the union of those before it."""
+    progress = progress or silent()
+    if not submaps:
+        raise ValueError("no submaps to merge (no still period with solid-state lidar frames)")
+    placed: list[np.ndarray] = []
+    sparse: list[np.ndarray] = []
+    placements: list[Placement] = []
+    for i, submap in enumerate(submaps):
+        progress.update("merge", i / len(submaps), f"submap {i + 1}/{len(submaps)}")
+        source = submap.points
+        if i == 0:
+            pose, iterations, converged = submap.rough_pose, 0, True
+            score, rmse = 1.0, 0.0
+        else:
+            target = np.concatenate(sparse)
+            pose, iterations, converged = gicp(
+                target, _sample(source, config.fine_resolution), submap.rough_pose, config
+            )
+            check = _transform(_sample(source, config.fine_resolution), pose)
+            score, rmse = fitness(cKDTree(target), check, config.fitness_distance)
+        world = _transform(source, pose)
+        placed.append(world)
+        sparse.append(_sample(world, config.fine_resolution * 0.5))
+        correction = pose @ np.linalg.inv(submap.rough_pose)
+        placements.append(Placement(pose, correction, score, rmse, iterations, converged))
+    progress.update("merge", 1.0, f"{len(submaps)} submaps merged")
+    return MergedMap(np.concatenate(placed), placements)

@@ -1,0 +1,200 @@
+"""The ground-truth report, as Fig. 5 of the paper: per-axis spread of the ground truth over the still
+periods, the difference to MOCAP or GNSS where the bag has them (max, RMSE, z over time), and on twin
+bags the error against the exact truth (trajectory and map surface). JSON + PNG."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pipeline.mapping.still import StillPeriod
+from pipeline.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from pipeline.mapping.groundtruth import GroundTruthResult
+
+
+def still_spread(traj: Trajectory, periods: list[StillPeriod]) -> list[dict[str, Any]]:
+    """Per still period: number of poses, mean and standard deviation per axis (m)."""
+    rows = []
+    for p in periods:
+        inside = (traj.stamps >= p.start) & (traj.stamps <= p.stop)
+        if inside.sum() < 2:
+            continue
+        pos = traj.positions[inside]
+        rows.append(
+            {
+                "start": p.start,
+                "stop": p.stop,
+                "poses": int(inside.sum()),
+                "mean": pos.mean(axis=0).tolist(),
+                "std": pos.std(axis=0).tolist(),
+            }
+        )
+    return rows
+
+
+def reference_from_bag(bag_path: Path) -> tuple[str, Trajectory] | None:
+    """MOCAP poses (base_link) or GNSS ENU positions of the bag, whichever it has (MOCAP first)."""
+    from pipeline.bags.reader import open_bag
+
+    with open_bag(bag_path) as bag:
+        if bag.has("MOCAP", "pose"):
+            frames = list(bag.frames(["MOCAP"], roles=("pose",)))
+            if len(frames) >= 3:
+                return "MOCAP", Trajectory(
+                    np.array([f.stamp for f in frames]),
+                    np.array([f.position for f in frames]),
+                    np.array([f.quaternion_xyzw for f in frames]),
+                )
+        if bag.has("GNSS", "fix"):
+            frames = list(bag.frames(["GNSS"], roles=("fix",)))
+            if len(frames) >= 3:
+                q = np.tile([0.0, 0.0, 0.0, 1.0], (len(frames), 1))
+                return "GNSS", Trajectory(
+                    np.array([f.stamp for f in frames]), np.array([f.enu for f in frames]), q, has_orientation=False
+                )
+    return None
+
+
+def twin_truth_paths(bag_path: Path) -> tuple[Path, Path] | None:
+    """(truth TUM, scene mesh PLY) written by `lidarbench simulate` beside its bag."""
+    stem = bag_path.name[: -len(".bag")] if bag_path.name.endswith(".bag") else bag_path.name
+    tum, mesh = bag_path.parent / f"{stem}.base_link.tum", bag_path.parent / f"{stem}.scene.ply"
+    return (tum, mesh) if tum.exists() and mesh.exists() else None
+
+
+def compare(ref: Trajectory, est: Trajectory) -> tuple[dict[str, Any], Any]:
+    """APE of `est` against `ref` after an SE(3) fit (positions interpolated in time): translation
+    RMSE/max/mean (m), z difference, and rotation RMSE/max (deg) when both have orientations."""
+    from pipeline.evaluation import ApeConfig, evaluate_ape
+
+    trans = evaluate_ape(ref, est, ApeConfig(interpolate=True, max_diff=0.02))
+    dz = trans.est_positions[:, 2] - trans.ref_positions[:, 2]
+    out: dict[str, Any] = {
+        "matched": trans.matched,
+        "coverage": trans.coverage,
+        "translation_rmse_m": trans.stats["rmse"],
+        "translation_max_m": trans.stats["max"],
+        "translation_mean_m": trans.stats["mean"],
+        "z_max_abs_m": float(np.abs(dz).max()),
+        "z_rmse_m": float(np.sqrt(np.mean(dz**2))),
+    }
+    if ref.has_orientation and est.has_orientation:
+        rot = evaluate_ape(ref, est, ApeConfig(interpolate=True, max_diff=0.02, pose_relation="rot"))
+        out.update(rotation_rmse_deg=rot.stats["rmse"], rotation_max_deg=rot.stats["max"])
+    return out, trans
+
+
+def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path) -> dict[str, float]:
+    """Distance (m) from each map point, carried into the world frame, to the true scene surface."""
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    world = points @ to_world[:3, :3].T + to_world[:3, 3]
+    d = scene.compute_distance(o3d.core.Tensor(world.astype(np.float32))).numpy().astype(np.float64)
+    return {
+        "points": int(len(d)),
+        "mean_m": float(d.mean()),
+        "median_m": float(np.median(d)),
+        "p95_m": float(np.percentile(d, 95)),
+        "rmse_m": float(np.sqrt(np.mean(d**2))),
+        "within_1cm": float(np.mean(d <= 0.01)),
+    }
+
+
+def _alignment_matrix(ape: Any) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = ape.alignment.rotation
+    m[:3, 3] = ape.alignment.translation
+    return m
+
+
+def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(report JSON, series for the plot)."""
+    traj = gt.trajectory
+    spread = still_spread(traj, gt.map.periods)
+    report: dict[str, Any] = {
+        "bag": str(bag_path),
+        "poses": len(traj),
+        "frame": "base_link in the map frame",
+        "ndt_poor_matches": int(np.sum(gt.localization.poor)),
+        "ndt_fitness_mean": float(np.mean(gt.localization.fitness)) if len(traj) else float("nan"),
+        "still_periods": spread,
+        "still_std_max_m": np.max([s["std"] for s in spread], axis=0).tolist() if spread else None,
+        "submaps": [
+            {"index": s.index, "fitness": s.fitness, "inlier_rmse": s.inlier_rmse, "poor": s.poor}
+            for s in gt.map.submaps
+        ],
+        "map_points": len(gt.map.points),
+        "timings_s": {**gt.map.timings, **gt.timings},
+    }
+    series: dict[str, Any] = {"traj": traj, "spread": spread}
+    reference = reference_from_bag(bag_path)
+    if reference is not None:
+        kind, ref = reference
+        report["reference"], ape = compare(ref, traj)
+        report["reference"]["kind"] = kind
+        series["reference"] = (kind, ape)
+    truth_paths = twin_truth_paths(bag_path)
+    if truth_paths is not None:
+        from pipeline.trajectory import read_trajectory
+
+        truth = read_trajectory(truth_paths[0], "tum").trajectory
+        report["truth"], ape = compare(truth, traj)
+        report["truth"]["map_surface"] = map_surface_error(gt.map.points, _alignment_matrix(ape), truth_paths[1])
+        series["truth"] = ("truth", ape)
+    return report, series
+
+
+def plot_report(series: dict[str, Any], path: Path) -> Path:
+    """Fig. 5: (a-c) x, y, z over the first still period with their means; (d) z over time against the
+    reference (MOCAP/GNSS, or the twin's truth)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    traj, spread = series["traj"], series["spread"]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    t0 = traj.stamps[0] if len(traj) else 0.0
+    for k, (ax, name) in enumerate(zip(axes.flat[:3], "XYZ", strict=True)):
+        if spread:
+            first = spread[0]
+            inside = (traj.stamps >= first["start"]) & (traj.stamps <= first["stop"])
+            ax.plot(traj.stamps[inside] - t0, traj.positions[inside, k], ".", ms=3, color="tab:blue")
+            ax.axhline(first["mean"][k], color="red", lw=1)
+            ax.set_title(f"({'abc'[k]}) {name}, first still period: std {100 * first['std'][k]:.2f} cm")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(f"{name} (m)")
+    ax = axes.flat[3]
+    chosen = series.get("reference") or series.get("truth")
+    if chosen is not None:
+        kind, ape = chosen
+        ax.plot(ape.stamps - t0, ape.est_positions[:, 2], color="green", lw=1, label="NDT ground truth (aligned)")
+        ax.plot(ape.stamps - t0, ape.ref_positions[:, 2], color="red", lw=1, label=kind)
+        dz = np.abs(ape.est_positions[:, 2] - ape.ref_positions[:, 2]).max()
+        ax.set_title(f"(d) Z against {kind}: max |dz| {100 * dz:.2f} cm")
+        ax.legend(loc="best", fontsize=8)
+    else:
+        ax.plot(traj.stamps - t0, traj.positions[:, 2], color="green", lw=1)
+        ax.set_title("(d) Z over time (no MOCAP/GNSS in the bag)")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("Z (m)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(bag_path: Path, gt: GroundTruthResult, out_dir: Path) -> dict[str, Path]:
+    report, series = build_report(bag_path, gt)
+    files = {"report_json": out_dir / "report.json", "report_png": out_dir / "report.png"}
+    files["report_json"].write_text(json.dumps(report, indent=2, default=float) + "\n")
+    plot_report(series, files["report_png"])
+    return files
