@@ -32,7 +32,8 @@ def local_artifacts(data_dir: Path, name: str) -> LocalArtifacts:
     rel = [p.relative_to(root) for p in files]
     bags = [str(r) for r in rel if r.suffix in BAG_SUFFIXES]
     bags += sorted({str(r.parent) for r in rel if r.name == "metadata.yaml"})  # ROS 2 bag folders
-    maps = [str(r) for r in rel if r.suffix in MAP_SUFFIXES]
+    # *.scene.ply is the digital twin's truth mesh, not a point-cloud map
+    maps = [str(r) for r in rel if r.suffix in MAP_SUFFIXES and not r.name.endswith(".scene.ply")]
     gt = [str(r) for r in rel if r.suffix == ".tum" and ("ground" in str(r).lower() or "gt" in r.stem.lower())]
     calib = [str(r) for r in rel if r.suffix == ".urdf" or (r.suffix == ".json" and
                                                            ("extrinsic" in r.name or "calibration" in r.name))]

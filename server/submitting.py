@@ -90,7 +90,7 @@ def create_submission(session: Session, settings: Settings, manifest: Manifest, 
     meta = check_meta(manifest, meta)
     if enforce_limit:
         check_limit(session, settings, user)
-    upload = Upload(data, filename or "trajectory.txt", meta.format, meta.sensor, meta.frame)
+    upload = Upload(data, (filename or "trajectory.txt")[-255:], meta.format, meta.sensor, meta.frame)
     try:
         score = score_upload(manifest, meta.sequence, upload)
     except InputError as e:

@@ -69,6 +69,9 @@ def test_sequences_come_from_the_manifest_with_local_artifacts(server, manifest)
     assert one["bags"] == ["indoor06.bag"] and one["maps"] == ["jobs/3/prior_map.pcd"]
     assert one["scorable"] and one["environment"] == "indoor" and not one["hidden_ground_truth"]
     assert not no_gt["scorable"] and no_gt["bags"] == []
+    with server.client() as c:
+        page = c.get("/sequences").text
+    assert "indoor06.bag" in page and "/api/sequences/Indoor06/groundtruth" in page
 
 
 def test_upload_is_scored_like_the_evaluation_with_the_sensor_extrinsic(server, tokens, manifest):

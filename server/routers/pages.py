@@ -291,3 +291,13 @@ def job_action_from_page(job_id: IdPath, action: str, request: Request, session:
         rerun(session, job, user.id)
     request.app.state.dispatcher.wake()
     return RedirectResponse("/jobs", status_code=303)
+
+
+@router.get("/sequences", response_class=HTMLResponse)
+def sequences_page(request: Request, session: SessionDep, settings: SettingsDep, manifest: ManifestDep) -> HTMLResponse:
+    from server.views import sequence_out
+
+    hidden = hidden_sequences(session)
+    rows = [(s, sequence_out(s, settings, hidden)) for s in manifest.sequences]
+    return render(request, "sequences.html", rows=rows, user=page_user(request, session),
+                  viewer=settings.viewer_link)
