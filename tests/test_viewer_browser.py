@@ -169,6 +169,21 @@ def test_browse_playback_from_the_page(world, tmp_path):
     _until(lambda: view.imu_plot is not None and len(view.imu_plot.data[0]) > 50, what="IMU plot")
     assert view.imu_plot.data[0][-1] <= 0.0 + 1e-6 and view.imu_plot.data[0][0] >= -10.0
 
+    # Follow camera: the world moves so that the platform stays where the camera looks.
+    view.follow.value = True
+    s.seek(s.clock.start + 2.8)
+    target = s.context.track.pose(s.clock.t)[:3, 3]
+    _until(lambda: np.allclose(np.asarray(view.root.position) + view.nodes["platform"].position, 0, atol=1e-4)
+           and np.linalg.norm(target) > 0.5, what="camera following")
+    view.follow.value = False
+    # Faster than real time (the clock's arithmetic is unit-tested; here: the control reaches it).
+    s.speed.value = "4"
+    assert s.clock.speed == 4.0
+    s.seek(s.clock.start)
+    s.set_playing(True)
+    _until(lambda: s.clock.t > s.clock.start + 2.0, what="4x playback")
+    s.set_playing(False)
+
     # Per-lidar toggle hides that lidar.
     view.toggles["Velo"].value = False
     _until(lambda: not view.nodes["lidar/Velo"].visible, what="Velo hidden")
@@ -282,6 +297,11 @@ def test_two_tabs_keep_their_own_time_and_camera(world):
     a.views["Browse"].toggles["OS0"].value = False
     _until(lambda: not a.views["Browse"].nodes["lidar/OS0"].visible, what="tab A hides OS0")
     assert b.views["Browse"].nodes["lidar/OS0"].visible
+    # Tab B switches sequence from its panel; tab A stays where it was.
+    b.sequence_dropdown.value = "Indoor06"
+    _until(lambda: b.context.files.name == "Indoor06" and b._loaded.is_set(), what="tab B on Indoor06")
+    assert b.context.source is None and b.context.ground_truth is not None
+    assert a.context.files.name == SEQ and a.slider.value == 2.5
     page_a.close()
     page_b.close()
     _until(lambda: a.client.client_id not in app.sessions and b.client.client_id not in app.sessions,

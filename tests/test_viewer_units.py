@@ -212,3 +212,30 @@ def test_submissions_from_the_servers_database(tmp_path):
     assert data == raw and info.filename == "a.tum"
     with pytest.raises(KeyError, match="#2"):
         submission_file(url, 2)
+
+
+def test_lidarbench_view_prints_a_working_url(tmp_path):
+    import subprocess
+    import sys
+    import urllib.request
+
+    proc = subprocess.Popen([sys.executable, "-m", "lidarbench", "view", "--data", str(tmp_path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = ""
+        while "lidarbench viewer:" not in line:
+            line = proc.stdout.readline()
+            assert line, "lidarbench view exited without printing its URL"
+        url = line.split("lidarbench viewer:", 1)[1].split()[0]
+        assert not url.endswith(":0/")
+        with urllib.request.urlopen(url, timeout=10) as response:
+            assert response.status == 200 and b"<html" in response.read(2000).lower()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_lidarbench_view_rejects_a_missing_trajectory(tmp_path):
+    from lidarbench.cli import main
+
+    assert main(["view", "--data", str(tmp_path), "--trajectory", f"x={tmp_path / 'nope.tum'}"]) == 2

@@ -242,14 +242,17 @@ class ClientSession:
             self._wake.clear()
             if self._stop.is_set():
                 break
+            now = time.perf_counter()
             try:
-                self._tick(last)
+                # The clock advances by the wall time since the previous tick began, render time
+                # included, so playback keeps real time (skipping frames) when rendering is slow.
+                self._tick(now - last)
             except Exception as exc:  # keep the tab alive; show what went wrong
                 self.last_error = f"{type(exc).__name__}: {exc}"
                 self.status.content = f"<span style='color:#e55'>{self.last_error}</span>"
-            last = time.perf_counter()
+            last = now
 
-    def _tick(self, last: float) -> None:
+    def _tick(self, wall_dt: float) -> None:
         pending, self._pending_sequence = self._pending_sequence, None
         if pending is not None:
             self.status.content = f"loading {pending} …"
@@ -257,7 +260,7 @@ class ClientSession:
         with self.lock:
             if self.context is None:
                 return
-            moved = self.clock.advance(time.perf_counter() - last)
+            moved = self.clock.advance(wall_dt)
             if moved or self._dirty:
                 self._syncing = True
                 self.slider.value = round(self.clock.t - self.clock.start, 2)
@@ -285,7 +288,7 @@ class ClientSession:
         """Render the active view at the current time synchronously (tests, bench)."""
         with self.lock:
             self._dirty = True
-        self._tick(time.perf_counter())
+        self._tick(0.0)
 
     def wait_loaded(self, timeout: float = 30.0) -> ViewContext:
         deadline = time.time() + timeout

@@ -277,11 +277,10 @@ class BrowserView(View):
         trail.visible = bool(self.show_trail.value)
         if self.show_trail.value:
             trail.points = polyline_segments(ctx.track.trail(t))
-        if self.follow.value:
-            cam = self.client.camera
-            offset = np.asarray(cam.position) - np.asarray(cam.look_at)
-            cam.look_at = tuple(pose[:3, 3])
-            cam.position = tuple(pose[:3, 3] + offset)
+        # Follow mode moves the world under a still camera (the platform stays at the origin the
+        # camera orbits): steadier than steering the client's camera controls every frame.
+        if self.root is not None:
+            self.root.position = tuple(-pose[:3, 3]) if self.follow.value else (0.0, 0.0, 0.0)
 
     def _update_images(self, t: float) -> None:
         ctx = self.ctx
