@@ -178,6 +178,11 @@ def _corridor(cfg: SceneConfig, rng: np.random.Generator) -> Scene:
         b.rotated_box(np.array([x0 + 2.5, 2.1, 0.45]), np.array([1.2, 0.6, 0.9]), 0.0, WOOD)
     b.box((-5.2, -2.8, 0), (-5.0, 2.8, height), WALL)
     b.box((length + 5.0, -2.8, 0), (length + 5.2, 2.8, height), WALL)
+    x = rng.uniform(2.0, 6.0)
+    while x < length - 1:  # beams and ducts across the ceiling: along-track structure for scan matching
+        depth = rng.uniform(0.2, 0.45)
+        b.box((x, -half, height - depth), (x + rng.uniform(0.2, 0.5), half, height), CONCRETE)
+        x += rng.uniform(4.0, 9.0)
     for x in np.arange(1.0, length, 2.5):  # ceiling lamps and wall-mounted clutter along the way
         b.box((x, -0.2, height - 0.08), (x + 0.6, 0.2, height), SIGN)
         if rng.uniform() < 0.4 * cfg.clutter:
