@@ -155,8 +155,8 @@ class MapView(View):
 
     def frame_camera(self) -> None:
         if self.levels is not None:
-            extent = float(np.abs(self.levels.levels[-1].xyz).max())
-            self.look(np.zeros(3), 1.5 * extent)
+            coarse = self.levels.levels[-1].xyz
+            self.look(np.zeros(3), float(np.linalg.norm(coarse.max(axis=0) - coarse.min(axis=0))))
         elif self.ctx is not None and self.ctx.track is not None:
             self.look(self._gt_positions().mean(axis=0), 20.0)
 
@@ -198,7 +198,8 @@ class MapView(View):
         self.level_index = index
         voxel = "full resolution" if level.voxel == 0 else f"{level.voxel * 100:.0f} cm voxels"
         self.info.content = (f"{self.levels.path.name}: {self.levels.points:,} points; showing level {index} "
-                             f"({voxel}, {len(level.xyz):,} points). Centre {np.round(self.levels.centre, 2)}")
+                             f"({voxel}, {len(level.xyz):,} points); re-centred on "
+                             f"({', '.join(f'{c:.2f}' for c in self.levels.centre)})")
 
     def _update_gt(self, t: float) -> None:
         ctx = self.ctx
