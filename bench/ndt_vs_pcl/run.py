@@ -235,7 +235,9 @@ def main() -> int:
 
     threads = numba.config.NUMBA_NUM_THREADS
     ours = {}
-    for n, method in [(1, NeighborSearch.DIRECT7), (threads, NeighborSearch.DIRECT7), (threads, NeighborSearch.RADIUS)]:
+    default = cfg.neighbor_search
+    other = NeighborSearch.DIRECT7 if default is NeighborSearch.RADIUS else NeighborSearch.RADIUS
+    for n, method in [(1, default), (threads, default), (threads, other)]:
         run_cfg = replace(cfg, neighbor_search=method)
         secs, cpu, poses, iters = run_ours(ndt_map, scans, guesses, run_cfg, args.repeats, n)
         label = f"ours NDT {method.value}, {n} thread{'s' if n > 1 else ''}"
@@ -246,7 +248,7 @@ def main() -> int:
     print_table(rows)
 
     pcl, gicp = rows[0], rows[-1]
-    best, single = ours[(threads, NeighborSearch.DIRECT7)], ours[(1, NeighborSearch.DIRECT7)]
+    best, single = ours[(threads, default)], ours[(1, default)]
     ratios = {"pcl_over_ours_time": pcl["median_ms"] / best["median_ms"],
               "pcl_over_ours_cpu_1_thread": pcl["cpu_median_ms"] / single["cpu_median_ms"],
               "pcl_over_ours_time_1_thread": pcl["median_ms"] / single["median_ms"],

@@ -22,16 +22,19 @@ class NdtConfig:
 
     The defaults follow PCL's NormalDistributionsTransform where it has an equivalent (resolution
     1 m, outlier ratio 0.55, step size 0.1, 6 points per cell, eigenvalues floored at 1 % of the
-    largest), except the convergence test: PCL compares its epsilon with the *squared* translation
-    of the last step, so the customary 0.01 stops after the first 10 cm step. Here both the
-    translation and the rotation increment must fall below their own tolerance.
+    largest, cells whose mean lies within one resolution), except the convergence test: PCL
+    compares its epsilon with the *squared* translation of the last step, so the customary 0.01
+    stops after the first 10 cm step. Here both the translation and the rotation increment must
+    fall below their own tolerance.
     """
 
     resolution: float = 1.0
     outlier_ratio: float = 0.55
     min_points_per_voxel: int = 6
     eigenvalue_ratio: float = 0.01
-    neighbor_search: NeighborSearch = NeighborSearch.DIRECT7
+    # RADIUS, not DIRECT7, by default: on the twin indoor scene DIRECT7 left 2.6x the translation
+    # error of RADIUS (1.74 vs 0.67 mm RMSE, bench/ndt_vs_pcl) for only ~25 % less time
+    neighbor_search: NeighborSearch = NeighborSearch.RADIUS
 
     # scan preprocessing; 0 disables the voxel filter
     scan_voxel: float = 0.3
