@@ -30,8 +30,9 @@ from pipeline.twin.lidar import Caster  # noqa: E402
 from pipeline.twin.scenes import build_scene  # noqa: E402
 
 
-def raycast_bound(config: SimConfig, rays: int, repeats: int = 3) -> float:
-    """rays/s of open3d cast_rays alone, from inside the scene, in batches like an OS0 frame."""
+def raycast_bound(config: SimConfig, repeats: int = 3) -> tuple[float, float]:
+    """(rays per wall second, rays per CPU second) of open3d cast_rays alone, from inside the scene, in
+    batches like an OS0 frame. CPU time is the steadier figure on a shared machine."""
     scene = build_scene(config.scene)
     caster = Caster(scene)
     rng = np.random.default_rng(0)
@@ -39,14 +40,14 @@ def raycast_bound(config: SimConfig, rays: int, repeats: int = 3) -> float:
     d = rng.normal(size=(batch, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     origin = np.tile(np.r_[scene.path[0], 1.1], (batch, 1))
-    n_batches = max(1, min(rays // batch, 40))
-    speeds = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n_batches):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(20):
             caster.cast(origin, d)
-        speeds.append(n_batches * batch / (time.perf_counter() - t0))
-    return statistics.median(speeds)
+        walls.append(20 * batch / (time.perf_counter() - t0))
+        cpus.append(20 * batch / (time.process_time() - c0))
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def write_bound(directory: Path, nbytes: int) -> float:
@@ -75,8 +76,9 @@ def main() -> int:
         scene=SceneConfig(args.scene), duration_s=args.duration, resolution=args.resolution,
         sensors=tuple(args.sensors.split(",")),
     )  # fmt: skip
-    walls, cpus, results = [], [], []
+    walls, cpus, results, bounds = [], [], [], []
     for i in range(args.runs):
+        bounds.append(raycast_bound(config))  # measured beside each run: the machine's load drifts
         scratch = Path(tempfile.mkdtemp(dir=args.dir))
         t0, c0 = time.perf_counter(), time.process_time()
         res = simulate(config, scratch)
@@ -88,11 +90,12 @@ def main() -> int:
         print(f"run {i + 1}: {walls[-1]:.1f} s wall, {cpus[-1]:.1f} s CPU, {res.rays:,} rays, {size / 1e9:.2f} GB bag")
     res, size = results[0]
     wall, cpu = statistics.median(walls), statistics.median(cpus)
+    cast_wall = statistics.median(b[0] for b in bounds)
+    cast_cpu = statistics.median(b[1] for b in bounds)
     scratch = Path(tempfile.mkdtemp(dir=args.dir))
-    cast_rate = raycast_bound(config, res.rays)
     write_rate = write_bound(scratch, size)
     shutil.rmtree(scratch)
-    bound = res.rays / cast_rate + size / write_rate
+    bound = res.rays / cast_wall + size / write_rate
     stages = {k: statistics.median(r.timings.get(k, 0.0) for r, _ in results) for k in res.timings}
     print(f"\nscenario: {args.scene}, {args.duration:g} s, sensors {args.sensors}, Ouster {args.resolution}")
     print(f"twin:            {wall:8.1f} s wall (median of {args.runs}), {cpu:.1f} s CPU")
@@ -100,11 +103,14 @@ def main() -> int:
     print(f"  s per sim s:   {wall / args.duration:8.2f}   (CPU {cpu / args.duration:.2f})")
     print(f"  bag:           {size / 1e9:8.2f} GB, {size / wall / 1e6:.0f} MB/s")
     print("  stages (median s): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
-    print(f"reference raycast alone: {cast_rate / 1e6:.2f} M rays/s -> {res.rays / cast_rate:.1f} s")
+    print(f"reference raycast alone: {cast_wall / 1e6:.2f} M rays/s wall -> {res.rays / cast_wall:.1f} s; "
+          f"{cast_cpu / 1e6:.2f} M rays per CPU s -> {res.rays / cast_cpu:.1f} CPU s")  # fmt: skip
     print(f"reference disk write:    {write_rate / 1e6:.0f} MB/s -> {size / write_rate:.1f} s")
-    print(f"ratio twin / (raycast + write bound): {wall / bound:.2f}x")
-    print(f"target: 20 s of all five lidars at full resolution in <= 120 s -> {'met' if wall <= 120 else 'NOT met'}"
-          if args.duration == 20 and args.resolution == "2048x10" else "")  # fmt: skip
+    print(f"ratio twin / (raycast + write bound), wall: {wall / bound:.2f}x")
+    print(f"ratio twin CPU / raycast CPU:               {cpu / (res.rays / cast_cpu):.2f}x")
+    if args.duration == 20 and args.resolution == "2048x10":
+        verdict = "met" if wall <= 120 else "NOT met"
+        print(f"target: 20 s, all five lidars at full resolution, in <= 120 s wall -> {verdict}")
     return 0
 
 

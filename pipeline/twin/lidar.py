@@ -79,22 +79,19 @@ POSE_GRID_S = 5e-4
 
 def sensor_poses(motion: Motion, mount: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(R_world_sensor (K, 3, 3), origin (K, 3)) of a mounted sensor at simulation times."""
-    r_wb, p_wb = _base_poses(motion, np.asarray(times, dtype=np.float64))
-    r_ws = r_wb @ mount[:3, :3]
-    return r_ws, p_wb + r_wb @ mount[:3, 3]
-
-
-def _base_poses(motion: Motion, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    times = np.asarray(times, dtype=np.float64)
     lo, hi = float(times.min()), float(times.max())
     n = int(np.ceil((hi - lo) / POSE_GRID_S)) + 2
-    if n >= len(times):
-        return motion.poses(times)
-    grid = lo + POSE_GRID_S * np.arange(n)
-    r, p = motion.poses(grid)
+    exact = n >= len(times)
+    grid = times if exact else lo + POSE_GRID_S * np.arange(n)
+    r_wb, p_wb = motion.poses(grid)
+    r_ws, origin = r_wb @ mount[:3, :3], p_wb + r_wb @ mount[:3, 3]
+    if exact:
+        return r_ws, origin
     f = (times - lo) / POSE_GRID_S
     i = np.clip(np.floor(f).astype(np.int64), 0, n - 2)
     w = (f - i)[:, None]
-    return r[i] * (1 - w[..., None]) + r[i + 1] * w[..., None], p[i] * (1 - w) + p[i + 1] * w
+    return r_ws[i] + (r_ws[i + 1] - r_ws[i]) * w[..., None], origin[i] + (origin[i + 1] - origin[i]) * w
 
 
 def scan(
@@ -112,9 +109,11 @@ def scan(
         # organised: one pose per column, so rotate a (rows, columns) grid without gathering matrices
         grid = rays.directions.reshape(*rays.shape, 3)
         world_dirs = np.einsum("wij,hwj->hwi", r_ws.astype(np.float32), grid).reshape(-1, 3)
+    elif len(rays.pose_offsets) == len(rays):  # one pose per ray (pose_index is the identity)
+        world_dirs = np.einsum("mij,mj->mi", r_ws.astype(np.float32), rays.directions)
     else:
         world_dirs = np.einsum("mij,mj->mi", r_ws[idx].astype(np.float32), rays.directions)
-    t_hit, prim, cos = caster.cast(origin[idx], world_dirs)
+    t_hit, prim, cos = caster.cast(origin if len(origin) == len(rays) else origin[idx], world_dirs)
     tri = np.where(np.isfinite(t_hit), prim, 0)  # misses carry an invalid id; they fail the range test anyway
     measured = t_hit
     if spec.sigma_m > 0:
