@@ -56,6 +56,27 @@ def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
     return path
 
 
+def _write_camera_bag(seq_dir: Path) -> None:
+    """A short bag with the cameras the twin does not simulate: L515 colour, T265 fisheye, plus
+    one VLP-16 cloud stream so there is something to play."""
+    from pipeline.bags.layouts import VELODYNE_DTYPE
+    from pipeline.bags.writer import BagWriter
+
+    seq_dir.mkdir(parents=True)
+    rng = np.random.default_rng(5)
+    with BagWriter(seq_dir / "cams.bag") as bag:
+        for i in range(10):
+            t = 1_700_000_000.0 + i * 0.1
+            cloud = np.zeros(2000, VELODYNE_DTYPE)
+            cloud["x"], cloud["y"], cloud["z"] = rng.uniform(-5, 5, (3, 2000))
+            bag.pointcloud2("Velo", t, cloud)
+            colour = np.zeros((48, 64, 3), np.uint8)
+            colour[:, :, 0] = np.linspace(0, 255, 64, dtype=np.uint8)
+            colour[:, :, 1] = i * 20
+            bag.image("L515", "color_image", t, colour, "rgb8")
+            bag.image("T265", "fisheye1_image", t, rng.integers(0, 255, (80, 80), dtype=np.uint8), "mono8")
+
+
 def _make_db(url: str, gt: Trajectory) -> list[int]:
     """Two submissions in the server's own schema (migrations of server/), stored as raw uploads."""
     from server.db import prepare
@@ -88,6 +109,7 @@ def world(tmp_path_factory):
     _simulate(seq_dir)
     truth = read_trajectory(next(seq_dir.glob("*.base_link.tum"))).trajectory
     _write_map(seq_dir, truth)
+    _write_camera_bag(data / "sequences" / "Cams01")
     url = f"sqlite:///{data / 'lidarbench.db'}"
     ids = _make_db(url, truth)
     settings = ViewerSettings(data_dir=data, db_url=url, port=0, leaderboard_url="http://127.0.0.1:1/leaderboard")
@@ -188,6 +210,20 @@ def test_browse_playback_from_the_page(world, tmp_path):
     view.toggles["Velo"].value = False
     _until(lambda: not view.nodes["lidar/Velo"].visible, what="Velo hidden")
     _not_blank(page, tmp_path / "browse.png")
+    page.close()
+
+
+def test_camera_images_in_the_side_panel(world):
+    app = world["app"]
+    page, s = _open(world, viewer_link(app.url, "Cams01"))
+    view = s.views["Browse"]
+    assert set(view.images) == {("L515", "color_image"), ("T265", "fisheye1_image")}
+    assert s.context.ground_truth is None  # no truth: the platform stays at the origin
+    s.seek(s.clock.start + 0.5)
+    _until(lambda: view.images[("L515", "color_image")].image.shape == (48, 64, 3), what="L515 colour image")
+    _until(lambda: view.images[("T265", "fisheye1_image")].image.shape == (80, 80, 3), what="T265 fisheye")
+    assert view.images[("L515", "color_image")].image[0, -1, 0] == 255
+    assert "lidar/Velo" in view.nodes and "Cams01" in s.status.content and "fps" in s.status.content
     page.close()
 
 

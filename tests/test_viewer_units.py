@@ -239,3 +239,32 @@ def test_lidarbench_view_rejects_a_missing_trajectory(tmp_path):
     from lidarbench.cli import main
 
     assert main(["view", "--data", str(tmp_path), "--trajectory", f"x={tmp_path / 'nope.tum'}"]) == 2
+
+
+def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path):
+    """A calibration.json written by pipeline.calibration becomes the "calibrated" extrinsics of
+    the sequence, and its residuals reach the overlay's table."""
+    from pipeline.calibration import CalibrationResult, SensorCalibration
+    from pipeline.calibration.residuals import Residuals
+    from pipeline.calibration.result import difference
+    from pipeline.manifest import load_manifest
+    from web.viewer.context import extrinsic_sets
+    from web.viewer.data import read_calibration_residuals
+
+    manifest = load_manifest()
+    seq = _twin_like_folder(tmp_path)
+    published = manifest.extrinsic("OS1").matrix()
+    moved = published.copy()
+    moved[:3, 3] += [0.02, 0.0, 0.0]
+    res = Residuals(0.012, 0.8, 5000)
+    result = CalibrationResult(sensors=[SensorCalibration(
+        "OS1-64", "os1_sensor", moved, published, res, Residuals(0.03, 0.7, 5000), difference(moved, published),
+        [1.0])])
+    result.write(seq / "calib")
+    files = sequence_files(ViewerSettings(data_dir=tmp_path), "Twin07", manifest)
+    assert files.calibration == seq / "calib" / "calibration.json"
+    sets, errors = extrinsic_sets(manifest, files)
+    assert not errors and set(sets) == {"nominal", "published", "calibrated", "twin"}
+    assert np.allclose(sets["calibrated"]["OS1"], moved)
+    stored = read_calibration_residuals(files.calibration)
+    assert stored["OS1-64"]["residuals"]["median_point_to_plane_m"] == 0.012
