@@ -8,7 +8,7 @@ timed from the raw scan (filter included); GICP is timed with its own preprocess
     .venv/bin/python bench/ndt_vs_pcl/run.py [--source synthetic|indoor_lab|corridor|forest] [--scans 20]
 
 Prints per-method median time per scan, rate, translation/rotation error (median, RMSE, max) and
-the ratios ours/PCL and ours/GICP; writes bench/out/ndt_vs_pcl/<source>/results.json.
+the ratios ours/PCL and ours/GICP; writes bench/out/ndt_vs_pcl/<source>_<offset>m_<angle>deg/results.json.
 """
 
 from __future__ import annotations
@@ -198,7 +198,7 @@ def main() -> int:
     args = ap.parse_args()
 
     exe = build_pcl_program()
-    work = ROOT / "bench" / "out" / "ndt_vs_pcl" / args.source
+    work = ROOT / "bench" / "out" / "ndt_vs_pcl" / f"{args.source}_{args.offset:g}m_{args.angle:g}deg"
     (work / "scans").mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
