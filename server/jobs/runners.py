@@ -102,24 +102,44 @@ def groundtruth(ctx: JobContext) -> dict[str, Any]:
 
 
 def localize(ctx: JobContext) -> dict[str, Any]:
-    """NDT of a bag's scans in a built map (params: bag, map, sensor (default OS0), ndt: NdtConfig fields).
-    Writes localization.tum (sensor poses in the map frame) and ndt_fitness.csv."""
+    """NDT of a bag's scans in a built map. params: bag, map, sensor (default OS0), ndt (NdtConfig fields),
+    initial: "map-origin" (default: a build-map map, whose origin is base_link at the first scan) or "bag"
+    (the bag's MOCAP/GNSS pose, for a map in that frame). Writes localization.tum (sensor poses in the map
+    frame) and ndt_fitness.csv."""
     from pipeline.bags.reader import open_bag
     from pipeline.ndt import NdtConfig, NdtMap
     from pipeline.ndt.sources import localize_bag
     from pipeline.trajectory.write import write_tum
 
+    sensor = str(ctx.params.get("sensor") or "OS0")
     maps = [m for m in local_artifacts(ctx.data_dir, str(ctx.sequence)).maps if "scans" not in m]
     map_path = _find(ctx, "map", maps, "built map (.pcd/.ply; run a build-map job first)")
+    bag_path = _bag(ctx)
     config = NdtConfig(**dict(ctx.params.get("ndt") or {}))
     ctx.progress.update("map", 0.0, f"NDT cells of {map_path.name}")
     ndt_map = NdtMap.from_file(map_path, config)
-    with open_bag(_bag(ctx)) as bag:
-        result = localize_bag(ndt_map, bag, str(ctx.params.get("sensor") or "OS0"), None, config, ctx.progress)
+    with open_bag(bag_path) as bag:
+        initial = _initial_pose(str(ctx.params.get("initial") or "map-origin"), bag_path, bag.manifest, sensor)
+        result = localize_bag(ndt_map, bag, sensor, initial, config, ctx.progress)
     tum = write_tum(ctx.artifacts / "localization.tum", result.trajectory())
     result.write_fitness_csv(ctx.artifacts / "ndt_fitness.csv")
     return {"poses": len(result), "map": str(map_path), "poor_matches": len(result.warnings),
             "files": {"localization_tum": str(tum), "ndt_fitness_csv": str(ctx.artifacts / "ndt_fitness.csv")}}
+
+
+def _initial_pose(kind: str, bag_path: Path, manifest: Any, sensor: str) -> Any:
+    """None lets the NDT take the bag's MOCAP/GNSS pose; "map-origin" is the sensor's extrinsic (the one
+    build-map used: the twin's JSON beside the bag, else the published one)."""
+    from pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, twin_extrinsics_path
+    from pipeline.ndt.sources import InitialPose
+
+    if kind == "bag":
+        return None
+    if kind != "map-origin":
+        raise InputError.single(f"params.initial must be 'map-origin' or 'bag', not {kind!r}")
+    source = twin_extrinsics_path(bag_path)
+    extrinsic = extrinsic_for(sensor, manifest, read_extrinsics_json(source) if source else {})
+    return InitialPose(extrinsic, f"map origin with the {sensor} extrinsic")
 
 
 def calibrate(ctx: JobContext) -> dict[str, Any]:
