@@ -14,6 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--viewer-url", help="base URL of the viser viewer, for the 3D comparison links")
     parser.add_argument("--daily-limit", type=int, help="submissions per user per UTC day (0: no limit)")
     parser.add_argument("--workers", type=int, help="job worker processes at once (default 1)")
+    parser.add_argument("--max-upload-mb", type=float, help="largest accepted trajectory file (default 20)")
     parser.add_argument("--seed-demo", action="store_true", help="create a demo user and scored submissions")
     parser.set_defaults(func=run)
 
@@ -28,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
                                      viewer_url=args.viewer_url, daily_limit=args.daily_limit,
-                                     workers=args.workers)
+                                     workers=args.workers, max_upload_mb=args.max_upload_mb)
     except ValueError as e:
         return fail(str(e))
     if args.seed_demo:

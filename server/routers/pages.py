@@ -193,7 +193,8 @@ def my_submissions(request: Request, session: SessionDep, settings: SettingsDep)
     user = page_user(request, session)
     if user is None:
         return RedirectResponse("/login?next=/my", status_code=303)
-    subs = [submission_out(s, settings) for s in list_for(session, user, everyone=user.is_admin)]
+    subs = [submission_out(s, settings) for s in list_for(session, user, everyone=user.is_admin)
+            if s.deleted_at is None]
     return render(request, "my.html", user=user, subs=subs)
 
 
