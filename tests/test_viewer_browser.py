@@ -253,21 +253,20 @@ def test_map_view_recentred_with_ground_truth(world, tmp_path):
     app = world["app"]
     page, s = _open(world, viewer_link(app.url, SEQ, view="Map"))
     view = s.views["Map"]
-    _until(lambda: "points" in view.nodes and "gt" in view.nodes, what="map and trajectory")
+    _until(lambda: view.shown and "gt" in view.nodes, what="map tiles and trajectory")
     levels = view.levels
     assert levels is not None and levels.centre[1] > 6.5e6
-    node = view.nodes["points"]
-    assert node.precision == "float32" and float(np.abs(node.points).max()) < 100.0
-    # Re-centred float32 keeps the map to well below a millimetre, 6600 km from the origin.
-    shown = levels.levels[view.level_index].xyz.astype(np.float64) + levels.centre
-    assert len(shown) == len(node.points)
+    tiles = {n: h for n, h in view.nodes.items() if n.startswith("tile/")}
+    assert len(tiles) == len([t for t in view.shown if levels.levels[view.shown[t]].count(t)])
+    assert all(h.precision == "float32" and float(np.abs(h.points).max()) < 100.0 for h in tiles.values())
+    assert sum(len(h.points) for h in tiles.values()) == view.points_shown <= int(view.budget.value)
     gt_first = s.context.track.positions[0] + s.context.track.origin - levels.centre
     assert np.allclose(view.nodes["gt"].points[0, 0], gt_first, atol=1e-3)
-    # A small budget forces a coarser level.
-    index = view.level_index
+    # A small budget coarsens tiles; only the tiles that changed are sent again.
     view.budget.value = 50_000
-    _until(lambda: view.level_index is not None and len(view.nodes["points"].points) <= 50_000, what="budget")
-    assert view.level_index >= index
+    _until(lambda: 0 < view.points_shown <= 50_000, what="budget respected")
+    assert sum(len(h.points) for n, h in view.nodes.items() if n.startswith("tile/")) == view.points_shown
+    assert max(view.shown.values()) > 0
     _not_blank(page, tmp_path / "map.png")
     page.close()
 

@@ -126,6 +126,7 @@ def test_fps_meter():
     assert meter.fps == pytest.approx(10.0)
 
 
+@pytest.mark.slow
 def test_map_levels_for_a_multi_million_point_map_far_from_origin():
     rng = np.random.default_rng(0)
     n = 2_000_000
@@ -138,10 +139,19 @@ def test_map_levels_for_a_multi_million_point_map_far_from_origin():
     back = levels.levels[0].xyz.astype(np.float64) + levels.centre
     assert np.abs(back - xyz).max() < 1e-3
     assert np.abs(xyz.astype(np.float32).astype(np.float64) - xyz).max() > 0.05
-    near, far = levels.choose(5.0, 3_000_000), levels.choose(2_000.0, 3_000_000)
-    assert near == 0 and far > near
-    small = levels.choose(5.0, 100_000)
-    assert len(levels.levels[small].xyz) <= 100_000
+    # Tiles: full resolution next to the camera, coarser with distance, all within the budget.
+    camera = np.array([-100.0, -100.0, 5.0])  # over the map's corner
+    plan = levels.plan(camera, 3_000_000)
+    near = min(levels.tiles, key=lambda t: np.linalg.norm(levels.tile_centres[levels.tiles.index(t)] - camera))
+    far = max(levels.tiles, key=lambda t: np.linalg.norm(levels.tile_centres[levels.tiles.index(t)] - camera))
+    assert plan[near] == 0 and plan[far] > plan[near]
+    assert set(levels.plan(None, 3_000_000).values()) == {0}
+    for budget in (1_000_000, 100_000):
+        tight = levels.plan(camera, budget)
+        total = sum(levels.levels[lvl].count(t) for t, lvl in tight.items())
+        assert total <= budget and tight[near] <= tight[far]
+    total_points = sum(levels.levels[0].count(t) for t in levels.tiles)
+    assert total_points == n
 
 
 def test_error_plot_cursor_follows_time():

@@ -1,6 +1,6 @@
 """The ground-truth map with its trajectory: float32 positions re-centred on the map's centre (so
-neither float16 rounding nor float32 far from the origin blurs it) and levels of detail picked by
-the camera's distance within a point budget."""
+neither float16 rounding nor float32 far from the origin blurs it) and tiled levels of detail:
+near tiles at full resolution, far ones voxel-downsampled, all within a point budget."""
 
 from __future__ import annotations
 
@@ -18,6 +18,9 @@ from web.viewer.view import View
 COARSEST_POINTS = 50_000
 DEFAULT_MAP_BUDGET = 1_500_000
 DETAIL_PER_METRE = 0.002  # wanted voxel (m) per metre of camera distance: 20 m away -> 4 cm
+TILE_M = 16.0
+
+Tile = tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,17 @@ class MapLevel:
     voxel: float  # 0 for the full-resolution level
     xyz: np.ndarray  # (N, 3) float32, relative to MapLevels.centre
     colours: np.ndarray  # (N, 3) uint8
+    order: np.ndarray  # point indices sorted by tile
+    spans: dict[Tile, tuple[int, int]]  # tile -> [start, end) in `order`
+
+    def count(self, tile: Tile) -> int:
+        a, b = self.spans.get(tile, (0, 0))
+        return b - a
+
+    def tile_points(self, tile: Tile) -> tuple[np.ndarray, np.ndarray]:
+        a, b = self.spans.get(tile, (0, 0))
+        idx = self.order[a:b]
+        return self.xyz[idx], self.colours[idx]
 
 
 @dataclass(frozen=True)
@@ -32,20 +46,41 @@ class MapLevels:
     path: Path
     centre: np.ndarray  # float64, map frame
     levels: tuple[MapLevel, ...]  # finest first
+    tiles: tuple[Tile, ...]
+    tile_centres: np.ndarray  # (T, 3), relative to centre
 
     @property
     def points(self) -> int:
         return len(self.levels[0].xyz)
 
-    def choose(self, camera_distance: float, budget: int) -> int:
-        """Index of the level to show: the coarsest whose voxel is still finer than what the camera
-        distance can resolve, or else the finest level that fits the point budget."""
-        wanted = camera_distance * DETAIL_PER_METRE
-        ideal = max(i for i, lv in enumerate(self.levels) if lv.voxel <= wanted or i == 0)
-        for i in range(ideal, len(self.levels)):
-            if len(self.levels[i].xyz) <= budget:
-                return i
-        return len(self.levels) - 1
+    def plan(self, camera: np.ndarray | None, budget: int) -> dict[Tile, int]:
+        """Level per tile: the coarsest whose voxel is still finer than what the camera resolves at
+        that tile's distance (camera None: full detail wanted), then the farthest tiles coarsened
+        until the total fits the budget."""
+        n_levels = len(self.levels)
+        if camera is None:
+            dist = np.zeros(len(self.tiles))
+        else:
+            dist = np.linalg.norm(self.tile_centres - np.asarray(camera, dtype=np.float64), axis=1)
+        voxels = np.array([lv.voxel for lv in self.levels])
+        plan = {}
+        for tile, d in zip(self.tiles, dist, strict=True):
+            plan[tile] = int(np.flatnonzero(voxels <= max(d - TILE_M / 2, 0.0) * DETAIL_PER_METRE).max())
+        total = sum(self.levels[lvl].count(t) for t, lvl in plan.items())
+        far_first = [self.tiles[i] for i in np.argsort(-dist, kind="stable")]
+        while total > budget:
+            changed = False
+            for tile in far_first:
+                if total <= budget:
+                    break
+                lvl = plan[tile]
+                if lvl < n_levels - 1:
+                    total -= self.levels[lvl].count(tile) - self.levels[lvl + 1].count(tile)
+                    plan[tile] = lvl + 1
+                    changed = True
+            if not changed:
+                break
+        return plan
 
 
 def _voxel_downsample(xyz: np.ndarray, voxel: float) -> np.ndarray:
@@ -56,6 +91,22 @@ def _voxel_downsample(xyz: np.ndarray, voxel: float) -> np.ndarray:
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
     _, first = np.unique(flat, return_index=True)
     return np.sort(first)
+
+
+def _tile_keys(xyz: np.ndarray) -> np.ndarray:
+    ij = np.floor(xyz[:, :2] / TILE_M).astype(np.int64)
+    return ij[:, 0] * 1_000_003 + ij[:, 1]
+
+
+def _level(voxel: float, xyz: np.ndarray, colours: np.ndarray) -> MapLevel:
+    keys = _tile_keys(xyz)
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    uniq, starts = np.unique(sorted_keys, return_index=True)
+    ends = np.append(starts[1:], len(order))
+    ij = np.floor(xyz[order[starts], :2] / TILE_M).astype(np.int64)
+    spans = {(int(i), int(j)): (int(a), int(b)) for (i, j), a, b in zip(ij, starts, ends, strict=True)}
+    return MapLevel(voxel, xyz, colours, order, spans)
 
 
 def read_map_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
@@ -72,19 +123,22 @@ def read_map_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 
 def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None) -> MapLevels:
     """Levels finest first: full resolution, then voxel grids doubling from 5 cm until the
-    coarsest has at most COARSEST_POINTS points. Colours: the map's own, else height."""
+    coarsest has at most COARSEST_POINTS points; each level indexed by 16 m tiles. Colours: the
+    map's own, else height."""
     centre = (xyz.min(axis=0) + xyz.max(axis=0)) / 2
     rel = (xyz - centre).astype(np.float32)
     if colours is None:
         colours = colour_scalar(rel[:, 2])
-    levels = [MapLevel(0.0, rel, colours)]
+    levels = [_level(0.0, rel, colours)]
     voxel = 0.05
     while len(levels[-1].xyz) > COARSEST_POINTS and voxel < 100:
         idx = _voxel_downsample(rel, voxel)
         if len(idx) < len(levels[-1].xyz):
-            levels.append(MapLevel(voxel, rel[idx], colours[idx]))
+            levels.append(_level(voxel, rel[idx], colours[idx]))
         voxel *= 2
-    return MapLevels(Path(path), centre, tuple(levels))
+    tiles = tuple(sorted(levels[0].spans))
+    centres = np.array([levels[0].tile_points(t)[0].mean(axis=0) for t in tiles], dtype=np.float64)
+    return MapLevels(Path(path), centre, tuple(levels), tiles, centres)
 
 
 class MapCache:
@@ -110,8 +164,8 @@ class MapView(View):
     def __init__(self, session: Any) -> None:
         super().__init__(session)
         self.levels: MapLevels | None = None
-        self.level_index: int | None = None
-        self._shown: tuple | None = None
+        self.shown: dict[Tile, int] = {}
+        self._size: float | None = None
         self.client.camera.on_update(lambda _: self._camera_moved())
 
     def build_gui(self) -> None:
@@ -125,7 +179,8 @@ class MapView(View):
         self.show_gt = gui.add_checkbox("Ground-truth trajectory", True)
         for h in (self.budget, self.auto_lod, self.point_size, self.show_gt):
             h.on_update(lambda _: self._mark())
-        self._shown = None
+        self.shown = {}
+        self._size = None
         self.levels = None
         if ctx.files.map is not None:
             try:
@@ -134,24 +189,23 @@ class MapView(View):
                 ctx.errors.append(str(exc))
 
     def _mark(self) -> None:
-        self._shown = None
         self.session._dirty = True
         self.session._wake.set()
 
     def _camera_moved(self) -> None:
-        if self.active and self.levels is not None and self.auto_lod.value:
-            if self._choose() != self.level_index:
-                self._mark()
+        if self.active and self.levels is not None and self.auto_lod.value and self._plan() != self.shown:
+            self._mark()
 
-    def _camera_distance(self) -> float:
-        cam = self.client.camera
-        centre = np.zeros(3) if self.root is None else np.asarray(self.root.position)
-        return float(np.linalg.norm(np.asarray(cam.position) - centre))
-
-    def _choose(self) -> int:
+    def _plan(self) -> dict[Tile, int]:
         assert self.levels is not None
-        distance = self._camera_distance() if self.auto_lod.value else 0.0
-        return self.levels.choose(distance, int(self.budget.value))
+        camera = np.asarray(self.client.camera.position) if self.auto_lod.value else None
+        return self.levels.plan(camera, int(self.budget.value))
+
+    @property
+    def points_shown(self) -> int:
+        if self.levels is None:
+            return 0
+        return sum(self.levels.levels[lvl].count(t) for t, lvl in self.shown.items())
 
     def frame_camera(self) -> None:
         if self.levels is not None:
@@ -177,29 +231,39 @@ class MapView(View):
         if self.levels is None:
             self.info.content = "<i>No built map for this sequence (build-map writes one).</i>"
         else:
-            index = self._choose()
-            state = (index, self.point_size.value)
-            if state != self._shown:
-                self._show_level(index)
-                self._shown = state
-                rendered = True
+            rendered = self._show(self._plan())
         self._update_gt(t)
         return rendered
 
-    def _show_level(self, index: int) -> None:
+    def _show(self, plan: dict[Tile, int]) -> bool:
+        """Send the tiles whose level changed (all of them when the point size changed)."""
         assert self.levels is not None
-        level = self.levels.levels[index]
-        old = self.nodes.pop("points", None)
-        if old is not None:
-            old.remove()
-        self.node("points", self.client.scene.add_point_cloud(
-            f"{self.root_name}/points", level.xyz, level.colours, point_size=float(self.point_size.value),
-            precision="float32", point_shading="flat"))
-        self.level_index = index
-        voxel = "full resolution" if level.voxel == 0 else f"{level.voxel * 100:.0f} cm voxels"
-        self.info.content = (f"{self.levels.path.name}: {self.levels.points:,} points; showing level {index} "
-                             f"({voxel}, {len(level.xyz):,} points); re-centred on "
-                             f"({', '.join(f'{c:.2f}' for c in self.levels.centre)})")
+        size = float(self.point_size.value)
+        changed = [tile for tile, lvl in plan.items() if self.shown.get(tile) != lvl or self._size != size]
+        for tile in changed:
+            name = f"tile/{tile[0]}_{tile[1]}"
+            old = self.nodes.pop(name, None)
+            if old is not None:
+                old.remove()
+            xyz, colours = self.levels.levels[plan[tile]].tile_points(tile)
+            if len(xyz):
+                self.node(name, self.client.scene.add_point_cloud(
+                    f"{self.root_name}/{name}", xyz, colours, point_size=size, precision="float32",
+                    point_shading="flat"))
+        self.shown, self._size = dict(plan), size
+        if changed:
+            used = np.bincount(list(plan.values()), minlength=len(self.levels.levels))
+            mix = ", ".join(f"{n} at {self._voxel_label(i)}" for i, n in enumerate(used) if n)
+            self.info.content = (
+                f"{self.levels.path.name}: {self.levels.points:,} points in {len(plan)} tiles of {TILE_M:.0f} m; "
+                f"showing {self.points_shown:,} ({mix}); re-centred on "
+                f"({', '.join(f'{c:.2f}' for c in self.levels.centre)})")
+        return bool(changed)
+
+    def _voxel_label(self, index: int) -> str:
+        assert self.levels is not None
+        voxel = self.levels.levels[index].voxel
+        return "full resolution" if voxel == 0 else f"{voxel * 100:.0f} cm"
 
     def _update_gt(self, t: float) -> None:
         ctx = self.ctx
