@@ -133,20 +133,22 @@ class Sequence:
     motion: list
 
 
-def make_sequence(duration: float = 6.0, seed: int = 0, motion=None, cone_every: int = 1) -> Sequence:
+def make_sequence(
+    duration: float = 6.0, seed: int = 0, motion=None, cone_every: int = 1, spin: bool = True
+) -> Sequence:
     rng = np.random.default_rng(seed)
     mesh = room_mesh()
     scene = scene_of(mesh)
-    motion = motion or [(2.0, 3.5, np.array([1.0, 0.4, 0.0]), np.deg2rad(30.0))]
+    motion = [(2.0, 3.5, np.array([1.0, 0.4, 0.0]), np.deg2rad(30.0))] if motion is None else motion
     spin_ext = np.eye(4)
     spin_ext[:3, :3] = Rotation.from_euler("z", np.deg2rad(45)).as_matrix()
     cone_ext = np.eye(4)
     cone_ext[:3, 3] = [0.06, 0.3, -0.12]
     stamps = np.arange(0.0, duration, 0.1)
-    spin = [spin_frame(scene, t, motion, spin_ext, rng) for t in stamps]
+    spin_frames = [spin_frame(scene, t, motion, spin_ext, rng) for t in stamps] if spin else []
     cone = [cone_frame(scene, t + 0.03, motion, cone_ext, rng) for t in stamps[::cone_every]]
     truth = [pose_at(t, motion) for t in stamps]
-    return Sequence(mesh, spin, cone, truth, spin_ext, cone_ext, motion)
+    return Sequence(mesh, spin_frames, cone, truth, spin_ext, cone_ext, motion)
 
 
 def relative_truth(seq: Sequence) -> np.ndarray:

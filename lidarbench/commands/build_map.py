@@ -32,7 +32,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
         help="extrinsics JSON (the twin's layout); default: the twin's file beside the bag, "
         "else the manifest's published extrinsics",
     )
-    p.add_argument("--fill", action="store_true", help="also add OS0 points where the Avia never looked")
+    p.add_argument("--no-fill", action="store_true", help="do not add OS0 points where the Avia never looked")
     p.add_argument("--voxel", type=float, help="final map voxel size in metres (default 0.01)")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
 
@@ -41,8 +41,8 @@ def map_config(args: argparse.Namespace) -> object:
     from pipeline.mapping.config import MapConfig
 
     config = MapConfig.load(args.config) if args.config else MapConfig()
-    if args.fill:
-        config.fill.enabled = True
+    if args.no_fill:
+        config.fill.enabled = False
     if args.voxel is not None:
         if args.voxel <= 0:
             raise ValueError(f"--voxel must be positive, got {args.voxel}")

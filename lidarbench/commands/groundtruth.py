@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from lidarbench.commands._common import fail, print_json
-from lidarbench.commands.build_map import add_common, map_config
+from lidarbench.commands.build_map import add_common
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -32,8 +32,12 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"{args.bag}: no such bag")
     try:
         config = GroundTruthConfig.load(args.config) if args.config else GroundTruthConfig()
-        args.config = None
-        config.map = map_config(args) if (args.fill or args.voxel) else config.map
+        if args.no_fill:
+            config.map.fill.enabled = False
+        if args.voxel is not None:
+            if args.voxel <= 0:
+                raise ValueError(f"--voxel must be positive, got {args.voxel}")
+            config.map.denoise.voxel = args.voxel
         if args.resolution is not None:
             config.ndt["resolution"] = args.resolution
     except (ValueError, TypeError) as exc:

@@ -34,11 +34,11 @@ class StillConfig:
 
     gyro_threshold: float = 0.03  # rad/s, max |w| (smoothed) over the window; MEMS biases reach 0.01
     accel_threshold: float = 0.04  # m/s^2, max deviation of smoothed acceleration from the window mean
-    velocity_threshold: float = 0.05  # m/s, odometry speed over velocity_span_s
-    angular_velocity_threshold: float = 0.03  # rad/s, odometry angular speed over velocity_span_s
-    velocity_span_s: float = 0.5
+    velocity_threshold: float = 0.1  # m/s, odometry speed over velocity_span_s (the IMU is the finer test)
+    angular_velocity_threshold: float = 0.05  # rad/s, odometry angular speed over velocity_span_s
+    velocity_span_s: float = 0.6
     smooth_s: float = 0.05
-    window_s: float = 0.5
+    window_s: float = 0.3
     min_duration_s: float = 1.0
     margin_s: float = 0.1  # trimmed from both ends of each period
 
@@ -68,11 +68,14 @@ class MergeConfig:
 
 @dataclass
 class FillConfig:
-    """Optional OS0 frames filling what the Avia never faced."""
+    """OS0 frames filling what the Avia never faced. On by default: a forward-looking Avia seen from a few
+    still poses covers too little of a 360-degree OS0 scan for NDT to lock on to."""
 
-    enabled: bool = False
-    stride: int = 10
-    min_gap: float = 0.1  # only OS0 points farther than this from the map are added
+    enabled: bool = True
+    stride: int = 5
+    min_gap: float = 0.1  # only OS0 points farther than this from the Avia map are added
+    voxel_resolution: float = 0.3  # VGICP voxel map the OS0 frames are registered against
+    source_resolution: float = 0.1  # OS0 frame downsampling for registration
 
 
 @dataclass

@@ -1,5 +1,7 @@
-"""OS0 frames filling what the Avia never faced: deskewed, placed at the odometry pose corrected by
-the nearest submap's GICP correction, refined by GICP against the map, only new space added."""
+"""OS0 frames filling what the Avia never faced: deskewed, placed at the odometry pose corrected by the
+nearest submap's GICP correction, refined by VGICP against an incremental voxel map of everything placed
+so far, and only points in new space (farther than min_gap from the Avia map) added, so the Avia's
+denser, averaged surfaces stay as they are."""
 
 from __future__ import annotations
 
@@ -9,13 +11,22 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipeline.mapping.config import FillConfig, MergeConfig
-from pipeline.mapping.merge import MergedMap, gicp
+from pipeline.mapping.merge import MergedMap
 from pipeline.mapping.odometry import CloudFrame, Odometry, deskew, frame_xyz
 from pipeline.progress import Progress, silent
 
 
 def _correction_at(t: float, merged: MergedMap, mids: np.ndarray) -> np.ndarray:
     return merged.placements[int(np.argmin(np.abs(mids - t)))].correction
+
+
+def _deskewed_base(frame: CloudFrame, odometry: Odometry, k: int, extrinsic: np.ndarray) -> np.ndarray:
+    xyz, times = frame_xyz(frame.points)
+    if k > 0:
+        period = max(float(odometry.stamps[k] - odometry.stamps[k - 1]), 1e-3)
+        motion = np.linalg.inv(odometry.poses[k - 1]) @ odometry.poses[k]
+        xyz = deskew(xyz, times, np.linalg.inv(extrinsic) @ motion @ extrinsic, period)
+    return xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3]
 
 
 def fill_from_spinning(
@@ -29,8 +40,15 @@ def fill_from_spinning(
     progress: Progress | None = None,
 ) -> tuple[np.ndarray, int]:
     """(map points plus the added ones, number of OS0 frames used)."""
+    import small_gicp
+
     progress = progress or silent()
+    threads = merge_config.num_threads
     tree = cKDTree(merged.points)
+    target, _ = small_gicp.preprocess_points(merged.points, merge_config.fine_resolution, num_threads=threads)
+    voxels = small_gicp.GaussianVoxelMap(config.voxel_resolution)
+    voxels.set_lru(horizon=1 << 30, clear_cycle=1 << 30)  # keep every voxel: this is a map, not odometry
+    voxels.insert(target)
     added: list[np.ndarray] = []
     used = 0
     total = len(odometry.stamps)
@@ -38,21 +56,18 @@ def fill_from_spinning(
         if i % config.stride:
             continue
         k = int(np.argmin(np.abs(odometry.stamps - frame.stamp)))
-        xyz, times = frame_xyz(frame.points)
-        if k > 0:
-            period = odometry.stamps[k] - odometry.stamps[k - 1]
-            sensor_delta = (
-                np.linalg.inv(extrinsic) @ np.linalg.inv(odometry.poses[k - 1]) @ odometry.poses[k] @ extrinsic
-            )
-            xyz = deskew(xyz, times, sensor_delta, max(period, 1e-3))
-        base = xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+        base = _deskewed_base(frame, odometry, k, extrinsic)
+        source, _ = small_gicp.preprocess_points(base, config.source_resolution, num_threads=threads)
         guess = _correction_at(float(frame.stamp), merged, submap_mids) @ odometry.poses[k]
-        pose, _, _ = gicp(merged.points, base, guess, merge_config)
+        result = small_gicp.align(voxels, source, guess, max_correspondence_distance=merge_config.fine_max_distance,
+                                  num_threads=threads, max_iterations=merge_config.max_iterations)  # fmt: skip
+        pose = np.asarray(result.T_target_source)
+        voxels.insert(source, pose)
         world = base @ pose[:3, :3].T + pose[:3, 3]
         d, _ = tree.query(world, k=1, distance_upper_bound=config.min_gap, workers=-1)
         added.append(world[~np.isfinite(d)])
         used += 1
-        progress.update("fill", i / max(total, 1), f"OS0 frame {i + 1}")
+        progress.update("fill", i / max(total, 1), f"OS0 frame {i + 1}/{total}")
     progress.update("fill", 1.0, f"{used} OS0 frames")
     if not added:
         return merged.points, 0

@@ -21,7 +21,7 @@ from pipeline.trajectory import Trajectory, write_tum
 class GroundTruthConfig:
     map: MapConfig = field(default_factory=MapConfig)
     # NDT settings (pipeline.ndt.NdtConfig fields); the finer cells suit a dense prior map
-    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.5, "scan_voxel": 0.15})
+    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.5, "scan_voxel": 0.15, "min_fitness": 0.3})
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GroundTruthConfig:

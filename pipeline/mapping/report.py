@@ -115,8 +115,18 @@ def _alignment_matrix(ape: Any) -> np.ndarray:
     return m
 
 
+def _first_pose_alignment(truth: Trajectory, odometry: Any) -> np.ndarray:
+    """World <- map from the truth at the first odometry stamp (the map frame is base_link there)."""
+    from pipeline.geometry import pose_matrix
+
+    i = int(np.argmin(np.abs(truth.stamps - odometry.stamps[0])))
+    return pose_matrix(truth.positions[i], truth.quaternions[i]) @ np.linalg.inv(odometry.poses[0])
+
+
 def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any], dict[str, Any]]:
     """(report JSON, series for the plot)."""
+    from pipeline.evaluation import EvaluationError
+
     traj = gt.trajectory
     spread = still_spread(traj, gt.map.periods)
     report: dict[str, Any] = {
@@ -138,17 +148,26 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
     reference = reference_from_bag(bag_path)
     if reference is not None:
         kind, ref = reference
-        report["reference"], ape = compare(ref, traj)
+        try:
+            report["reference"], ape = compare(ref, traj)
+            series["reference"] = (kind, ape)
+        except EvaluationError as exc:
+            report["reference"] = {"error": str(exc)}
         report["reference"]["kind"] = kind
-        series["reference"] = (kind, ape)
     truth_paths = twin_truth_paths(bag_path)
     if truth_paths is not None:
         from pipeline.trajectory import read_trajectory
 
         truth = read_trajectory(truth_paths[0], "tum").trajectory
-        report["truth"], ape = compare(truth, traj)
-        report["truth"]["map_surface"] = map_surface_error(gt.map.points, _alignment_matrix(ape), truth_paths[1])
-        series["truth"] = ("truth", ape)
+        try:
+            report["truth"], ape = compare(truth, traj)
+            to_world = _alignment_matrix(ape)
+            series["truth"] = ("truth", ape)
+        except EvaluationError as exc:
+            report["truth"] = {"error": str(exc)}
+            to_world = _first_pose_alignment(truth, gt.map.odometry)
+            report["truth"]["map_frame_from"] = "truth at the first odometry stamp"
+        report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1])
     return report, series
 
 

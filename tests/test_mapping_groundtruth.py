@@ -1,0 +1,76 @@
+"""End to end on a short digital-twin recording: simulate -> build-map -> NDT -> report, and the
+issue's accuracy targets asserted on the twin's exact truth (scene mesh and trajectory)."""
+
+import json
+
+import pytest
+
+from pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
+from pipeline.progress import Cancelled, Progress
+
+
+def short_twin(out_dir):
+    from pipeline.twin import MotionConfig, SceneConfig, SimConfig, simulate
+
+    config = SimConfig(
+        scene=SceneConfig("indoor_lab", seed=0),
+        duration_s=10.0,
+        seed=0,
+        sensors=("OS0", "Avia"),
+        resolution="512x10",
+        ouster_images=False,
+        motion=MotionConfig(initial_still_s=2.5, stop_every_s=3.0, stop_duration_s=(2.5, 2.5), ramp_s=1.0,
+                            speed_mps=0.5),
+    )  # fmt: skip
+    return simulate(config, out_dir)
+
+
+@pytest.fixture(scope="module")
+def twin(tmp_path_factory):
+    return short_twin(tmp_path_factory.mktemp("twin"))
+
+
+@pytest.mark.slow
+def test_groundtruth_on_a_short_twin_meets_the_targets(twin, tmp_path):
+    stages: list[str] = []
+    progress = Progress(report=lambda stage, fraction, message: stages.append(stage))
+    result = generate_ground_truth(twin.bag, tmp_path / "gt", GroundTruthConfig(), progress)
+
+    for name in ("odometry", "still detection", "submaps", "merge", "denoise", "localize"):
+        assert any(name in s for s in stages), name
+    for key in ("groundtruth_tum", "ndt_fitness_csv", "report_json", "report_png"):
+        assert result.files[key].stat().st_size > 0
+    for key in ("pcd", "ply", "submaps_tum", "submaps_csv", "json"):
+        assert result.map.files[key].stat().st_size > 0
+
+    report = json.loads(result.files["report_json"].read_text())
+    print(json.dumps({k: report[k] for k in ("still_periods", "truth", "reference", "timings_s")}, indent=1))
+    assert len(report["still_periods"]) >= 2
+    truth = report["truth"]
+    assert truth["map_surface"]["mean_m"] <= 0.01
+    assert truth["translation_rmse_m"] <= 0.01
+    assert truth["rotation_rmse_deg"] <= 0.2
+    for period in report["still_periods"]:
+        assert max(period["std"]) < 0.01
+    assert report["reference"]["kind"] == "MOCAP"  # the twin's indoor scenes carry MOCAP
+    assert report["reference"]["translation_rmse_m"] <= 0.01
+
+
+@pytest.mark.slow
+def test_build_map_stops_when_cancelled(twin, tmp_path):
+    from pipeline.mapping.build import build_map
+
+    polls = []
+
+    def stop() -> bool:
+        polls.append(1)
+        return len(polls) > 3
+
+    with pytest.raises(Cancelled, match="odometry"):
+        build_map(twin.bag, tmp_path / "map", progress=Progress(should_stop=stop))
+    assert not (tmp_path / "map" / "map.pcd").exists()
+
+
+def test_a_missing_bag_is_a_clear_error(tmp_path):
+    with pytest.raises(Exception, match="missing.bag"):
+        generate_ground_truth(tmp_path / "missing.bag", tmp_path / "gt")
