@@ -157,10 +157,10 @@ def _warm_up(ref: Path, est: Path) -> None:
 
 def report(timings: list[Timing]) -> None:
     print()
-    print(f"{'case':<14} {'measurement':<14} {'lidarbench (s)':>15} {'evo (s)':>10} {'ratio':>7}  goal <= {GOAL}")
+    print(f"{'case':<16} {'measurement':<14} {'lidarbench (s)':>15} {'evo (s)':>10} {'ratio':>7}  goal <= {GOAL}")
     for t in timings:
         ok = "met" if t.ratio <= GOAL else "MISSED"
-        print(f"{t.case:<14} {t.what:<14} {statistics.median(t.ours):>15.3f} {statistics.median(t.evo):>10.3f} "
+        print(f"{t.case:<16} {t.what:<14} {statistics.median(t.ours):>15.3f} {statistics.median(t.evo):>10.3f} "
               f"{t.ratio:>7.3f}  {ok}   (runs: {len(t.ours)}; ours {_fmt(t.ours)}; evo {_fmt(t.evo)})")
 
 
