@@ -74,6 +74,16 @@ def test_offset_n_to_align_and_formats_are_passed_through(tmp_path: Path) -> Non
     assert out["rmse"] == pytest.approx(ours.stats["rmse"], abs=1e-12) and out["rmse"] < 1e-9
 
 
+def test_interpolate_flag(est_csv: Path) -> None:
+    proc = _run("ape", REF, est_csv, "--interpolate", "--pose-relation", "full", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    ref, est = read_trajectory(REF).trajectory, read_trajectory(est_csv).trajectory
+    evo = evo_ape(ref, est, "se3", "full", interpolate=True)
+    assert out["association"] == "interpolated" and out["matched"] == evo.matched
+    assert_stats_equal(out, evo.stats, "cli interpolated")
+
+
 def test_rpe_json_in_metres(est_csv: Path) -> None:
     proc = _run("rpe", REF, est_csv, "--delta", "1", "--delta-unit", "m", "--pose-relation", "rot", "--json")
     assert proc.returncode == 0, proc.stderr
