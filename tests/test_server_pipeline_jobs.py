@@ -71,3 +71,16 @@ def test_calibrate_writes_the_extrinsics(twin_server):
     written = json.loads(open(files["json"]).read())
     assert "Avia" in json.dumps(written) and files["urdf"].endswith(".urdf")
     assert f"jobs/{job['id']}/calibration.json" in seq["calibration"]
+
+
+def test_groundtruth_job_regenerates_the_trajectory(twin_server):
+    server, token, twin = twin_server
+    with server.client(token) as c:
+        job, progress = run_job(c, "groundtruth")
+        seq = c.get("/api/sequences/Indoor06").json()
+    assert f"jobs/{job['id']}/groundtruth.tum" in seq["generated_ground_truth"]
+    assert any(0 < p < 100 for p in progress)
+    gt = read_trajectory(job["result"]["files"]["groundtruth_tum"]).trajectory
+    truth = read_trajectory(twin.trajectory).trajectory
+    ape = evaluate_ape(truth, gt, ApeConfig(align="origin", max_diff=0.02, interpolate=True))  # both base_link
+    assert ape.matched >= 0.9 * len(gt) and ape.stats["rmse"] < 0.02, ape.stats
