@@ -156,10 +156,11 @@ def derivatives(
     dd_rot: np.ndarray,
     keys: np.ndarray,
     values: np.ndarray,
+    starts: np.ndarray,
+    members: np.ndarray,
     means: np.ndarray,
     icovs: np.ndarray,
     inv_res: float,
-    offsets: np.ndarray,
     radius2: float,
     d1: float,
     d2: float,
@@ -173,7 +174,6 @@ def derivatives(
     so that the per-point work is only matrix-vector products."""
     n = points.shape[0]
     out = np.zeros((N_CHUNKS, ROW))
-    n_off = offsets.shape[0]
     for c in prange(N_CHUNKS):
         acc = np.zeros(ROW)
         v = np.empty((3, 3))
@@ -184,6 +184,10 @@ def derivatives(
         for i in range(c * n // N_CHUNKS, (c + 1) * n // N_CHUNKS):
             x0, x1, x2 = points[i, 0], points[i, 1], points[i, 2]
             y0, y1, y2 = _transform(rot, trans, x0, x1, x2)
+            row = lookup(keys, values, int(np.floor(y0 * inv_res)), int(np.floor(y1 * inv_res)),
+                         int(np.floor(y2 * inv_res)))
+            if row < 0:
+                continue
             for k in range(3):
                 for a in range(3):
                     v[k, a] = d_rot[k, a, 0] * x0 + d_rot[k, a, 1] * x1 + d_rot[k, a, 2] * x2
@@ -191,13 +195,8 @@ def derivatives(
                 for jk in range(9):
                     for a in range(3):
                         w[jk, a] = dd_rot[jk, a, 0] * x0 + dd_rot[jk, a, 1] * x1 + dd_rot[jk, a, 2] * x2
-            cx = int(np.floor(y0 * inv_res))
-            cy = int(np.floor(y1 * inv_res))
-            cz = int(np.floor(y2 * inv_res))
-            for o in range(n_off):
-                idx = lookup(keys, values, cx + offsets[o, 0], cy + offsets[o, 1], cz + offsets[o, 2])
-                if idx < 0:
-                    continue
+            for member in range(starts[row], starts[row + 1]):
+                idx = members[member]
                 e0 = y0 - means[idx, 0]
                 e1 = y1 - means[idx, 1]
                 e2 = y2 - means[idx, 2]
@@ -246,11 +245,12 @@ def fitness_stats(
     trans: np.ndarray,
     keys: np.ndarray,
     values: np.ndarray,
+    starts: np.ndarray,
+    members: np.ndarray,
     means: np.ndarray,
     icovs: np.ndarray,
     normals: np.ndarray,
     inv_res: float,
-    offsets: np.ndarray,
     radius2: float,
     inlier_m2: float,
 ) -> np.ndarray:
@@ -265,16 +265,15 @@ def fitness_stats(
         sq = 0.0
         for i in range(c * n // N_CHUNKS, (c + 1) * n // N_CHUNKS):
             y0, y1, y2 = _transform(rot, trans, points[i, 0], points[i, 1], points[i, 2])
-            cx = int(np.floor(y0 * inv_res))
-            cy = int(np.floor(y1 * inv_res))
-            cz = int(np.floor(y2 * inv_res))
             best = inlier_m2
             best_plane = 0.0
             found = False
-            for o in range(offsets.shape[0]):
-                idx = lookup(keys, values, cx + offsets[o, 0], cy + offsets[o, 1], cz + offsets[o, 2])
-                if idx < 0:
-                    continue
+            row = lookup(keys, values, int(np.floor(y0 * inv_res)), int(np.floor(y1 * inv_res)),
+                         int(np.floor(y2 * inv_res)))
+            if row < 0:
+                continue
+            for member in range(starts[row], starts[row + 1]):
+                idx = members[member]
                 e0 = y0 - means[idx, 0]
                 e1 = y1 - means[idx, 1]
                 e2 = y2 - means[idx, 2]

@@ -9,7 +9,7 @@ import numpy as np
 
 from pipeline.ndt import _kernels
 from pipeline.ndt.angles import rotation_derivatives
-from pipeline.ndt.config import NdtConfig, NeighborSearch
+from pipeline.ndt.config import NdtConfig
 from pipeline.ndt.line_search import more_thuente
 from pipeline.ndt.voxel_map import NdtMap
 
@@ -62,16 +62,6 @@ def preprocess_scan(scan_xyz: np.ndarray, config: NdtConfig) -> np.ndarray:
     return _kernels.filter_range(pts, min_r2, max_r2)
 
 
-def neighbor_offsets(method: NeighborSearch) -> np.ndarray:
-    if method is NeighborSearch.DIRECT1:
-        off = [(0, 0, 0)]
-    elif method is NeighborSearch.DIRECT7:
-        off = [(0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
-    else:
-        off = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]
-    return np.asarray(off, dtype=np.int64)
-
-
 class _Problem:
     """The NDT score of a fixed scan against a fixed map as a function of the six increments
     (map-frame translation, sensor-frame Euler angles) applied to a base pose."""
@@ -82,8 +72,7 @@ class _Problem:
         self.base_rot = np.ascontiguousarray(base[:3, :3], dtype=np.float64)
         self.base_trans = np.asarray(base[:3, 3], dtype=np.float64)
         self.d1, self.d2 = config.gaussian_constants()
-        self.offsets = neighbor_offsets(config.neighbor_search)
-        self.radius2 = ndt_map.resolution**2 if config.neighbor_search is NeighborSearch.RADIUS else 0.0
+        self.near = ndt_map.neighbourhood(config.neighbor_search)
 
     def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         rot, d_rot, dd_rot = rotation_derivatives(p[3:])
@@ -105,8 +94,8 @@ class _Problem:
         rot, trans, d_rot, dd_rot = self.pose(p)
         m = self.map
         rows = _kernels.derivatives(
-            self.points, rot, trans, d_rot, dd_rot, m.table_keys, m.table_values, m.means, m.icovs,
-            1.0 / m.resolution, self.offsets, self.radius2, self.d1, self.d2, hessian,
+            self.points, rot, trans, d_rot, dd_rot, self.near.keys, self.near.values, self.near.starts,
+            self.near.members, m.means, m.icovs, 1.0 / m.resolution, self.near.radius2, self.d1, self.d2, hessian,
         )
         total = rows.sum(axis=0)
         h = total[7:].reshape(6, 6)
@@ -117,8 +106,8 @@ class _Problem:
         rot, trans, _, _ = self.pose(p)
         m = self.map
         stats = _kernels.fitness_stats(
-            self.points, rot, trans, m.table_keys, m.table_values, m.means, m.icovs, m.normals,
-            1.0 / m.resolution, self.offsets, self.radius2, INLIER_M2,
+            self.points, rot, trans, self.near.keys, self.near.values, self.near.starts, self.near.members,
+            m.means, m.icovs, m.normals, 1.0 / m.resolution, self.near.radius2, INLIER_M2,
         ).sum(axis=0)
         n = len(self.points)
         inliers = stats[0]
@@ -176,6 +165,12 @@ def _newton(problem: _Problem, config: NdtConfig) -> tuple[np.ndarray, _Eval, in
             # the full Newton increment is already below tolerance: stepping it would only probe
             # the score's cell-boundary discontinuities
             return p, current, iteration - 1, True
+        if _small(delta, config, factor=10.0):
+            # near the optimum the quadratic model is good and a line search would only probe the
+            # score's cell-boundary discontinuities (at 1e-5 m they cost it all its evaluations)
+            p = p + delta
+            current = problem.evaluate(p)
+            continue
         direction = delta / norm
         base_p = p
 
@@ -198,8 +193,8 @@ def _newton(problem: _Problem, config: NdtConfig) -> tuple[np.ndarray, _Eval, in
     return p, current, config.max_iterations, False
 
 
-def _small(increment: np.ndarray, config: NdtConfig) -> bool:
+def _small(increment: np.ndarray, config: NdtConfig, factor: float = 1.0) -> bool:
     return bool(
-        np.linalg.norm(increment[:3]) < config.translation_tolerance
-        and np.linalg.norm(increment[3:]) < config.rotation_tolerance
+        np.linalg.norm(increment[:3]) < factor * config.translation_tolerance
+        and np.linalg.norm(increment[3:]) < factor * config.rotation_tolerance
     )

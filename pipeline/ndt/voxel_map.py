@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.ndt import _kernels
-from pipeline.ndt.config import NdtConfig
+from pipeline.ndt.config import NdtConfig, NeighborSearch
+from pipeline.ndt.neighbourhood import Neighbourhood, build_neighbourhood
 
 
 @dataclass(frozen=True)
@@ -29,9 +30,17 @@ class NdtMap:
     table_keys: np.ndarray
     table_values: np.ndarray
     n_points: int
+    # per neighbour-search method, built on first use (an instance-level memo)
+    _neighbourhoods: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __len__(self) -> int:
         return len(self.means)
+
+    def neighbourhood(self, method: NeighborSearch) -> Neighbourhood:
+        method = NeighborSearch(method)
+        if method not in self._neighbourhoods:
+            self._neighbourhoods[method] = build_neighbourhood(self.cells, self.means, self.resolution, method)
+        return self._neighbourhoods[method]
 
     @classmethod
     def build(cls, points: np.ndarray, config: NdtConfig | None = None) -> NdtMap:
