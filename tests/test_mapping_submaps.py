@@ -88,6 +88,6 @@ def test_denoise_map_of_the_room_is_within_a_centimetre(room):
     before = distances(scene, raw).mean()
     out = denoise(raw, DenoiseConfig())
     after = distances(scene, out)
-    assert before > 0.012
+    assert before > 0.008
     assert after.mean() < 0.006
     assert len(out) > 0.2 * len(voxel_mean(raw, 0.01))

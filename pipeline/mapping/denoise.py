@@ -34,20 +34,38 @@ def remove_statistical_outliers(points: np.ndarray, nb_neighbors: int, std_ratio
 _OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
 
 
-def _cell_moments(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Occupied cells (M, 3) int, per point its cell index, and per cell: count, sum of offsets from
-    the cell centre (M, 3), sum of their outer products (M, 3, 3)."""
+class _Grid:
+    """Integer cells packed into one sortable int64 key each (with a one-cell margin for neighbours)."""
+
+    def __init__(self, cells: np.ndarray) -> None:
+        self.base = cells.min(axis=0) - 1
+        self.span = cells.max(axis=0) - self.base + 2
+
+    def key(self, cells: np.ndarray) -> np.ndarray:
+        c = cells - self.base
+        return (c[:, 0] * self.span[1] + c[:, 1]) * self.span[2] + c[:, 2]
+
+    def cells(self, keys: np.ndarray) -> np.ndarray:
+        z = keys % self.span[2]
+        y = (keys // self.span[2]) % self.span[1]
+        x = keys // (self.span[1] * self.span[2])
+        return np.stack([x, y, z], axis=1) + self.base
+
+
+def _cell_moments(points: np.ndarray, cell: float) -> tuple[_Grid, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The grid, sorted cell keys (M,), per point its cell index, and per cell: [count, sum of offsets
+    from the cell centre] (M, 4) and the sum of their outer products (M, 3, 3)."""
     cells = np.floor(points / cell).astype(np.int64)
-    occupied, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
+    grid = _Grid(cells)
+    keys, inverse, counts = np.unique(grid.key(cells), return_inverse=True, return_counts=True)
     m = len(counts)
-    local = points - (occupied[inverse] + 0.5) * cell
+    local = points - (grid.cells(keys)[inverse] + 0.5) * cell
     s1 = np.stack([np.bincount(inverse, weights=local[:, k], minlength=m) for k in range(3)], axis=1)
     s2 = np.empty((m, 3, 3))
     for i in range(3):
         for j in range(i, 3):
             s2[:, i, j] = s2[:, j, i] = np.bincount(inverse, weights=local[:, i] * local[:, j], minlength=m)
-    return occupied, inverse, np.column_stack([counts.astype(np.float64), s1]), s2
+    return grid, keys, inverse, np.column_stack([counts.astype(np.float64), s1]), s2
 
 
 def _block_planes(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -55,20 +73,13 @@ def _block_planes(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarr
     block of cells around its own. The block reaches at least one cell beyond the point on every side,
     so the range noise is not cut off along the normal (a single grid cell would cut it at its faces and
     pull the fit towards the cell's middle)."""
-    occupied, inverse, first, s2 = _cell_moments(points, cell)
-    span = occupied.max(axis=0) - occupied.min(axis=0) + 3
-    base = occupied.min(axis=0) - 1
-
-    def key(c: np.ndarray) -> np.ndarray:
-        c = c - base
-        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
-
-    keys = key(occupied)  # sorted, as np.unique sorted the cells lexicographically
-    n = np.zeros(len(occupied))
-    s1 = np.zeros((len(occupied), 3))
-    ss = np.zeros((len(occupied), 3, 3))
+    grid, keys, inverse, first, s2 = _cell_moments(points, cell)
+    occupied = grid.cells(keys)
+    n = np.zeros(len(keys))
+    s1 = np.zeros((len(keys), 3))
+    ss = np.zeros((len(keys), 3, 3))
     for offset in _OFFSETS:
-        nb = key(occupied + offset)
+        nb = grid.key(occupied + offset)
         at = np.clip(np.searchsorted(keys, nb), 0, len(keys) - 1)
         hit = keys[at] == nb
         j = at[hit]
@@ -103,15 +114,17 @@ def project_to_surfaces(points: np.ndarray, cell: float, max_curvature: float, m
 
 
 def denoise(points: np.ndarray, config: DenoiseConfig, progress: Progress | None = None) -> np.ndarray:
+    """Surface projection of every return, voxel mean, then statistical outliers removed from the
+    (much smaller) voxelised map."""
     progress = progress or silent()
     progress.update("denoise", 0.0, f"{len(points)} points")
-    points = remove_statistical_outliers(points, config.nb_neighbors, config.std_ratio)
-    progress.update("denoise", 0.3, "outliers removed")
     if config.surface_cell > 0:
-        progress.update("denoise", 0.5, "surface fit")
         points = project_to_surfaces(
             points, config.surface_cell, config.surface_max_curvature, config.surface_min_points
         )
+    progress.update("denoise", 0.5, "surfaces fitted")
     fine = voxel_mean(points, config.voxel)
+    progress.update("denoise", 0.7, f"{len(fine)} voxels")
+    fine = remove_statistical_outliers(fine, config.nb_neighbors, config.std_ratio)
     progress.update("denoise", 1.0, f"{len(fine)} points")
     return fine
