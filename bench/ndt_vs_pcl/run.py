@@ -107,7 +107,7 @@ def run_pcl(exe: Path, work: Path, map_pcd: Path, scan_pcds: list[Path], guesses
                             for p, g in zip(scan_pcds, guesses, strict=True)))
     times, cpus, poses, iters = [], [], None, None
     for r in range(repeats):
-        out = work / f"pcl_{r}.csv"
+        out = work / f"pcl_eps{trans_eps:g}_{r}.csv"
         subprocess.run([str(exe), str(map_pcd), str(jobs), str(out), str(cfg.resolution), str(cfg.step_size),
                         str(cfg.max_iterations), repr(trans_eps), repr(rot_eps), str(cfg.outlier_ratio)],
                        check=True, stderr=subprocess.DEVNULL)
@@ -223,29 +223,36 @@ def main() -> int:
           f" scans after the {args.voxel} m filter: {int(np.median([len(preprocess_scan(s, cfg)) for s in scans]))}"
           " points (median)")
 
-    rows = []
-    tol = cfg.translation_tolerance
-    for label, trans_eps, rot_eps in [(f"PCL NDT (eps {tol:g} m, {cfg.rotation_tolerance:g} rad)", tol**2,
-                                       math.cos(cfg.rotation_tolerance)),
-                                      ("PCL NDT (usual eps 0.01)", 0.01, 0.0)]:
-        secs, cpu, poses, iters = run_pcl(exe, work, map_pcd, scan_pcds, guesses, cfg, trans_eps, rot_eps,
-                                          args.repeats)
-        rows.append(summary(label + ", 1 thread", secs, cpu, poses, truth, iters))
     import numba
 
     threads = numba.config.NUMBA_NUM_THREADS
-    ours = {}
+    tol = cfg.translation_tolerance
     default = cfg.neighbor_search
     other = NeighborSearch.DIRECT7 if default is NeighborSearch.RADIUS else NeighborSearch.RADIUS
+    methods = {
+        f"PCL NDT (eps {tol:g} m, {cfg.rotation_tolerance:g} rad), 1 thread": lambda: run_pcl(
+            exe, work, map_pcd, scan_pcds, guesses, cfg, tol**2, math.cos(cfg.rotation_tolerance), 1),
+        "PCL NDT (usual eps 0.01), 1 thread": lambda: run_pcl(
+            exe, work, map_pcd, scan_pcds, guesses, cfg, 0.01, 0.0, 1),
+    }
     for n, method in [(1, default), (threads, default), (threads, other)]:
         run_cfg = replace(cfg, neighbor_search=method)
-        secs, cpu, poses, iters = run_ours(ndt_map, scans, guesses, run_cfg, args.repeats, n)
         label = f"ours NDT {method.value}, {n} thread{'s' if n > 1 else ''}"
-        ours[(n, method)] = summary(label, secs, cpu, poses, truth, iters)
-        rows.append(ours[(n, method)])
-    secs, cpu, poses, iters = run_gicp(map_points, scans, guesses, args.voxel, args.repeats, threads)
-    rows.append(summary(f"small_gicp GICP, {threads} threads", secs, cpu, poses, truth, iters))
+        methods[label] = lambda run_cfg=run_cfg, n=n: run_ours(ndt_map, scans, guesses, run_cfg, 1, n)
+    methods[f"small_gicp GICP, {threads} threads"] = lambda: run_gicp(map_points, scans, guesses, args.voxel, 1,
+                                                                      threads)
+    # repeats outermost: every method sees the same mix of load from other processes on the machine
+    runs: dict[str, list] = {name: [] for name in methods}
+    for _ in range(args.repeats):
+        for name, run in methods.items():
+            runs[name].append(run())
+    rows = []
+    for name, results in runs.items():
+        secs = np.median([r[0] for r in results], axis=0)
+        cpu = np.median([r[1] for r in results], axis=0)
+        rows.append(summary(name, secs, cpu, results[0][2], truth, results[0][3]))
     print_table(rows)
+    ours = {(n, m): rows[2 + i] for i, (n, m) in enumerate([(1, default), (threads, default), (threads, other)])}
 
     pcl, gicp = rows[0], rows[-1]
     best, single = ours[(threads, default)], ours[(1, default)]

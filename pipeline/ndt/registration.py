@@ -10,7 +10,7 @@ import numpy as np
 from pipeline.ndt import _kernels
 from pipeline.ndt.angles import rotation_derivatives
 from pipeline.ndt.config import NdtConfig
-from pipeline.ndt.line_search import more_thuente
+from pipeline.ndt.line_search import LineSearchResult, more_thuente
 from pipeline.ndt.voxel_map import NdtMap
 
 # Mahalanobis distance (squared) below which a scan point counts as explained by a map cell:
@@ -172,25 +172,32 @@ def _newton(problem: _Problem, config: NdtConfig) -> tuple[np.ndarray, _Eval, in
             current = problem.evaluate(p)
             continue
         direction = delta / norm
-        base_p = p
-
-        def phi(step: float, base_p: np.ndarray = base_p, direction: np.ndarray = direction) -> tuple:
-            ev = problem.evaluate(base_p + step * direction)
-            # minimise the negated score
-            return -ev.score, -float(ev.gradient @ direction), ev
-
-        found = more_thuente(
-            phi, -current.score, -float(current.gradient @ direction), min(norm, config.step_size),
-            config.step_size, max_evals=config.line_search_max_evals,
-        )
+        found = _line_search(problem, p, current, direction, min(norm, config.step_size), config)
+        if found.payload is None:
+            # the Newton direction gives no decrease: try steepest ascent before calling it a maximum
+            direction = current.gradient / max(float(np.linalg.norm(current.gradient)), 1e-300)
+            found = _line_search(problem, p, current, direction, config.step_size, config)
         if found.payload is None:  # no step improves the score: a (local) maximum
             return p, current, iteration, True
         step = found.step * direction
-        p = base_p + step
+        p = p + step
         current = found.payload
         if _small(step, config):
             return p, current, iteration, True
     return p, current, config.max_iterations, False
+
+
+def _line_search(
+    problem: _Problem, p: np.ndarray, current: _Eval, direction: np.ndarray, first: float, config: NdtConfig
+) -> LineSearchResult:
+    """More-Thuente along `direction` from p on the negated score (the line search minimises)."""
+
+    def phi(step: float) -> tuple[float, float, _Eval]:
+        ev = problem.evaluate(p + step * direction)
+        return -ev.score, -float(ev.gradient @ direction), ev
+
+    return more_thuente(phi, -current.score, -float(current.gradient @ direction), first, config.step_size,
+                        max_evals=config.line_search_max_evals)
 
 
 def _small(increment: np.ndarray, config: NdtConfig, factor: float = 1.0) -> bool:
