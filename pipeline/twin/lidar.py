@@ -49,7 +49,8 @@ class Caster:
         self.rays_cast += len(rays)
         t = hit["t_hit"].numpy()
         prim = hit["primitive_ids"].numpy()
-        cos = np.abs(np.einsum("ij,ij->i", hit["primitive_normals"].numpy(), rays[:, 3:]))
+        n = hit["primitive_normals"].numpy()
+        cos = np.abs(n[:, 0] * rays[:, 3] + n[:, 1] * rays[:, 4] + n[:, 2] * rays[:, 5])
         return t, prim, cos
 
     def distance(self, points: np.ndarray) -> np.ndarray:
@@ -94,6 +95,15 @@ def sensor_poses(motion: Motion, mount: np.ndarray, times: np.ndarray) -> tuple[
     return r_ws[i] + (r_ws[i + 1] - r_ws[i]) * w[..., None], origin[i] + (origin[i + 1] - origin[i]) * w
 
 
+def _rotate(r: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """r[..., :, :] @ d[..., :] written out per component: several times faster than einsum/matmul on
+    millions of 3-vectors (numpy's batched 3x3 products are dominated by per-item overhead)."""
+    out = np.empty(np.broadcast_shapes(r.shape[:-1], d.shape), dtype=np.result_type(r, d))
+    for i in range(3):
+        out[..., i] = d[..., 0] * r[..., i, 0] + d[..., 1] * r[..., i, 1] + d[..., 2] * r[..., i, 2]
+    return out
+
+
 def scan(
     spec: LidarSpec,
     rays: FrameRays,
@@ -105,14 +115,12 @@ def scan(
 ) -> Scan:
     r_ws, origin = sensor_poses(motion, mount, stamp + rays.pose_offsets)
     idx = rays.pose_index
+    r32 = r_ws.astype(np.float32)
     if rays.shape is not None and len(rays.pose_offsets) == rays.shape[1]:
         # organised: one pose per column, so rotate a (rows, columns) grid without gathering matrices
-        grid = rays.directions.reshape(*rays.shape, 3)
-        world_dirs = np.einsum("wij,hwj->hwi", r_ws.astype(np.float32), grid).reshape(-1, 3)
-    elif len(rays.pose_offsets) == len(rays):  # one pose per ray (pose_index is the identity)
-        world_dirs = np.einsum("mij,mj->mi", r_ws.astype(np.float32), rays.directions)
+        world_dirs = _rotate(r32[None], rays.directions.reshape(*rays.shape, 3)).reshape(-1, 3)
     else:
-        world_dirs = np.einsum("mij,mj->mi", r_ws[idx].astype(np.float32), rays.directions)
+        world_dirs = _rotate(r32 if len(r32) == len(rays) else r32[idx], rays.directions)
     t_hit, prim, cos = caster.cast(origin if len(origin) == len(rays) else origin[idx], world_dirs)
     tri = np.where(np.isfinite(t_hit), prim, 0)  # misses carry an invalid id; they fail the range test anyway
     measured = t_hit
