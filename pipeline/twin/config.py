@@ -52,8 +52,10 @@ class NoiseConfig:
     range_sigma_m: dict[str, float] = field(
         default_factory=lambda: {"OS0": 0.02, "OS1": 0.015, "Velo": 0.03, "Avia": 0.02, "Hori": 0.02}
     )
-    gyro_sigma: float = 0.002  # rad/s per sample (white)
-    accel_sigma: float = 0.02  # m/s^2 per sample (white)
+    # White noise per sample; ICM-20948 datasheet densities (0.015 deg/s/sqrt(Hz), 230 ug/sqrt(Hz)) at
+    # 100 Hz give about these values; the Livox BMI088 is similar.
+    gyro_sigma: float = 0.002  # rad/s
+    accel_sigma: float = 0.02  # m/s^2
     gyro_bias_sigma: float = 0.003  # rad/s, constant per IMU, drawn once
     accel_bias_sigma: float = 0.05  # m/s^2, constant per IMU, drawn once
     mocap_sigma_m: float = 0.0005
