@@ -206,3 +206,21 @@ def test_hessian_covariance_on_request(scene, ndt_map):
     assert full.covariance is not None and full.covariance.shape == (6, 6)
     assert np.all(np.linalg.eigvalsh(full.covariance) > 0)  # at a maximum the score Hessian is negative definite
     assert register(ndt_map, dense, truth).covariance is None
+
+
+def test_rotation_derivatives_match_finite_differences():
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.ndt.angles import rotation_derivatives
+
+    angles = np.array([0.1, -0.2, 0.3])
+    rot, d_rot, dd_rot = rotation_derivatives(angles)
+    assert np.allclose(rot, Rotation.from_euler("XYZ", angles).as_matrix())  # Rx Ry Rz, as PCL
+    h = 1e-6
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        plus, minus = rotation_derivatives(angles + e), rotation_derivatives(angles - e)
+        assert np.allclose((plus[0] - minus[0]) / (2 * h), d_rot[k], atol=1e-8)
+        for j in range(3):
+            assert np.allclose((plus[1][j] - minus[1][j]) / (2 * h), dd_rot[3 * j + k], atol=1e-7)

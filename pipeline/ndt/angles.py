@@ -17,27 +17,15 @@ def _axis_factors(angle: float, axis: int) -> tuple[np.ndarray, np.ndarray, np.n
     return r, dr, ddr
 
 
-def euler_matrix(angles: np.ndarray) -> np.ndarray:
-    return rotation_derivatives(angles)[0]
-
-
 def rotation_derivatives(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """R (3, 3), dR/d(angle_k) (3, 3, 3) and d2R/d(angle_j)d(angle_k) (9, 3, 3), index 3 j + k."""
     factors = [_axis_factors(float(a), k) for k, a in enumerate(angles)]
-    orders = [[0] * 3]
-    first = []
-    for k in range(3):
-        order = [0, 0, 0]
-        order[k] = 1
-        first.append(order)
-    rot = _product(factors, orders[0])
-    d_rot = np.stack([_product(factors, o) for o in first])
+    rot = _product(factors, [0, 0, 0])
+    d_rot = np.stack([_product(factors, [int(k == axis) for axis in range(3)]) for k in range(3)])
     dd_rot = np.empty((9, 3, 3))
     for j in range(3):
         for k in range(3):
-            order = [0, 0, 0]
-            order[j] += 1
-            order[k] += 1
+            order = [int(j == axis) + int(k == axis) for axis in range(3)]
             dd_rot[3 * j + k] = _product(factors, order)
     return rot, d_rot, dd_rot
 
