@@ -39,7 +39,7 @@ class LiveServer:
         return f"http://127.0.0.1:{self.port}"
 
     def _args(self) -> list[str]:
-        args = ["--data", str(self.data)]
+        args = ["--data", str(self.data), "--no-viewer"]
         return args + (["--db", self.db_url] if self.db_url else [])
 
     def start(self, timeout: float = 60.0) -> LiveServer:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from server.settings import Settings
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -16,14 +20,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--workers", type=int, help="job worker processes at once (default 1)")
     parser.add_argument("--max-upload-mb", type=float, help="largest accepted trajectory file (default 20)")
     parser.add_argument("--seed-demo", action="store_true", help="create a demo user and scored submissions")
+    parser.add_argument("--viewer-port", type=int, default=8080,
+                        help="port of the 3D viewer started beside the server (default 8080; the next free port "
+                        "is taken when it is busy)")
+    parser.add_argument("--no-viewer", action="store_true",
+                        help="do not start the 3D viewer (it is not started either when --viewer-url names one)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
     from lidarbench.commands._common import fail
-    from server.app import create_app
     from server.settings import Settings
 
     try:
@@ -36,8 +42,36 @@ def run(args: argparse.Namespace) -> int:
         from server.seed import seed_demo
 
         seed_demo(settings)
+    return serve(settings, viewer_port=None if args.no_viewer else args.viewer_port)
+
+
+def serve(settings: Settings, viewer_port: int | None = 8080) -> int:
+    """Run the web server, and the 3D viewer beside it (its own port: viser cannot be mounted in FastAPI)
+    unless `viewer_port` is None or the settings already name an external viewer."""
+    from dataclasses import replace
+
+    import uvicorn
+
+    from server.app import create_app
+
+    viewer = None
+    if viewer_port is not None and settings.viewer_url is None:
+        from web.viewer.app import start_viewer
+        from web.viewer.data import ViewerSettings
+
+        leaderboard = f"http://{settings.host}:{settings.port}/"
+        viewer = start_viewer(ViewerSettings(data_dir=settings.data_dir, db_url=settings.database_url,
+                                             host=settings.host, port=viewer_port, leaderboard_url=leaderboard,
+                                             manifest_path=settings.manifest_path))
+        settings = replace(settings, viewer_url=viewer.url)
     app = create_app(settings)
-    print(f"lidarbench: serving http://{settings.host}:{settings.port}/ (data {settings.data_dir.resolve()}, "
-          f"database {settings.database_url})", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    print(f"lidarbench: leaderboard and API  http://{settings.host}:{settings.port}/  "
+          f"(data {settings.data_dir.resolve()}, database {settings.database_url})", flush=True)
+    if settings.viewer_url:
+        print(f"lidarbench: 3D viewer          {settings.viewer_url}", flush=True)
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    finally:
+        if viewer is not None:
+            viewer.stop()
     return 0

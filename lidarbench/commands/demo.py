@@ -1,0 +1,66 @@
+"""`lidarbench demo`: build the demo data once (a digital-twin sequence, a demo user with scored
+submissions on the real ground truth), then run the web server and the 3D viewer and print their URLs."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEMO_SEQUENCE = "Twin-IndoorLab"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="generate the demo data (cached) and start the server and viewer",
+        description="Simulate a TIERS-layout digital-twin sequence into DATA/sequences/Twin-IndoorLab (first run "
+        "only; later runs reuse it), seed a demo user and scored submissions on the shipped ground truth, then "
+        "start the leaderboard server and the 3D viewer and print their URLs.",
+    )
+    p.add_argument("--data", type=Path, default=Path("var"), help="data directory (default ./var)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000, help="web server port (default 8000)")
+    p.add_argument("--viewer-port", type=int, default=8080, help="3D viewer port (default 8080)")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds of twin recording (default 20)")
+    p.add_argument("--resolution", default="1024x10", choices=("2048x10", "1024x10", "512x10"),
+                   help="Ouster mode of the twin sequence (default 1024x10)")
+    p.add_argument("--prepare-only", action="store_true", help="build the demo data and exit without serving")
+    p.set_defaults(func=run)
+
+
+def prepare_demo(data: Path, duration: float, resolution: str) -> Path:
+    """The demo twin bag under data/sequences/, simulated on first use and reused afterwards."""
+    from pipeline.progress import TqdmProgress
+    from pipeline.twin import SceneConfig, SimConfig, simulate
+    from pipeline.twin.simulate import cached
+
+    config = SimConfig(scene=SceneConfig("indoor_lab", seed=7), duration_s=duration, seed=7, resolution=resolution)
+    out = data / "sequences" / DEMO_SEQUENCE
+    found = cached(config, out)
+    if found is not None:
+        print(f"demo sequence: reusing {found.bag}", flush=True)
+        return found.bag
+    print(f"demo sequence: simulating {duration:g} s of the indoor lab twin into {out} (first run only)", flush=True)
+    bar = TqdmProgress("simulate")
+    try:
+        result = simulate(config, out, bar.as_progress(), overwrite=True)
+    finally:
+        bar.close()
+    return result.bag
+
+
+def run(args: argparse.Namespace) -> int:
+    from lidarbench.commands._common import fail
+    from lidarbench.commands.serve import serve
+    from server.seed import seed_demo
+    from server.settings import Settings
+
+    try:
+        settings = Settings.from_env(host=args.host, port=args.port, data_dir=str(args.data))
+    except ValueError as exc:
+        return fail(str(exc))
+    prepare_demo(settings.data_dir, args.duration, args.resolution)
+    seed_demo(settings)
+    if args.prepare_only:
+        return 0
+    return serve(settings, viewer_port=args.viewer_port)

@@ -1,0 +1,83 @@
+"""`lidarbench demo`: builds the twin sequence once, seeds scored submissions, serves leaderboard + viewer."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start(data: Path, port: int, viewer_port: int) -> tuple[subprocess.Popen, Path]:
+    log = data.parent / f"demo-{time.monotonic_ns()}.log"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lidarbench", "demo", "--data", str(data), "--port", str(port),
+         "--viewer-port", str(viewer_port), "--duration", "3", "--resolution", "512x10"],
+        stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    return proc, log
+
+
+def _wait_for(url: str, proc: subprocess.Popen, log: Path, timeout: float = 240) -> httpx.Response:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"demo exited with {proc.returncode}:\n{log.read_text(errors='replace')}")
+        try:
+            response = httpx.get(url, timeout=3)
+            if response.status_code == 200:
+                return response
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.5)
+    raise AssertionError(f"{url} did not answer in {timeout} s:\n{log.read_text(errors='replace')}")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path) -> None:
+    data = tmp_path / "var"
+    port, viewer_port = _free_port(), _free_port()
+    proc, log = _start(data, port, viewer_port)
+    try:
+        board = _wait_for(f"http://127.0.0.1:{port}/leaderboard", proc, log)
+        out = log.read_text()
+        viewer_url = re.search(r"3D viewer\s+(http://\S+)", out).group(1)
+        assert _wait_for(viewer_url, proc, log).status_code == 200
+        assert "KISS-ICP (demo)" in board.text and "published" in board.text
+        assert f"127.0.0.1:{viewer_url.rsplit(':', 1)[1].strip('/')}" in board.text, "rows link into the viewer"
+        subs = httpx.get(f"http://127.0.0.1:{port}/api/leaderboard", params={"sequence": "Indoor06"}).json()
+        assert subs, "demo submissions are scored and ranked"
+        assert "API token: lb_" in out
+    finally:
+        _stop(proc)
+    assert list((data / "sequences" / "Twin-IndoorLab").glob("*.bag"))
+    proc, log = _start(data, port, viewer_port)
+    try:
+        _wait_for(f"http://127.0.0.1:{port}/leaderboard", proc, log)
+        assert "demo sequence: reusing" in log.read_text()
+    finally:
+        _stop(proc)
