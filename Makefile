@@ -32,7 +32,7 @@ lint: setup
 
 bench: setup
 	BENCH=1 bash scripts/install-os-deps.sh
-	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	@for b in bench/*.py bench/*/run.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) $(DATA)
