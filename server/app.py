@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -10,6 +11,7 @@ from fastapi.staticfiles import StaticFiles
 
 from pipeline.manifest import load_manifest
 from server import errors
+from server.catalog import Catalog
 from server.db import prepare
 from server.jobs.dispatcher import Dispatcher
 from server.jobs.store import mark_interrupted
@@ -35,6 +37,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             interrupted = mark_interrupted(session)
         if interrupted:
             print(f"lidarbench: marked jobs {interrupted} interrupted (left running by a previous server)", flush=True)
+        for reason in Catalog.load(app.state.manifest, settings.data_dir).ignored:
+            logging.getLogger("lidarbench.server").warning("lidarbench: %s", reason)
         dispatcher = Dispatcher(settings, sessions)
         app.state.sessions = sessions
         app.state.dispatcher = dispatcher

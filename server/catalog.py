@@ -1,9 +1,10 @@
-"""Sequences as the server shows them: the manifest's entry, the admin settings, and the local
-artifacts found under <data>/sequences/<Name>/ (bags, built maps, generated ground truth, calibration)."""
+"""Sequences as the server shows them: the manifest's entry (or a digital twin's, see server.twins), the
+admin settings, and the local artifacts found under <data>/sequences/<Name>/ (bags, built maps, generated
+ground truth, calibration)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from sqlalchemy import select
@@ -11,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from pipeline.manifest import Manifest, Sequence
 from server.models import SequenceSetting
+from server.twins import TWIN_RELEASE, Twin, find_twins
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 MAP_SUFFIXES = (".pcd", ".ply")
@@ -22,6 +24,46 @@ class LocalArtifacts:
     maps: list[str]
     ground_truth: list[str]
     calibration: list[str]
+
+
+@dataclass(frozen=True)
+class Catalog:
+    """The manifest's sequences, then the digital twins found under <data>/sequences/ (read per request:
+    a twin simulated while the server runs appears without a restart)."""
+
+    manifest: Manifest
+    twins: list[Twin] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)
+
+    @classmethod
+    def load(cls, manifest: Manifest, data_dir: Path) -> Catalog:
+        scan = find_twins(data_dir, manifest)
+        return cls(manifest, scan.twins, scan.ignored)
+
+    @property
+    def sequences(self) -> list[Sequence]:
+        return [*self.manifest.sequences, *(t.sequence for t in self.twins)]
+
+    def twin(self, name: str) -> Twin | None:
+        """The twin of that name; None for a manifest sequence or an unknown name."""
+        return next((t for t in self.twins if t.name.lower() == name.lower()), None)
+
+    def sequence(self, name: str) -> Sequence:
+        try:
+            return self.manifest.sequence(name)
+        except KeyError as e:
+            twin = self.twin(name)
+            if twin is not None:
+                return twin.sequence
+            if not self.twins:
+                raise
+            raise KeyError(f"{e.args[0]}; digital twins: {', '.join(t.name for t in self.twins)}") from None
+
+    def find(self, name: str) -> Sequence | None:
+        try:
+            return self.sequence(name)
+        except KeyError:
+            return None
 
 
 def local_artifacts(data_dir: Path, name: str) -> LocalArtifacts:
@@ -58,6 +100,10 @@ def set_hidden(session: Session, seq: Sequence, hidden: bool) -> None:
 
 def scorable(seq: Sequence) -> bool:
     return bool(seq.ground_truth.files)
+
+
+def is_twin(seq: Sequence) -> bool:
+    return seq.release == TWIN_RELEASE
 
 
 def modality(manifest: Manifest, sensor: str) -> str:

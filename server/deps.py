@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 
 from pipeline.manifest import Manifest
 from server.accounts import user_for_token
+from server.catalog import Catalog
 from server.models import User
 from server.settings import Settings
 
@@ -24,6 +25,10 @@ def get_manifest(request: Request) -> Manifest:
     return request.app.state.manifest  # type: ignore[no-any-return]
 
 
+def get_catalog(request: Request) -> Catalog:
+    return Catalog.load(get_manifest(request), get_settings(request).data_dir)
+
+
 def get_session(request: Request) -> Iterator[Session]:
     with request.app.state.sessions() as session:
         yield session
@@ -31,6 +36,7 @@ def get_session(request: Request) -> Iterator[Session]:
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 ManifestDep = Annotated[Manifest, Depends(get_manifest)]
+CatalogDep = Annotated[Catalog, Depends(get_catalog)]
 SessionDep = Annotated[Session, Depends(get_session)]
 
 

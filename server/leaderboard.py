@@ -2,7 +2,9 @@
 latest submission per (user, method, sensor), per sequence or over all sequences.
 
 Overall = for each row, the mean over the sequences it has a non-diverged score on of each column; the
-`sequences` and `diverged` columns say how many sequences that is, since rows may cover different sets."""
+`sequences` and `diverged` columns say how many sequences that is, since rows may cover different sets.
+Overall covers the dataset manifest's sequences only: a digital-twin sequence (server.twins) has its own
+per-sequence ranking, but simulated scores never enter the real dataset's averages."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from pipeline.manifest import REPO_ROOT, Manifest
-from server.catalog import modality
+from server.catalog import Catalog, modality
 from server.models import Submission
 
 TIERS = REPO_ROOT / "data" / "tiers"
@@ -93,10 +95,11 @@ def published_rows(manifest: Manifest, sequence: str, platform: str) -> list[Row
     return rows
 
 
-def submission_rows(session: Session, manifest: Manifest, sequence: str) -> list[Row]:
+def submission_rows(session: Session, catalog: Catalog, sequence: str) -> list[Row]:
+    manifest = catalog.manifest
     subs = session.scalars(select(Submission).where(
         Submission.deleted_at.is_(None), Submission.status == "scored",
-        Submission.sequence == manifest.sequence(sequence).name).order_by(Submission.id)).all()
+        Submission.sequence == catalog.sequence(sequence).name).order_by(Submission.id)).all()
     latest: dict[tuple[int, str, str], Submission] = {}
     for s in subs:  # ordered by id: the newest submission of a (user, method, sensor) wins
         latest[(s.user_id, s.method.lower(), s.sensor)] = s
@@ -109,20 +112,22 @@ def submission_rows(session: Session, manifest: Manifest, sequence: str) -> list
 
 
 def sequence_names(manifest: Manifest, environment: str | None) -> list[str]:
+    """The sequences of the overall ranking: the manifest's with ground truth (never a digital twin)."""
     return [s.name for s in manifest.sequences
             if s.ground_truth.files and (not environment or s.environment == environment)]
 
 
-def build(session: Session, manifest: Manifest, query: Query) -> tuple[list[str], list[Row]]:
+def build(session: Session, catalog: Catalog, query: Query) -> tuple[list[str], list[Row]]:
     """(sequences covered, rows sorted and with the best value per column marked)."""
+    manifest = catalog.manifest
     if query.sequence.lower() == OVERALL:
         names = sequence_names(manifest, query.environment)
         per_seq = [r for n in names for r in published_rows(manifest, n, query.platform)
-                   + submission_rows(session, manifest, n)]
+                   + submission_rows(session, catalog, n)]
         rows = _combine(per_seq)
     else:
-        names = [manifest.sequence(query.sequence).name]
-        rows = published_rows(manifest, names[0], query.platform) + submission_rows(session, manifest, names[0])
+        names = [catalog.sequence(query.sequence).name]
+        rows = published_rows(manifest, names[0], query.platform) + submission_rows(session, catalog, names[0])
     if query.modality:
         rows = [r for r in rows if r.modality == query.modality]
     _mark_best(rows)

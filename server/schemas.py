@@ -102,9 +102,27 @@ class SubmissionOut(BaseModel):
     viewer_url: str | None
 
 
+class TwinOut(BaseModel):
+    """What a digital-twin sequence was simulated with (its *.sim.json)."""
+
+    scene: str
+    scene_seed: int
+    seed: int
+    sensors: list[str]
+    resolution: str
+    extrinsics: str = Field(description="published, nominal or perturbed: the extrinsics the twin used")
+    mocap: bool
+    gnss: bool
+    path_length_m: float | None
+    summary: str
+    files: dict[str, str] = Field(description="bag, trajectory (ground truth), mesh, extrinsics, config: file "
+                                  "names in the sequence folder")
+    config: dict[str, Any] = Field(description="the full SimConfig (lidarbench simulate can repeat the run)")
+
+
 class SequenceOut(BaseModel):
     name: str
-    release: str
+    release: str = Field(description="previous or enhanced (the dataset's releases), or 'digital twin'")
     environment: str
     description: str
     duration_s: float
@@ -115,6 +133,8 @@ class SequenceOut(BaseModel):
     maps: list[str]
     generated_ground_truth: list[str]
     calibration: list[str]
+    digital_twin: bool = False
+    twin: TwinOut | None = None
 
 
 class SequencePatch(BaseModel):
@@ -199,4 +219,8 @@ class LeaderboardOut(BaseModel):
     sort: str
     order: str
     sequences: list[str]
+    digital_twin: bool = Field(False, description="the ranked sequence is a local digital twin")
+    sequence_environment: str | None = Field(None, description="environment of the ranked sequence")
+    twins: list[str] = Field(default_factory=list, description="digital-twin sequences: ranked per sequence "
+                             "only, never in the overall ranking (simulated scores stay out of the dataset's means)")
     rows: list[LeaderboardRowOut]

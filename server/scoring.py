@@ -4,7 +4,8 @@ sequence's ground truth with the sensor's extrinsic, and summarise it the way th
 Leaderboard convention (the paper's Table III): translation APE after SE(3) Umeyama alignment, mean and
 std in metres; N/A when the diverged rule fires. Ground truth: the FIRST file the manifest lists for the
 sequence (for Forest01/02 that is the TUM export of the MOCAP; the second file is the same data in the
-TIERS CSV layout)."""
+TIERS CSV layout). A digital-twin sequence (server.twins) is scored against the twin's exact base_link
+trajectory with the extrinsics the twin simulated."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import numpy as np
 from pipeline.diagnostics import InputError
 from pipeline.manifest import GroundTruthFile, Manifest
 from pipeline.trajectory.core import Trajectory
+from server.catalog import Catalog
 
 FRAMES = ("sensor", "base_link")
 MAX_PLOT_POINTS = 1500
@@ -70,9 +72,13 @@ def ground_truth_file(manifest: Manifest, sequence: str) -> GroundTruthFile:
     return seq.ground_truth.files[0]
 
 
-def load_ground_truth(manifest: Manifest, sequence: str) -> tuple[GroundTruthFile, Trajectory]:
+def load_ground_truth(source: Manifest | Catalog, sequence: str) -> tuple[GroundTruthFile, Trajectory]:
     from pipeline.trajectory.read import parse_trajectory
 
+    twin = source.twin(sequence) if isinstance(source, Catalog) else None
+    if twin is not None:
+        return twin.sequence.ground_truth.files[0], twin.load_ground_truth()
+    manifest = source.manifest if isinstance(source, Catalog) else source
     gt = ground_truth_file(manifest, sequence)
     path = manifest.resolve(gt.path)
     return gt, parse_trajectory(path.read_bytes(), path.name, gt.format).trajectory
@@ -89,20 +95,29 @@ def read_upload(upload: Upload) -> tuple[Trajectory, str, list[str]]:
     return parsed.trajectory, str(parsed.format), warnings
 
 
-def ape_config(manifest: Manifest, upload: Upload) -> Any:
+def sensor_extrinsic(catalog: Catalog, sequence: str, sensor: str) -> np.ndarray:
+    """sensor -> base_link: the twin's own for a digital twin (KeyError if it lacks that lidar), else the
+    manifest's published one."""
+    twin = catalog.twin(sequence)
+    if twin is not None:
+        return twin.extrinsic(catalog.manifest, sensor)
+    return catalog.manifest.extrinsic(sensor).matrix()
+
+
+def ape_config(catalog: Catalog, sequence: str, upload: Upload) -> Any:
     from pipeline.evaluation import ApeConfig
 
-    extrinsic = manifest.extrinsic(upload.sensor).matrix() if upload.frame == "sensor" else None
+    extrinsic = sensor_extrinsic(catalog, sequence, upload.sensor) if upload.frame == "sensor" else None
     return ApeConfig(align="se3", extrinsic=extrinsic)
 
 
-def score_upload(manifest: Manifest, sequence: str, upload: Upload) -> Score:
+def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
     """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError."""
     from pipeline.evaluation import evaluate_ape
 
     estimate, fmt, read_warnings = read_upload(upload)
-    gt_file, reference = load_ground_truth(manifest, sequence)
-    result = evaluate_ape(reference, estimate, ape_config(manifest, upload))
+    gt_file, reference = load_ground_truth(catalog, sequence)
+    result = evaluate_ape(reference, estimate, ape_config(catalog, sequence, upload))
     full = result.to_dict(arrays=True)
     stats = result.stats
     diverged = bool(result.diverged)

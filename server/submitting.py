@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 from pipeline.diagnostics import InputError
 from pipeline.manifest import Manifest
 from pipeline.trajectory.formats import FORMAT_NAMES
-from server.catalog import lidar_keys
+from server.catalog import Catalog, lidar_keys
 from server.models import Submission, User, utcnow
 from server.schemas import SubmissionMeta
 from server.scoring import NotScorable, Upload, score_upload, sha256
@@ -60,12 +60,13 @@ def check_limit(session: Session, settings: Settings, user: User) -> None:
             f"test set from being tuned to. Try again after {reset:%Y-%m-%d %H:%M} UTC")
 
 
-def check_meta(manifest: Manifest, meta: SubmissionMeta) -> SubmissionMeta:
+def check_meta(catalog: Catalog, meta: SubmissionMeta) -> SubmissionMeta:
     """Resolve sequence and sensor names to their canonical spelling, or say which field is wrong."""
+    manifest = catalog.manifest
     errors: dict[str, str] = {}
     updates: dict[str, str] = {}
     try:
-        seq = manifest.sequence(meta.sequence)
+        seq = catalog.sequence(meta.sequence)
         updates["sequence"] = seq.name
         if not seq.ground_truth.files:
             errors["sequence"] = str(NotScorable(f"sequence {seq.name} has no ground truth, so it cannot be scored"))
@@ -74,7 +75,11 @@ def check_meta(manifest: Manifest, meta: SubmissionMeta) -> SubmissionMeta:
     keys = lidar_keys(manifest)
     match = [k for k in keys if k.lower() == meta.sensor.lower() or manifest.sensor(k).name.lower() ==
              meta.sensor.lower()]
-    if match:
+    twin = catalog.twin(updates.get("sequence", meta.sequence))
+    if match and twin is not None and match[0] not in twin.sensors:
+        errors["sensor"] = (f"the digital twin {twin.name} simulated {', '.join(twin.sensors)}, not {match[0]}; "
+                            "submit a trajectory of one of those lidars")
+    elif match:
         updates["sensor"] = match[0]
     else:
         errors["sensor"] = f"unknown lidar {meta.sensor!r}; use one of {', '.join(keys)}"
@@ -87,12 +92,13 @@ def check_meta(manifest: Manifest, meta: SubmissionMeta) -> SubmissionMeta:
 
 def create_submission(session: Session, settings: Settings, manifest: Manifest, user: User,
                       meta: SubmissionMeta, filename: str, data: bytes, enforce_limit: bool = True) -> Submission:
-    meta = check_meta(manifest, meta)
+    catalog = Catalog.load(manifest, settings.data_dir)
+    meta = check_meta(catalog, meta)
     if enforce_limit:
         check_limit(session, settings, user)
     upload = Upload(data, (filename or "trajectory.txt")[-255:], meta.format, meta.sensor, meta.frame)
     try:
-        score = score_upload(manifest, meta.sequence, upload)
+        score = score_upload(catalog, meta.sequence, upload)
     except InputError as e:
         raise file_errors(e, data) from None
     except ValueError as e:  # EvaluationError and friends: valid file, but not scorable against this GT

@@ -5,10 +5,11 @@ from __future__ import annotations
 from sqlalchemy.orm import Session
 
 from pipeline.manifest import Manifest, Sequence
-from server.catalog import local_artifacts, scorable
+from server.catalog import Catalog, local_artifacts, scorable
 from server.models import Job, Submission
-from server.schemas import JobOut, SequenceOut, SubmissionOut
+from server.schemas import JobOut, SequenceOut, SubmissionOut, TwinOut
 from server.settings import Settings
+from server.twins import Twin
 
 
 def submission_out(sub: Submission, settings: Settings) -> SubmissionOut:
@@ -23,13 +24,29 @@ def submission_out(sub: Submission, settings: Settings) -> SubmissionOut:
     )
 
 
-def sequence_out(seq: Sequence, settings: Settings, hidden: set[str]) -> SequenceOut:
+def sequence_out(seq: Sequence, settings: Settings, hidden: set[str], twin: Twin | None = None) -> SequenceOut:
     art = local_artifacts(settings.data_dir, seq.name)
     return SequenceOut(
         name=seq.name, release=seq.release, environment=seq.environment, description=seq.description,
         duration_s=seq.duration_s, ground_truth_kind=seq.ground_truth.kind, scorable=scorable(seq),
         hidden_ground_truth=seq.name.lower() in hidden, bags=art.bags, maps=art.maps,
         generated_ground_truth=art.ground_truth, calibration=art.calibration,
+        digital_twin=twin is not None, twin=twin_out(twin) if twin else None,
+    )
+
+
+def sequences_out(catalog: Catalog, settings: Settings, hidden: set[str]) -> list[SequenceOut]:
+    return [sequence_out(s, settings, hidden, catalog.twin(s.name)) for s in catalog.sequences]
+
+
+def twin_out(twin: Twin) -> TwinOut:
+    c = twin.config
+    length = twin.derived.get("path_length_m")
+    return TwinOut(
+        scene=c["scene"]["name"], scene_seed=c["scene"]["seed"], seed=c["seed"], sensors=twin.sensors,
+        resolution=c["resolution"], extrinsics=c["extrinsics"], mocap=bool(twin.derived["mocap"]),
+        gnss=bool(twin.derived["gnss"]), path_length_m=float(length) if length is not None else None,
+        summary=twin.summary(), files={k: p.name for k, p in twin.files.items()}, config=c,
     )
 
 
@@ -43,11 +60,12 @@ def job_out(job: Job) -> JobOut:
     )
 
 
-def sequence_or_404(manifest: Manifest, name: str) -> Sequence:
+def sequence_or_404(catalog: Catalog | Manifest, name: str) -> Sequence:
+    """Manifest names first, then the digital twins (a Manifest alone resolves only its own)."""
     from fastapi import HTTPException
 
     try:
-        return manifest.sequence(name)
+        return catalog.sequence(name)
     except KeyError as e:
         raise HTTPException(404, str(e.args[0])) from None
 

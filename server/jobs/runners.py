@@ -13,7 +13,7 @@ from sqlalchemy import select
 
 from pipeline.diagnostics import InputError
 from pipeline.manifest import load_manifest
-from server.catalog import local_artifacts
+from server.catalog import Catalog, local_artifacts
 from server.jobs.context import JobContext
 from server.models import Submission
 from server.scoring import Upload, score_upload
@@ -22,8 +22,8 @@ from server.scoring import Upload, score_upload
 def score(ctx: JobContext) -> dict[str, Any]:
     """Re-score one submission (params.submission_id) or every live submission of ctx.sequence, e.g. after
     the evaluation or the ground truth changed. A submission that no longer scores keeps its old score and
-    gets the error recorded."""
-    manifest = load_manifest(ctx.manifest_path)
+    gets the error recorded. Digital-twin sequences score against the twin's truth, as uploads do."""
+    catalog = Catalog.load(load_manifest(ctx.manifest_path), ctx.data_dir)
     with ctx.sessions() as session:
         if ctx.params.get("submission_id") is not None:
             ids = [int(ctx.params["submission_id"])]
@@ -40,8 +40,8 @@ def score(ctx: JobContext) -> dict[str, Any]:
                 continue
             upload = Upload(sub.raw, sub.filename, sub.format, sub.sensor, sub.frame)
             try:
-                result = score_upload(manifest, sub.sequence, upload)
-            except (InputError, ValueError) as e:
+                result = score_upload(catalog, sub.sequence, upload)
+            except (InputError, ValueError, KeyError) as e:  # KeyError: the sequence (a twin folder) is gone
                 sub.error = str(e)
                 session.commit()
                 summary["failed"][sub_id] = str(e)

@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request
 from sqlalchemy import select
 
-from server.deps import MAX_ID, AdminUser, CurrentUser, IdPath, ManifestDep, SessionDep, SettingsDep
+from server.deps import MAX_ID, AdminUser, CatalogDep, CurrentUser, IdPath, SessionDep, SettingsDep
 from server.jobs.kinds import job_kinds
 from server.jobs.store import create_job, request_cancel, rerun
 from server.models import Job, Submission
@@ -50,8 +50,9 @@ def list_jobs(_user: CurrentUser, session: SessionDep, status: str | None = None
 
 @router.post("", response_model=JobOut, status_code=202, responses=ERRORS)
 def start_job(body: JobCreate, request: Request, admin: AdminUser, session: SessionDep, settings: SettingsDep,
-              manifest: ManifestDep) -> JobOut:
-    """Queue a job; it runs in a worker process. Poll GET /api/jobs/{id} for progress."""
+              catalog: CatalogDep) -> JobOut:
+    """Queue a job; it runs in a worker process. Poll GET /api/jobs/{id} for progress. The sequence may be
+    a manifest sequence or a local digital twin (its bag and truth are in its folder)."""
     kinds = job_kinds(settings.extra_job_kinds)
     kind = kinds.get(body.kind)
     if kind is None:
@@ -59,7 +60,7 @@ def start_job(body: JobCreate, request: Request, admin: AdminUser, session: Sess
     reason = kind.available()
     if reason:
         raise HTTPException(409, reason)
-    sequence = sequence_or_404(manifest, body.sequence).name if body.sequence else None
+    sequence = sequence_or_404(catalog, body.sequence).name if body.sequence else None
     if kind.needs_sequence and sequence is None:
         raise HTTPException(422, f"job kind {kind.name!r} needs a sequence (field 'sequence')")
     if kind.name == "score":

@@ -7,7 +7,7 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Query
 
 from server import leaderboard as lb
-from server.deps import ManifestDep, SessionDep, SettingsDep
+from server.deps import CatalogDep, SessionDep, SettingsDep
 from server.schemas import LeaderboardOut, LeaderboardRowOut
 
 router = APIRouter(prefix="/api/leaderboard", tags=["leaderboard"])
@@ -18,11 +18,11 @@ Order = Literal["asc", "desc"]
 Sort = Literal[lb.SORTABLE]  # type: ignore[valid-type]
 
 
-def parse_query(manifest: ManifestDep, sequence: str, environment: str | None, modality: str | None,
+def parse_query(catalog: CatalogDep, sequence: str, environment: str | None, modality: str | None,
                 sort: str, order: str, platform: str) -> lb.Query:
     if sequence.lower() != lb.OVERALL:
         try:
-            sequence = manifest.sequence(sequence).name
+            sequence = catalog.sequence(sequence).name
         except KeyError as e:
             raise HTTPException(404, str(e.args[0])) from None
     if platform not in lb.PLATFORMS:
@@ -40,13 +40,17 @@ def row_out(row: lb.Row, settings: SettingsDep) -> LeaderboardRowOut:
 
 @router.get("", response_model=LeaderboardOut)
 def get_leaderboard(
-    session: SessionDep, settings: SettingsDep, manifest: ManifestDep,
+    session: SessionDep, settings: SettingsDep, catalog: CatalogDep,
     sequence: str = Query(lb.OVERALL, description="a sequence name, or 'overall'"),
     environment: Environment | None = None, modality: Modality | None = None,
     sort: Sort = "ape_mean", order: Order = "asc",  # type: ignore[valid-type]
     platform: str = Query("Intel PC", description="Table IV platform for the published resource figures"),
 ) -> LeaderboardOut:
-    q = parse_query(manifest, sequence, environment, modality, sort, order, platform)
-    names, rows = lb.build(session, manifest, q)
+    """Per sequence (a manifest sequence or a digital twin) or overall (the manifest's sequences only)."""
+    q = parse_query(catalog, sequence, environment, modality, sort, order, platform)
+    names, rows = lb.build(session, catalog, q)
+    ranked = catalog.find(q.sequence)
     return LeaderboardOut(sequence=q.sequence, environment=q.environment, modality=q.modality, sort=q.sort,
-                          order=q.order, sequences=names, rows=[row_out(r, settings) for r in rows])
+                          order=q.order, sequences=names, digital_twin=catalog.twin(q.sequence) is not None,
+                          sequence_environment=ranked.environment if ranked else None,
+                          twins=[t.name for t in catalog.twins], rows=[row_out(r, settings) for r in rows])

@@ -15,8 +15,8 @@ from pipeline.diagnostics import InputError
 from server import leaderboard as lb
 from server import svg
 from server.accounts import user_for_token
-from server.catalog import hidden_sequences, lidar_keys
-from server.deps import TOKEN_COOKIE, IdPath, ManifestDep, SessionDep, SettingsDep, request_token
+from server.catalog import Catalog, hidden_sequences, lidar_keys
+from server.deps import TOKEN_COOKIE, CatalogDep, IdPath, SessionDep, SettingsDep, request_token
 from server.forms import meta_from_fields, read_limited
 from server.models import User
 from server.pages import templates
@@ -52,7 +52,7 @@ def render(request: Request, name: str, status: int = 200, **context: Any) -> HT
 
 @router.get("/", response_class=HTMLResponse)
 @router.get("/leaderboard", response_class=HTMLResponse)
-def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDep, manifest: ManifestDep,
+def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDep, catalog: CatalogDep,
                      sequence: str = lb.OVERALL, environment: str = "", modality: str = "", sort: str = "ape_mean",
                      order: str = "asc", platform: str = "Intel PC") -> HTMLResponse:
     if environment and environment not in ENVIRONMENTS:
@@ -63,15 +63,15 @@ def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDe
         raise HTTPException(422, f"sort must be one of {', '.join(lb.SORTABLE)}")
     if order not in ("asc", "desc"):
         raise HTTPException(422, "order must be asc or desc")
-    q = parse_query(manifest, sequence, environment, modality, sort, order, platform)
-    names, rows = lb.build(session, manifest, q)
+    q = parse_query(catalog, sequence, environment, modality, sort, order, platform)
+    names, rows = lb.build(session, catalog, q)
     base = {"sequence": q.sequence, "environment": environment, "modality": modality, "platform": platform}
 
     def sort_link(column: str) -> str:
         flip = "desc" if q.sort == column and q.order == "asc" else "asc"
         return "/leaderboard?" + urlencode({**{k: v for k, v in base.items() if v}, "sort": column, "order": flip})
 
-    choices = [lb.OVERALL] + [s.name for s in manifest.sequences if s.ground_truth.files]
+    choices = [lb.OVERALL] + [s.name for s in catalog.sequences if s.ground_truth.files]
     return render(request, "leaderboard.html", q=q, rows=[(r, row_out(r, settings)) for r in rows], names=names,
                   choices=choices, environments=ENVIRONMENTS, modalities=MODALITIES, platforms=lb.PLATFORMS,
                   sort_link=sort_link, user=page_user(request, session),
@@ -80,7 +80,7 @@ def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDe
 
 @router.get("/submissions/{submission_id}", response_class=HTMLResponse)
 def submission_page(submission_id: IdPath, request: Request, session: SessionDep, settings: SettingsDep,
-                    manifest: ManifestDep) -> HTMLResponse:
+                    catalog: CatalogDep) -> HTMLResponse:
     sub = submission_or_404(session, submission_id)
     hidden = sub.sequence.lower() in hidden_sequences(session)
     plots = {}
@@ -94,34 +94,36 @@ def submission_page(submission_id: IdPath, request: Request, session: SessionDep
     stats = {k: score.get(k) for k in ("rmse", "mean", "median", "std", "min", "max")}
     return render(request, "submission.html", sub=sub, out=submission_out(sub, settings), hidden=hidden,
                   plots=plots, stats=stats, score=score, user=user, can_edit=can_edit,
-                  seq=manifest.sequence(sub.sequence))
+                  seq=catalog.find(sub.sequence))  # None once a twin's folder is gone
 
 
-def _form_context(manifest: ManifestDep, values: dict[str, Any], user: User | None) -> dict[str, Any]:
+def _form_context(catalog: Catalog, values: dict[str, Any], user: User | None) -> dict[str, Any]:
     from pipeline.trajectory.formats import FORMAT_NAMES
 
-    return dict(values=values, user=user, sequences=[s for s in manifest.sequences if s.ground_truth.files],
+    manifest = catalog.manifest
+    return dict(values=values, user=user, sequences=[s for s in catalog.sequences if s.ground_truth.files],
                 sensors=[manifest.sensor(k) for k in lidar_keys(manifest)], frames=FRAMES, formats=FORMAT_NAMES,
                 errors={}, lines=[])
 
 
 @router.get("/submit", response_class=HTMLResponse)
-def submit_form(request: Request, session: SessionDep, manifest: ManifestDep, sequence: str = "") -> HTMLResponse:
-    ctx = _form_context(manifest, {"sequence": sequence, "frame": "sensor"}, page_user(request, session))
+def submit_form(request: Request, session: SessionDep, catalog: CatalogDep, sequence: str = "") -> HTMLResponse:
+    ctx = _form_context(catalog, {"sequence": sequence, "frame": "sensor"}, page_user(request, session))
     return render(request, "submit.html", **ctx)
 
 
 @router.post("/submit", response_class=HTMLResponse)
 async def submit_post(request: Request, session: SessionDep, settings: SettingsDep,
-                      manifest: ManifestDep) -> Response:
+                      catalog: CatalogDep) -> Response:
     form = await request.form()
     values = {k: v for k, v in form.items() if isinstance(v, str)}
     token = (values.get("token") or "").strip() or request_token(request)
     user = user_for_token(session, token) if token else None
-    ctx = _form_context(manifest, values, user)
+    ctx = _form_context(catalog, values, user)
     try:
         meta, filename, data = await _checked_form(form, values, token, user, settings.max_upload_bytes)
-        sub = await run_in_threadpool(create_submission, session, settings, manifest, user, meta, filename, data)
+        sub = await run_in_threadpool(create_submission, session, settings, catalog.manifest, user, meta, filename,
+                                      data)
     except FieldErrors as e:
         return render(request, "submit.html", status=422, **{**ctx, "errors": e.fields, "lines": e.lines})
     except LimitExceeded as e:
@@ -232,7 +234,7 @@ def _safe_next(target: str) -> str:
 
 
 @router.get("/jobs", response_class=HTMLResponse)
-def jobs_page(request: Request, session: SessionDep, settings: SettingsDep, manifest: ManifestDep) -> Response:
+def jobs_page(request: Request, session: SessionDep, settings: SettingsDep, catalog: CatalogDep) -> Response:
     """Jobs with progress and log tail; admins start, cancel and re-run them. Refreshes itself while busy."""
     from sqlalchemy import select
 
@@ -246,13 +248,13 @@ def jobs_page(request: Request, session: SessionDep, settings: SettingsDep, mani
         return RedirectResponse("/login?next=/jobs", status_code=303)
     jobs = [job_out(j) for j in session.scalars(select(Job).order_by(Job.id.desc()).limit(50))]
     kinds = [(k, k.available()) for k in job_kinds(settings.extra_job_kinds).values()]
-    return render(request, "jobs.html", user=user, jobs=jobs, kinds=kinds, sequences=manifest.sequences,
+    return render(request, "jobs.html", user=user, jobs=jobs, kinds=kinds, sequences=catalog.sequences,
                   busy=any(j.status in ACTIVE for j in jobs), error=None)
 
 
 @router.post("/jobs")
 async def start_job_from_page(request: Request, session: SessionDep, settings: SettingsDep,
-                              manifest: ManifestDep) -> Response:
+                              catalog: CatalogDep) -> Response:
     import json
 
     from server.routers.jobs import start_job
@@ -269,7 +271,7 @@ async def start_job_from_page(request: Request, session: SessionDep, settings: S
     if not isinstance(params, dict):
         raise HTTPException(422, "params must be a JSON object, e.g. {\"bag\": \"my.bag\"}")
     body = JobCreate(kind=str(form.get("kind") or ""), sequence=str(form.get("sequence") or "") or None, params=params)
-    start_job(body, request, user, session, settings, manifest)
+    start_job(body, request, user, session, settings, catalog)
     return RedirectResponse("/jobs", status_code=303)
 
 
@@ -295,10 +297,11 @@ def job_action_from_page(job_id: IdPath, action: str, request: Request, session:
 
 
 @router.get("/sequences", response_class=HTMLResponse)
-def sequences_page(request: Request, session: SessionDep, settings: SettingsDep, manifest: ManifestDep) -> HTMLResponse:
-    from server.views import sequence_out
+def sequences_page(request: Request, session: SessionDep, settings: SettingsDep, catalog: CatalogDep) -> HTMLResponse:
+    """The manifest's sequences, then the digital twins (release "digital twin", the sim config as description)."""
+    from server.views import sequences_out
 
-    hidden = hidden_sequences(session)
-    rows = [(s, sequence_out(s, settings, hidden)) for s in manifest.sequences]
+    outs = sequences_out(catalog, settings, hidden_sequences(session))
+    rows = list(zip(catalog.sequences, outs, strict=True))
     return render(request, "sequences.html", rows=rows, user=page_user(request, session),
                   viewer=settings.viewer_link)

@@ -1,4 +1,5 @@
-"""Sequences: the manifest's entries with local artifacts; the hidden-ground-truth setting; ground truth."""
+"""Sequences: the manifest's entries and the local digital twins, with local artifacts; the
+hidden-ground-truth setting; ground truth."""
 
 from __future__ import annotations
 
@@ -6,43 +7,44 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import PlainTextResponse
 
 from server.catalog import hidden_sequences, is_hidden, set_hidden
-from server.deps import AdminUser, ManifestDep, SessionDep, SettingsDep
+from server.deps import AdminUser, CatalogDep, SessionDep, SettingsDep
 from server.schemas import SequenceOut, SequencePatch
 from server.scoring import NotScorable, load_ground_truth
-from server.views import sequence_or_404, sequence_out
+from server.views import sequence_or_404, sequence_out, sequences_out
 
 router = APIRouter(prefix="/api/sequences", tags=["sequences"])
 
 
 @router.get("", response_model=list[SequenceOut])
-def list_sequences(session: SessionDep, settings: SettingsDep, manifest: ManifestDep) -> list[SequenceOut]:
-    hidden = hidden_sequences(session)
-    return [sequence_out(s, settings, hidden) for s in manifest.sequences]
+def list_sequences(session: SessionDep, settings: SettingsDep, catalog: CatalogDep) -> list[SequenceOut]:
+    """The dataset manifest's sequences, then the digital twins under <data>/sequences/ (digital_twin: true)."""
+    return sequences_out(catalog, settings, hidden_sequences(session))
 
 
 @router.get("/{name}", response_model=SequenceOut)
-def get_sequence(name: str, session: SessionDep, settings: SettingsDep, manifest: ManifestDep) -> SequenceOut:
-    return sequence_out(sequence_or_404(manifest, name), settings, hidden_sequences(session))
+def get_sequence(name: str, session: SessionDep, settings: SettingsDep, catalog: CatalogDep) -> SequenceOut:
+    seq = sequence_or_404(catalog, name)
+    return sequence_out(seq, settings, hidden_sequences(session), catalog.twin(seq.name))
 
 
 @router.patch("/{name}", response_model=SequenceOut)
 def patch_sequence(name: str, patch: SequencePatch, _admin: AdminUser, session: SessionDep,
-                   settings: SettingsDep, manifest: ManifestDep) -> SequenceOut:
+                   settings: SettingsDep, catalog: CatalogDep) -> SequenceOut:
     """Admin: hide a sequence's ground truth (it is still scored on the server, never served)."""
-    seq = sequence_or_404(manifest, name)
+    seq = sequence_or_404(catalog, name)
     set_hidden(session, seq, patch.hidden_ground_truth)
-    return sequence_out(seq, settings, hidden_sequences(session))
+    return sequence_out(seq, settings, hidden_sequences(session), catalog.twin(seq.name))
 
 
 @router.get("/{name}/groundtruth", response_class=PlainTextResponse,
             responses={200: {"content": {"text/plain": {}}, "description": "TUM file: stamp x y z qx qy qz qw"}})
-def get_ground_truth(name: str, session: SessionDep, manifest: ManifestDep) -> PlainTextResponse:
+def get_ground_truth(name: str, session: SessionDep, catalog: CatalogDep) -> PlainTextResponse:
     """The ground truth used for scoring, as a TUM file (not for hidden-ground-truth sequences)."""
-    seq = sequence_or_404(manifest, name)
+    seq = sequence_or_404(catalog, name)
     if is_hidden(session, seq.name):
         raise HTTPException(403, f"the ground truth of {seq.name} is hidden: submissions are scored on the server")
     try:
-        gt_file, traj = load_ground_truth(manifest, seq.name)
+        gt_file, traj = load_ground_truth(catalog, seq.name)
     except NotScorable as e:
         raise HTTPException(409, str(e)) from None
     lines = [f"# ground truth of {seq.name} from {gt_file.path} (TUM: stamp x y z qx qy qz qw)"]
