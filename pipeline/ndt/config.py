@@ -32,8 +32,8 @@ class NdtConfig:
     outlier_ratio: float = 0.55
     min_points_per_voxel: int = 6
     eigenvalue_ratio: float = 0.01
-    # RADIUS, not DIRECT7, by default: on the twin indoor scene DIRECT7 left 2.6x the translation
-    # error of RADIUS (1.74 vs 0.67 mm RMSE, bench/ndt_vs_pcl) for only ~25 % less time
+    # RADIUS, not DIRECT7, by default: on the twin indoor scene DIRECT7 left 1.4x the translation
+    # error of RADIUS (1.35 vs 0.95 mm RMSE over 16 scans, bench/ndt_vs_pcl) for ~15 % less time
     neighbor_search: NeighborSearch = NeighborSearch.RADIUS
 
     # scan preprocessing; 0 disables the voxel filter
