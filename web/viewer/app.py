@@ -14,14 +14,15 @@ from typing import Any
 import viser
 
 from pipeline.manifest import Manifest, load_manifest
-from web.viewer.context import ViewContext, extrinsic_sets
-from web.viewer.data import ViewerSettings, sequence_files, sequence_names
+from web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_sets
+from web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
 from web.viewer.links import Selection, parse_selection
 from web.viewer.map_view import MapCache
 from web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, step_stamp
 
 VIEWS = ("Browse", "Calibration", "Map", "Compare")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
+HIDDEN_POLL_S = 3.0  # an admin may hide or show a sequence's ground truth while a tab shows it
 
 
 def _request_path(server: viser.ViserServer, client_id: int) -> str:
@@ -75,6 +76,7 @@ class ClientSession:
         self._syncing = False
         self._dirty = True
         self._pending_sequence: str | None = None
+        self._last_hidden_check = time.perf_counter()
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._loaded = threading.Event()
@@ -105,6 +107,7 @@ class ClientSession:
         self.header = gui.add_html(f"<b>lidarbench viewer</b>{link}", order=0)
         names = sequence_names(settings, self.app.manifest)
         self.sequence_dropdown = gui.add_dropdown("Sequence", tuple(names), order=1)
+        self.hidden_label = gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b>", order=1.5, visible=False)
         self.view_buttons = gui.add_button_group("View", VIEWS, order=2)
         with gui.add_folder("Timeline", order=3):
             self.status = gui.add_html("t = 0.00 s", order=0)
@@ -190,14 +193,17 @@ class ClientSession:
 
         app = self.app
         files = sequence_files(app.settings, name, app.manifest)
-        ctx = ViewContext(self.client, app.settings, app.manifest, files, selection=self.selection)
+        ctx = ViewContext(self.client, app.settings, app.manifest, files, selection=self.selection,
+                          gt_hidden=ground_truth_hidden(app.settings.database_url, files.name))
         ctx.extrinsic_sets, ctx.errors = extrinsic_sets(app.manifest, files)
         if files.bag is not None:
             try:
                 ctx.source = SequenceSource(files.bag, app.manifest)
             except Exception as exc:  # a broken bag must not take the tab down
                 ctx.errors.append(f"{files.bag}: {exc}")
-        if files.ground_truth is not None:
+        # The pose track comes from the ground-truth file: for a hidden sequence it is not read at
+        # all, so the platform stays at the origin and the clouds in base_link.
+        if files.ground_truth is not None and not ctx.gt_hidden:
             try:
                 ctx.ground_truth = read_ground_truth(files.ground_truth)
                 ctx.track = PoseTrack(ctx.ground_truth)
@@ -207,15 +213,18 @@ class ClientSession:
         if ctx.track is None:
             ctx.track = identity_track(start, end)
         old = self.context
+        # Reloading the same sequence (its ground-truth setting changed) keeps the moment shown.
+        keep_t = self.clock.t if old is not None and old.files.name == files.name else start
         with self.lock:
             self._loaded.clear()
             self.context = ctx
-            self.clock = Clock(start, end, speed=float(self.speed.value))
+            self.clock = Clock(start, end, t=min(max(keep_t, start), end), speed=float(self.speed.value))
             self.set_playing(False)
             self._syncing = True
             self.slider.max = max(end - start, 0.01)
-            self.slider.value = 0.0
+            self.slider.value = round(self.clock.t - start, 2)
             self._syncing = False
+            self.hidden_label.visible = ctx.gt_hidden
             for view_name, view in self.views.items():
                 view.load(ctx)
                 view.set_active(view_name == self.active_view)
@@ -224,6 +233,18 @@ class ClientSession:
             self._loaded.set()
         if old is not None and old.source is not None:
             old.source.close()
+
+    def fit_time_range(self, start: float, end: float) -> None:
+        """Make the timeline [start, end]: for a sequence without bag or ground truth, the span of
+        the trajectories a view shows replaces the 0..1 placeholder."""
+        with self.lock:
+            if (start, end) == (self.clock.start, self.clock.end):
+                return
+            self.clock = Clock(start, end, speed=self.clock.speed)
+            self._syncing = True
+            self.slider.max = max(end - start, 0.01)
+            self.slider.value = 0.0
+            self._syncing = False
 
     @staticmethod
     def _time_range(ctx: ViewContext) -> tuple[float, float]:
@@ -252,7 +273,21 @@ class ClientSession:
                 self.status.content = f"<span style='color:#e55'>{self.last_error}</span>"
             last = now
 
+    def recheck_hidden(self) -> bool:
+        """Read the ground-truth setting again; reload the sequence when it changed. True if it did."""
+        ctx = self.context
+        self._last_hidden_check = time.perf_counter()
+        if ctx is None or ground_truth_hidden(self.app.settings.database_url, ctx.files.name) == ctx.gt_hidden:
+            return False
+        with self.lock:
+            if self._pending_sequence is None:
+                self._pending_sequence = ctx.files.name
+        self._wake.set()
+        return True
+
     def _tick(self, wall_dt: float) -> None:
+        if time.perf_counter() - self._last_hidden_check > HIDDEN_POLL_S:
+            self.recheck_hidden()
         pending, self._pending_sequence = self._pending_sequence, None
         if pending is not None:
             self.status.content = f"loading {pending} …"
@@ -297,9 +332,13 @@ class ClientSession:
                 return self.context
         raise TimeoutError(f"sequence did not load within {timeout}s ({self.last_error})")
 
-    def close(self) -> None:
+    def signal_stop(self) -> None:
+        """Ask the render thread to end (returns at once; close() waits for it)."""
         self._stop.set()
         self._wake.set()
+
+    def close(self) -> None:
+        self.signal_stop()
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout=5)
         for view in self.views.values():
@@ -320,6 +359,7 @@ class ViewerApp:
         self.sessions: dict[int, ClientSession] = {}
         self.maps = MapCache()
         self._lock = threading.Lock()
+        self._stopped = False
         self.server.gui.configure_theme(dark_mode=True, control_width="large")
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -334,12 +374,18 @@ class ViewerApp:
         return f"http://{host}:{self.port}/"
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        if self._stopped:
+            return
         selection = parse_selection(_request_path(self.server, client.client_id))
         if selection == Selection():
             selection = parse_selection(_page_query(client))
         session = ClientSession(self, client, selection)
         with self._lock:
-            self.sessions[client.client_id] = session
+            stopped = self._stopped
+            if not stopped:
+                self.sessions[client.client_id] = session
+        if stopped:  # stop() ran while this tab was being set up
+            session.close()
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -357,14 +403,25 @@ class ViewerApp:
         raise TimeoutError(f"{count} viewer tab(s) did not connect within {timeout}s")
 
     def stop(self) -> None:
+        """End every tab's threads and the viser server; the port is free when this returns.
+        Safe to call twice (serve's shutdown path and atexit may both get here)."""
         with self._lock:
+            if self._stopped:
+                return
+            self._stopped = True
             sessions = list(self.sessions.values())
             self.sessions.clear()
+        for s in sessions:  # all at once, then wait: a tab busy loading must not hold up the others
+            s.signal_stop()
         for s in sessions:
             s.close()
         self.server.stop()
 
 
 def start_viewer(settings: ViewerSettings) -> ViewerApp:
-    """Start the viewer in the background and return it (`.url`, `.stop()`); for `lidarbench serve`."""
+    """Start the viewer in the background and return it (`.url`, `.stop()`); for `lidarbench serve`.
+
+    Returns as soon as the port is bound (nothing is read from the data directory until a tab
+    connects). viser takes the next free port when settings.port is busy: print `.url`, not the
+    requested port. `.stop()` releases the port and ends the viewer's threads."""
     return ViewerApp(settings)

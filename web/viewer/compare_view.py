@@ -1,6 +1,11 @@
 """Trajectory comparison (the paper's Fig. 6): the ground truth and chosen submissions overlaid
 after alignment, each in its colour or coloured by APE, with a legend of scores and an
-error-over-time plot whose cursor follows the timeline."""
+error-over-time plot whose cursor follows the timeline.
+
+For a sequence whose ground truth the server hides (benchmark test set) the view reads no ground
+truth: the submissions are drawn as uploaded (in base_link, not aligned), with no per-pose
+errors, no error plot, no colouring by error, and as scores only what the leaderboard publishes
+(the APE mean, std, RMSE and coverage stored in the submissions table)."""
 
 from __future__ import annotations
 
@@ -10,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from web.viewer.context import HIDDEN_LABEL
 from web.viewer.playback import colour_scalar, polyline_segments
 from web.viewer.view import View
 
@@ -29,6 +35,7 @@ class Candidate:
     path: Path | None = None
     sensor: str | None = None
     frame: str | None = None
+    published: dict[str, float | None] | None = None  # the leaderboard's figures (submissions only)
 
 
 @dataclass
@@ -66,6 +73,37 @@ def compute_overlay(ref: Any, est: Any, candidate: Candidate, colour: tuple[int,
                    dict(result.stats), result.coverage, list(result.warnings))
 
 
+def unaligned_overlay(est: Any, candidate: Candidate, colour: tuple[int, int, int],
+                      extrinsic: np.ndarray | None) -> Overlay:
+    """The estimate as uploaded (turned into base_link when it is a sensor's), re-centred on its
+    own first pose: nothing of it depends on the ground truth. No errors, no statistics."""
+    from pipeline.evaluation import apply_extrinsic
+
+    warnings = []
+    if extrinsic is not None:
+        try:
+            est = apply_extrinsic(est, extrinsic)
+        except ValueError as exc:  # no orientation: the sensor's own positions are drawn
+            warnings.append(str(exc))
+    order = np.argsort(est.stamps, kind="stable")
+    positions = np.asarray(est.positions, dtype=np.float64)[order]
+    origin = positions[0] if len(positions) else np.zeros(3)
+    return Overlay(candidate, colour, np.asarray(est.stamps, dtype=np.float64)[order], np.zeros(0),
+                   positions - origin, {}, float("nan"), warnings)
+
+
+def published_figures(p: dict[str, float | None] | None) -> str:
+    if not p or all(v is None for v in p.values()):
+        return "no published score"
+
+    def fmt(v: float | None, unit: str = "") -> str:
+        return "n/a" if v is None else f"{v:.3f}{unit}"
+
+    cov = "n/a" if p.get("coverage") is None else f"{p['coverage']:.0%}"
+    return (f"APE mean {fmt(p.get('ape_mean'), ' m')}, std {fmt(p.get('ape_std'))}, "
+            f"rmse {fmt(p.get('ape_rmse'))}; coverage {cov} (as published)")
+
+
 def error_plot_data(overlays: list[Overlay], t0: float, t1: float, now: float) -> tuple[np.ndarray, ...]:
     """uPlot data: a shared time axis (relative s), one error series per overlay and a cursor
     series drawn as a spike at `now` (three samples at x = now: 0, top, 0; zero elsewhere, on the
@@ -98,6 +136,7 @@ class CompareView(View):
         self.plot: Any = None
         self._drawn: tuple | None = None
         self._plot_state: tuple | None = None
+        self.hidden = False
 
     # --- candidates --------------------------------------------------------------------------------
 
@@ -107,7 +146,9 @@ class CompareView(View):
         ctx = self.ctx
         assert ctx is not None
         out = [Candidate(f"sub:{s.id}", s.label + (f" {s.ape_rmse:.3f} m" if s.ape_rmse is not None else ""),
-                         submission_id=s.id, sensor=s.sensor, frame=s.frame)
+                         submission_id=s.id, sensor=s.sensor, frame=s.frame,
+                         published={"ape_mean": s.ape_mean, "ape_std": s.ape_std, "ape_rmse": s.ape_rmse,
+                                    "coverage": s.coverage})
                for s in list_submissions(ctx.settings.database_url, ctx.files.name)]
         out += [Candidate(f"file:{i}", label, path=Path(path))
                 for i, (label, path) in enumerate(ctx.settings.trajectories)]
@@ -119,7 +160,11 @@ class CompareView(View):
         self.checks.clear()
         self.overlays.clear()
         self._drawn = self._plot_state = None
-        if ctx.ground_truth is None:
+        self.hidden = ctx.gt_hidden
+        if self.hidden:
+            gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b><br><i>Submissions are drawn as uploaded "
+                         "(not aligned); scores are the leaderboard's.</i>")
+        elif ctx.ground_truth is None:
             gui.add_html("<i>No ground truth for this sequence: nothing to compare against.</i>")
         wanted = {f"sub:{i}" for i in ctx.selection.submissions}
         self.candidates = {c.key: c for c in self._candidates()}
@@ -128,12 +173,14 @@ class CompareView(View):
         for key, c in self.candidates.items():
             self.checks[key] = gui.add_checkbox(c.label, key in wanted)
             self.checks[key].on_update(lambda _: self._mark())
+        self.legend = gui.add_html("")
+        self.plot = self.align = self.by_error = None
+        if self.hidden:
+            return
         self.align = gui.add_dropdown("Alignment", ("se3", "sim3", "origin", "none"), initial_value="se3")
         self.by_error = gui.add_checkbox("Colour by APE error", False)
-        self.legend = gui.add_html("")
         for h in (self.align, self.by_error):
             h.on_update(lambda _: self._mark())
-        self.plot = None
         if ctx.ground_truth is not None:
             from viser import uplot
 
@@ -150,8 +197,13 @@ class CompareView(View):
 
     def frame_camera(self) -> None:
         ctx = self.ctx
-        if ctx is not None and ctx.track is not None:
+        if self.hidden and self.overlays:
+            pos = np.concatenate([o.positions for o in self.overlays.values()])
+        elif ctx is not None and ctx.track is not None:
             pos = ctx.track.positions
+        else:
+            return
+        if len(pos):
             extent = float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
             self.look(pos.mean(axis=0), max(extent, 5.0))
 
@@ -168,57 +220,86 @@ class CompareView(View):
         except KeyError:
             return None
 
-    def _refresh_overlays(self) -> None:
+    def _refresh_overlays(self) -> dict[str, Overlay]:
+        """The overlays of the chosen candidates (kept ones re-used); published after drawing."""
         ctx = self.ctx
-        assert ctx is not None and ctx.track is not None and ctx.ground_truth is not None
+        assert ctx is not None and ctx.track is not None and (self.hidden or ctx.ground_truth is not None)
+        align = None if self.hidden else self.align.value
         chosen = [k for k, cb in self.checks.items() if cb.value]
-        for key in list(self.overlays):
-            if key not in chosen or self.overlays[key].stats.get("_align") != self.align.value:
-                del self.overlays[key]
+        overlays = {k: o for k, o in self.overlays.items() if k in chosen and o.stats.get("_align") == align}
         for n, key in enumerate(chosen):
-            if key in self.overlays:
+            if key in overlays:
                 continue
             c = self.candidates[key]
+            colour = PALETTE[n % len(PALETTE)]
             try:
                 est = load_candidate(c, ctx.settings.database_url)
-                o = compute_overlay(ctx.ground_truth, est, c, PALETTE[n % len(PALETTE)], ctx.track.origin,
-                                    self._extrinsic(c), self.align.value)
+                if self.hidden:
+                    o = unaligned_overlay(est, c, colour, self._extrinsic(c))
+                else:
+                    o = compute_overlay(ctx.ground_truth, est, c, colour, ctx.track.origin, self._extrinsic(c), align)
             except Exception as exc:  # bad uploads are shown, not raised
                 ctx.errors.append(f"{c.label}: {exc}")
                 continue
-            o.stats["_align"] = self.align.value  # type: ignore[assignment]
-            self.overlays[key] = o
+            o.stats["_align"] = align  # type: ignore[assignment]
+            overlays[key] = o
+        return {k: overlays[k] for k in chosen if k in overlays}
+
+    def _state(self) -> tuple:
+        chosen = tuple(k for k, cb in self.checks.items() if cb.value)
+        if self.hidden:
+            return (chosen, None, False)
+        return (chosen, self.align.value, self.by_error.value)
 
     def update(self, t: float) -> bool:
         ctx = self.ctx
-        if ctx is None or ctx.ground_truth is None or ctx.track is None:
+        if ctx is None or ctx.track is None or (ctx.ground_truth is None and not self.hidden):
             return False
-        state = (tuple(k for k, cb in self.checks.items() if cb.value), self.align.value, self.by_error.value)
+        state = self._state()
         rendered = False
         if state != self._drawn:
-            self._refresh_overlays()
-            self._draw()
+            # The selection changed: read the setting again first, so that nothing is computed
+            # against a ground truth an admin has just hidden (the session reloads the sequence).
+            if self.session.recheck_hidden():
+                return False
+            first = self._drawn is None or not self.overlays
+            overlays = self._refresh_overlays()
+            self._draw(overlays)
+            self.overlays = overlays  # tests (and other threads) see overlays with their nodes drawn
             self._drawn = state
             self._plot_state = None
             rendered = True
+            if self.hidden:
+                self._fit_clock()
+                if first and self.overlays:
+                    self.frame_camera()
         self._update_markers(t)
         self._update_plot(t)
         return rendered
 
-    def _draw(self) -> None:
+    def _fit_clock(self) -> None:
+        """Without a bag (and, hidden, without ground truth) the timeline spans the submissions."""
+        ctx = self.ctx
+        if ctx is None or ctx.source is not None or not self.overlays:
+            return
+        stamps = [o.stamps for o in self.overlays.values() if len(o.stamps)]
+        if stamps:
+            self.session.fit_time_range(min(float(s[0]) for s in stamps), max(float(s[-1]) for s in stamps))
+
+    def _draw(self, overlays: dict[str, Overlay]) -> None:
         ctx = self.ctx
         assert ctx is not None and ctx.track is not None
         scene = self.client.scene
         for name in [n for n in self.nodes if n.startswith(("est/", "marker/"))]:
             self.nodes.pop(name).remove()
-        if "gt" not in self.nodes:
+        if "gt" not in self.nodes and not self.hidden:
             self.node("gt", scene.add_line_segments(f"{self.root_name}/gt", polyline_segments(ctx.track.positions),
                                                     GT_COLOUR, thickness=3.0, thickness_units="screen"))
             self.node("gt_now", scene.add_icosphere(f"{self.root_name}/gt_now", radius=0.08,
                                                            color=GT_COLOUR))
-        top = max([float(o.errors.max()) for o in self.overlays.values() if len(o.errors)] or [1.0])
-        for key, o in self.overlays.items():
-            if self.by_error.value:
+        top = max([float(o.errors.max()) for o in overlays.values() if len(o.errors)] or [1.0])
+        for key, o in overlays.items():
+            if not self.hidden and self.by_error.value:
                 c = colour_scalar(o.errors, 0.0, top)
                 colours: Any = np.stack([c[:-1], c[1:]], axis=1) if len(c) > 1 else o.colour
             else:
@@ -228,28 +309,31 @@ class CompareView(View):
                 thickness=3.0, thickness_units="screen"))
             self.node(f"marker/{key}", scene.add_icosphere(f"{self.root_name}/now_{key.replace(':', '_')}",
                                                            radius=0.08, color=o.colour))
-        self.legend.content = self._legend(top)
-        self._make_plot()
+        self.legend.content = self._legend(overlays, top)
+        self._make_plot(overlays)
 
-    def _legend(self, top: float) -> str:
+    def _legend(self, overlays: dict[str, Overlay], top: float) -> str:
+        if self.hidden:
+            return "".join(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: "
+                           f"{published_figures(o.candidate.published)}</div>" for o in overlays.values())
         rows = [f"<div><span style='color:rgb{GT_COLOUR}'>━</span> ground truth "
                 f"({self.ctx.files.ground_truth.name if self.ctx and self.ctx.files.ground_truth else ''})</div>"]
-        for o in self.overlays.values():
+        for o in overlays.values():
             s = o.stats
             rows.append(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: "
                         f"APE rmse {s.get('rmse', float('nan')):.3f} m, mean {s.get('mean', float('nan')):.3f}, "
                         f"max {s.get('max', float('nan')):.3f}; coverage {o.coverage:.0%}</div>")
-        if self.by_error.value and self.overlays:
+        if self.by_error.value and overlays:
             rows.append(f"<div>colour: APE 0 (blue) … {top:.2f} m (red)</div>")
         return "".join(rows)
 
-    def _make_plot(self) -> None:
+    def _make_plot(self, overlays: dict[str, Overlay]) -> None:
         if self.plot is None:
             return
         uplot = self._uplot
         series = [uplot.Series(label="t (s)")]
         series += [uplot.Series(label=o.candidate.label[:24], stroke="rgb({},{},{})".format(*o.colour), width=1.5)
-                   for o in self.overlays.values()]
+                   for o in overlays.values()]
         series.append(uplot.Series(label="now", stroke="#bbbbbb", width=1.0))
         self.plot.series = tuple(series)
 
@@ -267,7 +351,8 @@ class CompareView(View):
     def _update_markers(self, t: float) -> None:
         ctx = self.ctx
         assert ctx is not None and ctx.track is not None
-        self.nodes["gt_now"].position = tuple(ctx.track.pose(t)[:3, 3])
+        if "gt_now" in self.nodes:
+            self.nodes["gt_now"].position = tuple(ctx.track.pose(t)[:3, 3])
         for key, o in self.overlays.items():
             if len(o.stamps) and f"marker/{key}" in self.nodes:
                 p = [np.interp(t, o.stamps, o.positions[:, i]) for i in range(3)]

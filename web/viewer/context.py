@@ -15,6 +15,8 @@ from web.viewer.links import Selection
 from web.viewer.playback import PoseTrack
 from web.viewer.source import SequenceSource
 
+HIDDEN_LABEL = "ground truth hidden for this sequence (benchmark test set)"
+
 
 @dataclass
 class ViewContext:
@@ -28,6 +30,9 @@ class ViewContext:
     selection: Selection = field(default_factory=Selection)
     extrinsic_sets: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
+    # The server's hidden-ground-truth setting when the sequence was loaded: then ground_truth is
+    # None, track is not derived from it, and no view shows anything computed from it.
+    gt_hidden: bool = False
 
     def extrinsics(self, kind: str | None = None) -> dict[str, np.ndarray]:
         """Sensor key -> 4x4 sensor->base_link; default: the best available set."""

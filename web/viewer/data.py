@@ -3,7 +3,8 @@
 The viewer shares no code with server/: it reads the data directory (`<data>/sequences/<Name>/`:
 bags, built maps, generated ground truth, calibration.json) and the `submissions` table through
 SQLAlchemy Core on the same database URL. Columns used: submissions.id, sequence, method, sensor,
-frame, filename, format, raw, status, ape_rmse, ape_mean, deleted_at, user_id; users.id, name."""
+frame, filename, format, raw, status, ape_mean, ape_std, ape_rmse, coverage, deleted_at, user_id;
+users.id, name; sequence_settings.name, hidden_ground_truth."""
 
 from __future__ import annotations
 
@@ -67,6 +68,10 @@ class SubmissionInfo:
     format: str
     status: str
     ape_rmse: float | None
+    # The figures the server's leaderboard publishes even for hidden-ground-truth sequences.
+    ape_mean: float | None = None
+    ape_std: float | None = None
+    coverage: float | None = None
 
     @property
     def label(self) -> str:
@@ -196,9 +201,17 @@ def _tables():  # noqa: ANN202 - sqlalchemy Table objects
         Column("sequence", String), Column("method", String), Column("sensor", String),
         Column("frame", String), Column("filename", String), Column("format", String),
         Column("raw", LargeBinary), Column("status", String), Column("ape_rmse", Float),
+        Column("ape_mean", Float), Column("ape_std", Float), Column("coverage", Float),
         Column("deleted_at", DateTime),
     )
     return users, subs
+
+
+def _settings_table():  # noqa: ANN202 - sqlalchemy Table
+    from sqlalchemy import Boolean, Column, MetaData, String, Table
+
+    return Table("sequence_settings", MetaData(), Column("name", String, primary_key=True),
+                 Column("hidden_ground_truth", Boolean))
 
 
 def _engine(url: str):  # noqa: ANN202
@@ -207,6 +220,41 @@ def _engine(url: str):  # noqa: ANN202
     if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
         return None
     return create_engine(url)
+
+
+def _info_columns(users, subs) -> tuple:  # noqa: ANN001 - sqlalchemy Tables
+    c = subs.c
+    return (c.id, c.sequence, c.method, users.c.name, c.sensor, c.frame, c.filename, c.format, c.status,
+            c.ape_rmse, c.ape_mean, c.ape_std, c.coverage)
+
+
+def _info(r) -> SubmissionInfo:  # noqa: ANN001 - a result row of _info_columns (+ extras after)
+    return SubmissionInfo(r[0], r[1], r[2], r[3] or "?", r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[12])
+
+
+def ground_truth_hidden(db_url: str, sequence: str) -> bool:
+    """Whether an admin marked the sequence's ground truth hidden (benchmark test set).
+
+    No database, or a database without the sequence_settings table (the server never ran its
+    migrations): not hidden. A database that has the table but cannot be read: hidden, so that a
+    read failure never shows what the server withholds."""
+    from sqlalchemy import func, inspect, select
+    from sqlalchemy.exc import SQLAlchemyError
+
+    engine = _engine(db_url)
+    if engine is None:
+        return False
+    table = _settings_table()
+    query = select(table.c.hidden_ground_truth).where(func.lower(table.c.name) == sequence.lower())
+    try:
+        with engine.connect() as conn:
+            if not inspect(conn).has_table(table.name):
+                return False
+            return any(bool(v) for v in conn.execute(query).scalars())
+    except SQLAlchemyError:
+        return True
+    finally:
+        engine.dispose()
 
 
 def list_submissions(db_url: str, sequence: str | None = None) -> list[SubmissionInfo]:
@@ -219,8 +267,7 @@ def list_submissions(db_url: str, sequence: str | None = None) -> list[Submissio
         return []
     users, subs = _tables()
     query = (
-        select(subs.c.id, subs.c.sequence, subs.c.method, users.c.name, subs.c.sensor, subs.c.frame,
-               subs.c.filename, subs.c.format, subs.c.status, subs.c.ape_rmse)
+        select(*_info_columns(users, subs))
         .select_from(subs.outerjoin(users, users.c.id == subs.c.user_id))
         .where(subs.c.deleted_at.is_(None))
         .order_by(subs.c.id.desc())
@@ -234,7 +281,7 @@ def list_submissions(db_url: str, sequence: str | None = None) -> list[Submissio
         return []
     finally:
         engine.dispose()
-    return [SubmissionInfo(r[0], r[1], r[2], r[3] or "?", r[4], r[5], r[6], r[7], r[8], r[9]) for r in rows]
+    return [_info(r) for r in rows]
 
 
 def submission_file(db_url: str, submission_id: int) -> tuple[SubmissionInfo, bytes]:
@@ -246,8 +293,7 @@ def submission_file(db_url: str, submission_id: int) -> tuple[SubmissionInfo, by
         raise KeyError(f"no database at {db_url}")
     users, subs = _tables()
     query = (
-        select(subs.c.id, subs.c.sequence, subs.c.method, users.c.name, subs.c.sensor, subs.c.frame,
-               subs.c.filename, subs.c.format, subs.c.status, subs.c.ape_rmse, subs.c.raw)
+        select(*_info_columns(users, subs), subs.c.raw)
         .select_from(subs.outerjoin(users, users.c.id == subs.c.user_id))
         .where(subs.c.id == int(submission_id), subs.c.deleted_at.is_(None))
     )
@@ -258,4 +304,4 @@ def submission_file(db_url: str, submission_id: int) -> tuple[SubmissionInfo, by
         engine.dispose()
     if r is None:
         raise KeyError(f"no submission #{submission_id}")
-    return SubmissionInfo(r[0], r[1], r[2], r[3] or "?", r[4], r[5], r[6], r[7], r[8], r[9]), bytes(r[10])
+    return _info(r), bytes(r[-1])

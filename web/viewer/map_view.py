@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from web.viewer.context import HIDDEN_LABEL
 from web.viewer.playback import colour_scalar, polyline_segments
 from web.viewer.view import View
 
@@ -176,7 +177,9 @@ class MapView(View):
                                      initial_value=DEFAULT_MAP_BUDGET)
         self.auto_lod = gui.add_checkbox("Detail by camera distance", True)
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.1, step=0.005, initial_value=0.02)
-        self.show_gt = gui.add_checkbox("Ground-truth trajectory", True)
+        self.show_gt = gui.add_checkbox("Ground-truth trajectory", True, visible=not ctx.gt_hidden)
+        if ctx.gt_hidden:
+            gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b>")
         for h in (self.budget, self.auto_lod, self.point_size, self.show_gt):
             h.on_update(lambda _: self._mark())
         self.shown = {}
@@ -268,7 +271,7 @@ class MapView(View):
     def _update_gt(self, t: float) -> None:
         ctx = self.ctx
         assert ctx is not None
-        if ctx.ground_truth is None or ctx.track is None:
+        if ctx.ground_truth is None or ctx.track is None or ctx.gt_hidden:
             return
         if "gt" not in self.nodes:
             pts = self._gt_positions()
