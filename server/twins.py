@@ -80,7 +80,7 @@ def find_twins(data_dir: Path, manifest: Manifest) -> TwinScan:
     dataset = {s.name.lower() for s in manifest.sequences}
     taken = set(dataset)
     for folder in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
-        runs = sorted(folder.glob("*.sim.json"), key=lambda p: p.stat().st_mtime)
+        runs = sorted(folder.glob("*.sim.json"), key=_mtime)  # several runs in one folder: the newest
         if not runs:
             continue
         reason = _name_problem(folder.name, dataset, taken)
@@ -143,6 +143,13 @@ def _read_twin(folder: Path, sim_json: Path) -> Twin | None:
         description=describe(recorded, derived), bag_url="", bag_compressed=False,
         ground_truth=GroundTruth.model_construct(kind=TWIN_GT_KIND, files=[truth], frame="base_link"))
     return Twin(folder.name, folder, recorded, derived, files, config.environment, sequence)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:  # removed since the listing (a simulation starting over in that folder)
+        return 0.0
 
 
 def _size(path: Path) -> int:

@@ -39,7 +39,7 @@ class LiveServer:
         return f"http://127.0.0.1:{self.port}"
 
     def _args(self) -> list[str]:
-        args = ["--data", str(self.data), "--no-viewer"]
+        args = ["--data", str(self.data)]
         return args + (["--db", self.db_url] if self.db_url else [])
 
     def start(self, timeout: float = 60.0) -> LiveServer:
@@ -49,7 +49,8 @@ class LiveServer:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
         self.process = subprocess.Popen(
             [sys.executable, "-m", "lidarbench", "serve", "--host", "127.0.0.1", "--port", str(self.port),
-             *self._args()], cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+             "--no-viewer", *self._args()],  # `--no-viewer` is serve's alone: `user add` rejects it
+            cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
