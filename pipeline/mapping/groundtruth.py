@@ -1,5 +1,6 @@
 """Ground truth the paper's way: the prior map (Algorithm 1), then NDT localisation of every spinning-lidar
-scan against it; the trajectory is of base_link in the map frame, written as TUM with the scan stamps."""
+scan against it (then, by default, a GICP refinement of each pose on the dense map; groundtruth_ndt.tum
+keeps the NDT-only result); the trajectory is of base_link in the map frame, TUM with the scan stamps."""
 
 from __future__ import annotations
 
@@ -9,9 +10,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline.geometry import invert
 from pipeline.mapping.build import MapResult, build_map
 from pipeline.mapping.config import MapConfig
+from pipeline.mapping.refine import RefineConfig
 from pipeline.mapping.write import poses_trajectory
 from pipeline.progress import Progress, silent
 from pipeline.trajectory import Trajectory, write_tum
@@ -22,14 +26,16 @@ class GroundTruthConfig:
     map: MapConfig = field(default_factory=MapConfig)
     # NDT settings (pipeline.ndt.NdtConfig fields); the finer cells suit a dense prior map
     ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.5, "scan_voxel": 0.15, "min_fitness": 0.3})
+    refine: RefineConfig = field(default_factory=RefineConfig)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GroundTruthConfig:
-        unknown = set(data) - {"map", "ndt"}
+        unknown = set(data) - {"map", "ndt", "refine"}
         if unknown:
             raise ValueError(f"config: unknown setting(s) {', '.join(sorted(unknown))}")
         defaults = cls()
-        return cls(MapConfig.from_dict(data.get("map", {})), {**defaults.ndt, **data.get("ndt", {})})
+        refine = RefineConfig(**data.get("refine", {}))
+        return cls(MapConfig.from_dict(data.get("map", {})), {**defaults.ndt, **data.get("ndt", {})}, refine)
 
     @classmethod
     def load(cls, path: Path) -> GroundTruthConfig:
@@ -39,7 +45,7 @@ class GroundTruthConfig:
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
         try:
-            if isinstance(data, dict) and set(data) <= {"map", "ndt"}:
+            if isinstance(data, dict) and set(data) <= {"map", "ndt", "refine"}:
                 return cls.from_dict(data)
             return cls(MapConfig.from_dict(data))
         except (ValueError, TypeError) as exc:
@@ -53,6 +59,8 @@ class GroundTruthResult:
     localization: Any  # pipeline.ndt.LocalizationResult (sensor poses)
     timings: dict[str, float]
     files: dict[str, Path] = field(default_factory=dict)
+    ndt_trajectory: Trajectory | None = None  # before the GICP refinement, when there was one
+    refined: np.ndarray | None = None  # per scan: refinement accepted
 
 
 def localize_scans(
@@ -78,6 +86,20 @@ def localize_scans(
     return poses_trajectory(loc.stamps, base, "ndt"), loc
 
 
+def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConfig,
+                 progress: Progress) -> tuple[Trajectory, np.ndarray]:  # fmt: skip
+    from pipeline.bags.reader import open_bag
+    from pipeline.mapping.refine import refine_poses
+    from pipeline.ndt.sources import bag_scans
+
+    spin = next(iter(result.extrinsics))
+    extrinsic = result.extrinsics[spin]
+    with open_bag(bag_path) as bag:
+        poses, accepted = refine_poses(result.points, bag_scans(bag, spin), loc.stamps, loc.poses, loc.poor,
+                                       config, progress)  # fmt: skip
+    return poses_trajectory(loc.stamps, poses @ invert(extrinsic), "ndt+gicp"), accepted
+
+
 def generate_ground_truth(
     bag_path: str | Path,
     out_dir: str | Path,
@@ -94,12 +116,20 @@ def generate_ground_truth(
     result = build_map(bag_path, out_dir / "map", config.map, progress.sub("build-map", 0.0, 0.6))
     timings = {"build-map": time.perf_counter() - t}
     t = time.perf_counter()
-    trajectory, loc = localize_scans(bag_path, result, config, progress.sub("ndt", 0.6, 0.95))
+    trajectory, loc = localize_scans(bag_path, result, config, progress.sub("ndt", 0.6, 0.8))
     timings["ndt"] = time.perf_counter() - t
     files = {"groundtruth_tum": out_dir / "groundtruth.tum", "ndt_fitness_csv": out_dir / "ndt_fitness.csv"}
+    ndt_trajectory, refined = None, None
+    if config.refine.enabled:
+        t = time.perf_counter()
+        ndt_trajectory = trajectory
+        trajectory, refined = refine_scans(bag_path, result, loc, config.refine, progress.sub("refine", 0.8, 0.95))
+        timings["refine"] = time.perf_counter() - t
+        files["ndt_tum"] = out_dir / "groundtruth_ndt.tum"
+        write_tum(files["ndt_tum"], ndt_trajectory)
     write_tum(files["groundtruth_tum"], trajectory)
     loc.write_fitness_csv(files["ndt_fitness_csv"])
-    gt = GroundTruthResult(result, trajectory, loc, timings, files)
+    gt = GroundTruthResult(result, trajectory, loc, timings, files, ndt_trajectory, refined)
     progress.update("report", 0.95, "report")
     files.update(write_report(bag_path, gt, out_dir))
     progress.update("report", 1.0, "done")

@@ -108,19 +108,22 @@ def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path)
     }
 
 
-def _alignment_matrix(ape: Any) -> np.ndarray:
+def map_to_world(truth: Trajectory, est: Trajectory) -> np.ndarray:
+    """World <- map from whole poses: the mean over time of truth_i @ inv(est_i). Unlike a position-only
+    (Umeyama) fit it stays defined on a straight path, where rotation about the path is free."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.geometry import pose_matrices
+
+    i = np.clip(np.searchsorted(truth.stamps, est.stamps), 1, len(truth) - 1)
+    i = np.where(np.abs(truth.stamps[i - 1] - est.stamps) < np.abs(truth.stamps[i] - est.stamps), i - 1, i)
+    each = pose_matrices(truth.positions[i], truth.quaternions[i]) @ np.linalg.inv(
+        pose_matrices(est.positions, est.quaternions)
+    )
     m = np.eye(4)
-    m[:3, :3] = ape.alignment.rotation
-    m[:3, 3] = ape.alignment.translation
+    m[:3, :3] = Rotation.from_matrix(each[:, :3, :3]).mean().as_matrix()
+    m[:3, 3] = each[:, :3, 3].mean(axis=0)
     return m
-
-
-def _first_pose_alignment(truth: Trajectory, odometry: Any) -> np.ndarray:
-    """World <- map from the truth at the first odometry stamp (the map frame is base_link there)."""
-    from pipeline.geometry import pose_matrix
-
-    i = int(np.argmin(np.abs(truth.stamps - odometry.stamps[0])))
-    return pose_matrix(truth.positions[i], truth.quaternions[i]) @ np.linalg.inv(odometry.poses[0])
 
 
 def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -134,6 +137,7 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         "poses": len(traj),
         "frame": "base_link in the map frame",
         "ndt_poor_matches": int(np.sum(gt.localization.poor)),
+        "refined_scans": None if gt.refined is None else int(np.sum(gt.refined)),
         "ndt_fitness_mean": float(np.mean(gt.localization.fitness)) if len(traj) else float("nan"),
         "still_periods": spread,
         "still_std_max_m": np.max([s["std"] for s in spread], axis=0).tolist() if spread else None,
@@ -161,12 +165,16 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         truth = read_trajectory(truth_paths[0], "tum").trajectory
         try:
             report["truth"], ape = compare(truth, traj)
-            to_world = _alignment_matrix(ape)
             series["truth"] = ("truth", ape)
         except EvaluationError as exc:
             report["truth"] = {"error": str(exc)}
-            to_world = _first_pose_alignment(truth, gt.map.odometry)
-            report["truth"]["map_frame_from"] = "truth at the first odometry stamp"
+        if gt.ndt_trajectory is not None:
+            try:
+                report["truth"]["ndt_only"] = compare(truth, gt.ndt_trajectory)[0]
+            except EvaluationError as exc:
+                report["truth"]["ndt_only"] = {"error": str(exc)}
+        to_world = map_to_world(truth, traj)
+        report["truth"]["map_to_world"] = to_world.tolist()
         report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1])
     return report, series
 
