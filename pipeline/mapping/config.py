@@ -13,7 +13,9 @@ class OdometryConfig:
     """KISS-ICP on the spinning lidar; our own constant-velocity deskew from per-point times."""
 
     min_range: float = 0.5
-    max_range: float = 60.0
+    # KISS-ICP's own default; cropping shorter (60 m) loses a long corridor's end walls and the odometry
+    # then slides along the corridor even while the platform stands still
+    max_range: float = 100.0
     voxel_size: float | None = None  # None: KISS-ICP's rule, max_range / 100
     deskew: bool = True
     max_points_per_voxel: int = 20
