@@ -59,6 +59,8 @@ def test_a_submap_that_does_not_overlap_scores_low(scene):
     stray = Submap(StillPeriod(2, 3), pose(30, 30, 0), rng.uniform(-1, 1, (5000, 3)), 1, 5000)
     merged = merge_submaps([first, stray], MergeConfig())
     assert merged.placements[1].fitness < 0.1
+    assert not merged.placements[1].merged  # left out rather than placed blindly at its rough pose
+    assert len(merged.points) == len(first.points)
 
 
 def test_no_submaps_is_an_error():

@@ -13,7 +13,7 @@ import numpy as np
 from pipeline.mapping.config import MapConfig
 from pipeline.mapping.denoise import denoise
 from pipeline.mapping.fill import fill_from_spinning
-from pipeline.mapping.merge import merge_submaps
+from pipeline.mapping.merge import merge_submaps, retry_submaps
 from pipeline.mapping.odometry import Odometry, run_odometry
 from pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
 from pipeline.mapping.still import StillPeriod, detect_still
@@ -126,9 +126,12 @@ def build_map(
         if config.fill.enabled:
             t = time.perf_counter()
             mids = np.array([0.5 * (s.period.start + s.period.stop) for s in submaps])
-            points, used = fill_from_spinning(
+            filled, used = fill_from_spinning(
                 bag.frames([spin]), odometry, e_spin, merged, mids, config.fill, config.merge, _stage(progress, "fill")
             )
+            extra = filled[len(merged.points) :]
+            merged = retry_submaps(submaps, merged, extra, config.merge)
+            points = np.concatenate([merged.points, extra])
             timings["fill"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -149,7 +152,7 @@ def build_map(
             p.inlier_rmse,
             p.iterations,
             p.converged,
-            i > 0 and p.fitness < config.merge.min_fitness,
+            not p.merged,
         )
         for i, (s, p) in enumerate(zip(submaps, merged.placements, strict=True))
     ]

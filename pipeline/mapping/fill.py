@@ -17,7 +17,9 @@ from pipeline.progress import Progress, silent
 
 
 def _correction_at(t: float, merged: MergedMap, mids: np.ndarray) -> np.ndarray:
-    return merged.placements[int(np.argmin(np.abs(mids - t)))].correction
+    """The GICP correction of the merged submap nearest in time (left-out submaps have none to trust)."""
+    good = [i for i, p in enumerate(merged.placements) if p.merged]
+    return merged.placements[min(good, key=lambda i: abs(mids[i] - t))].correction
 
 
 def _deskewed_base(frame: CloudFrame, odometry: Odometry, k: int, extrinsic: np.ndarray) -> np.ndarray:

@@ -22,12 +22,22 @@ class Placement:
     inlier_rmse: float  # m, over those points
     iterations: int
     converged: bool
+    merged: bool = True  # False: too little overlap (fitness < min_fitness), left out of the map
 
 
 @dataclass
 class MergedMap:
     points: np.ndarray  # (N, 3) float64 in the map frame
     placements: list[Placement]
+
+
+def place(target: np.ndarray, submap: Submap, init: np.ndarray, config: MergeConfig) -> Placement:
+    """GICP of one submap against `target` from `init`, scored against the same target."""
+    source = _sample(submap.points, config.fine_resolution)
+    pose, iterations, converged = gicp(target, source, init, config)
+    score, rmse = fitness(cKDTree(target), _transform(source, pose), config.fitness_distance)
+    correction = pose @ np.linalg.inv(submap.rough_pose)
+    return Placement(pose, correction, score, rmse, iterations, converged, score >= config.min_fitness)
 
 
 def gicp(target: np.ndarray, source: np.ndarray, init: np.ndarray, config: MergeConfig) -> tuple[np.ndarray, int, bool]:
@@ -80,7 +90,8 @@ def _sample(points: np.ndarray, resolution: float) -> np.ndarray:
 
 def merge_submaps(submaps: list[Submap], config: MergeConfig, progress: Progress | None = None) -> MergedMap:
     """The first submap stays at its rough pose and fixes the map frame; each next one is registered to
-    the union of those before it."""
+    the union of those before it. A submap that overlaps too little (fitness < min_fitness) is left out:
+    at its rough pose it would put a dense, wrongly placed surface into the map (see retry_submaps)."""
     progress = progress or silent()
     if not submaps:
         raise ValueError("no submaps to merge (no still period with solid-state lidar frames)")
@@ -89,21 +100,36 @@ def merge_submaps(submaps: list[Submap], config: MergeConfig, progress: Progress
     placements: list[Placement] = []
     for i, submap in enumerate(submaps):
         progress.update("merge", i / len(submaps), f"submap {i + 1}/{len(submaps)}")
-        source = submap.points
         if i == 0:
-            pose, iterations, converged = submap.rough_pose, 0, True
-            score, rmse = 1.0, 0.0
+            placement = Placement(submap.rough_pose, np.eye(4), 1.0, 0.0, 0, True)
         else:
-            target = np.concatenate(sparse)
-            pose, iterations, converged = gicp(
-                target, _sample(source, config.fine_resolution), submap.rough_pose, config
-            )
-            check = _transform(_sample(source, config.fine_resolution), pose)
-            score, rmse = fitness(cKDTree(target), check, config.fitness_distance)
-        world = _transform(source, pose)
-        placed.append(world)
-        sparse.append(_sample(world, config.fine_resolution * 0.5))
-        correction = pose @ np.linalg.inv(submap.rough_pose)
-        placements.append(Placement(pose, correction, score, rmse, iterations, converged))
-    progress.update("merge", 1.0, f"{len(submaps)} submaps merged")
+            placement = place(np.concatenate(sparse), submap, submap.rough_pose, config)
+        placements.append(placement)
+        if placement.merged:
+            world = _transform(submap.points, placement.pose)
+            placed.append(world)
+            sparse.append(_sample(world, config.fine_resolution * 0.5))
+    progress.update("merge", 1.0, f"{sum(p.merged for p in placements)}/{len(submaps)} submaps merged")
     return MergedMap(np.concatenate(placed), placements)
+
+
+def retry_submaps(submaps: list[Submap], merged: MergedMap, extra: np.ndarray, config: MergeConfig) -> MergedMap:
+    """Submaps left out for too little overlap, registered again against the map plus `extra` points
+    (the OS0 fill), from their rough pose corrected like the nearest merged submap; merged if they now
+    match."""
+    if all(p.merged for p in merged.placements):
+        return merged
+    target = _sample(np.concatenate([merged.points, extra]), config.fine_resolution * 0.5)
+    mids = np.array([0.5 * (s.period.start + s.period.stop) for s in submaps])
+    good = [i for i, p in enumerate(merged.placements) if p.merged]
+    placements = list(merged.placements)
+    parts = [merged.points]
+    for i, p in enumerate(merged.placements):
+        if p.merged:
+            continue
+        nearest = min(good, key=lambda j: abs(mids[j] - mids[i]))
+        init = merged.placements[nearest].correction @ submaps[i].rough_pose
+        placements[i] = place(target, submaps[i], init, config)
+        if placements[i].merged:
+            parts.append(_transform(submaps[i].points, placements[i].pose))
+    return MergedMap(np.concatenate(parts), placements)
