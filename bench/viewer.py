@@ -1,6 +1,7 @@
 """Viewer playback speed: OS0-128 frames per second the viewer reaches (decode + downsample +
 send to a connected browser), at the default point budget, against sending raw full-resolution
-frames (the reference) in the same script; plus the browser's own frame rate
+frames (the reference) in the same script, and the per-frame decode + downsample cost against the
+bag reader's normalised frame_at (the reference for the decode); plus the browser's own frame rate
 (requestAnimationFrame callbacks per second in headless Chromium, SwiftShader WebGL).
 
 The bag is a digital-twin recording (OS0 only, 2048x10 like the real OS0-128: 262,144 points per
@@ -39,32 +40,37 @@ def make_sequence(root: Path, duration: float) -> None:
 
 
 def stage_times(session: ClientSession, frames: int, budget: int | None) -> dict[str, float]:
-    """Median ms per frame of each stage, run synchronously on the session (no playback clock)."""
-    from web.viewer.playback import prepare_cloud
+    """Median ms per frame of each stage as the browser view runs them, synchronously on the
+    session (no playback clock); plus, as the reference, the reader's frame_at (normalised copy
+    of every point) followed by the same preparation."""
+    from web.viewer.playback import colour_frames, prepare_cloud
 
     view = session.views["Browse"]
     ctx = session.context
     assert ctx is not None and ctx.source is not None
     stamps = ctx.source.stamps("OS0")[:frames]
-    decode, prep, send = [], [], []
+    extrinsic = ctx.extrinsics()["OS0"]
+    times: dict[str, list[float]] = {"decode": [], "downsample": [], "send": [], "ref_decode": [], "ref_downsample": []}
     for s in stamps:
         t0 = time.perf_counter()
-        raw = ctx.source.frame("OS0", float(s))
+        raw = ctx.source.cloud("OS0", float(s))
         t1 = time.perf_counter()
-        frame = prepare_cloud(raw.points, "OS0", raw.stamp, ctx.track.pose(raw.stamp) @ ctx.extrinsics()["OS0"],
-                              budget, view.sampler)
-        from web.viewer.playback import colour_frames
-
+        frame = prepare_cloud(raw.points, "OS0", raw.stamp, ctx.track.pose(raw.stamp) @ extrinsic, budget,
+                              view.sampler, stamp_ns=raw.stamp_ns)
         colours = colour_frames([frame], "sensor", "OS0")
         t2 = time.perf_counter()
         with session.lock:
             view._send_cloud("lidar/OS0", frame.xyz, colours)
             session.client.flush()
         t3 = time.perf_counter()
-        decode.append(t1 - t0)
-        prep.append(t2 - t1)
-        send.append(t3 - t2)
-    return {k: statistics.median(v) * 1e3 for k, v in (("decode", decode), ("downsample", prep), ("send", send))}
+        ref = ctx.source.frame("OS0", float(s))
+        t4 = time.perf_counter()
+        prepare_cloud(ref.points, "OS0", ref.stamp, ctx.track.pose(ref.stamp) @ extrinsic, budget, view.sampler)
+        t5 = time.perf_counter()
+        for key, dt in (("decode", t1 - t0), ("downsample", t2 - t1), ("send", t3 - t2), ("ref_decode", t4 - t3),
+                        ("ref_downsample", t5 - t4)):
+            times[key].append(dt)
+    return {k: statistics.median(v) * 1e3 for k, v in times.items()}
 
 
 def playback_run(session: ClientSession, page: object, seconds: float) -> tuple[float, float, int]:
@@ -125,12 +131,18 @@ def main() -> None:
 
     print(f"\nOS0-128 playback at 8x real time ({args.repeats} runs x {args.seconds:.0f} s, medians)")
     print(f"{'mode':<22}{'points/update':>14}{'viewer fps':>12}{'browser fps':>13}"
-          f"{'decode ms':>11}{'downsample ms':>15}{'send ms':>9}")
+          f"{'decode ms':>11}{'downsample ms':>15}{'send ms':>9}{'frame_at ms':>13}{'its downsample':>16}")
     med = {k: {m: float(np.median(v)) for m, v in r.items()} for k, r in results.items()}
     for label, m in med.items():
         print(f"{label:<22}{m['points']:>14,.0f}{m['fps']:>12.1f}{m['client_fps']:>13.1f}"
-              f"{m['decode_ms']:>11.1f}{m['downsample_ms']:>15.1f}{m['send_ms']:>9.1f}")
+              f"{m['decode_ms']:>11.1f}{m['downsample_ms']:>15.1f}{m['send_ms']:>9.1f}"
+              f"{m['ref_decode_ms']:>13.1f}{m['ref_downsample_ms']:>16.1f}")
+    print("(decode: the viewer's driver-layout read; frame_at: the reader's normalised frame, the reference)")
     ref, ours = med["raw full resolution"], med["default budget"]
+    ours_prep = ours["decode_ms"] + ours["downsample_ms"]
+    ref_prep = ours["ref_decode_ms"] + ours["ref_downsample_ms"]
+    print(f"ratio decode+downsample per frame at the default budget, frame_at path / viewer path: "
+          f"{ref_prep / max(ours_prep, 1e-9):.2f}x ({ref_prep:.1f} ms -> {ours_prep:.1f} ms)")
     print(f"\nratio viewer fps default budget / raw full resolution: {ours['fps'] / max(ref['fps'], 1e-9):.2f}x")
     print(f"ratio browser fps default budget / raw full resolution: "
           f"{ours['client_fps'] / max(ref['client_fps'], 1e-9):.2f}x")

@@ -278,3 +278,82 @@ def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path):
     assert np.allclose(sets["calibrated"]["OS1"], moved)
     stored = read_calibration_residuals(files.calibration)
     assert stored["OS1-64"]["residuals"]["median_point_to_plane_m"] == 0.012
+
+
+def _driver_clouds(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    from pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
+
+    out = {}
+    for key, dtype in (("OS0", OUSTER_DTYPE), ("Velo", VELODYNE_DTYPE), ("Avia", LIVOX_POINT_DTYPE)):
+        c = np.zeros(n, dtype)
+        c["x"], c["y"], c["z"] = rng.uniform(-20, 20, (3, n)).astype(np.float32)
+        c["x"][:50] = np.nan  # invalid returns
+        c["x"][50:100] = c["y"][50:100] = c["z"][50:100] = 0.0
+        names = dtype.names
+        if "intensity" in names:
+            c["intensity"] = rng.uniform(0, 300, n)
+        if "reflectivity" in names:
+            c["reflectivity"] = rng.integers(0, 255, n)
+        if "t" in names:
+            c["t"] = rng.integers(0, 100_000_000, n)  # ns since the scan start
+        if "time" in names:
+            c["time"] = rng.uniform(-0.1, 0.0, n)
+        if "offset_time" in names:
+            c["offset_time"] = rng.integers(0, 100_000_000, n)
+        out[key] = c
+    return out
+
+
+def test_driver_layout_path_equals_the_normalised_one(tmp_path):
+    """SequenceSource.cloud + prepare_cloud on the driver's layout (only the kept points
+    normalised) gives exactly what the reader's normalised frame_at gives, for Ouster, Velodyne
+    and Livox (which takes the frame_at path) in a real bag."""
+    from pipeline.bags.writer import BagWriter
+    from pipeline.manifest import load_manifest
+    from web.viewer.source import SequenceSource
+
+    rng = np.random.default_rng(11)
+    clouds = _driver_clouds(rng, 30_000)
+    with BagWriter(tmp_path / "drv.bag") as bag:
+        for i in range(3):
+            for key, c in clouds.items():
+                if key == "Avia":
+                    bag.livox(key, 1_700_000_000.0 + i * 0.1, c)
+                else:
+                    bag.pointcloud2(key, 1_700_000_000.0 + i * 0.1, c)
+    source = SequenceSource(tmp_path / "drv.bag", load_manifest())
+    m = np.eye(4)
+    m[:3, 3] = [0.5, -1.0, 2.0]
+    try:
+        for key in ("OS0", "Velo", "Avia"):
+            t = source.stamps(key)[1]
+            raw = source.cloud(key, t)
+            ref = source.frame(key, t)
+            assert raw.normalised == (key == "Avia") and abs(raw.stamp - ref.stamp) < 1e-9
+            assert source.nearest_stamp(key, t + 0.04) == t
+            for budget in (5_000, None):
+                a = prepare_cloud(raw.points, key, raw.stamp, m, budget, Downsampler(), t0=t - 1, stamp_ns=raw.stamp_ns)
+                b = prepare_cloud(ref.points, key, ref.stamp, m, budget, Downsampler(), t0=t - 1)
+                assert len(a.xyz) == (budget or 30_000 - 100)
+                for field in ("xyz", "intensity", "time"):
+                    assert np.array_equal(getattr(a, field), getattr(b, field)), (key, budget, field)
+            assert np.ptp(a.intensity) > 0 and np.ptp(a.time) > 0.01
+    finally:
+        source.close()
+
+
+def test_downsampler_reads_a_prefix_but_keeps_the_first_valid_in_permutation_order():
+    """The subset is the first `budget` valid points of the sensor's permutation whatever share
+    of the frame is invalid (the prefix it reads grows and shrinks frame to frame)."""
+    rng = np.random.default_rng(2)
+    n, budget = 50_000, 8_000
+    sampler = Downsampler()
+    perm = sampler._perm(n)[0]
+    for invalid_share in (0.0, 0.7, 0.95, 0.1, 0.0):
+        xyz = rng.uniform(-5, 5, (3, n)).astype(np.float32)
+        bad = rng.random(n) < invalid_share
+        xyz[0, bad] = np.nan
+        valid = ~bad
+        expected = np.sort(perm[valid[perm]][:budget])
+        got = sampler.select(xyz[0], xyz[1], xyz[2], budget)
+        assert np.array_equal(got, expected), invalid_share

@@ -172,11 +172,10 @@ class BrowserView(View):
         cache_key = (key, stamp, budget)
         frame = self.cache.get(cache_key)
         if frame is None:
-            raw = ctx.source.frame(key, stamp)
+            raw = ctx.source.cloud(key, stamp)
             extrinsic = ctx.extrinsics().get(key, np.eye(4))
-            frame = prepare_cloud(np.asarray(raw.points), key, float(raw.stamp),
-                                  ctx.track.pose(float(raw.stamp)) @ extrinsic, budget, self.sampler,
-                                  t0=ctx.source.start)
+            frame = prepare_cloud(raw.points, key, raw.stamp, ctx.track.pose(raw.stamp) @ extrinsic, budget,
+                                  self.sampler, t0=ctx.source.start, stamp_ns=raw.stamp_ns)
             self.cache.put(cache_key, frame)
         return frame
 

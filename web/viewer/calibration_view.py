@@ -84,7 +84,8 @@ class CalibrationView(View):
             self.table.content = "<i>No bag for this sequence.</i>"
             return False
         lidars = ctx.source.lidars()
-        stamps = tuple(float(ctx.source.frame(k, t).stamp) for k in lidars)
+        # Which message is nearest comes from the bag index: no decoding unless it changed.
+        stamps = tuple(ctx.source.nearest_stamp(k, t) for k in lidars)
         state = (self.kind.value, stamps, self.point_size.value)
         if state == self._rendered:
             return False
@@ -92,12 +93,13 @@ class CalibrationView(View):
         clouds = {}
         ref = np.zeros((0, 3), np.float32)
         for key in lidars:
-            frame = ctx.source.frame(key, t)
+            raw = ctx.source.cloud(key, t)
             e = extrinsics.get(key, np.eye(4))
-            points = np.asarray(frame.points)
-            clouds[key] = prepare_cloud(points, key, float(frame.stamp), e, POINTS_PER_SENSOR, self.sampler).xyz
+            clouds[key] = prepare_cloud(raw.points, key, raw.stamp, e, POINTS_PER_SENSOR, self.sampler,
+                                        stamp_ns=raw.stamp_ns).xyz
             if key == REFERENCE:
-                ref = prepare_cloud(points, key, float(frame.stamp), e, REFERENCE_POINTS, self.sampler).xyz
+                ref = prepare_cloud(raw.points, key, raw.stamp, e, REFERENCE_POINTS, self.sampler,
+                                    stamp_ns=raw.stamp_ns).xyz
             self._draw(key, clouds[key], e)
         self.residuals = {k: nn_residual(ref, v) for k, v in clouds.items() if k != REFERENCE}
         self.table.content = self._table(lidars, extrinsics)

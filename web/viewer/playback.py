@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from pipeline.bags.layouts import NORMALISED_DTYPE
 from pipeline.trajectory.core import Trajectory
 
 ColourMode = Literal["sensor", "intensity", "height", "time"]
@@ -75,28 +77,77 @@ class CloudFrame:
 
 @dataclass
 class Downsampler:
-    """Keeps at most `budget` valid points of a frame through a fixed random permutation per frame
-    size: one gather, spatially uniform, and the same subset for every frame of a sensor (no
-    flicker, and the permutation is built once per sensor, not per frame)."""
+    """Keeps at most `budget` valid points of a frame: the first valid ones in a fixed random
+    permutation per frame size. Spatially uniform, the same subset for every frame of a sensor
+    (no flicker), and the permutation is built once per sensor, not per frame.
+
+    Only a prefix of the permutation is read, in index order: the coordinates are strided views
+    into a message that is not in cache, so reading a third of the frame front to back is what
+    keeps a 262k-point OS0-128 frame shown at 60k points cheap."""
 
     seed: int = 0
-    _perms: dict[int, np.ndarray] = field(default_factory=dict)
+    _perms: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    _prefixes: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    _lengths: dict[tuple[int, int], int] = field(default_factory=dict)
 
-    def _perm(self, n: int) -> np.ndarray:
-        perm = self._perms.get(n)
-        if perm is None:
+    def _perm(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(permutation, rank of each index in it)."""
+        item = self._perms.get(n)
+        if item is None:
             perm = np.random.default_rng(self.seed + n).permutation(n).astype(np.intp)
+            rank = np.empty(n, np.intp)
+            rank[perm] = np.arange(n)
             if len(self._perms) > 32:
                 self._perms.clear()
-            self._perms[n] = perm
-        return perm
+                self._prefixes.clear()
+            item = self._perms[n] = (perm, rank)
+        return item
 
-    def select(self, valid: np.ndarray, budget: int | None) -> np.ndarray:
-        """Indices of at most `budget` points where `valid` is True."""
-        if budget is None or int(np.count_nonzero(valid)) <= budget:
-            return np.flatnonzero(valid)
-        perm = self._perm(len(valid))
-        return perm[valid[perm]][:budget]
+    def _prefix(self, n: int, m: int) -> np.ndarray:
+        """The first m indices of the permutation, ascending."""
+        prefix = self._prefixes.get((n, m))
+        if prefix is None:
+            prefix = np.sort(self._perm(n)[0][:m])
+            if len(self._prefixes) > 64:
+                self._prefixes.clear()
+            self._prefixes[(n, m)] = prefix
+        return prefix
+
+    def pick(self, n: int, budget: int | None,
+             valid_at: Callable[[np.ndarray | None], np.ndarray]) -> tuple[np.ndarray | None, np.ndarray]:
+        """(idx, pos): the candidates looked at last (None: all n points) and the positions in them
+        of the at most `budget` valid points kept, both ascending. valid_at(idx) is the validity
+        of the points idx (all points for None), so that only those are ever read."""
+        if budget is None or budget >= n:
+            return None, np.flatnonzero(valid_at(None))
+        # Start from the prefix length that sufficed for this sensor's last frame.
+        m = self._lengths.get((n, budget), min(n, budget + budget // 16 + 64))
+        while True:
+            idx = self._prefix(n, m)
+            pos = np.flatnonzero(valid_at(idx))
+            if len(pos) >= budget or m == n:
+                break
+            # Too many invalid returns in the prefix: look further, sized by the valid share seen.
+            m = min(n, int(m * budget / max(len(pos), 1) * 1.05) + 64)
+        # Next frame: the prefix this one's valid share says is enough (it shrinks as well as grows).
+        self._lengths[(n, budget)] = min(n, int(m * budget / max(len(pos), 1) * 1.05) + 64)
+        if len(pos) > budget:  # the first `budget` in permutation order, still ascending
+            ranks = self._perm(n)[1][idx[pos]]
+            pos = pos[ranks <= np.partition(ranks, budget - 1)[budget - 1]]
+        return idx, pos
+
+    def select(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, budget: int | None) -> np.ndarray:
+        """Indices, ascending, of at most `budget` valid returns (finite, not all zero)."""
+
+        def valid_at(idx: np.ndarray | None) -> np.ndarray:
+            return _valid(x, y, z) if idx is None else _valid(x[idx], y[idx], z[idx])
+
+        idx, pos = self.pick(len(x), budget, valid_at)
+        return pos if idx is None else idx[pos]
+
+
+def _valid(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    return np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ((x != 0) | (y != 0) | (z != 0))
 
 
 def _field(points: np.ndarray, name: str, index: np.ndarray, default: float = 0.0) -> np.ndarray:
@@ -105,6 +156,18 @@ def _field(points: np.ndarray, name: str, index: np.ndarray, default: float = 0.
     if points.dtype.names and name in points.dtype.names:
         return np.asarray(points[name][index], dtype=np.float32)
     return np.full(len(index), default, np.float32)
+
+
+def gather_rows(points: np.ndarray, index: np.ndarray | None) -> np.ndarray:
+    """points[index] for a structured array, whole records copied as opaque bytes. numpy's own
+    gather of a padded dtype (every driver layout has padding) goes field by field per record,
+    tens of times slower; this is one pass over the (uncached) message."""
+    if index is None:  # all of them: field reads want aligned memory
+        return points if points.flags.aligned else points.copy()
+    item = points.dtype.itemsize
+    if points.strides != (item,):
+        return points[index]
+    return np.take(points.view(np.dtype((np.void, item))), index).view(points.dtype)
 
 
 def rigid_transform(x: np.ndarray, y: np.ndarray, z: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -127,19 +190,44 @@ def prepare_cloud(
     budget: int | None,
     sampler: Downsampler,
     t0: float = 0.0,
+    stamp_ns: int | None = None,
 ) -> CloudFrame:
-    """Drop invalid returns, downsample to `budget`, transform to the scene frame."""
+    """Drop invalid returns, downsample to `budget`, transform to the scene frame.
+
+    `points` is the bags' NORMALISED_DTYPE, or a driver's own layout (with its header stamp in
+    `stamp_ns`): then only the kept points are normalised, which is the cheap way round for a
+    262k-point OS0-128 frame shown at a 60k budget."""
     points = points.reshape(-1)
-    x, y, z = points["x"], points["y"], points["z"]
-    valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ((x != 0) | (y != 0) | (z != 0))
-    keep = sampler.select(valid, budget)
-    xyz = rigid_transform(x[keep], y[keep], z[keep], sensor_to_world)
-    point_time = _field(points, "time", keep)
+    ns = int(round(stamp * 1e9)) if stamp_ns is None else int(stamp_ns)
+    if points.dtype != NORMALISED_DTYPE and (budget is None or budget >= len(points)):
+        from pipeline.bags.decode import normalise
+
+        # Every point is shown: one normalised copy, as the reader makes it, is the cheap way.
+        points = normalise(gather_rows(points, None), ns)[0]
+    if points.dtype == NORMALISED_DTYPE:
+        x, y, z = points["x"], points["y"], points["z"]
+        keep = sampler.select(x, y, z, budget)
+        xyz = rigid_transform(x[keep], y[keep], z[keep], sensor_to_world)
+        intensity, point_time = _field(points, "intensity", keep), _field(points, "time", keep)
+    else:
+        from pipeline.bags.decode import normalise
+
+        # The candidates' records are copied out of the message once; the rest works on that copy.
+        rows: dict[str, np.ndarray] = {}
+
+        def valid_at(idx: np.ndarray | None) -> np.ndarray:
+            rows["r"] = sub = gather_rows(points, idx)
+            return _valid(sub["x"], sub["y"], sub["z"])
+
+        _, pos = sampler.pick(len(points), budget, valid_at)
+        kept, _, _ = normalise(gather_rows(rows["r"], pos), ns)
+        xyz = rigid_transform(kept["x"], kept["y"], kept["z"], sensor_to_world)
+        intensity, point_time = kept["intensity"], kept["time"]
     # Per-point offsets come in seconds or nanoseconds depending on the driver.
     if len(point_time) and float(np.abs(point_time).max()) > 10.0:
         point_time = point_time * 1e-9
     return CloudFrame(
-        sensor, stamp, xyz.astype(np.float32, copy=False), _field(points, "intensity", keep),
+        sensor, stamp, xyz.astype(np.float32, copy=False), np.asarray(intensity, np.float32),
         (point_time + np.float32(stamp - t0)).astype(np.float32),
     )
 

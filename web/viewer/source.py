@@ -18,6 +18,20 @@ IMAGE_ROLES = ("range_image", "reflectivity_image", "color_image", "fisheye1_ima
 
 
 @dataclass(frozen=True)
+class RawCloud:
+    """One lidar message for display. `points` is the driver's own layout (a view of the message
+    bytes; fields x, y, z and whatever the driver adds) when `normalised` is False, else the
+    bags' NORMALISED_DTYPE. Display needs a few per cent of the points: prepare_cloud picks them
+    first and normalises only those (pipeline.bags.decode.normalise on the subset)."""
+
+    sensor: str
+    stamp: float  # header stamp, s
+    stamp_ns: int
+    points: np.ndarray
+    normalised: bool
+
+
+@dataclass(frozen=True)
 class ImuSeries:
     """IMU samples of one sensor: stamps (N,), angular velocity (N,3) rad/s, acceleration (N,3) m/s^2."""
 
@@ -91,6 +105,51 @@ class SequenceSource:
             self._stamps[cache_key] = np.sort(values)
         return self._stamps[cache_key]
 
+    def nearest_stamp(self, key: str, t: float) -> float:
+        """Record time of the message frame_at/cloud pick for t (nearest; the earlier on a tie)."""
+        stamps = self.stamps(key)
+        if len(stamps) == 0:
+            return float("nan")
+        i = int(np.searchsorted(stamps, t))
+        if i == len(stamps) or (i > 0 and t - stamps[i - 1] <= stamps[i] - t):
+            i -= 1
+        return float(stamps[i])
+
+    def cloud(self, key: str, t: float) -> RawCloud:
+        """The lidar message nearest to t, decoded as little as possible (see RawCloud)."""
+        name = self._names[key]
+        with self._lock:
+            raw = self._driver_cloud(name, t)
+            if raw is not None:
+                return RawCloud(key, raw[0] * 1e-9, raw[0], raw[1], normalised=False)
+            frame = self._bag.frame_at(name, t, role="points")
+        stamp = float(frame.stamp)
+        return RawCloud(key, stamp, int(round(stamp * 1e9)), frame.points, normalised=True)
+
+    def _driver_cloud(self, name: str, t: float) -> tuple[int, np.ndarray] | None:
+        """(stamp ns, driver-layout array) of a PointCloud2 message, skipping the full-size
+        normalised copy frame_at makes (15-30 ms for an OS0-128 frame). It uses the reader's
+        message access below its public frame API; None (frame_at is used) for Livox streams or
+        when the reader does not offer it."""
+        from pipeline.bags.infer import POINTS
+
+        bag = self._bag
+        try:
+            stream = bag._stream(name, "points")
+            if stream.msgtype != POINTS:
+                return None
+            index = bag.index_at(name, t, "points")
+            _, data = bag._raw(stream, index)
+            msgtype = stream.conn.msgtype
+        except AttributeError:
+            return None
+        try:
+            msg = bag._deserialize(data, msgtype)
+            stamp = msg.header.stamp
+            return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), _cloud_view(msg)
+        except Exception as exc:  # a damaged message: name it, as frame_at would
+            raise ValueError(f"{self.path.name}: cannot decode message {index} of {stream.conn.topic}: {exc}") from None
+
     def frame(self, key: str, t: float, role: str = "points") -> Any:
         """The frame nearest to t (a cloud frame with .stamp/.points, or an image frame)."""
         with self._lock:
@@ -114,6 +173,22 @@ class SequenceSource:
         if not stamps:
             return None
         return ImuSeries(key, np.array(stamps), np.array(gyro), np.array(accel))
+
+
+def _cloud_view(msg: Any) -> np.ndarray:
+    """The PointCloud2's points as a structured view of its bytes, unaligned as they come: the
+    viewer copies only the records it keeps (playback.gather_rows), so the aligned copy of the
+    whole message pointcloud2_raw makes is skipped. Padded rows: pointcloud2_raw."""
+    from pipeline.bags.decode import pointcloud2_raw
+    from pipeline.bags.layouts import Field, dtype_from_pointfields
+
+    h, w, step = int(msg.height), int(msg.width), int(msg.point_step)
+    row_step = int(msg.row_step) or w * step
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if step <= 0 or h * w == 0 or row_step != w * step or data.size < h * w * step:
+        return pointcloud2_raw(msg)
+    fields = [Field(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    return np.frombuffer(data, dtype_from_pointfields(fields, step, bool(msg.is_bigendian)), count=h * w)
 
 
 def image_to_rgb(image: Any) -> np.ndarray:
