@@ -85,9 +85,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--extrinsic-kind",
-        choices=("published", "nominal"),
         default="published",
-        help="which calibration --extrinsic takes from the manifest (default published)",
+        metavar="published|nominal|FILE",
+        help="which calibration --extrinsic takes: the manifest's published or nominal set, or a "
+        "calibration.json written by `lidarbench calibrate` (or a twin's *.extrinsics.json) (default published)",
     )
     parser.add_argument(
         "--interpolate",
@@ -115,7 +116,7 @@ def execute(args: argparse.Namespace, metric: str) -> int:
         for finding in e.findings:
             print(finding, file=sys.stderr)
         return 2
-    except (OSError, KeyError) as e:
+    except (OSError, KeyError, ValueError) as e:
         print(f"lidarbench {metric}: error: {_oserror(e)}", file=sys.stderr)
         return 2
     try:
@@ -158,7 +159,16 @@ def _read(path: str, fmt: str | None) -> Any:
 def _extrinsic(sensor: str, kind: str) -> Any:
     from pipeline.manifest import load_manifest
 
-    return load_manifest().extrinsic(sensor, kind).matrix()
+    manifest = load_manifest()
+    if kind in ("published", "nominal"):
+        return manifest.extrinsic(sensor, kind).matrix()
+    from pipeline.calibration.extrinsics import load_extrinsics
+
+    name = manifest.sensor(sensor).name
+    chosen = load_extrinsics(kind, manifest)
+    if name not in chosen:
+        raise KeyError(f"{kind} has no extrinsic for {name}; it has: {', '.join(chosen) or 'none'}")
+    return chosen[name]
 
 
 def _oserror(e: Exception) -> str:

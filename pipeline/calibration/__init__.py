@@ -1,14 +1,26 @@
-"""Multi-lidar extrinsic calibration against the OS0 by joint GICP over still moments, with overlays."""
+"""Multi-lidar extrinsic calibration against the OS0 by joint GICP over still moments, with overlays.
 
-from pipeline.calibration.config import CalibrationConfig
-from pipeline.calibration.extrinsics import load_extrinsics, manifest_extrinsics
-from pipeline.calibration.result import CalibrationResult, SensorCalibration, read_calibration
+Names are imported lazily so that reading an extrinsics file (e.g. `lidarbench ape --extrinsic-kind
+calibration.json`) does not load the registration libraries."""
 
-__all__ = [
-    "CalibrationConfig",
-    "CalibrationResult",
-    "SensorCalibration",
-    "load_extrinsics",
-    "manifest_extrinsics",
-    "read_calibration",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "CalibrationConfig": "pipeline.calibration.config",
+    "CalibrationResult": "pipeline.calibration.result",
+    "SensorCalibration": "pipeline.calibration.result",
+    "read_calibration": "pipeline.calibration.result",
+    "load_extrinsics": "pipeline.calibration.extrinsics",
+    "manifest_extrinsics": "pipeline.calibration.extrinsics",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'pipeline.calibration' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)
