@@ -259,7 +259,10 @@ class ClientSession:
     def _loop(self) -> None:
         last = time.perf_counter()
         while not self._stop.is_set():
-            self._wake.wait(timeout=1 / 60 if self.clock.playing else 0.25)
+            # Ticks start at most 60 times a second while playing: the wait is what is left of
+            # the period after the last tick's render, not a full period on top of it.
+            period = 1 / 60 if self.clock.playing else 0.25
+            self._wake.wait(timeout=max(0.0, period - (time.perf_counter() - last)))
             self._wake.clear()
             if self._stop.is_set():
                 break
