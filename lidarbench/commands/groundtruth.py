@@ -20,6 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_common(p)
     p.add_argument("--resolution", type=float, help="NDT cell size in metres (default 0.5)")
+    p.add_argument("--refine", action="store_true", help="refine each NDT pose by GICP on the dense map")
     p.set_defaults(func=run)
 
 
@@ -38,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
             if args.voxel <= 0:
                 raise ValueError(f"--voxel must be positive, got {args.voxel}")
             config.map.denoise.voxel = args.voxel
+        if args.refine:
+            config.refine.enabled = True
         if args.resolution is not None:
             config.ndt["resolution"] = args.resolution
     except (ValueError, TypeError) as exc:

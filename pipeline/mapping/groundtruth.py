@@ -1,6 +1,6 @@
 """Ground truth the paper's way: the prior map (Algorithm 1), then NDT localisation of every spinning-lidar
-scan against it (then, by default, a GICP refinement of each pose on the dense map; groundtruth_ndt.tum
-keeps the NDT-only result); the trajectory is of base_link in the map frame, TUM with the scan stamps."""
+scan against it (optionally then a GICP refinement of each pose on the dense map; groundtruth_ndt.tum
+then keeps the NDT-only result); the trajectory is of base_link in the map frame, TUM with the scan stamps."""
 
 from __future__ import annotations
 

@@ -1,7 +1,9 @@
-"""Optional last step of the ground truth: each NDT pose refined by GICP of the (deskewed) scan against
-the dense prior map. NDT's cell Gaussians leave a small orientation bias that depends on the cell and
-scan-voxel sizes; point-to-distribution GICP on the dense map removes it. A refinement that moves a pose
-by more than the limits, or does not converge, is rejected and the NDT pose kept."""
+"""Optional last step of the ground truth (off by default): each NDT pose refined by GICP of the
+(deskewed) scan against the dense prior map. NDT's cell Gaussians leave a small orientation bias that
+depends on the cell and scan-voxel sizes, which GICP removes on still scans; but on the 25-30 s twin runs
+measured so far it made the in-motion rotation error larger (lab 0.109 -> 0.173 deg, corridor 0.171 ->
+0.246 deg), so it stays an option. A refinement that moves a pose by more than the limits, or does not
+converge, is rejected and the NDT pose kept."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from pipeline.progress import Progress, silent
 
 @dataclass
 class RefineConfig:
-    enabled: bool = True
+    enabled: bool = False
     map_resolution: float = 0.05
     scan_resolution: float = 0.1
     max_distance: float = 0.3
