@@ -251,7 +251,9 @@ def test_hidden_sequence_sends_no_ground_truth(world):
     assert compare.plot is None and compare.by_error is None and compare.align is None
     for i in world["ids"]:
         o = compare.overlays[f"sub:{i}"]
-        assert f"est/sub:{i}" in compare.nodes and len(o.errors) == 0 and not np.isfinite(o.coverage)
+        # Not even the submissions' own paths: a good estimate would show the ground truth.
+        assert f"est/sub:{i}" not in compare.nodes and f"marker/sub:{i}" not in compare.nodes
+        assert len(o.positions) == 0 and len(o.errors) == 0 and not np.isfinite(o.coverage)
         assert {k: v for k, v in o.stats.items() if k != "_align"} == {}
     # The legend has the leaderboard's figures and nothing computed here (no max, no own rmse).
     for mean, std, rmse, cov in PUBLISHED:
@@ -323,14 +325,14 @@ def test_visible_sequence_shows_ground_truth_and_a_toggle_hides_it(world):
 @pytest.mark.slow
 def test_leaderboard_link_to_a_hidden_sequence(world):
     """A leaderboard link straight into the comparison of a hidden sequence: the linked
-    submission is drawn as uploaded, with its published figures."""
+    submission is listed with its published figures, and its trajectory is not drawn."""
     app, ids = world["app"], world["ids"]
     _set_hidden(world["db"], SEQ, True)
     page, s = _open(world, viewer_link(app.url, SEQ, [ids[0]], view="Compare"))
     compare = s.views["Compare"]
     _until(lambda: list(compare.overlays) == [f"sub:{ids[0]}"], what="the linked submission")
     assert "gt" not in compare.nodes and compare.plot is None
-    est = compare.overlays[f"sub:{ids[0]}"].positions
-    assert np.allclose(est[0], 0.0)  # re-centred on its own first pose, not aligned to anything
+    assert len(compare.overlays[f"sub:{ids[0]}"].positions) == 0
+    assert not any(name.startswith(("est/", "marker/")) for name in compare.nodes)
     assert "(as published)" in compare.legend.content
     page.close()

@@ -73,23 +73,10 @@ def compute_overlay(ref: Any, est: Any, candidate: Candidate, colour: tuple[int,
                    dict(result.stats), result.coverage, list(result.warnings))
 
 
-def unaligned_overlay(est: Any, candidate: Candidate, colour: tuple[int, int, int],
-                      extrinsic: np.ndarray | None) -> Overlay:
-    """The estimate as uploaded (turned into base_link when it is a sensor's), re-centred on its
-    own first pose: nothing of it depends on the ground truth. No errors, no statistics."""
-    from pipeline.evaluation import apply_extrinsic
-
-    warnings = []
-    if extrinsic is not None:
-        try:
-            est = apply_extrinsic(est, extrinsic)
-        except ValueError as exc:  # no orientation: the sensor's own positions are drawn
-            warnings.append(str(exc))
-    order = np.argsort(est.stamps, kind="stable")
-    positions = np.asarray(est.positions, dtype=np.float64)[order]
-    origin = positions[0] if len(positions) else np.zeros(3)
-    return Overlay(candidate, colour, np.asarray(est.stamps, dtype=np.float64)[order], np.zeros(0),
-                   positions - origin, {}, float("nan"), warnings)
+def figures_only_overlay(candidate: Candidate, colour: tuple[int, int, int]) -> Overlay:
+    """A submission on a hidden sequence: its leaderboard figures only. Its trajectory is not drawn,
+    because a good estimate would show the hidden ground truth to within its error."""
+    return Overlay(candidate, colour, np.zeros(0), np.zeros(0), np.zeros((0, 3)), {}, float("nan"), [])
 
 
 def published_figures(p: dict[str, float | None] | None) -> str:
@@ -162,8 +149,8 @@ class CompareView(View):
         self._drawn = self._plot_state = None
         self.hidden = ctx.gt_hidden
         if self.hidden:
-            gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b><br><i>Submissions are drawn as uploaded "
-                         "(not aligned); scores are the leaderboard's.</i>")
+            gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b><br><i>Only the leaderboard's scores are "
+                         "shown: a submission's trajectory would reveal the ground truth to within its error.</i>")
         elif ctx.ground_truth is None:
             gui.add_html("<i>No ground truth for this sequence: nothing to compare against.</i>")
         wanted = {f"sub:{i}" for i in ctx.selection.submissions}
@@ -232,12 +219,12 @@ class CompareView(View):
                 continue
             c = self.candidates[key]
             colour = PALETTE[n % len(PALETTE)]
+            if self.hidden:
+                overlays[key] = figures_only_overlay(c, colour)
+                continue
             try:
                 est = load_candidate(c, ctx.settings.database_url)
-                if self.hidden:
-                    o = unaligned_overlay(est, c, colour, self._extrinsic(c))
-                else:
-                    o = compute_overlay(ctx.ground_truth, est, c, colour, ctx.track.origin, self._extrinsic(c), align)
+                o = compute_overlay(ctx.ground_truth, est, c, colour, ctx.track.origin, self._extrinsic(c), align)
             except Exception as exc:  # bad uploads are shown, not raised
                 ctx.errors.append(f"{c.label}: {exc}")
                 continue
@@ -298,7 +285,7 @@ class CompareView(View):
             self.node("gt_now", scene.add_icosphere(f"{self.root_name}/gt_now", radius=0.08,
                                                            color=GT_COLOUR))
         top = max([float(o.errors.max()) for o in overlays.values() if len(o.errors)] or [1.0])
-        for key, o in overlays.items():
+        for key, o in overlays.items() if not self.hidden else ():
             if not self.hidden and self.by_error.value:
                 c = colour_scalar(o.errors, 0.0, top)
                 colours: Any = np.stack([c[:-1], c[1:]], axis=1) if len(c) > 1 else o.colour
