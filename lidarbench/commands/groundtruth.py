@@ -19,7 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "has them, and on digital-twin bags the errors against the exact truth (trajectory and map).",
     )
     add_common(p)
-    p.add_argument("--resolution", type=float, help="NDT cell size in metres (default 0.5)")
+    p.add_argument("--resolution", type=float, help="NDT cell size in metres (default 0.75)")
     p.add_argument("--refine", action="store_true", help="refine each NDT pose by GICP on the dense map")
     p.set_defaults(func=run)
 

@@ -24,8 +24,10 @@ from pipeline.trajectory import Trajectory, write_tum
 @dataclass
 class GroundTruthConfig:
     map: MapConfig = field(default_factory=MapConfig)
-    # NDT settings (pipeline.ndt.NdtConfig fields); the finer cells suit a dense prior map
-    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.5, "scan_voxel": 0.15, "min_fitness": 0.3})
+    # NDT settings (pipeline.ndt.NdtConfig fields). 0.75 m cells: on the twin runs 0.5 m and 1.0 m gave
+    # 0.19-0.24 deg rotation RMSE on a short run where 0.75 m gave 0.11; min_fitness 0.3 because the map
+    # covers only what the Avia and the OS0 fill saw
+    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.75, "scan_voxel": 0.15, "min_fitness": 0.3})
     refine: RefineConfig = field(default_factory=RefineConfig)
 
     @classmethod
