@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lidarbench.commands._common import fail, print_json
+from lidarbench.commands._common import fail, print_json, with_progress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,9 +51,7 @@ def map_config(args: argparse.Namespace) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.diagnostics import InputError
     from pipeline.mapping.build import build_map, summary
-    from pipeline.progress import Cancelled, TqdmProgress
 
     if not args.bag.exists():
         return fail(f"{args.bag}: no such bag")
@@ -61,15 +59,9 @@ def run(args: argparse.Namespace) -> int:
         config = map_config(args)
     except (ValueError, TypeError) as exc:
         return fail(str(exc))
-    bar = TqdmProgress(desc="build-map")
-    try:
-        result = build_map(args.bag, args.out, config, bar.as_progress(), args.extrinsics)
-    except (InputError, OSError, ValueError, KeyError) as exc:
-        return fail(str(exc).strip("'\""))
-    except Cancelled as exc:
-        return fail(str(exc), code=130)
-    finally:
-        bar.close()
+    result, code = with_progress("build-map", lambda p: build_map(args.bag, args.out, config, p, args.extrinsics))
+    if result is None:
+        return code
     doc = summary(result)
     if args.json:
         print_json(doc)

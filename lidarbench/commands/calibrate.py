@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lidarbench.commands._common import fail, print_json
+from lidarbench.commands._common import fail, print_json, with_progress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,9 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pipeline.calibration.config import CalibrationConfig
     from pipeline.calibration.run import calibrate_bag
-    from pipeline.diagnostics import InputError
     from pipeline.manifest import load_manifest
-    from pipeline.progress import TqdmProgress
 
     manifest = load_manifest()
     try:
@@ -41,13 +39,10 @@ def run(args: argparse.Namespace) -> int:
                                    livox_frames=args.livox_frames)
     except (KeyError, ValueError) as exc:
         return fail(str(exc).strip("'\""))
-    bar = TqdmProgress("calibrate")
-    try:
-        result, warnings = calibrate_bag(args.bag, config, bar.as_progress(), manifest)
-    except (InputError, ValueError, KeyError, OSError) as exc:
-        return fail(str(exc))
-    finally:
-        bar.close()
+    done, code = with_progress("calibrate", lambda p: calibrate_bag(args.bag, config, p, manifest))
+    if done is None:
+        return code
+    result, warnings = done
     json_path, urdf_path = result.write(args.out)
     if args.json:
         print_json({**result.to_dict(), "warnings": warnings, "json": str(json_path), "urdf": str(urdf_path)})

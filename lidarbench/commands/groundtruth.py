@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from lidarbench.commands._common import fail, print_json
+from lidarbench.commands._common import fail, print_json, with_progress
 from lidarbench.commands.build_map import add_common
 
 
@@ -25,9 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.diagnostics import InputError
     from pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
-    from pipeline.progress import Cancelled, TqdmProgress
 
     if not args.bag.exists():
         return fail(f"{args.bag}: no such bag")
@@ -45,15 +43,9 @@ def run(args: argparse.Namespace) -> int:
             config.ndt["resolution"] = args.resolution
     except (ValueError, TypeError) as exc:
         return fail(str(exc))
-    bar = TqdmProgress(desc="groundtruth")
-    try:
-        result = generate_ground_truth(args.bag, args.out, config, bar.as_progress())
-    except (InputError, OSError, ValueError, KeyError) as exc:
-        return fail(str(exc).strip("'\""))
-    except Cancelled as exc:
-        return fail(str(exc), code=130)
-    finally:
-        bar.close()
+    result, code = with_progress("groundtruth", lambda p: generate_ground_truth(args.bag, args.out, config, p))
+    if result is None:
+        return code
     import json
 
     report = json.loads(result.files["report_json"].read_text())

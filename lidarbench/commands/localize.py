@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from lidarbench.commands._common import fail, print_json
+from lidarbench.commands._common import fail, print_json, with_progress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,9 +53,7 @@ def run(args: argparse.Namespace) -> int:
     import math
     import warnings
 
-    from pipeline.diagnostics import InputError
     from pipeline.ndt import NdtConfig
-    from pipeline.progress import Cancelled, TqdmProgress
 
     if (args.bag is None) == (args.scans is None):
         return fail("give either BAG or --scans DIR (not both)")
@@ -70,16 +68,10 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
     # open3d ships an older TBB than numba wants; numba then uses OpenMP, which is fine
     warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
-    bar = TqdmProgress(desc="localize")
-    progress = bar.as_progress()
-    try:
-        result, notes = _localize(args, config, progress)
-    except (InputError, OSError, ValueError, KeyError) as exc:
-        return fail(str(exc).strip("'\""))
-    except Cancelled as exc:
-        return fail(str(exc), code=130)
-    finally:
-        bar.close()
+    done, code = with_progress("localize", lambda p: _localize(args, config, p))
+    if done is None:
+        return code
+    result, notes = done
     return _write(args, result, notes)
 
 
