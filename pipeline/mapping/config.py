@@ -78,6 +78,20 @@ class FillConfig:
     min_gap: float = 0.1  # only OS0 points farther than this from the Avia map are added
     voxel_resolution: float = 0.3  # VGICP voxel map the OS0 frames are registered against
     source_resolution: float = 0.1  # OS0 frame downsampling for registration
+    # a frame is kept only when VGICP agrees with the odometry prior and matched most of the frame: a
+    # registration that slid far from the prior or found few correspondences places the frame wrongly, and
+    # every such point lands in "new space" (so the min_gap test cannot catch it)
+    min_inlier_fraction: float = 0.1  # first frames overlap only the Avia's ~70-degree view
+    # between the prior (odometry increment since the last kept frame) and VGICP; KISS-ICP's yaw is off by
+    # up to ~5 degrees in a fast turn, which VGICP must be free to correct (0.3 m / 2 deg kept no frame
+    # after the corridor twin's turn and NDT then lost the map)
+    max_correction_m: float = 1.0
+    max_correction_deg: float = 10.0
+    # added points are kept only in voxels that at least min_views kept frames agree on: a single badly
+    # placed frame then cannot add a ghost surface; 1 disables the consensus
+    # (corridor twin: 0.1 m x 3 views -> map mean 9 mm; 0.2 m x 2 views -> 34 mm; none -> 125 mm)
+    consensus_voxel: float = 0.1
+    min_views: int = 3
 
 
 @dataclass
