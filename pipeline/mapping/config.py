@@ -78,7 +78,7 @@ class FillConfig:
     min_gap: float = 0.1  # only OS0 points farther than this from the Avia map are added
     voxel_resolution: float = 0.3  # VGICP voxel map the OS0 frames are registered against
     source_resolution: float = 0.1  # OS0 frame downsampling for registration
-    # a frame is kept only when VGICP agrees with the odometry prior and matched most of the frame: a
+    # a frame is kept only when VGICP agrees with the odometry prior and matched enough of the frame: a
     # registration that slid far from the prior or found few correspondences places the frame wrongly, and
     # every such point lands in "new space" (so the min_gap test cannot catch it)
     min_inlier_fraction: float = 0.1  # first frames overlap only the Avia's ~70-degree view
