@@ -89,7 +89,8 @@ class FillConfig:
     max_correction_deg: float = 10.0
     # added points are kept only in voxels that at least min_views kept frames agree on: a single badly
     # placed frame then cannot add a ghost surface; 1 disables the consensus
-    # (corridor twin: 0.1 m x 3 views -> map mean 9 mm; 0.2 m x 2 views -> 34 mm; none -> 125 mm)
+    # (corridor twin: 0.1 m x 3 views -> map mean 9 mm; 0.2 m x 2 views -> 34 mm; none -> 125 mm;
+    # forest twin with the gates above: 6 mm, against 1353 mm before)
     consensus_voxel: float = 0.1
     min_views: int = 3
 
