@@ -30,9 +30,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="output TUM trajectory")
     p.add_argument("--resolution", type=float, default=1.0, help="NDT cell size in metres (default 1.0)")
     p.add_argument("--scan-voxel", type=float, default=0.3, help="scan voxel filter in metres, 0 = off")
-    p.add_argument("--neighbors", choices=("direct1", "direct7", "direct26", "radius"), default="radius",
-                   help="map cells each point is scored against (default radius: cells with a mean within one"
-                        " resolution, as PCL; direct7 is ~15%% faster but less accurate)")
+    p.add_argument("--neighbors", choices=("direct1", "direct7", "direct26", "radius"), default="direct7",
+                   help="map cells each point is scored against (default direct7: the point's cell and its 6 face"
+                        " neighbours; radius, cells with a mean within one resolution as PCL 1.13, is ~15%% slower"
+                        " and more accurate)")
     p.add_argument("--max-iterations", type=int, default=35)
     p.add_argument("--min-fitness", type=float, default=0.5, help="flag matches with a lower inlier fraction")
     p.add_argument("--max-jump", type=float, default=0.5,

@@ -26,8 +26,9 @@ class GroundTruthConfig:
     map: MapConfig = field(default_factory=MapConfig)
     # NDT settings (pipeline.ndt.NdtConfig fields). 0.75 m cells: on the twin runs 0.5 m and 1.0 m gave
     # 0.19-0.24 deg rotation RMSE on a short run where 0.75 m gave 0.11; min_fitness 0.3 because the map
-    # covers only what the Avia and the OS0 fill saw
-    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.75, "scan_voxel": 0.15, "min_fitness": 0.3})
+    # covers only what the Avia and the OS0 fill saw; RADIUS neighbours, the more accurate search (NdtConfig)
+    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.75, "scan_voxel": 0.15, "min_fitness": 0.3,
+                                                         "neighbor_search": "radius"})
     refine: RefineConfig = field(default_factory=RefineConfig)
 
     @classmethod

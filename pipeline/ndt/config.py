@@ -32,9 +32,10 @@ class NdtConfig:
     outlier_ratio: float = 0.55
     min_points_per_voxel: int = 6
     eigenvalue_ratio: float = 0.01
-    # RADIUS, not DIRECT7, by default: on the twin indoor scene DIRECT7 left 1.4x the translation
-    # error of RADIUS (1.35 vs 0.95 mm RMSE over 16 scans, bench/ndt_vs_pcl) for ~15 % less time
-    neighbor_search: NeighborSearch = NeighborSearch.RADIUS
+    # DIRECT7 by default, as Magnusson's and PCL's fast variant. RADIUS (PCL 1.13's own search) is more
+    # accurate for ~15 % more time: 0.95 vs 1.35 mm RMSE over 16 twin indoor scans (bench/ndt_vs_pcl), so
+    # the ground-truth pipeline (pipeline.mapping.groundtruth) chooses it explicitly.
+    neighbor_search: NeighborSearch = NeighborSearch.DIRECT7
 
     # scan preprocessing; 0 disables the voxel filter
     scan_voxel: float = 0.3
