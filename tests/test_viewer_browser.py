@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from viewer_support import open_tab, until
 
 from pipeline.trajectory import read_trajectory
 from pipeline.trajectory.core import Trajectory
@@ -119,29 +120,6 @@ def world(tmp_path_factory):
     app.stop()
 
 
-def _open(world, link: str):
-    app: ViewerApp = world["app"]
-    before = set(app.sessions)
-    page = world["browser"].new_page(viewport={"width": 1100, "height": 750})
-    page.goto(link)
-    deadline = time.time() + 30
-    while time.time() < deadline:
-        new = set(app.sessions) - before
-        if new:
-            session = app.sessions[max(new)]
-            session.wait_loaded()
-            return page, session
-        time.sleep(0.05)
-    raise TimeoutError("the page did not connect")
-
-
-def _until(predicate, timeout: float = 20.0, what: str = "condition") -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _not_blank(page, path: Path) -> float:
@@ -153,49 +131,49 @@ def _not_blank(page, path: Path) -> float:
 
 def test_browse_playback_from_the_page(world, tmp_path):
     app = world["app"]
-    page, s = _open(world, viewer_link(app.url, SEQ))
+    page, s = open_tab(world, viewer_link(app.url, SEQ))
     view = s.views["Browse"]
     assert s.active_view == "Browse"
     assert set(view.toggles) == {"OS0", "OS1", "Velo", "Avia"}
-    _until(lambda: all(f"lidar/{k}" in view.nodes for k in view.toggles), what="a cloud per lidar")
+    until(lambda: all(f"lidar/{k}" in view.nodes for k in view.toggles), what="a cloud per lidar")
     budget = int(view.budget.value)
     assert sum(len(view.nodes[f"lidar/{k}"].points) for k in view.toggles) <= budget
 
     page.get_by_role("button", name="Play").click()
-    _until(lambda: s.clock.playing, what="Play from the page")
+    until(lambda: s.clock.playing, what="Play from the page")
     t_play = s.clock.t
-    _until(lambda: s.clock.t > t_play + 1.0, what="time to advance while playing")
+    until(lambda: s.clock.t > t_play + 1.0, what="time to advance while playing")
     sent = view.frames_sent
-    _until(lambda: view.frames_sent > sent + 5, what="frames to stream")
+    until(lambda: view.frames_sent > sent + 5, what="frames to stream")
     assert s.fps.fps > 0
     page.get_by_role("button", name="Pause").click()
-    _until(lambda: not s.clock.playing, what="Pause from the page")
+    until(lambda: not s.clock.playing, what="Pause from the page")
 
     # Frame step lands exactly on the next OS0 frame stamp.
     s.seek(s.clock.start + 1.0)
     page.get_by_role("button", name="next ▶").click()
     stamps = s.step_stamps()
-    _until(lambda: s.clock.t in set(stamps.tolist()) and s.clock.t > s.clock.start + 1.0, what="frame step")
+    until(lambda: s.clock.t in set(stamps.tolist()) and s.clock.t > s.clock.start + 1.0, what="frame step")
 
     # Accumulation, colouring, platform and trail, side-panel images and the IMU plot.
     view.accumulate.value = 4
     view.colour_by.value = "intensity"
-    _until(lambda: view._rendered.get("OS0", ((),))[0].__len__() == 4, what="4 accumulated frames")
+    until(lambda: view._rendered.get("OS0", ((),))[0].__len__() == 4, what="4 accumulated frames")
     colours = view.nodes["lidar/OS0"].colors
     assert len(np.unique(colours.reshape(-1, 3), axis=0)) > 10
     assert {"platform", "trail", "grid"} <= set(view.nodes)
     assert np.allclose(view.nodes["platform"].position, s.context.track.pose(s.clock.t)[:3, 3], atol=1e-4)
     assert {("OS0", "range_image"), ("OS0", "reflectivity_image")} <= set(view.images)
     s.seek(s.clock.start + 2.0)
-    _until(lambda: all(img.image.shape[0] > 8 for img in view.images.values()), what="images")
-    _until(lambda: view.imu_plot is not None and len(view.imu_plot.data[0]) > 50, what="IMU plot")
+    until(lambda: all(img.image.shape[0] > 8 for img in view.images.values()), what="images")
+    until(lambda: view.imu_plot is not None and len(view.imu_plot.data[0]) > 50, what="IMU plot")
     assert view.imu_plot.data[0][-1] <= 0.0 + 1e-6 and view.imu_plot.data[0][0] >= -10.0
 
     # Follow camera: the world moves so that the platform stays where the camera looks.
     view.follow.value = True
     s.seek(s.clock.start + 2.8)
     target = s.context.track.pose(s.clock.t)[:3, 3]
-    _until(lambda: np.allclose(np.asarray(view.root.position) + view.nodes["platform"].position, 0, atol=1e-4)
+    until(lambda: np.allclose(np.asarray(view.root.position) + view.nodes["platform"].position, 0, atol=1e-4)
            and np.linalg.norm(target) > 0.5, what="camera following")
     view.follow.value = False
     # Faster than real time (the clock's arithmetic is unit-tested; here: the control reaches it).
@@ -203,25 +181,25 @@ def test_browse_playback_from_the_page(world, tmp_path):
     assert s.clock.speed == 4.0
     s.seek(s.clock.start)
     s.set_playing(True)
-    _until(lambda: s.clock.t > s.clock.start + 2.0, what="4x playback")
+    until(lambda: s.clock.t > s.clock.start + 2.0, what="4x playback")
     s.set_playing(False)
 
     # Per-lidar toggle hides that lidar.
     view.toggles["Velo"].value = False
-    _until(lambda: not view.nodes["lidar/Velo"].visible, what="Velo hidden")
+    until(lambda: not view.nodes["lidar/Velo"].visible, what="Velo hidden")
     _not_blank(page, tmp_path / "browse.png")
     page.close()
 
 
 def test_camera_images_in_the_side_panel(world):
     app = world["app"]
-    page, s = _open(world, viewer_link(app.url, "Cams01"))
+    page, s = open_tab(world, viewer_link(app.url, "Cams01"))
     view = s.views["Browse"]
     assert set(view.images) == {("L515", "color_image"), ("T265", "fisheye1_image")}
     assert s.context.ground_truth is None  # no truth: the platform stays at the origin
     s.seek(s.clock.start + 0.5)
-    _until(lambda: view.images[("L515", "color_image")].image.shape == (48, 64, 3), what="L515 colour image")
-    _until(lambda: view.images[("T265", "fisheye1_image")].image.shape == (80, 80, 3), what="T265 fisheye")
+    until(lambda: view.images[("L515", "color_image")].image.shape == (48, 64, 3), what="L515 colour image")
+    until(lambda: view.images[("T265", "fisheye1_image")].image.shape == (80, 80, 3), what="T265 fisheye")
     assert view.images[("L515", "color_image")].image[0, -1, 0] == 255
     assert "lidar/Velo" in view.nodes and "Cams01" in s.status.content and "fps" in s.status.content
     page.close()
@@ -229,11 +207,11 @@ def test_camera_images_in_the_side_panel(world):
 
 def test_calibration_overlay_switches_extrinsics(world, tmp_path):
     app = world["app"]
-    page, s = _open(world, viewer_link(app.url, SEQ))
+    page, s = open_tab(world, viewer_link(app.url, SEQ))
     page.get_by_role("button", name="Calibration").click()
-    _until(lambda: s.active_view == "Calibration", what="the calibration view")
+    until(lambda: s.active_view == "Calibration", what="the calibration view")
     view = s.views["Calibration"]
-    _until(lambda: view._rendered is not None and len(view.residuals) == 3, what="calibration clouds")
+    until(lambda: view._rendered is not None and len(view.residuals) == 3, what="calibration clouds")
     assert {f"sensor/{k}" for k in ("OS0", "OS1", "Velo", "Avia")} <= set(view.nodes)
     assert not s.views["Browse"].root.visible and view.root.visible
     assert view.kind.value == "twin"
@@ -241,7 +219,7 @@ def test_calibration_overlay_switches_extrinsics(world, tmp_path):
     assert "twin" in view.kind.options and "nominal" in view.kind.options
     # The twin was simulated with the published extrinsics: nominal ones fit measurably worse.
     view.kind.value = "nominal"
-    _until(lambda: view._rendered is not None and view._rendered[0] == "nominal", what="nominal extrinsics")
+    until(lambda: view._rendered is not None and view._rendered[0] == "nominal", what="nominal extrinsics")
     worse = dict(view.residuals)
     assert worse["OS1"].median_m > good["OS1"].median_m
     assert "NN med." in view.table.content and "Avia" in view.table.content
@@ -251,9 +229,9 @@ def test_calibration_overlay_switches_extrinsics(world, tmp_path):
 
 def test_map_view_recentred_with_ground_truth(world, tmp_path):
     app = world["app"]
-    page, s = _open(world, viewer_link(app.url, SEQ, view="Map"))
+    page, s = open_tab(world, viewer_link(app.url, SEQ, view="Map"))
     view = s.views["Map"]
-    _until(lambda: view.shown and "gt" in view.nodes, what="map tiles and trajectory")
+    until(lambda: view.shown and "gt" in view.nodes, what="map tiles and trajectory")
     levels = view.levels
     assert levels is not None and levels.centre[1] > 6.5e6
     tiles = {n: h for n, h in view.nodes.items() if n.startswith("tile/")}
@@ -264,7 +242,7 @@ def test_map_view_recentred_with_ground_truth(world, tmp_path):
     assert np.allclose(view.nodes["gt"].points[0, 0], gt_first, atol=1e-3)
     # A small budget coarsens tiles; only the tiles that changed are sent again.
     view.budget.value = 50_000
-    _until(lambda: 0 < view.points_shown <= 50_000, what="budget respected")
+    until(lambda: 0 < view.points_shown <= 50_000, what="budget respected")
     assert sum(len(h.points) for n, h in view.nodes.items() if n.startswith("tile/")) == view.points_shown
     assert max(view.shown.values()) > 0
     _not_blank(page, tmp_path / "map.png")
@@ -273,10 +251,10 @@ def test_map_view_recentred_with_ground_truth(world, tmp_path):
 
 def test_compare_view_from_a_leaderboard_link(world, tmp_path):
     app, ids = world["app"], world["ids"]
-    page, s = _open(world, viewer_link(app.url, SEQ, ids, view="Compare"))
+    page, s = open_tab(world, viewer_link(app.url, SEQ, ids, view="Compare"))
     view = s.views["Compare"]
     assert s.selection.submissions == tuple(ids) and s.active_view == "Compare"
-    _until(lambda: len(view.overlays) == 2, what="both submissions overlaid")
+    until(lambda: len(view.overlays) == 2, what="both submissions overlaid")
     for i in ids:
         assert f"est/sub:{i}" in view.nodes and f"marker/sub:{i}" in view.nodes
     rmse = [view.overlays[f"sub:{i}"].stats["rmse"] for i in ids]
@@ -285,13 +263,13 @@ def test_compare_view_from_a_leaderboard_link(world, tmp_path):
     assert "leaderboard" in s.header.content
     # The error plot's cursor follows the timeline.
     s.seek(s.clock.start + 2.0)
-    _until(lambda: abs(view.plot.data[0][np.argmax(view.plot.data[-1])] - 2.0) < 1e-6, what="cursor")
+    until(lambda: abs(view.plot.data[0][np.argmax(view.plot.data[-1])] - 2.0) < 1e-6, what="cursor")
     marker = np.array(view.nodes[f"marker/sub:{ids[0]}"].position, copy=True)
     s.seek(s.clock.start + 0.5)
-    _until(lambda: not np.allclose(view.nodes[f"marker/sub:{ids[0]}"].position, marker),
+    until(lambda: not np.allclose(view.nodes[f"marker/sub:{ids[0]}"].position, marker),
            what=f"marker move ({s.last_error}, t={s.clock.t - s.clock.start})")
     view.by_error.value = True
-    _until(lambda: view._drawn is not None and view._drawn[2], what="colour by error")
+    until(lambda: view._drawn is not None and view._drawn[2], what="colour by error")
     assert len(np.unique(view.nodes[f"est/sub:{ids[1]}"].colors.reshape(-1, 3), axis=0)) > 5
     _not_blank(page, tmp_path / "compare.png")
     page.close()
@@ -308,36 +286,36 @@ def test_links_into_the_viewer(world, form):
         link = Settings(viewer_url=app.url).viewer_link(SEQ, ids[1])
     else:
         link = f"{app.url}?sequence={SEQ}&submission={ids[1]}&view=Compare"
-    page, s = _open(world, link)
+    page, s = open_tab(world, link)
     assert s.selection.sequence == SEQ and s.selection.submissions == (ids[1],)
     assert s.context.files.name == SEQ and s.active_view == "Compare"
     view = s.views["Compare"]
-    _until(lambda: list(view.overlays) == [f"sub:{ids[1]}"], what="the linked submission overlaid")
+    until(lambda: list(view.overlays) == [f"sub:{ids[1]}"], what="the linked submission overlaid")
     page.close()
 
 
 def test_two_tabs_keep_their_own_time_and_camera(world):
     app = world["app"]
-    page_a, a = _open(world, viewer_link(app.url, SEQ))
-    page_b, b = _open(world, viewer_link(app.url, SEQ, view="Map"))
+    page_a, a = open_tab(world, viewer_link(app.url, SEQ))
+    page_b, b = open_tab(world, viewer_link(app.url, SEQ, view="Map"))
     assert a is not b and a.client.client_id != b.client.client_id
     a.seek(a.clock.start + 2.5)
     b.seek(b.clock.start + 0.5)
-    _until(lambda: a.slider.value == 2.5 and b.slider.value == 0.5, what="independent sliders")
+    until(lambda: a.slider.value == 2.5 and b.slider.value == 0.5, what="independent sliders")
     assert a.active_view == "Browse" and b.active_view == "Map"
-    _until(lambda: not np.allclose(a.client.camera.position, b.client.camera.position), what="own cameras")
+    until(lambda: not np.allclose(a.client.camera.position, b.client.camera.position), what="own cameras")
     # Each tab's nodes are its own: hiding a lidar in tab A leaves tab B's browser alone.
     b.show_view("Browse")
-    _until(lambda: "lidar/OS0" in b.views["Browse"].nodes, what="tab B browsing")
+    until(lambda: "lidar/OS0" in b.views["Browse"].nodes, what="tab B browsing")
     a.views["Browse"].toggles["OS0"].value = False
-    _until(lambda: not a.views["Browse"].nodes["lidar/OS0"].visible, what="tab A hides OS0")
+    until(lambda: not a.views["Browse"].nodes["lidar/OS0"].visible, what="tab A hides OS0")
     assert b.views["Browse"].nodes["lidar/OS0"].visible
     # Tab B switches sequence from its panel; tab A stays where it was.
     b.sequence_dropdown.value = "Indoor06"
-    _until(lambda: b.context.files.name == "Indoor06" and b._loaded.is_set(), what="tab B on Indoor06")
+    until(lambda: b.context.files.name == "Indoor06" and b._loaded.is_set(), what="tab B on Indoor06")
     assert b.context.source is None and b.context.ground_truth is not None
     assert a.context.files.name == SEQ and a.slider.value == 2.5
     page_a.close()
     page_b.close()
-    _until(lambda: a.client.client_id not in app.sessions and b.client.client_id not in app.sessions,
+    until(lambda: a.client.client_id not in app.sessions and b.client.client_id not in app.sessions,
            what="sessions closed with their tabs")

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+from viewer_support import open_tab, until
 
 from pipeline.trajectory import read_trajectory
 from pipeline.trajectory.core import Trajectory
@@ -184,33 +185,13 @@ def carries_trajectory(arr: np.ndarray, truth: np.ndarray, tol: float = 2e-3) ->
 
 
 def _open(world, link: str) -> tuple[Any, ClientSession]:
-    app: ViewerApp = world["app"]
-    before = set(app.sessions)
-    page = world["browser"].new_page(viewport={"width": 1000, "height": 700})
-    page.goto(link)
-    deadline = time.time() + 30
-    while time.time() < deadline:
-        new = set(app.sessions) - before
-        if new:
-            session = app.sessions[max(new)]
-            session.wait_loaded()
-            return page, session
-        time.sleep(0.05)
-    raise TimeoutError("the page did not connect")
+    return open_tab(world, link, viewport=(1000, 700))
 
-
-def _until(predicate, timeout: float = 20.0, what: str = "condition") -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _switch(session: ClientSession, name: str, view: str) -> None:
     session.sequence_dropdown.value = name
-    _until(lambda: session.context.files.name == name and session._pending_sequence is None
+    until(lambda: session.context.files.name == name and session._pending_sequence is None
            and session._loaded.is_set(), what=f"tab on {name}")
     session.show_view(view)
 
@@ -219,7 +200,7 @@ def _choose_all(session: ClientSession) -> None:
     view = session.views["Compare"]
     for cb in view.checks.values():
         cb.value = True
-    _until(lambda: len(view.overlays) == len(view.checks) and view._drawn is not None, what="overlays drawn")
+    until(lambda: len(view.overlays) == len(view.checks) and view._drawn is not None, what="overlays drawn")
 
 
 def _visit_every_view(session: ClientSession) -> None:
@@ -291,7 +272,7 @@ def test_visible_sequence_shows_ground_truth_and_a_toggle_hides_it(world):
     assert {"gt", "gt_now"} <= set(compare.nodes) and compare.plot is not None
     assert all(len(o.errors) > 10 for o in compare.overlays.values())
     compare.by_error.value = True
-    _until(lambda: compare._drawn is not None and compare._drawn[2], what="colour by error")
+    until(lambda: compare._drawn is not None and compare._drawn[2], what="colour by error")
     _visit_every_view(s)
     assert "gt" in s.views["Map"].nodes
     assert sum(carries_trajectory(a, truth) for a in tap.arrays()) >= 2  # compare and map polylines
@@ -301,7 +282,7 @@ def test_visible_sequence_shows_ground_truth_and_a_toggle_hides_it(world):
     s.show_view("Compare")
     t_before = s.clock.t
     _set_hidden(world["db"], SEQ, True)
-    _until(lambda: s.context.gt_hidden and s._loaded.is_set() and s._pending_sequence is None,
+    until(lambda: s.context.gt_hidden and s._loaded.is_set() and s._pending_sequence is None,
            what="the tab to notice the hidden setting")
     assert s.context.ground_truth is None and s.hidden_label.visible
     assert abs(s.clock.t - t_before) < 1e-6  # same moment after the reload
@@ -314,7 +295,7 @@ def test_visible_sequence_shows_ground_truth_and_a_toggle_hides_it(world):
 
     # And shown again.
     _set_hidden(world["db"], SEQ, False)
-    _until(lambda: not s.context.gt_hidden and s._loaded.is_set() and s._pending_sequence is None,
+    until(lambda: not s.context.gt_hidden and s._loaded.is_set() and s._pending_sequence is None,
            what="the tab to notice the visible setting")
     _choose_all(s)
     assert "gt" in s.views["Compare"].nodes
@@ -330,7 +311,7 @@ def test_leaderboard_link_to_a_hidden_sequence(world):
     _set_hidden(world["db"], SEQ, True)
     page, s = _open(world, viewer_link(app.url, SEQ, [ids[0]], view="Compare"))
     compare = s.views["Compare"]
-    _until(lambda: list(compare.overlays) == [f"sub:{ids[0]}"], what="the linked submission")
+    until(lambda: list(compare.overlays) == [f"sub:{ids[0]}"], what="the linked submission")
     assert "gt" not in compare.nodes and compare.plot is None
     assert len(compare.overlays[f"sub:{ids[0]}"].positions) == 0
     assert not any(name.startswith(("est/", "marker/")) for name in compare.nodes)
