@@ -115,8 +115,8 @@ def whole_process(case: str, ref: Path, est: Path, runs: int) -> Timing:
 
 
 def _ours_in_process(ref: Path, est: Path) -> tuple[float, int]:
-    from pipeline.evaluation import ApeConfig, evaluate_ape
-    from pipeline.trajectory import read_trajectory
+    from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+    from lidarbench.pipeline.trajectory import read_trajectory
 
     result = evaluate_ape(read_trajectory(ref).trajectory, read_trajectory(est).trajectory, ApeConfig(align="se3"))
     return result.stats["rmse"], result.matched

@@ -22,13 +22,12 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.bags.decode import normalise, pointcloud2_raw
+from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, pointfields
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.bags.typestore import build_typestore
+from lidarbench.pipeline.bags.writer import BagWriter
 from rosbags.rosbag1 import Reader
-
-from pipeline.bags.decode import normalise, pointcloud2_raw
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, pointfields
-from pipeline.bags.reader import open_bag
-from pipeline.bags.typestore import build_typestore
-from pipeline.bags.writer import BagWriter
 
 AVIA_POINTS = 24_000  # 240k points/s at 10 Hz
 

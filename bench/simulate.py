@@ -25,9 +25,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.twin import LIDAR_KEYS, SceneConfig, SimConfig, simulate  # noqa: E402
-from pipeline.twin.lidar import Caster  # noqa: E402
-from pipeline.twin.scenes import build_scene  # noqa: E402
+from lidarbench.pipeline.twin import LIDAR_KEYS, SceneConfig, SimConfig, simulate  # noqa: E402
+from lidarbench.pipeline.twin.lidar import Caster  # noqa: E402
+from lidarbench.pipeline.twin.scenes import build_scene  # noqa: E402
 
 
 def raycast_bound(config: SimConfig, repeats: int = 3) -> tuple[float, float]:

@@ -21,11 +21,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from web.viewer.app import ClientSession, ViewerApp
-from web.viewer.data import ViewerSettings
-from web.viewer.headless import chromium, count_animation_frames
-from web.viewer.links import viewer_link
+from lidarbench.web.viewer.app import ClientSession, ViewerApp
+from lidarbench.web.viewer.data import ViewerSettings
+from lidarbench.web.viewer.headless import chromium, count_animation_frames
+from lidarbench.web.viewer.links import viewer_link
 
 SEQ = "BenchOS0"
 
@@ -43,7 +42,7 @@ def stage_times(session: ClientSession, frames: int, budget: int | None) -> dict
     """Median ms per frame of each stage as the browser view runs them, synchronously on the
     session (no playback clock); plus, as the reference, the reader's frame_at (normalised copy
     of every point) followed by the same preparation."""
-    from web.viewer.playback import colour_frames, prepare_cloud
+    from lidarbench.web.viewer.playback import colour_frames, prepare_cloud
 
     view = session.views["Browse"]
     ctx = session.context

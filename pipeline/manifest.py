@@ -7,14 +7,17 @@ from __future__ import annotations
 import json
 import os
 from functools import cached_property
+from importlib.resources import files
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_MANIFEST = REPO_ROOT / "data_manifest.json"
+# The manifest and the dataset files it names (paths relative to this root) are package data of `lidarbench`:
+# in a checkout lidarbench/data_manifest.json and lidarbench/data are symlinks to the top-level copies.
+PACKAGE_ROOT = Path(str(files("lidarbench")))
+DEFAULT_MANIFEST = PACKAGE_ROOT / "data_manifest.json"
 
 Release = Literal["previous", "enhanced"]
 Environment = Literal["indoor", "forest", "road"]
@@ -26,7 +29,7 @@ class _Model(BaseModel):
 
 
 class GroundTruthFile(_Model):
-    path: str = Field(description="path relative to the repository root")
+    path: str = Field(description="path relative to the package root (the repository root in a checkout)")
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     format: Literal["tum", "tiers_csv", "fastlio_csv"]
     poses: int = Field(gt=0)
@@ -91,7 +94,7 @@ class Extrinsic(_Model):
     source: str
 
     def matrix(self) -> np.ndarray:
-        from pipeline.geometry import pose_matrix
+        from lidarbench.pipeline.geometry import pose_matrix
 
         return pose_matrix(np.array(self.translation), np.array(self.quaternion_xyzw))
 
@@ -148,7 +151,7 @@ class Manifest(_Model):
         return list(self.topics[release])
 
     def resolve(self, relative: str) -> Path:
-        return REPO_ROOT / relative
+        return PACKAGE_ROOT / relative
 
 
 def load_manifest(path: str | Path | None = None) -> Manifest:

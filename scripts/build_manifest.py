@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.geometry import invert, ypr_matrix  # noqa: E402
+from lidarbench.pipeline.geometry import invert, ypr_matrix  # noqa: E402
 
 TIERS = ROOT / "data" / "tiers"
 KEYS = {"OS0-128": "OS0", "OS1-64": "OS1", "VLP-16": "Velo", "Horizon": "Hori", "Avia": "Avia",

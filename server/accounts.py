@@ -7,10 +7,9 @@ import hashlib
 import re
 import secrets
 
+from lidarbench.server.models import User
 from sqlalchemy import select
 from sqlalchemy.orm import Session
-
-from server.models import User
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
 

@@ -8,17 +8,16 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
-
-from pipeline.manifest import load_manifest
-from server import errors
-from server.catalog import Catalog
-from server.db import prepare
-from server.jobs.dispatcher import Dispatcher
-from server.jobs.store import mark_interrupted
-from server.limits import BodySizeLimit
-from server.pages import WEB
-from server.routers import jobs, leaderboard, pages, sequences, submissions, users
-from server.settings import Settings
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.server import errors
+from lidarbench.server.catalog import Catalog
+from lidarbench.server.db import prepare
+from lidarbench.server.jobs.dispatcher import Dispatcher
+from lidarbench.server.jobs.store import mark_interrupted
+from lidarbench.server.limits import BodySizeLimit
+from lidarbench.server.pages import WEB
+from lidarbench.server.routers import jobs, leaderboard, pages, sequences, submissions, users
+from lidarbench.server.settings import Settings
 
 DESCRIPTION = """Scores SLAM trajectories on the TIERS multi-lidar dataset and runs the ground-truth jobs.
 

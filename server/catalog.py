@@ -7,12 +7,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lidarbench.pipeline.manifest import Manifest, Sequence
+from lidarbench.server.models import SequenceSetting
+from lidarbench.server.twins import TWIN_RELEASE, Twin, find_twins
 from sqlalchemy import select
 from sqlalchemy.orm import Session
-
-from pipeline.manifest import Manifest, Sequence
-from server.models import SequenceSetting
-from server.twins import TWIN_RELEASE, Twin, find_twins
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 MAP_SUFFIXES = (".pcd", ".ply")

@@ -6,13 +6,12 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request
+from lidarbench.pipeline.manifest import Manifest
+from lidarbench.server.accounts import user_for_token
+from lidarbench.server.catalog import Catalog
+from lidarbench.server.models import User
+from lidarbench.server.settings import Settings
 from sqlalchemy.orm import Session
-
-from pipeline.manifest import Manifest
-from server.accounts import user_for_token
-from server.catalog import Catalog
-from server.models import User
-from server.settings import Settings
 
 TOKEN_COOKIE = "lidarbench_token"
 

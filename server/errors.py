@@ -5,18 +5,17 @@ from __future__ import annotations
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.server.jobs.store import JobStateError
+from lidarbench.server.scoring import NotScorable
+from lidarbench.server.submitting import FieldErrors, LimitExceeded, NotAllowed
 from starlette.exceptions import HTTPException as StarletteHTTPException
-
-from pipeline.diagnostics import InputError
-from server.jobs.store import JobStateError
-from server.scoring import NotScorable
-from server.submitting import FieldErrors, LimitExceeded, NotAllowed
 
 
 def _json(status: int, detail: str, errors: list[dict[str, object]] | None = None,
           request: Request | None = None, headers: dict[str, str] | None = None) -> Response:
     if request is not None and _wants_html(request):
-        from server.routers.pages import TEMPLATES
+        from lidarbench.server.routers.pages import TEMPLATES
 
         return TEMPLATES.TemplateResponse(request, "error.html", {"status": status, "detail": detail},
                                           status_code=status, headers=headers)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from lidarbench.server.schemas import SubmissionMeta
+from lidarbench.server.submitting import FieldErrors
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
-
-from server.schemas import SubmissionMeta
-from server.submitting import FieldErrors
 
 META_FIELDS = tuple(SubmissionMeta.model_fields)
 
@@ -29,7 +28,7 @@ def meta_from_fields(values: Mapping[str, object]) -> SubmissionMeta:
 
 async def read_limited(upload: UploadFile | None, max_bytes: int) -> tuple[str, bytes]:
     """The file's name and bytes, or FieldErrors / HTTP 413 when missing or too large."""
-    from server.limits import TooLarge
+    from lidarbench.server.limits import TooLarge
 
     if upload is None or not isinstance(upload, UploadFile) or not upload.filename:
         raise FieldErrors({"file": "choose a trajectory file to upload (TUM, TIERS CSV, KITTI or EuRoC)"})

@@ -14,14 +14,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.manifest import PACKAGE_ROOT, Manifest
+from lidarbench.server.catalog import Catalog, modality
+from lidarbench.server.models import Submission
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from pipeline.manifest import REPO_ROOT, Manifest
-from server.catalog import Catalog, modality
-from server.models import Submission
-
-TIERS = REPO_ROOT / "data" / "tiers"
+TIERS = PACKAGE_ROOT / "data" / "tiers"
 METHOD_NAMES = {"FLIO": "FAST-LIO", "LLOM": "LiLi-OM", "LLOMR": "LiLi-OM (rotating)", "LIOL": "LIO-Livox",
                 "LVXM": "Livox Mapping", "LEGO": "LeGO-LOAM"}
 PLATFORMS = ("Intel PC", "AGX MAX", "AGX 30W", "UP Xtreme", "NX 15W")

@@ -15,11 +15,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from pipeline.diagnostics import InputError
-from pipeline.manifest import GroundTruthFile, Manifest
-from pipeline.trajectory.core import Trajectory
-from server.catalog import Catalog
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.manifest import GroundTruthFile, Manifest
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.server.catalog import Catalog
 
 FRAMES = ("sensor", "base_link")
 MAX_PLOT_POINTS = 1500
@@ -73,7 +72,7 @@ def ground_truth_file(manifest: Manifest, sequence: str) -> GroundTruthFile:
 
 
 def load_ground_truth(source: Manifest | Catalog, sequence: str) -> tuple[GroundTruthFile, Trajectory]:
-    from pipeline.trajectory.read import parse_trajectory
+    from lidarbench.pipeline.trajectory.read import parse_trajectory
 
     twin = source.twin(sequence) if isinstance(source, Catalog) else None
     if twin is not None:
@@ -86,7 +85,7 @@ def load_ground_truth(source: Manifest | Catalog, sequence: str) -> tuple[Ground
 
 def read_upload(upload: Upload) -> tuple[Trajectory, str, list[str]]:
     """Parse the uploaded file (InputError with file:line findings when it is not usable)."""
-    from pipeline.trajectory.read import parse_trajectory
+    from lidarbench.pipeline.trajectory.read import parse_trajectory
 
     if not upload.data.strip():
         raise InputError.single("the file is empty", upload.filename)
@@ -105,7 +104,7 @@ def sensor_extrinsic(catalog: Catalog, sequence: str, sensor: str) -> np.ndarray
 
 
 def ape_config(catalog: Catalog, sequence: str, upload: Upload) -> Any:
-    from pipeline.evaluation import ApeConfig
+    from lidarbench.pipeline.evaluation import ApeConfig
 
     extrinsic = sensor_extrinsic(catalog, sequence, upload.sensor) if upload.frame == "sensor" else None
     return ApeConfig(align="se3", extrinsic=extrinsic)
@@ -113,7 +112,7 @@ def ape_config(catalog: Catalog, sequence: str, upload: Upload) -> Any:
 
 def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
     """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError."""
-    from pipeline.evaluation import evaluate_ape
+    from lidarbench.pipeline.evaluation import evaluate_ape
 
     estimate, fmt, read_warnings = read_upload(upload)
     gt_file, reference = load_ground_truth(catalog, sequence)

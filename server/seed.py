@@ -11,18 +11,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
+from lidarbench.pipeline.manifest import Manifest, load_manifest
+from lidarbench.server.accounts import add_user, hash_token, rotate_token
+from lidarbench.server.db import prepare
+from lidarbench.server.models import Submission, User
+from lidarbench.server.schemas import SubmissionMeta
+from lidarbench.server.scoring import load_ground_truth
+from lidarbench.server.settings import Settings
+from lidarbench.server.submitting import create_submission
 from sqlalchemy import select
 from sqlalchemy.orm import Session
-
-from pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
-from pipeline.manifest import Manifest, load_manifest
-from server.accounts import add_user, hash_token, rotate_token
-from server.db import prepare
-from server.models import Submission, User
-from server.schemas import SubmissionMeta
-from server.scoring import load_ground_truth
-from server.settings import Settings
-from server.submitting import create_submission
 
 DEMO_USER = "demo"
 

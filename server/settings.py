@@ -63,7 +63,7 @@ class Settings:
         The URL pattern is the viewer's (web.viewer.links: the selection travels in viser's websocket path)."""
         if not self.viewer_url:
             return None
-        from web.viewer.links import viewer_link
+        from lidarbench.web.viewer.links import viewer_link
 
         return viewer_link(self.viewer_url, sequence, [submission_id] if submission_id is not None else [],
                            view="Compare")

@@ -6,17 +6,16 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.manifest import Manifest
+from lidarbench.pipeline.trajectory.formats import FORMAT_NAMES
+from lidarbench.server.catalog import Catalog, lidar_keys
+from lidarbench.server.models import Submission, User, utcnow
+from lidarbench.server.schemas import SubmissionMeta
+from lidarbench.server.scoring import NotScorable, Upload, score_upload, sha256
+from lidarbench.server.settings import Settings
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
-
-from pipeline.diagnostics import InputError
-from pipeline.manifest import Manifest
-from pipeline.trajectory.formats import FORMAT_NAMES
-from server.catalog import Catalog, lidar_keys
-from server.models import Submission, User, utcnow
-from server.schemas import SubmissionMeta
-from server.scoring import NotScorable, Upload, score_upload, sha256
-from server.settings import Settings
 
 
 @dataclass

@@ -15,8 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pipeline.manifest import GroundTruth, GroundTruthFile, Manifest, Sequence
+from lidarbench.pipeline.manifest import GroundTruth, GroundTruthFile, Manifest, Sequence
 
 TWIN_RELEASE = "digital twin"  # shown where a manifest sequence shows "previous" / "enhanced"
 TWIN_GT_KIND = "twin truth"
@@ -51,13 +50,13 @@ class Twin:
 
     def load_ground_truth(self) -> Any:
         """The exact base_link trajectory (a pipeline Trajectory)."""
-        from pipeline.trajectory.read import parse_trajectory
+        from lidarbench.pipeline.trajectory.read import parse_trajectory
 
         return parse_trajectory(self.truth.read_bytes(), self.truth.name, "tum").trajectory
 
     def extrinsic(self, manifest: Manifest, sensor: str) -> np.ndarray:
         """sensor -> base_link as simulated; KeyError when the twin did not simulate that lidar."""
-        from pipeline.calibration import load_extrinsics
+        from lidarbench.pipeline.calibration import load_extrinsics
 
         name = manifest.sensor(sensor).name
         used = load_extrinsics(self.extrinsics, manifest)
@@ -118,8 +117,8 @@ def _name_problem(name: str, dataset: set[str], taken: set[str]) -> str | None:
 
 
 def _read_twin(folder: Path, sim_json: Path) -> Twin | None:
-    from pipeline.twin.config import SimConfig
-    from pipeline.twin.simulate import output_paths
+    from lidarbench.pipeline.twin.config import SimConfig
+    from lidarbench.pipeline.twin.simulate import output_paths
 
     try:
         doc = json.loads(sim_json.read_text(encoding="utf-8"))

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+from lidarbench.pipeline.manifest import Manifest, Sequence
+from lidarbench.server.catalog import Catalog, local_artifacts, scorable
+from lidarbench.server.models import Job, Submission
+from lidarbench.server.schemas import JobOut, SequenceOut, SubmissionOut, TwinOut
+from lidarbench.server.settings import Settings
+from lidarbench.server.twins import Twin
 from sqlalchemy.orm import Session
-
-from pipeline.manifest import Manifest, Sequence
-from server.catalog import Catalog, local_artifacts, scorable
-from server.models import Job, Submission
-from server.schemas import JobOut, SequenceOut, SubmissionOut, TwinOut
-from server.settings import Settings
-from server.twins import Twin
 
 
 def submission_out(sub: Submission, settings: Settings) -> SubmissionOut:

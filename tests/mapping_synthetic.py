@@ -7,9 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
+from lidarbench.pipeline.geometry import invert
 from scipy.spatial.transform import Rotation
-
-from pipeline.geometry import invert
 
 
 @dataclass
@@ -161,7 +160,7 @@ def imu_of(
     motion, duration: float, rate: float = 200.0, gyro_sigma: float = 0.002, accel_sigma: float = 0.01, seed: int = 1
 ):
     """Body-frame angular rate and specific force of the moving platform, with white noise."""
-    from pipeline.mapping.still import ImuSeries
+    from lidarbench.pipeline.mapping.still import ImuSeries
 
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration, 1.0 / rate)

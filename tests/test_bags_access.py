@@ -7,11 +7,10 @@ import sys
 
 import numpy as np
 import pytest
-
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE
-from pipeline.bags.reader import open_bag
-from pipeline.bags.writer import BagWriter
-from pipeline.diagnostics import InputError
+from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.bags.writer import BagWriter
+from lidarbench.pipeline.diagnostics import InputError
 
 OS0_TIMES = [100.0, 100.1, 100.2, 100.35, 100.4, 100.9]  # uneven on purpose
 AVIA_TIMES = [100.05, 100.15, 100.25, 100.45]

@@ -7,10 +7,9 @@ import subprocess
 import sys
 
 import numpy as np
-
-from pipeline.bags.layouts import L515_DTYPE, LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
-from pipeline.bags.writer import BagWriter
-from pipeline.manifest import load_manifest
+from lidarbench.pipeline.bags.layouts import L515_DTYPE, LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
+from lidarbench.pipeline.bags.writer import BagWriter
+from lidarbench.pipeline.manifest import load_manifest
 
 CLOUDS = {
     "OS0": (OUSTER_DTYPE, 128 * 64, 128),

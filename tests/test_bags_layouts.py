@@ -6,10 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from rosbags.rosbag1 import Reader
-from rosbags.typesys import Stores, get_typestore
-
-from pipeline.bags.layouts import (
+from lidarbench.pipeline.bags.layouts import (
     FLOAT32,
     L515_DTYPE,
     LIVOX_POINT_DTYPE,
@@ -22,7 +19,9 @@ from pipeline.bags.layouts import (
     dtype_from_pointfields,
     pointfields,
 )
-from pipeline.bags.writer import BagWriter
+from lidarbench.pipeline.bags.writer import BagWriter
+from rosbags.rosbag1 import Reader
+from rosbags.typesys import Stores, get_typestore
 
 # (name, offset, datatype) and point_step as published by the drivers (ouster_example ROS1,
 # velodyne_pointcloud XYZIRT / PointXYZIR, realsense2_camera pointcloud filter).
@@ -109,9 +108,8 @@ def test_dtype_from_pointfields_inverts_pointfields():
 def test_large_clouds_are_serialised_exactly_as_rosbags_would(tmp_path, fmt):
     """Clouds above the chunk size take the writer's no-copy path; rosbags' plain reader must read them
     back and the bytes must equal rosbags' own serialisation of the same message."""
+    from lidarbench.pipeline.bags.typestore import build_typestore
     from rosbags.rosbag2 import Reader as Reader2
-
-    from pipeline.bags.typestore import build_typestore
 
     big = np.zeros(2048 * 16, OUSTER_DTYPE)  # 1.5 MB > 1 MB chunk threshold
     big["x"] = np.arange(big.size)

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.bags.writer import BagWriter
 from rosbags.rosbag1 import Reader as Reader1
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import Reader as Reader2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE
-from pipeline.bags.reader import open_bag
-from pipeline.bags.writer import BagWriter
 
 LIVOX = "livox_ros_driver/msg/CustomMsg"
 

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-
-from pipeline.bags.layouts import L515_DTYPE, LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
-from pipeline.bags.reader import open_bag
-from pipeline.bags.writer import BagWriter, topic_for
-from pipeline.manifest import load_manifest
+from lidarbench.pipeline.bags.layouts import L515_DTYPE, LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.bags.writer import BagWriter, topic_for
+from lidarbench.pipeline.manifest import load_manifest
 
 rng = np.random.default_rng(11)
 

@@ -5,18 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from pipeline.bags.frames import FixFrame, ImageFrame, ImuFrame, OdometryFrame, PointFrame, PoseFrame
-from pipeline.bags.geodesy import enu_to_geodetic, geodetic_to_enu
-from pipeline.bags.layouts import (
+from lidarbench.pipeline.bags.frames import FixFrame, ImageFrame, ImuFrame, OdometryFrame, PointFrame, PoseFrame
+from lidarbench.pipeline.bags.geodesy import enu_to_geodetic, geodetic_to_enu
+from lidarbench.pipeline.bags.layouts import (
     L515_DTYPE,
     LIVOX_POINT_DTYPE,
     OUSTER_DTYPE,
     VELODYNE_DTYPE,
     VELODYNE_LEGACY_DTYPE,
 )
-from pipeline.bags.reader import open_bag
-from pipeline.bags.writer import BagWriter
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.bags.writer import BagWriter
 
 FORMATS = [("ros1", "sqlite3", "rt.bag"), ("ros2", "sqlite3", "rt_db3"), ("ros2", "mcap", "rt_mcap")]
 T0 = 1_650_000_000.125

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 import pytest
-
-from pipeline.calibration.gicp import joint_gicp
-from pipeline.calibration.residuals import residuals
-from pipeline.calibration.result import difference
-from pipeline.geometry import ypr_matrix
+from lidarbench.pipeline.calibration.gicp import joint_gicp
+from lidarbench.pipeline.calibration.residuals import residuals
+from lidarbench.pipeline.calibration.result import difference
+from lidarbench.pipeline.geometry import ypr_matrix
 
 BOXES = [(12, 0.1, 3, -6, -4, 0), (12, 0.1, 3, -6, 4, 0), (0.1, 8, 3, -6, -4, 0), (0.1, 8, 3, 6, -4, 0),
          (12, 8, 0.1, -6, -4, -0.1), (12, 8, 0.1, -6, -4, 3), (1, 1, 1, 2, 1, 0), (0.5, 2, 1.5, -3, -2, 0),

@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.geometry import invert, matrices_to_pose, pose_matrices, ypr_matrix
-from pipeline.manifest import REPO_ROOT, load_manifest
-from pipeline.trajectory import Trajectory, read_trajectory, write_tum
+from lidarbench.pipeline.geometry import invert, matrices_to_pose, pose_matrices, ypr_matrix
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.trajectory import Trajectory, read_trajectory, write_tum
+from repo import REPO_ROOT
 
 GT = REPO_ROOT / "data" / "tiers" / "ground_truth" / "GT_indoor06.csv"
 
@@ -58,7 +58,7 @@ def test_reading_a_calibration_stays_import_light(tmp_path: Path) -> None:
     calib.write_text(json.dumps({"sensors": [{"sensor": "OS1-64", "matrix": np.eye(4).tolist()}]}))
     code = (f"import sys; from lidarbench.cli import main; main(['ape', {str(GT)!r}, {str(GT)!r}, '--extrinsic', "
             f"'OS1', '--extrinsic-kind', {str(calib)!r}, '--json']); "
-            "print([m for m in ('open3d', 'small_gicp', 'viser', 'server') if m in sys.modules])")
+            "print([m for m in ('open3d', 'small_gicp', 'viser', 'lidarbench.server') if m in sys.modules])")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stderr
     assert load_manifest().sensor("OS1").name == "OS1-64"

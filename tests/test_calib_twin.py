@@ -9,15 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.calibration import CalibrationConfig, load_extrinsics, read_calibration
+from lidarbench.pipeline.calibration.overlay import overlay
+from lidarbench.pipeline.calibration.result import difference
+from lidarbench.pipeline.calibration.run import calibrate_bag
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
 from scipy.spatial.transform import Rotation
-
-from pipeline.bags.reader import open_bag
-from pipeline.calibration import CalibrationConfig, load_extrinsics, read_calibration
-from pipeline.calibration.overlay import overlay
-from pipeline.calibration.result import difference
-from pipeline.calibration.run import calibrate_bag
-from pipeline.manifest import load_manifest
-from pipeline.twin import SceneConfig, SimConfig, simulate
 
 pytestmark = pytest.mark.slow
 LIDARS = ("OS1-64", "VLP-16", "Avia", "Horizon")

@@ -9,11 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+from lidarbench.pipeline.trajectory import read_trajectory, write_trajectory
+from repo import REPO_ROOT
 from test_eval_support import assert_stats_equal, evo_ape, noisy, rigid
-
-from pipeline.evaluation import ApeConfig, evaluate_ape
-from pipeline.manifest import REPO_ROOT
-from pipeline.trajectory import read_trajectory, write_trajectory
 
 GT = REPO_ROOT / "data" / "tiers" / "ground_truth"
 REF = GT / "GT_indoor08.csv"
@@ -139,6 +138,6 @@ def test_ape_imports_neither_open3d_nor_viser_nor_server(est_csv: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     last = json.loads(proc.stdout.strip().splitlines()[-1])
     assert last["code"] == 0
-    top = {m.split(".")[0] for m in last["modules"]}
-    assert not top & {"open3d", "viser", "server", "web"}
+    top = {m.split(".")[0] for m in last["modules"]} | {".".join(m.split(".")[:2]) for m in last["modules"]}
+    assert not top & {"open3d", "viser", "lidarbench.server", "lidarbench.web"}
     assert "matplotlib" not in top  # only with --plot

@@ -11,12 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.evaluation import ApeConfig, RpeConfig, evaluate_ape, evaluate_rpe
+from lidarbench.pipeline.trajectory import read_trajectory
+from lidarbench.pipeline.trajectory.core import Trajectory
+from repo import REPO_ROOT
 from test_eval_support import VARIANTS, EvoRun, assert_stats_equal, evo_ape, evo_rpe
-
-from pipeline.evaluation import ApeConfig, RpeConfig, evaluate_ape, evaluate_rpe
-from pipeline.manifest import REPO_ROOT
-from pipeline.trajectory import read_trajectory
-from pipeline.trajectory.core import Trajectory
 
 GT_FILES = sorted((REPO_ROOT / "data" / "tiers" / "ground_truth").glob("*.csv"))
 WINDOW = 300  # estimates cover a window of the run, to keep evo's per-pose Python loops quick

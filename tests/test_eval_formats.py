@@ -8,12 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+from lidarbench.pipeline.trajectory import read_trajectory, write_trajectory
+from lidarbench.pipeline.trajectory.core import Trajectory
+from repo import REPO_ROOT
 from test_eval_support import VARIANTS, assert_stats_equal, evo_ape
-
-from pipeline.evaluation import ApeConfig, evaluate_ape
-from pipeline.manifest import REPO_ROOT
-from pipeline.trajectory import read_trajectory, write_trajectory
-from pipeline.trajectory.core import Trajectory
 
 GT = REPO_ROOT / "data" / "tiers" / "ground_truth"
 # (ground truth, estimate format): fastlio_csv needs stamps since sensor start, as in the FAST-LIO files

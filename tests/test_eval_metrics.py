@@ -7,8 +7,7 @@ import json
 
 import numpy as np
 import pytest
-
-from pipeline.evaluation import (
+from lidarbench.pipeline.evaluation import (
     ApeConfig,
     DivergedRule,
     EvaluationError,
@@ -17,13 +16,14 @@ from pipeline.evaluation import (
     evaluate_ape,
     evaluate_rpe,
 )
-from pipeline.evaluation.alignment import AlignmentError, umeyama
-from pipeline.evaluation.kitti import kitti_segment_errors
-from pipeline.evaluation.points import points_score
-from pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices, rotation_angles
-from pipeline.manifest import REPO_ROOT, load_manifest
-from pipeline.trajectory import read_trajectory
-from pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.evaluation.alignment import AlignmentError, umeyama
+from lidarbench.pipeline.evaluation.kitti import kitti_segment_errors
+from lidarbench.pipeline.evaluation.points import points_score
+from lidarbench.pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices, rotation_angles
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.trajectory import read_trajectory
+from lidarbench.pipeline.trajectory.core import Trajectory
+from repo import REPO_ROOT
 
 
 def _yaw(angles: np.ndarray) -> np.ndarray:

@@ -12,9 +12,8 @@ import numpy as np
 from evo.core import metrics as evo_metrics
 from evo.core import sync as evo_sync
 from evo.core.trajectory import PosePath3D, PoseTrajectory3D
-
-from pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices
-from pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices
+from lidarbench.pipeline.trajectory.core import Trajectory
 
 EVO_RELATION = {
     "trans": evo_metrics.PoseRelation.translation_part,

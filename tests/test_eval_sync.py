@@ -6,10 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from evo.core import sync as evo_sync
+from lidarbench.pipeline.evaluation.sync import AssociationError, associate, interpolate, match_time_indices
+from lidarbench.pipeline.trajectory.core import Trajectory
 from test_eval_support import evo_path
-
-from pipeline.evaluation.sync import AssociationError, associate, interpolate, match_time_indices
-from pipeline.trajectory.core import Trajectory
 
 
 def _traj(stamps: np.ndarray, rng: np.random.Generator, has_stamps: bool = True) -> Trajectory:

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.manifest import Manifest, load_manifest
 from pydantic import ValidationError
-
-from pipeline.manifest import REPO_ROOT, Manifest, load_manifest
+from repo import REPO_ROOT
 
 TIERS = REPO_ROOT / "data" / "tiers"
 

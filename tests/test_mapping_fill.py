@@ -1,10 +1,9 @@
 """The OS0 fill's guards: a registration off its prior is left out, a lone frame cannot add a ghost surface."""
 
 import numpy as np
+from lidarbench.pipeline.mapping.config import FillConfig, MapConfig
+from lidarbench.pipeline.mapping.fill import check_registration, consensus
 from scipy.spatial.transform import Rotation
-
-from pipeline.mapping.config import FillConfig, MapConfig
-from pipeline.mapping.fill import check_registration, consensus
 
 
 def pose(x: float, yaw_deg: float) -> np.ndarray:

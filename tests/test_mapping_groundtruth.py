@@ -4,13 +4,12 @@ issue's accuracy targets asserted on the twin's exact truth (scene mesh and traj
 import json
 
 import pytest
-
-from pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
-from pipeline.progress import Cancelled, Progress
+from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
+from lidarbench.pipeline.progress import Cancelled, Progress
 
 
 def short_twin(out_dir):
-    from pipeline.twin import MotionConfig, SceneConfig, SimConfig, simulate
+    from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig, simulate
 
     config = SimConfig(
         scene=SceneConfig("indoor_lab", seed=0),
@@ -58,7 +57,7 @@ def test_groundtruth_on_a_short_twin_meets_the_targets(twin, tmp_path):
 
 @pytest.mark.slow
 def test_build_map_stops_when_cancelled(twin, tmp_path):
-    from pipeline.mapping.build import build_map
+    from lidarbench.pipeline.mapping.build import build_map
 
     polls = []
 

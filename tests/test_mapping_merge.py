@@ -2,15 +2,14 @@
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.geometry import invert
+from lidarbench.pipeline.mapping.config import MergeConfig
+from lidarbench.pipeline.mapping.merge import merge_submaps
+from lidarbench.pipeline.mapping.odometry import frame_xyz
+from lidarbench.pipeline.mapping.still import StillPeriod
+from lidarbench.pipeline.mapping.submaps import Submap
 from mapping_synthetic import cone_frame, room_mesh, scene_of
 from scipy.spatial.transform import Rotation
-
-from pipeline.geometry import invert
-from pipeline.mapping.config import MergeConfig
-from pipeline.mapping.merge import merge_submaps
-from pipeline.mapping.odometry import frame_xyz
-from pipeline.mapping.still import StillPeriod
-from pipeline.mapping.submaps import Submap
 
 
 def pose(x: float, y: float, yaw_deg: float) -> np.ndarray:

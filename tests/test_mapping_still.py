@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.mapping.config import MapConfig, StillConfig
+from lidarbench.pipeline.mapping.odometry import Odometry
+from lidarbench.pipeline.mapping.still import ImuSeries, detect_still, imu_quiet
 from mapping_synthetic import TWO_MOVES, imu_of, pose_at
-
-from pipeline.mapping.config import MapConfig, StillConfig
-from pipeline.mapping.odometry import Odometry
-from pipeline.mapping.still import ImuSeries, detect_still, imu_quiet
 
 
 def truth_odometry(motion, duration: float, jitter: float = 0.0, seed: int = 3) -> Odometry:

@@ -3,14 +3,13 @@
 import numpy as np
 import open3d as o3d
 import pytest
+from lidarbench.pipeline.geometry import invert
+from lidarbench.pipeline.mapping.config import DenoiseConfig, SubmapConfig
+from lidarbench.pipeline.mapping.denoise import denoise, project_to_surfaces, voxel_mean
+from lidarbench.pipeline.mapping.odometry import Odometry, deskew, frame_xyz
+from lidarbench.pipeline.mapping.still import StillPeriod
+from lidarbench.pipeline.mapping.submaps import integrate_submaps
 from mapping_synthetic import TWO_MOVES, cone_frame, make_sequence, pose_at, room_mesh, scene_of, spin_frame
-
-from pipeline.geometry import invert
-from pipeline.mapping.config import DenoiseConfig, SubmapConfig
-from pipeline.mapping.denoise import denoise, project_to_surfaces, voxel_mean
-from pipeline.mapping.odometry import Odometry, deskew, frame_xyz
-from pipeline.mapping.still import StillPeriod
-from pipeline.mapping.submaps import integrate_submaps
 
 
 def distances(scene, points: np.ndarray, pose: np.ndarray = np.eye(4)) -> np.ndarray:

@@ -7,12 +7,11 @@ import math
 
 import numpy as np
 import pytest
-
-from pipeline.geometry import ypr_matrix
-from pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register
-from pipeline.ndt.line_search import more_thuente
-from pipeline.ndt.registration import _Problem
-from pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints
+from lidarbench.pipeline.geometry import ypr_matrix
+from lidarbench.pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register
+from lidarbench.pipeline.ndt.line_search import more_thuente
+from lidarbench.pipeline.ndt.registration import _Problem
+from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints
 
 SCAN = LidarPattern(rings=64, columns=1024)
 
@@ -154,7 +153,7 @@ def test_map_cells_are_regularised_and_filtered():
 
 
 def test_map_from_pcd_and_ply_files(tmp_path, map_points):
-    from pipeline.ndt.io import read_cloud, write_cloud
+    from lidarbench.pipeline.ndt.io import read_cloud, write_cloud
 
     for suffix in (".pcd", ".ply"):
         path = tmp_path / f"map{suffix}"
@@ -209,9 +208,8 @@ def test_hessian_covariance_on_request(scene, ndt_map):
 
 
 def test_rotation_derivatives_match_finite_differences():
+    from lidarbench.pipeline.ndt.angles import rotation_derivatives
     from scipy.spatial.transform import Rotation
-
-    from pipeline.ndt.angles import rotation_derivatives
 
     angles = np.array([0.1, -0.2, 0.3])
     rot, d_rot, dd_rot = rotation_derivatives(angles)

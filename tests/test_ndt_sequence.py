@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.geometry import ypr_matrix
+from lidarbench.pipeline.ndt import NdtConfig, NdtMap, localize_each, localize_sequence
+from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
+from lidarbench.pipeline.progress import Cancelled, Progress
 from scipy.spatial.transform import Rotation
-
-from pipeline.geometry import ypr_matrix
-from pipeline.ndt import NdtConfig, NdtMap, localize_each, localize_sequence
-from pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
-from pipeline.progress import Cancelled, Progress
 
 SCAN = LidarPattern(rings=64, columns=1024)
 

@@ -11,12 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.ndt.io import write_cloud
+from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene
+from lidarbench.pipeline.trajectory import read_trajectory
 from scipy.interpolate import interp1d
 from scipy.spatial.transform import Rotation, Slerp
-
-from pipeline.ndt.io import write_cloud
-from pipeline.ndt.synthetic import LidarPattern, SyntheticScene
-from pipeline.trajectory import read_trajectory
 
 pytestmark = pytest.mark.slow
 
@@ -33,8 +32,7 @@ def lidar_truth(base_tum: Path, extrinsics: Path, stamps: np.ndarray) -> np.ndar
 @pytest.fixture(scope="module")
 def twin(tmp_path_factory):
     import open3d as o3d
-
-    from pipeline.twin import SceneConfig, SimConfig, simulate
+    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
 
     out = tmp_path_factory.mktemp("ndt_twin")
     config = SimConfig(scene=SceneConfig("indoor_lab", seed=0), duration_s=3.0, sensors=("OS0",),

@@ -8,14 +8,14 @@ import subprocess
 import httpx
 import numpy as np
 import pytest
+from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.trajectory import parse_trajectory
+from lidarbench.server.scoring import load_ground_truth
+from lidarbench.server.seed import DEMO_RUNS, DemoRun, demo_trajectory
+from lidarbench.web.viewer.links import Selection, parse_selection, viewer_link
+from repo import REPO_ROOT
 from test_server_support import LiveServer, upload
-
-from pipeline.evaluation import ApeConfig, evaluate_ape
-from pipeline.manifest import REPO_ROOT, load_manifest
-from pipeline.trajectory import parse_trajectory
-from server.scoring import load_ground_truth
-from server.seed import DEMO_RUNS, DemoRun, demo_trajectory
-from web.viewer.links import Selection, parse_selection, viewer_link
 
 VIEWER = "http://viewer.test:8080/"
 

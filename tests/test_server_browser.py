@@ -6,10 +6,9 @@ from __future__ import annotations
 import shutil
 
 import pytest
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.server.seed import DEMO_RUNS, demo_trajectory
 from test_server_support import LiveServer
-
-from pipeline.manifest import load_manifest
-from server.seed import DEMO_RUNS, demo_trajectory
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",

@@ -7,16 +7,15 @@ import re
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.trajectory import parse_trajectory
+from lidarbench.server.app import create_app
+from lidarbench.server.scoring import load_ground_truth
+from lidarbench.server.seed import DemoRun, demo_trajectory
+from lidarbench.server.settings import Settings
 from starlette.routing import Mount
 from test_server_support import LiveServer, upload, wait_job
-
-from pipeline.evaluation import ApeConfig, evaluate_ape
-from pipeline.manifest import load_manifest
-from pipeline.trajectory import parse_trajectory
-from server.app import create_app
-from server.scoring import load_ground_truth
-from server.seed import DemoRun, demo_trajectory
-from server.settings import Settings
 
 HIDDEN, VISIBLE = "Indoor07", "Indoor06"
 

@@ -5,10 +5,9 @@ from __future__ import annotations
 import time
 
 import pytest
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.server.seed import DEMO_RUNS, demo_trajectory
 from test_server_support import STEPS_KIND, LiveServer, pid_alive, upload, wait_job
-
-from pipeline.manifest import load_manifest
-from server.seed import DEMO_RUNS, demo_trajectory
 
 ENV = {"LIDARBENCH_EXTRA_JOB_KINDS": STEPS_KIND, "LIDARBENCH_CANCEL_GRACE_S": "1.5"}
 

@@ -5,18 +5,17 @@ from __future__ import annotations
 import json
 
 import pytest
+from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.trajectory import read_trajectory
 from test_server_support import LiveServer, wait_job
-
-from pipeline.evaluation import ApeConfig, evaluate_ape
-from pipeline.manifest import load_manifest
-from pipeline.trajectory import read_trajectory
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def twin_server(tmp_path_factory):
-    from pipeline.twin import SceneConfig, SimConfig, simulate
+    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
 
     data = tmp_path_factory.mktemp("pipeline") / "data"
     config = SimConfig(scene=SceneConfig("indoor_lab", seed=2), duration_s=8.0, seed=2, sensors=("OS0", "Avia"),

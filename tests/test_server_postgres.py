@@ -11,10 +11,9 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.server.seed import DEMO_RUNS, demo_trajectory
 from test_server_support import LiveServer, free_port, upload, wait_job
-
-from pipeline.manifest import load_manifest
-from server.seed import DEMO_RUNS, demo_trajectory
 
 pytestmark = [pytest.mark.postgres, pytest.mark.slow]
 

@@ -7,12 +7,11 @@ from pathlib import Path
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
+from lidarbench.server.accounts import add_user, user_for_token
+from lidarbench.server.db import prepare
+from lidarbench.server.models import Base
+from lidarbench.server.settings import Settings
 from sqlalchemy import inspect
-
-from server.accounts import add_user, user_for_token
-from server.db import prepare
-from server.models import Base
-from server.settings import Settings
 
 
 def test_migrations_create_exactly_the_models_schema(tmp_path):

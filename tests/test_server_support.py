@@ -15,8 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-
-from pipeline.manifest import REPO_ROOT
+from repo import REPO_ROOT
 
 
 def free_port() -> int:

@@ -8,17 +8,16 @@ import shutil
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.calibration import load_extrinsics
+from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+from lidarbench.pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.trajectory import parse_trajectory, read_trajectory
+from lidarbench.server.app import create_app
+from lidarbench.server.seed import DemoRun, demo_trajectory
+from lidarbench.server.settings import Settings
 from test_server_hidden_gt import all_requests, walk
 from test_server_support import LiveServer, upload, wait_job
-
-from pipeline.calibration import load_extrinsics
-from pipeline.evaluation import ApeConfig, evaluate_ape
-from pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
-from pipeline.manifest import load_manifest
-from pipeline.trajectory import parse_trajectory, read_trajectory
-from server.app import create_app
-from server.seed import DemoRun, demo_trajectory
-from server.settings import Settings
 
 TWIN = "Twin-Lab"
 SHADOW = "Indoor06"  # a manifest sequence: a twin run in its folder is that sequence's local data
@@ -43,7 +42,7 @@ def twin_estimate(truth, extrinsic: np.ndarray, seed: int, drift: float = 0.01, 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    from pipeline.twin import SceneConfig, SimConfig, simulate
+    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
 
     manifest = load_manifest()
     data = tmp_path_factory.mktemp("twin") / "data"

@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from pipeline.trajectory import (
+from lidarbench.pipeline.trajectory import (
     FORMAT_NAMES,
     Trajectory,
     format_trajectory,
@@ -167,7 +166,7 @@ def test_column_header_line_is_skipped_and_reported():
 
 
 def test_errors_after_a_header_name_the_right_line():
-    from pipeline.diagnostics import InputError
+    from lidarbench.pipeline.diagnostics import InputError
 
     text = "# comment\ntimestamp x y z qx qy qz qw\n" + "\n".join(TUM_LINES) + "\n1.3 0 0 0 0 0 x 1\n"
     with pytest.raises(InputError) as err:

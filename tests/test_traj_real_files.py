@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from pipeline.diagnostics import Severity
-from pipeline.manifest import load_manifest
-from pipeline.trajectory import parse_trajectory, read_trajectory
+from lidarbench.pipeline.diagnostics import Severity
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.trajectory import parse_trajectory, read_trajectory
 
 GT_FILES = [f for s in load_manifest().sequences for f in s.ground_truth.files]
 

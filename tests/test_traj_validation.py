@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from pipeline.diagnostics import InputError, Severity
-from pipeline.trajectory import format_trajectory, parse_trajectory, read_trajectory
-from pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.diagnostics import InputError, Severity
+from lidarbench.pipeline.trajectory import format_trajectory, parse_trajectory, read_trajectory
+from lidarbench.pipeline.trajectory.core import Trajectory
 
 GOOD = "1.0 0 0 0 0 0 0 1\n1.1 0.1 0 0 0 0 0 1\n"
 

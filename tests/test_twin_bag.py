@@ -12,13 +12,12 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
-
-from pipeline.bags.layouts import OUSTER_DTYPE, VELODYNE_DTYPE
-from pipeline.bags.reader import open_bag
-from pipeline.manifest import load_manifest
-from pipeline.progress import Cancelled, Progress
-from pipeline.twin import MotionConfig, SceneConfig, SimConfig, cached, rebuild, simulate
-from pipeline.twin.encode import RANGE_IMAGE_MM_PER_COUNT
+from lidarbench.pipeline.bags.layouts import OUSTER_DTYPE, VELODYNE_DTYPE
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.progress import Cancelled, Progress
+from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig, cached, rebuild, simulate
+from lidarbench.pipeline.twin.encode import RANGE_IMAGE_MM_PER_COUNT
 
 QUICK_MOTION = MotionConfig(initial_still_s=0.5, ramp_s=0.5, stop_every_s=30.0)
 EXPECTED = {
@@ -172,8 +171,9 @@ def test_ros2_output(tmp_path):
 
 def test_cli_choices_match_the_library():
     """The command keeps its own copies (to stay import-light); they must not drift from the twin's."""
+    from lidarbench.pipeline.twin import LIDAR_KEYS, RESOLUTIONS, SCENES
+
     from lidarbench.commands import simulate as cmd
-    from pipeline.twin import LIDAR_KEYS, RESOLUTIONS, SCENES
 
     assert cmd.SCENES == SCENES and cmd.SENSORS == LIDAR_KEYS and cmd.RESOLUTIONS == tuple(RESOLUTIONS)
     out = subprocess.run(

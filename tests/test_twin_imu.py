@@ -6,11 +6,10 @@ import json
 
 import numpy as np
 import pytest
-
-from pipeline.bags.geodesy import geodetic_to_enu
-from pipeline.bags.reader import open_bag
-from pipeline.twin import MotionConfig, NoiseConfig, SceneConfig, SimConfig, rebuild, simulate
-from pipeline.twin.imu import ideal_imu, integrate_imu, synthesize_imu
+from lidarbench.pipeline.bags.geodesy import geodetic_to_enu
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.twin import MotionConfig, NoiseConfig, SceneConfig, SimConfig, rebuild, simulate
+from lidarbench.pipeline.twin.imu import ideal_imu, integrate_imu, synthesize_imu
 
 QUICK_MOTION = MotionConfig(initial_still_s=0.5, ramp_s=0.5, stop_every_s=30.0)
 

@@ -7,13 +7,12 @@ import dataclasses
 
 import numpy as np
 import pytest
-
-from pipeline.manifest import load_manifest
-from pipeline.twin import MotionConfig, NoiseConfig, SceneConfig
-from pipeline.twin.lidar import Caster, scan, sensor_poses
-from pipeline.twin.motion import Motion
-from pipeline.twin.scenes import build_scene
-from pipeline.twin.sensors import lidar_spec
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.twin import MotionConfig, NoiseConfig, SceneConfig
+from lidarbench.pipeline.twin.lidar import Caster, scan, sensor_poses
+from lidarbench.pipeline.twin.motion import Motion
+from lidarbench.pipeline.twin.scenes import build_scene
+from lidarbench.pipeline.twin.sensors import lidar_spec
 
 QUICK_MOTION = MotionConfig(initial_still_s=0.5, ramp_s=0.5, stop_every_s=30.0)
 

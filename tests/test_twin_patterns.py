@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from pipeline.manifest import load_manifest
-from pipeline.twin import NoiseConfig
-from pipeline.twin.patterns import AVIA_PATTERN, HORIZON_PATTERN, VLP16_ELEVATIONS, ouster_rays, velodyne_rays
-from pipeline.twin.sensors import lidar_spec
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.twin import NoiseConfig
+from lidarbench.pipeline.twin.patterns import (
+    AVIA_PATTERN,
+    HORIZON_PATTERN,
+    VLP16_ELEVATIONS,
+    ouster_rays,
+    velodyne_rays,
+)
+from lidarbench.pipeline.twin.sensors import lidar_spec
 
 
 def _angles(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

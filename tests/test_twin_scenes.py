@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 import pytest
-
-from pipeline.manifest import load_manifest
-from pipeline.twin import MotionConfig, SceneConfig
-from pipeline.twin.lidar import Caster
-from pipeline.twin.meshkit import write_ply
-from pipeline.twin.motion import Motion
-from pipeline.twin.scenes import build_scene
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.twin import MotionConfig, SceneConfig
+from lidarbench.pipeline.twin.lidar import Caster
+from lidarbench.pipeline.twin.meshkit import write_ply
+from lidarbench.pipeline.twin.motion import Motion
+from lidarbench.pipeline.twin.scenes import build_scene
 
 SCENES = ["indoor_lab", "corridor", "hall", "forest", "road"]
 

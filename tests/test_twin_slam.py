@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from pipeline.bags.reader import open_bag
-from pipeline.twin import MotionConfig, SceneConfig, SimConfig, rebuild, simulate
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig, rebuild, simulate
 
 
 @pytest.mark.slow

@@ -11,15 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.trajectory import read_trajectory
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.trajectory.write import format_trajectory
+from lidarbench.web.viewer.app import ViewerApp
+from lidarbench.web.viewer.data import ViewerSettings
+from lidarbench.web.viewer.headless import canvas_variance, chromium
+from lidarbench.web.viewer.links import viewer_link
 from viewer_support import open_tab, until
-
-from pipeline.trajectory import read_trajectory
-from pipeline.trajectory.core import Trajectory
-from pipeline.trajectory.write import format_trajectory
-from web.viewer.app import ViewerApp
-from web.viewer.data import ViewerSettings
-from web.viewer.headless import canvas_variance, chromium
-from web.viewer.links import viewer_link
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 SEQ = "Twin01"
@@ -35,10 +34,9 @@ def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
     """A built map as the mapping job would leave it: OS0 clouds placed by the truth, as PCD,
     shifted far from the origin (as a georeferenced map is) to exercise the re-centring."""
     import open3d as o3d
-
-    from pipeline.bags.reader import open_bag
-    from web.viewer.data import read_extrinsics_json
-    from web.viewer.playback import Downsampler, PoseTrack, prepare_cloud
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.web.viewer.data import read_extrinsics_json
+    from lidarbench.web.viewer.playback import Downsampler, PoseTrack, prepare_cloud
 
     extr = read_extrinsics_json(next(seq_dir.glob("*.extrinsics.json")))["OS0"]
     track = PoseTrack(truth, origin=np.zeros(3))
@@ -60,8 +58,8 @@ def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
 def _write_camera_bag(seq_dir: Path) -> None:
     """A short bag with the cameras the twin does not simulate: L515 colour, T265 fisheye, plus
     one VLP-16 cloud stream so there is something to play."""
-    from pipeline.bags.layouts import VELODYNE_DTYPE
-    from pipeline.bags.writer import BagWriter
+    from lidarbench.pipeline.bags.layouts import VELODYNE_DTYPE
+    from lidarbench.pipeline.bags.writer import BagWriter
 
     seq_dir.mkdir(parents=True)
     rng = np.random.default_rng(5)
@@ -80,8 +78,8 @@ def _write_camera_bag(seq_dir: Path) -> None:
 
 def _make_db(url: str, gt: Trajectory) -> list[int]:
     """Two submissions in the server's own schema (migrations of server/), stored as raw uploads."""
-    from server.db import prepare
-    from server.models import Submission, User
+    from lidarbench.server.db import prepare
+    from lidarbench.server.models import Submission, User
 
     _, session_factory = prepare(url)
     rng = np.random.default_rng(3)
@@ -279,7 +277,7 @@ def test_compare_view_from_a_leaderboard_link(world, tmp_path):
 def test_links_into_the_viewer(world, form):
     """The leaderboard's link (server.settings) and a hand-written plain `?sequence=` link both
     open the viewer on the linked sequence, submission and view."""
-    from server.settings import Settings
+    from lidarbench.server.settings import Settings
 
     app, ids = world["app"], world["ids"]
     if form == "server":

@@ -16,17 +16,16 @@ from typing import Any
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.trajectory import read_trajectory
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.trajectory.write import format_trajectory
+from lidarbench.web.viewer.app import ClientSession, ViewerApp
+from lidarbench.web.viewer.context import HIDDEN_LABEL
+from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden
+from lidarbench.web.viewer.headless import chromium
+from lidarbench.web.viewer.links import viewer_link
 from scipy.spatial import cKDTree
 from viewer_support import open_tab, until
-
-from pipeline.trajectory import read_trajectory
-from pipeline.trajectory.core import Trajectory
-from pipeline.trajectory.write import format_trajectory
-from web.viewer.app import ClientSession, ViewerApp
-from web.viewer.context import HIDDEN_LABEL
-from web.viewer.data import ViewerSettings, ground_truth_hidden
-from web.viewer.headless import chromium
-from web.viewer.links import viewer_link
 
 SEQ = "Twin01"
 BLANK = "Blank01"  # a sequence folder with nothing in it: where a tab starts before switching
@@ -45,7 +44,7 @@ def _set_hidden(db: Path, name: str, hidden: bool) -> None:
 
 
 def test_hidden_flag_read_from_the_servers_table(tmp_path):
-    from server.db import prepare
+    from lidarbench.server.db import prepare
 
     db = tmp_path / "lidarbench.db"
     url = f"sqlite:///{db}"
@@ -71,8 +70,8 @@ def test_hidden_flag_read_from_the_servers_table(tmp_path):
 
 
 def _make_db(url: str, truth: Trajectory) -> list[int]:
-    from server.db import prepare
-    from server.models import Submission, User
+    from lidarbench.server.db import prepare
+    from lidarbench.server.models import Submission, User
 
     _, factory = prepare(url)
     rng = np.random.default_rng(7)

@@ -10,11 +10,10 @@ import time
 import urllib.request
 
 import pytest
-
-from web.viewer.app import start_viewer
-from web.viewer.data import ViewerSettings
-from web.viewer.headless import chromium
-from web.viewer.links import viewer_link
+from lidarbench.web.viewer.app import start_viewer
+from lidarbench.web.viewer.data import ViewerSettings
+from lidarbench.web.viewer.headless import chromium
+from lidarbench.web.viewer.links import viewer_link
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -46,9 +45,8 @@ def _get(url: str) -> int:
 @pytest.fixture
 def uvicorn_server(tmp_path):
     import uvicorn
-
-    from server.app import create_app
-    from server.settings import Settings
+    from lidarbench.server.app import create_app
+    from lidarbench.server.settings import Settings
 
     port = _free_port()
     app = create_app(Settings(data_dir=tmp_path / "data", port=port))

@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from pipeline.trajectory.core import Trajectory
-from pipeline.trajectory.write import format_trajectory
-from web.viewer.compare_view import Overlay, error_plot_data
-from web.viewer.data import (
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.trajectory.write import format_trajectory
+from lidarbench.web.viewer.compare_view import Overlay, error_plot_data
+from lidarbench.web.viewer.data import (
     ViewerSettings,
     list_submissions,
     read_extrinsics_json,
@@ -19,9 +18,9 @@ from web.viewer.data import (
     sequence_names,
     submission_file,
 )
-from web.viewer.links import Selection, parse_selection, viewer_link
-from web.viewer.map_view import build_levels
-from web.viewer.playback import (
+from lidarbench.web.viewer.links import Selection, parse_selection, viewer_link
+from lidarbench.web.viewer.map_view import build_levels
+from lidarbench.web.viewer.playback import (
     Clock,
     Downsampler,
     FpsMeter,
@@ -196,8 +195,8 @@ def test_sequence_files_in_the_data_directory(tmp_path):
 
 
 def test_submissions_from_the_servers_database(tmp_path):
-    from server.db import prepare
-    from server.models import Submission, User
+    from lidarbench.server.db import prepare
+    from lidarbench.server.models import Submission, User
 
     url = f"sqlite:///{tmp_path / 'lidarbench.db'}"
     assert list_submissions(url) == []  # no database yet
@@ -254,12 +253,12 @@ def test_lidarbench_view_rejects_a_missing_trajectory(tmp_path):
 def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path):
     """A calibration.json written by pipeline.calibration becomes the "calibrated" extrinsics of
     the sequence, and its residuals reach the overlay's table."""
-    from pipeline.calibration import CalibrationResult, SensorCalibration
-    from pipeline.calibration.residuals import Residuals
-    from pipeline.calibration.result import difference
-    from pipeline.manifest import load_manifest
-    from web.viewer.context import extrinsic_sets
-    from web.viewer.data import read_calibration_residuals
+    from lidarbench.pipeline.calibration import CalibrationResult, SensorCalibration
+    from lidarbench.pipeline.calibration.residuals import Residuals
+    from lidarbench.pipeline.calibration.result import difference
+    from lidarbench.pipeline.manifest import load_manifest
+    from lidarbench.web.viewer.context import extrinsic_sets
+    from lidarbench.web.viewer.data import read_calibration_residuals
 
     manifest = load_manifest()
     seq = _twin_like_folder(tmp_path)
@@ -281,7 +280,7 @@ def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path):
 
 
 def _driver_clouds(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
-    from pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
+    from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
 
     out = {}
     for key, dtype in (("OS0", OUSTER_DTYPE), ("Velo", VELODYNE_DTYPE), ("Avia", LIVOX_POINT_DTYPE)):
@@ -308,9 +307,9 @@ def test_driver_layout_path_equals_the_normalised_one(tmp_path):
     """SequenceSource.cloud + prepare_cloud on the driver's layout (only the kept points
     normalised) gives exactly what the reader's normalised frame_at gives, for Ouster, Velodyne
     and Livox (which takes the frame_at path) in a real bag."""
-    from pipeline.bags.writer import BagWriter
-    from pipeline.manifest import load_manifest
-    from web.viewer.source import SequenceSource
+    from lidarbench.pipeline.bags.writer import BagWriter
+    from lidarbench.pipeline.manifest import load_manifest
+    from lidarbench.web.viewer.source import SequenceSource
 
     rng = np.random.default_rng(11)
     clouds = _driver_clouds(rng, 30_000)

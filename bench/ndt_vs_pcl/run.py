@@ -30,9 +30,9 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
-from pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register  # noqa: E402
-from pipeline.ndt.io import write_cloud  # noqa: E402
-from pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory  # noqa: E402
+from lidarbench.pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register  # noqa: E402
+from lidarbench.pipeline.ndt.io import write_cloud  # noqa: E402
+from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory  # noqa: E402
 
 BUILD = ROOT / "bench" / "build" / "ndt_vs_pcl"
 SRC = Path(__file__).resolve().parent
@@ -70,9 +70,8 @@ def twin_data(name: str, n: int, rng: np.random.Generator) -> tuple[np.ndarray, 
     """A digital-twin scene and platform motion (pipeline.twin); scans ray-cast at the OS0 truth
     poses without intra-sweep motion, so the bench measures registration, not deskewing."""
     import open3d as o3d
-
-    from pipeline.twin import SceneConfig, SimConfig
-    from pipeline.twin.simulate import rebuild
+    from lidarbench.pipeline.twin import SceneConfig, SimConfig
+    from lidarbench.pipeline.twin.simulate import rebuild
 
     config = SimConfig(scene=SceneConfig(name=name, seed=1), duration_s=60.0, sensors=("OS0",), seed=1)
     scene, motion, mounts = rebuild(config)

@@ -22,10 +22,9 @@ warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
 
 def lidar_truth(base_tum: Path, extrinsics: Path, stamps: np.ndarray) -> np.ndarray:
+    from lidarbench.pipeline.trajectory import read_trajectory
     from scipy.interpolate import interp1d
     from scipy.spatial.transform import Rotation, Slerp
-
-    from pipeline.trajectory import read_trajectory
 
     truth = read_trajectory(base_tum, "tum").trajectory
     mount = np.array(json.loads(extrinsics.read_text())["sensors"]["OS0"]["matrix"])
@@ -37,14 +36,13 @@ def lidar_truth(base_tum: Path, extrinsics: Path, stamps: np.ndarray) -> np.ndar
 
 def main() -> int:
     import open3d as o3d
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.ndt import NdtConfig, NdtMap, initial_from_bag, localize_sequence
+    from lidarbench.pipeline.ndt.sources import bag_scans
+    from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene
+    from lidarbench.pipeline.trajectory import read_trajectory
+    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
     from scipy.spatial.transform import Rotation
-
-    from pipeline.bags.reader import open_bag
-    from pipeline.ndt import NdtConfig, NdtMap, initial_from_bag, localize_sequence
-    from pipeline.ndt.sources import bag_scans
-    from pipeline.ndt.synthetic import LidarPattern, SyntheticScene
-    from pipeline.trajectory import read_trajectory
-    from pipeline.twin import SceneConfig, SimConfig, simulate
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="indoor_lab")

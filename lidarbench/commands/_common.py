@@ -8,7 +8,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:
-    from pipeline.progress import Progress
+    from lidarbench.pipeline.progress import Progress
 
 T = TypeVar("T")
 
@@ -26,8 +26,8 @@ def print_json(obj: Any) -> None:
 def with_progress(desc: str, work: Callable[[Progress], T]) -> tuple[T | None, int]:
     """Run `work` under a CLI progress bar; the errors a user's input can cause become a message and an
     exit code (2, or 130 when cancelled) instead of a traceback. Returns (result, 0) on success."""
-    from pipeline.diagnostics import InputError
-    from pipeline.progress import Cancelled, TqdmProgress
+    from lidarbench.pipeline.diagnostics import InputError
+    from lidarbench.pipeline.progress import Cancelled, TqdmProgress
 
     bar = TqdmProgress(desc=desc)
     try:

@@ -105,8 +105,8 @@ def run(args: argparse.Namespace) -> int:
 
 def execute(args: argparse.Namespace, metric: str) -> int:
     """Read both files, score, print; shared by `ape` and `rpe`."""
-    from pipeline.diagnostics import InputError
-    from pipeline.evaluation import EvaluationError
+    from lidarbench.pipeline.diagnostics import InputError
+    from lidarbench.pipeline.evaluation import EvaluationError
 
     try:
         ref_file = _read(args.ref, args.ref_format)
@@ -137,7 +137,7 @@ def execute(args: argparse.Namespace, metric: str) -> int:
         extrinsic=args.extrinsic,
     )
     if args.plot:
-        from pipeline.evaluation.plot import plot_errors
+        from lidarbench.pipeline.evaluation.plot import plot_errors
 
         plot_errors(result, metric, args.plot)
         summary["plot"] = args.plot
@@ -151,18 +151,18 @@ def execute(args: argparse.Namespace, metric: str) -> int:
 
 
 def _read(path: str, fmt: str | None) -> Any:
-    from pipeline.trajectory import read_trajectory
+    from lidarbench.pipeline.trajectory import read_trajectory
 
     return read_trajectory(path, fmt)
 
 
 def _extrinsic(sensor: str, kind: str) -> Any:
-    from pipeline.manifest import load_manifest
+    from lidarbench.pipeline.manifest import load_manifest
 
     manifest = load_manifest()
     if kind in ("published", "nominal"):
         return manifest.extrinsic(sensor, kind).matrix()
-    from pipeline.calibration.extrinsics import load_extrinsics
+    from lidarbench.pipeline.calibration.extrinsics import load_extrinsics
 
     name = manifest.sensor(sensor).name
     chosen = load_extrinsics(kind, manifest)
@@ -178,7 +178,7 @@ def _oserror(e: Exception) -> str:
 
 
 def _evaluate(args: argparse.Namespace, metric: str, ref: Any, est: Any, extrinsic: Any) -> Any:
-    from pipeline.evaluation import ApeConfig, RpeConfig, evaluate_ape, evaluate_rpe
+    from lidarbench.pipeline.evaluation import ApeConfig, RpeConfig, evaluate_ape, evaluate_rpe
 
     common = dict(
         align=args.align,

@@ -38,7 +38,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
 
 
 def map_config(args: argparse.Namespace) -> object:
-    from pipeline.mapping.config import MapConfig
+    from lidarbench.pipeline.mapping.config import MapConfig
 
     config = MapConfig.load(args.config) if args.config else MapConfig()
     if args.no_fill:
@@ -51,7 +51,7 @@ def map_config(args: argparse.Namespace) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.mapping.build import build_map, summary
+    from lidarbench.pipeline.mapping.build import build_map, summary
 
     if not args.bag.exists():
         return fail(f"{args.bag}: no such bag")

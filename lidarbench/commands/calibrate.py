@@ -28,9 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.calibration.config import CalibrationConfig
-    from pipeline.calibration.run import calibrate_bag
-    from pipeline.manifest import load_manifest
+    from lidarbench.pipeline.calibration.config import CalibrationConfig
+    from lidarbench.pipeline.calibration.run import calibrate_bag
+    from lidarbench.pipeline.manifest import load_manifest
 
     manifest = load_manifest()
     try:

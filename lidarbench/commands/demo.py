@@ -30,9 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def prepare_demo(data: Path, duration: float, resolution: str) -> Path:
     """The demo twin bag under data/sequences/, simulated on first use and reused afterwards."""
-    from pipeline.progress import TqdmProgress
-    from pipeline.twin import SceneConfig, SimConfig, simulate
-    from pipeline.twin.simulate import cached
+    from lidarbench.pipeline.progress import TqdmProgress
+    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
+    from lidarbench.pipeline.twin.simulate import cached
 
     config = SimConfig(scene=SceneConfig("indoor_lab", seed=7), duration_s=duration, seed=7, resolution=resolution)
     out = data / "sequences" / DEMO_SEQUENCE
@@ -52,8 +52,8 @@ def prepare_demo(data: Path, duration: float, resolution: str) -> Path:
 def run(args: argparse.Namespace) -> int:
     from lidarbench.commands._common import fail
     from lidarbench.commands.serve import serve
-    from server.seed import seed_demo
-    from server.settings import Settings
+    from lidarbench.server.seed import seed_demo
+    from lidarbench.server.settings import Settings
 
     try:
         settings = Settings.from_env(host=args.host, port=args.port, data_dir=str(args.data))

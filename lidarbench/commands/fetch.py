@@ -27,7 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.manifest import load_manifest
+    from lidarbench.pipeline.manifest import load_manifest
 
     manifest = load_manifest()
     try:

@@ -25,7 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
+    from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
 
     if not args.bag.exists():
         return fail(f"{args.bag}: no such bag")

@@ -81,8 +81,8 @@ def _print(summary: dict[str, Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.bags.reader import open_bag
-    from pipeline.diagnostics import InputError
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.diagnostics import InputError
 
     try:
         with open_bag(args.bag, release=args.release) as bag:

@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     import math
     import warnings
 
-    from pipeline.ndt import NdtConfig
+    from lidarbench.pipeline.ndt import NdtConfig
 
     if (args.bag is None) == (args.scans is None):
         return fail("give either BAG or --scans DIR (not both)")
@@ -77,9 +77,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _localize(args: argparse.Namespace, config: Any, progress: Any) -> tuple[Any, list[str]]:
-    from pipeline.ndt import NdtMap
-    from pipeline.ndt.sources import initial_from_bag, initial_from_trajectory, localize_bag, localize_folder
-    from pipeline.trajectory import read_trajectory
+    from lidarbench.pipeline.ndt import NdtMap
+    from lidarbench.pipeline.ndt.sources import initial_from_bag, initial_from_trajectory, localize_bag, localize_folder
+    from lidarbench.pipeline.trajectory import read_trajectory
 
     init = read_trajectory(args.init, "tum", min_poses=1).trajectory if args.init else None
     progress.update("map", 0.0, f"building NDT cells of {args.map.name}")
@@ -87,7 +87,7 @@ def _localize(args: argparse.Namespace, config: Any, progress: Any) -> tuple[Any
     notes = [f"map {args.map}: {ndt_map.n_points} points, {len(ndt_map)} cells at {config.resolution} m"]
     if args.scans is not None:
         return localize_folder(ndt_map, args.scans, init, config, progress, rate_hz=args.rate), notes
-    from pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.bags.reader import open_bag
 
     with open_bag(args.bag) as bag:
         if not bag.has(args.sensor):
@@ -104,7 +104,7 @@ def _localize(args: argparse.Namespace, config: Any, progress: Any) -> tuple[Any
 def _write(args: argparse.Namespace, result: Any, notes: list[str]) -> int:
     import numpy as np
 
-    from pipeline.trajectory import write_tum
+    from lidarbench.pipeline.trajectory import write_tum
 
     if len(result) == 0:
         return fail(f"no scans to localise in {args.bag or args.scans}")

@@ -6,7 +6,7 @@ import argparse
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from server.settings import Settings
+    from lidarbench.server.settings import Settings
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lidarbench.commands._common import fail
-    from server.settings import Settings
+    from lidarbench.server.settings import Settings
 
     try:
         settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         return fail(str(e))
     if args.seed_demo:
-        from server.seed import seed_demo
+        from lidarbench.server.seed import seed_demo
 
         seed_demo(settings)
     return serve(settings, viewer_port=None if args.no_viewer else args.viewer_port)
@@ -52,12 +52,12 @@ def serve(settings: Settings, viewer_port: int | None = 8080) -> int:
 
     import uvicorn
 
-    from server.app import create_app
+    from lidarbench.server.app import create_app
 
     viewer = None
     if viewer_port is not None and settings.viewer_url is None:
-        from web.viewer.app import start_viewer
-        from web.viewer.data import ViewerSettings
+        from lidarbench.web.viewer.app import start_viewer
+        from lidarbench.web.viewer.data import ViewerSettings
 
         leaderboard = f"http://{settings.host}:{settings.port}/"
         viewer = start_viewer(ViewerSettings(data_dir=settings.data_dir, db_url=settings.database_url,

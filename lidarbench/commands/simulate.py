@@ -51,8 +51,8 @@ def _sensors(text: str) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.progress import TqdmProgress
-    from pipeline.twin import SceneConfig, SimConfig, cached, simulate
+    from lidarbench.pipeline.progress import TqdmProgress
+    from lidarbench.pipeline.twin import SceneConfig, SimConfig, cached, simulate
 
     try:
         config = SimConfig(

@@ -26,10 +26,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from sqlalchemy import select
 
-    from server.accounts import AccountError, add_user, rotate_token
-    from server.db import prepare
-    from server.models import User
-    from server.settings import Settings
+    from lidarbench.server.accounts import AccountError, add_user, rotate_token
+    from lidarbench.server.db import prepare
+    from lidarbench.server.models import User
+    from lidarbench.server.settings import Settings
 
     settings = Settings.from_env(data_dir=args.data, db_url=args.db)
     engine, sessions = prepare(settings.database_url)

@@ -31,8 +31,8 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from lidarbench.commands._common import fail
-    from web.viewer.app import start_viewer
-    from web.viewer.data import ViewerSettings
+    from lidarbench.web.viewer.app import start_viewer
+    from lidarbench.web.viewer.data import ViewerSettings
 
     data = args.data or Path(os.environ.get("LIDARBENCH_DATA") or "var")
     trajectories = _trajectories(args.trajectory)

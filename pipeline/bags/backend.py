@@ -11,9 +11,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pipeline.bags.typestore import Format
-from pipeline.diagnostics import InputError
+from lidarbench.pipeline.bags.typestore import Format
+from lidarbench.pipeline.diagnostics import InputError
 
 
 def _bag_error(path: Path, problem: str, hint: str = "") -> InputError:

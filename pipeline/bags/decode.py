@@ -8,9 +8,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE, NORMALISED_DTYPE, Field, dtype_from_pointfields
-from pipeline.bags.typestore import Format
+from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, NORMALISED_DTYPE, Field, dtype_from_pointfields
+from lidarbench.pipeline.bags.typestore import Format
 
 _INTENSITY_NAMES = ("intensity", "reflectivity", "signal", "i")
 _RING_NAMES = ("ring", "line", "channel", "laser_id")

@@ -8,9 +8,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.bags.topics import TopicMap
-from pipeline.manifest import Manifest, Release
+from lidarbench.pipeline.bags.topics import TopicMap
+from lidarbench.pipeline.manifest import Manifest, Release
 
 POINTS = "sensor_msgs/msg/PointCloud2"
 LIVOX = "livox_ros_driver/msg/CustomMsg"

@@ -16,10 +16,9 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
-
-from pipeline.bags import decode as dec
-from pipeline.bags.backend import Backend
-from pipeline.bags.frames import (
+from lidarbench.pipeline.bags import decode as dec
+from lidarbench.pipeline.bags.backend import Backend
+from lidarbench.pipeline.bags.frames import (
     FixFrame,
     Frame,
     ImageFrame,
@@ -30,8 +29,8 @@ from pipeline.bags.frames import (
     PoseFrame,
     RawFrame,
 )
-from pipeline.bags.geodesy import geodetic_to_enu
-from pipeline.bags.infer import (
+from lidarbench.pipeline.bags.geodesy import geodetic_to_enu
+from lidarbench.pipeline.bags.infer import (
     FIX,
     IMAGE,
     IMU,
@@ -43,10 +42,10 @@ from pipeline.bags.infer import (
     is_livox,
     normalise_msgtype,
 )
-from pipeline.bags.topics import PSEUDO_SENSORS
-from pipeline.bags.typestore import LIVOX_MSG, LIVOX_POINT, build_typestore, bundled_types
-from pipeline.diagnostics import InputError
-from pipeline.manifest import Manifest, Release, load_manifest
+from lidarbench.pipeline.bags.topics import PSEUDO_SENSORS
+from lidarbench.pipeline.bags.typestore import LIVOX_MSG, LIVOX_POINT, build_typestore, bundled_types
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.manifest import Manifest, Release, load_manifest
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pipeline.manifest import Manifest, Release, Topic, load_manifest
+from lidarbench.pipeline.manifest import Manifest, Release, Topic, load_manifest
 
 PSEUDO_SENSORS = ("MOCAP", "GNSS")
 

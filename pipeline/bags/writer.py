@@ -12,11 +12,10 @@ from types import TracebackType
 from typing import Any, Literal
 
 import numpy as np
-
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE, pointfields
-from pipeline.bags.topics import TopicMap
-from pipeline.bags.typestore import LIVOX_MSG, Format, build_typestore
-from pipeline.manifest import Manifest, Release, load_manifest
+from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, pointfields
+from lidarbench.pipeline.bags.topics import TopicMap
+from lidarbench.pipeline.bags.typestore import LIVOX_MSG, Format, build_typestore
+from lidarbench.pipeline.manifest import Manifest, Release, load_manifest
 
 Storage = Literal["sqlite3", "mcap"]
 
@@ -82,7 +81,7 @@ class BagWriter:
 
     def _make_writer(self, compression: str | None, storage: Storage, chunk_threshold: int | None) -> Any:
         if self.fmt == "ros1":
-            from pipeline.bags.rosbag1_out import Rosbag1Writer
+            from lidarbench.pipeline.bags.rosbag1_out import Rosbag1Writer
 
             writer = Rosbag1Writer(self.path)
             if compression:

@@ -9,12 +9,12 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "CalibrationConfig": "pipeline.calibration.config",
-    "CalibrationResult": "pipeline.calibration.result",
-    "SensorCalibration": "pipeline.calibration.result",
-    "read_calibration": "pipeline.calibration.result",
-    "load_extrinsics": "pipeline.calibration.extrinsics",
-    "manifest_extrinsics": "pipeline.calibration.extrinsics",
+    "CalibrationConfig": "lidarbench.pipeline.calibration.config",
+    "CalibrationResult": "lidarbench.pipeline.calibration.result",
+    "SensorCalibration": "lidarbench.pipeline.calibration.result",
+    "read_calibration": "lidarbench.pipeline.calibration.result",
+    "load_extrinsics": "lidarbench.pipeline.calibration.extrinsics",
+    "manifest_extrinsics": "lidarbench.pipeline.calibration.extrinsics",
 }
 
 __all__ = sorted(_EXPORTS)
@@ -22,5 +22,5 @@ __all__ = sorted(_EXPORTS)
 
 def __getattr__(name: str) -> Any:
     if name not in _EXPORTS:
-        raise AttributeError(f"module 'pipeline.calibration' has no attribute {name!r}")
+        raise AttributeError(f"module 'lidarbench.pipeline.calibration' has no attribute {name!r}")
     return getattr(importlib.import_module(_EXPORTS[name]), name)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipeline.calibration.gicp import DEFAULT_STAGES, GicpStage
+from lidarbench.pipeline.calibration.gicp import DEFAULT_STAGES, GicpStage
 
 REFERENCE = "OS0-128"
 LIVOX = ("Avia", "Horizon")

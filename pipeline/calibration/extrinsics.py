@@ -6,8 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.manifest import Manifest
+from lidarbench.pipeline.manifest import Manifest
 
 
 def manifest_extrinsics(manifest: Manifest, kind: str = "published") -> dict[str, np.ndarray]:

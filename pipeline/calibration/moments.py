@@ -5,10 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.bags.frames import ImuFrame, PointFrame
-from pipeline.bags.reader import TiersBag
-from pipeline.calibration.config import LIVOX, CalibrationConfig
+from lidarbench.pipeline.bags.frames import ImuFrame, PointFrame
+from lidarbench.pipeline.bags.reader import TiersBag
+from lidarbench.pipeline.calibration.config import LIVOX, CalibrationConfig
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.bags.reader import TiersBag
-from pipeline.calibration.config import LIVOX, CalibrationConfig
-from pipeline.calibration.moments import gather
+from lidarbench.pipeline.bags.reader import TiersBag
+from lidarbench.pipeline.calibration.config import LIVOX, CalibrationConfig
+from lidarbench.pipeline.calibration.moments import gather
 
 # One colour per sensor (RGB 0-255), shared by the viewer and plots.
 SENSOR_COLOURS: dict[str, tuple[int, int, int]] = {

@@ -6,8 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import small_gicp
-
-from pipeline.calibration.gicp import prepare
+from lidarbench.pipeline.calibration.gicp import prepare
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.calibration.residuals import Residuals
 from scipy.spatial.transform import Rotation
-
-from pipeline.calibration.residuals import Residuals
 
 
 @dataclass(frozen=True)

@@ -5,16 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.bags.reader import open_bag
-from pipeline.calibration.config import REFERENCE, CalibrationConfig
-from pipeline.calibration.extrinsics import load_extrinsics, manifest_extrinsics
-from pipeline.calibration.gicp import joint_gicp
-from pipeline.calibration.moments import Moment, gather, still_times
-from pipeline.calibration.residuals import residuals
-from pipeline.calibration.result import CalibrationResult, SensorCalibration, difference
-from pipeline.manifest import Manifest, load_manifest
-from pipeline.progress import Progress
+from lidarbench.pipeline.bags.reader import open_bag
+from lidarbench.pipeline.calibration.config import REFERENCE, CalibrationConfig
+from lidarbench.pipeline.calibration.extrinsics import load_extrinsics, manifest_extrinsics
+from lidarbench.pipeline.calibration.gicp import joint_gicp
+from lidarbench.pipeline.calibration.moments import Moment, gather, still_times
+from lidarbench.pipeline.calibration.residuals import residuals
+from lidarbench.pipeline.calibration.result import CalibrationResult, SensorCalibration, difference
+from lidarbench.pipeline.manifest import Manifest, load_manifest
+from lidarbench.pipeline.progress import Progress
 
 
 def calibrate_bag(

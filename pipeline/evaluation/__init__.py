@@ -1,8 +1,8 @@
 """Trajectory evaluation with evo 1.38.1's semantics: association, alignment, APE/RPE, KITTI
 segments, a Hilti-style points score and a diverged rule. Import-light (numpy only)."""
 
-from pipeline.evaluation.alignment import Alignment, AlignmentError, AlignMethod
-from pipeline.evaluation.api import (
+from lidarbench.pipeline.evaluation.alignment import Alignment, AlignmentError, AlignMethod
+from lidarbench.pipeline.evaluation.api import (
     ApeConfig,
     ApeResult,
     RpeConfig,
@@ -11,12 +11,12 @@ from pipeline.evaluation.api import (
     evaluate_ape,
     evaluate_rpe,
 )
-from pipeline.evaluation.diverged import DivergedRule
-from pipeline.evaluation.errors import EvaluationError
-from pipeline.evaluation.kitti import KittiResult
-from pipeline.evaluation.metrics import DeltaUnit, PoseRelation
-from pipeline.evaluation.points import PointsScore
-from pipeline.evaluation.sync import Association, AssociationError, associate
+from lidarbench.pipeline.evaluation.diverged import DivergedRule
+from lidarbench.pipeline.evaluation.errors import EvaluationError
+from lidarbench.pipeline.evaluation.kitti import KittiResult
+from lidarbench.pipeline.evaluation.metrics import DeltaUnit, PoseRelation
+from lidarbench.pipeline.evaluation.points import PointsScore
+from lidarbench.pipeline.evaluation.sync import Association, AssociationError, associate
 
 __all__ = [
     "AlignMethod",

@@ -12,9 +12,8 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-
-from pipeline.evaluation.errors import EvaluationError
-from pipeline.evaluation.se3 import quaternions_to_matrices, transform_matrix
+from lidarbench.pipeline.evaluation.errors import EvaluationError
+from lidarbench.pipeline.evaluation.se3 import quaternions_to_matrices, transform_matrix
 
 
 class AlignMethod(str, Enum):

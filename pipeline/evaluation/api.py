@@ -19,12 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from pipeline.evaluation.alignment import Alignment, AlignMethod, fit_alignment
-from pipeline.evaluation.diverged import DivergedRule
-from pipeline.evaluation.errors import EvaluationError
-from pipeline.evaluation.kitti import KittiResult, kitti_segment_errors
-from pipeline.evaluation.metrics import (
+from lidarbench.pipeline.evaluation.alignment import Alignment, AlignMethod, fit_alignment
+from lidarbench.pipeline.evaluation.diverged import DivergedRule
+from lidarbench.pipeline.evaluation.errors import EvaluationError
+from lidarbench.pipeline.evaluation.kitti import KittiResult, kitti_segment_errors
+from lidarbench.pipeline.evaluation.metrics import (
     DeltaUnit,
     PoseRelation,
     ape_errors,
@@ -32,10 +31,10 @@ from pipeline.evaluation.metrics import (
     rpe_pairs,
     statistics,
 )
-from pipeline.evaluation.points import PointsScore, points_score
-from pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices
-from pipeline.evaluation.sync import DEFAULT_MAX_DIFF, Association, associate
-from pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.evaluation.points import PointsScore, points_score
+from lidarbench.pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices
+from lidarbench.pipeline.evaluation.sync import DEFAULT_MAX_DIFF, Association, associate
+from lidarbench.pipeline.trajectory.core import Trajectory
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,8 @@ import math
 from enum import Enum
 
 import numpy as np
-
-from pipeline.evaluation.errors import EvaluationError
-from pipeline.evaluation.se3 import rotation_angles
+from lidarbench.pipeline.evaluation.errors import EvaluationError
+from lidarbench.pipeline.evaluation.se3 import rotation_angles
 
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max", "sse")
 

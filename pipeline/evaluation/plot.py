@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.evaluation.api import ApeResult, RpeResult
+from lidarbench.pipeline.evaluation.api import ApeResult, RpeResult
 
 
 def plot_errors(result: ApeResult | RpeResult, metric: str, out: str | Path) -> Path:

@@ -24,10 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.evaluation.errors import EvaluationError
-from pipeline.evaluation.se3 import slerp
-from pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.evaluation.errors import EvaluationError
+from lidarbench.pipeline.evaluation.se3 import slerp
+from lidarbench.pipeline.trajectory.core import Trajectory
 
 DEFAULT_MAX_DIFF = 0.01
 _BRUTE_FORCE_CHUNK = 4_000_000

@@ -3,6 +3,6 @@ OS0 and merged by GICP, then denoised and voxelised.
 
 Stages (one module each): odometry -> still -> submaps -> merge -> denoise; build.py runs them on a bag."""
 
-from pipeline.mapping.config import MapConfig
+from lidarbench.pipeline.mapping.config import MapConfig
 
 __all__ = ["MapConfig"]

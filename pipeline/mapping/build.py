@@ -9,17 +9,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.mapping.config import MapConfig
-from pipeline.mapping.denoise import denoise
-from pipeline.mapping.fill import fill_from_spinning
-from pipeline.mapping.merge import merge_submaps, retry_submaps
-from pipeline.mapping.odometry import Odometry, run_odometry
-from pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
-from pipeline.mapping.still import StillPeriod, detect_still
-from pipeline.mapping.submaps import integrate_submaps
-from pipeline.mapping.write import write_map_outputs
-from pipeline.progress import Progress, silent
+from lidarbench.pipeline.mapping.config import MapConfig
+from lidarbench.pipeline.mapping.denoise import denoise
+from lidarbench.pipeline.mapping.fill import fill_from_spinning
+from lidarbench.pipeline.mapping.merge import merge_submaps, retry_submaps
+from lidarbench.pipeline.mapping.odometry import Odometry, run_odometry
+from lidarbench.pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
+from lidarbench.pipeline.mapping.still import StillPeriod, detect_still
+from lidarbench.pipeline.mapping.submaps import integrate_submaps
+from lidarbench.pipeline.mapping.write import write_map_outputs
+from lidarbench.pipeline.progress import Progress, silent
 
 # share of the whole run per stage, for one progress bar
 STAGES = {
@@ -79,7 +78,7 @@ def build_map(
 ) -> MapResult:
     """The prior map of a bag (Algorithm 1). Extrinsics: `extrinsics_path`, else the twin's JSON beside
     the bag, else the manifest's published ones. Files are written when `out_dir` is given."""
-    from pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.bags.reader import open_bag
 
     config = config or MapConfig()
     progress = progress or silent()

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from lidarbench.pipeline.mapping.config import DenoiseConfig
+from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial import cKDTree
-
-from pipeline.mapping.config import DenoiseConfig
-from pipeline.progress import Progress, silent
 
 
 def voxel_mean(points: np.ndarray, voxel: float) -> np.ndarray:

@@ -10,12 +10,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.mapping.config import FillConfig, MergeConfig
+from lidarbench.pipeline.mapping.merge import MergedMap
+from lidarbench.pipeline.mapping.odometry import CloudFrame, Odometry, deskew, frame_xyz
+from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial import cKDTree
-
-from pipeline.mapping.config import FillConfig, MergeConfig
-from pipeline.mapping.merge import MergedMap
-from pipeline.mapping.odometry import CloudFrame, Odometry, deskew, frame_xyz
-from pipeline.progress import Progress, silent
 
 
 def _correction_at(t: float, merged: MergedMap, mids: np.ndarray) -> np.ndarray:

@@ -11,14 +11,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pipeline.geometry import invert
-from pipeline.mapping.build import MapResult, build_map
-from pipeline.mapping.config import MapConfig
-from pipeline.mapping.refine import RefineConfig
-from pipeline.mapping.write import poses_trajectory
-from pipeline.progress import Progress, silent
-from pipeline.trajectory import Trajectory, write_tum
+from lidarbench.pipeline.geometry import invert
+from lidarbench.pipeline.mapping.build import MapResult, build_map
+from lidarbench.pipeline.mapping.config import MapConfig
+from lidarbench.pipeline.mapping.refine import RefineConfig
+from lidarbench.pipeline.mapping.write import poses_trajectory
+from lidarbench.pipeline.progress import Progress, silent
+from lidarbench.pipeline.trajectory import Trajectory, write_tum
 
 
 @dataclass
@@ -72,9 +71,9 @@ def localize_scans(
     """NDT of every spinning-lidar scan against the map, from the odometry frame's origin."""
     import warnings
 
-    from pipeline.bags.reader import open_bag
-    from pipeline.ndt import NdtConfig, NdtMap, localize_sequence
-    from pipeline.ndt.sources import bag_scans
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.ndt import NdtConfig, NdtMap, localize_sequence
+    from lidarbench.pipeline.ndt.sources import bag_scans
 
     warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
     ndt_config = NdtConfig(**config.ndt)
@@ -91,9 +90,9 @@ def localize_scans(
 
 def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConfig,
                  progress: Progress) -> tuple[Trajectory, np.ndarray]:  # fmt: skip
-    from pipeline.bags.reader import open_bag
-    from pipeline.mapping.refine import refine_poses
-    from pipeline.ndt.sources import bag_scans
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.mapping.refine import refine_poses
+    from lidarbench.pipeline.ndt.sources import bag_scans
 
     spin = next(iter(result.extrinsics))
     extrinsic = result.extrinsics[spin]
@@ -110,7 +109,7 @@ def generate_ground_truth(
     progress: Progress | None = None,
 ) -> GroundTruthResult:
     """build-map then localize; writes map files, groundtruth.tum, ndt_fitness.csv and the report."""
-    from pipeline.mapping.report import write_report
+    from lidarbench.pipeline.mapping.report import write_report
 
     config = config or GroundTruthConfig()
     progress = progress or silent()

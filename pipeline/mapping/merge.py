@@ -5,11 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.mapping.config import MergeConfig
+from lidarbench.pipeline.mapping.submaps import Submap
+from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial import cKDTree
-
-from pipeline.mapping.config import MergeConfig
-from pipeline.mapping.submaps import Submap
-from pipeline.progress import Progress, silent
 
 
 @dataclass(frozen=True)
@@ -83,7 +82,7 @@ def _transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def _sample(points: np.ndarray, resolution: float) -> np.ndarray:
-    from pipeline.mapping.denoise import voxel_mean
+    from lidarbench.pipeline.mapping.denoise import voxel_mean
 
     return voxel_mean(points, resolution)
 

@@ -7,11 +7,10 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from lidarbench.pipeline.geometry import invert
+from lidarbench.pipeline.mapping.config import OdometryConfig
+from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial.transform import Rotation
-
-from pipeline.geometry import invert
-from pipeline.mapping.config import OdometryConfig
-from pipeline.progress import Progress, silent
 
 
 class CloudFrame(Protocol):

@@ -11,11 +11,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.geometry import invert
+from lidarbench.pipeline.mapping.odometry import deskew
+from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial.transform import Rotation
-
-from pipeline.geometry import invert
-from pipeline.mapping.odometry import deskew
-from pipeline.progress import Progress, silent
 
 
 @dataclass

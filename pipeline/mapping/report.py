@@ -9,12 +9,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from pipeline.mapping.still import StillPeriod
-from pipeline.trajectory import Trajectory
+from lidarbench.pipeline.mapping.still import StillPeriod
+from lidarbench.pipeline.trajectory import Trajectory
 
 if TYPE_CHECKING:
-    from pipeline.mapping.groundtruth import GroundTruthResult
+    from lidarbench.pipeline.mapping.groundtruth import GroundTruthResult
 
 
 def still_spread(traj: Trajectory, periods: list[StillPeriod]) -> list[dict[str, Any]]:
@@ -39,7 +38,7 @@ def still_spread(traj: Trajectory, periods: list[StillPeriod]) -> list[dict[str,
 
 def reference_from_bag(bag_path: Path) -> tuple[str, Trajectory] | None:
     """MOCAP poses (base_link) or GNSS ENU positions of the bag, whichever it has (MOCAP first)."""
-    from pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.bags.reader import open_bag
 
     with open_bag(bag_path) as bag:
         if bag.has("MOCAP", "pose"):
@@ -70,7 +69,7 @@ def twin_truth_paths(bag_path: Path) -> tuple[Path, Path] | None:
 def compare(ref: Trajectory, est: Trajectory) -> tuple[dict[str, Any], Any]:
     """APE of `est` against `ref` after an SE(3) fit (positions interpolated in time): translation
     RMSE/max/mean (m), z difference, and rotation RMSE/max (deg) when both have orientations."""
-    from pipeline.evaluation import ApeConfig, evaluate_ape
+    from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
 
     trans = evaluate_ape(ref, est, ApeConfig(interpolate=True, max_diff=0.02))
     dz = trans.est_positions[:, 2] - trans.ref_positions[:, 2]
@@ -111,9 +110,8 @@ def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path)
 def map_to_world(truth: Trajectory, est: Trajectory) -> np.ndarray:
     """World <- map from whole poses: the mean over time of truth_i @ inv(est_i). Unlike a position-only
     (Umeyama) fit it stays defined on a straight path, where rotation about the path is free."""
+    from lidarbench.pipeline.geometry import pose_matrices
     from scipy.spatial.transform import Rotation
-
-    from pipeline.geometry import pose_matrices
 
     i = np.clip(np.searchsorted(truth.stamps, est.stamps), 1, len(truth) - 1)
     i = np.where(np.abs(truth.stamps[i - 1] - est.stamps) < np.abs(truth.stamps[i] - est.stamps), i - 1, i)
@@ -128,7 +126,7 @@ def map_to_world(truth: Trajectory, est: Trajectory) -> np.ndarray:
 
 def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any], dict[str, Any]]:
     """(report JSON, series for the plot)."""
-    from pipeline.evaluation import EvaluationError
+    from lidarbench.pipeline.evaluation import EvaluationError
 
     traj = gt.trajectory
     spread = still_spread(traj, gt.map.periods)
@@ -160,7 +158,7 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         report["reference"]["kind"] = kind
     truth_paths = twin_truth_paths(bag_path)
     if truth_paths is not None:
-        from pipeline.trajectory import read_trajectory
+        from lidarbench.pipeline.trajectory import read_trajectory
 
         truth = read_trajectory(truth_paths[0], "tum").trajectory
         try:

@@ -7,10 +7,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pipeline.geometry import pose_matrix
-from pipeline.manifest import Manifest
-from pipeline.mapping.still import ImuSeries
+from lidarbench.pipeline.geometry import pose_matrix
+from lidarbench.pipeline.manifest import Manifest
+from lidarbench.pipeline.mapping.still import ImuSeries
 
 STANDARD_GRAVITY = 9.80665
 

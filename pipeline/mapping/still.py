@@ -5,9 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.mapping.config import StillConfig
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
-
-from pipeline.mapping.config import StillConfig
 
 
 @dataclass(frozen=True)

@@ -6,12 +6,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.mapping.config import SubmapConfig
-from pipeline.mapping.denoise import voxel_mean
-from pipeline.mapping.odometry import CloudFrame, Odometry, frame_xyz
-from pipeline.mapping.still import StillPeriod
-from pipeline.progress import Progress, silent
+from lidarbench.pipeline.mapping.config import SubmapConfig
+from lidarbench.pipeline.mapping.denoise import voxel_mean
+from lidarbench.pipeline.mapping.odometry import CloudFrame, Odometry, frame_xyz
+from lidarbench.pipeline.mapping.still import StillPeriod
+from lidarbench.pipeline.progress import Progress, silent
 
 
 @dataclass

@@ -9,13 +9,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from pipeline.geometry import matrices_to_pose
-from pipeline.mapping.config import MapConfig
-from pipeline.trajectory import Trajectory, write_tum
+from lidarbench.pipeline.geometry import matrices_to_pose
+from lidarbench.pipeline.mapping.config import MapConfig
+from lidarbench.pipeline.trajectory import Trajectory, write_tum
 
 if TYPE_CHECKING:
-    from pipeline.mapping.build import MapResult
+    from lidarbench.pipeline.mapping.build import MapResult
 
 
 def write_cloud(path: Path, points: np.ndarray) -> None:
@@ -57,7 +56,7 @@ def _submap_rows(result: MapResult) -> list[dict[str, object]]:
 
 
 def write_map_outputs(result: MapResult, out_dir: Path, config: MapConfig, bag_path: Path) -> dict[str, Path]:
-    from pipeline.mapping.build import summary
+    from lidarbench.pipeline.mapping.build import summary
 
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {

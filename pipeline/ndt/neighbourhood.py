@@ -9,9 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.ndt import _kernels
-from pipeline.ndt.config import NeighborSearch
+from lidarbench.pipeline.ndt import _kernels
+from lidarbench.pipeline.ndt.config import NeighborSearch
 
 
 @dataclass(frozen=True)

@@ -6,12 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.ndt import _kernels
-from pipeline.ndt.angles import rotation_derivatives
-from pipeline.ndt.config import NdtConfig
-from pipeline.ndt.line_search import LineSearchResult, more_thuente
-from pipeline.ndt.voxel_map import NdtMap
+from lidarbench.pipeline.ndt import _kernels
+from lidarbench.pipeline.ndt.angles import rotation_derivatives
+from lidarbench.pipeline.ndt.config import NdtConfig
+from lidarbench.pipeline.ndt.line_search import LineSearchResult, more_thuente
+from lidarbench.pipeline.ndt.voxel_map import NdtMap
 
 # Mahalanobis distance (squared) below which a scan point counts as explained by a map cell:
 # the 99 % quantile of chi-square with 3 degrees of freedom.

@@ -10,14 +10,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.ndt import _kernels
+from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
+from lidarbench.pipeline.ndt.registration import NdtResult, preprocess_scan, register
+from lidarbench.pipeline.ndt.voxel_map import NdtMap
+from lidarbench.pipeline.progress import Progress
+from lidarbench.pipeline.trajectory.core import Trajectory
 from scipy.spatial.transform import Rotation
-
-from pipeline.ndt import _kernels
-from pipeline.ndt.config import NdtConfig, NeighborSearch
-from pipeline.ndt.registration import NdtResult, preprocess_scan, register
-from pipeline.ndt.voxel_map import NdtMap
-from pipeline.progress import Progress
-from pipeline.trajectory.core import Trajectory
 
 # (stamp, xyz) or (stamp, xyz, per-point times in s after the stamp, for deskewing)
 Scan = tuple[float, np.ndarray] | tuple[float, np.ndarray, np.ndarray]

@@ -9,14 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pipeline.geometry import pose_matrices, pose_matrix
-from pipeline.ndt.config import NdtConfig
-from pipeline.ndt.io import read_cloud, scan_files
-from pipeline.ndt.sequence import LocalizationResult, localize_each, localize_sequence
-from pipeline.ndt.voxel_map import NdtMap
-from pipeline.progress import Progress
-from pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.geometry import pose_matrices, pose_matrix
+from lidarbench.pipeline.ndt.config import NdtConfig
+from lidarbench.pipeline.ndt.io import read_cloud, scan_files
+from lidarbench.pipeline.ndt.sequence import LocalizationResult, localize_each, localize_sequence
+from lidarbench.pipeline.ndt.voxel_map import NdtMap
+from lidarbench.pipeline.progress import Progress
+from lidarbench.pipeline.trajectory.core import Trajectory
 
 
 @dataclass(frozen=True)

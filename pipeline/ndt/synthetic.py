@@ -6,8 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.geometry import ypr_matrix
+from lidarbench.pipeline.geometry import ypr_matrix
 
 
 @dataclass(frozen=True)
@@ -113,7 +112,7 @@ class SyntheticScene:
     def map_points(self, viewpoints: list[np.ndarray], pattern: LidarPattern = LidarPattern(), voxel: float = 0.05,
                    range_noise: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
         """A prior map: scans from the given poses merged in the scene frame, voxel-thinned."""
-        from pipeline.ndt._kernels import voxel_downsample
+        from lidarbench.pipeline.ndt._kernels import voxel_downsample
 
         clouds = []
         for pose in viewpoints:

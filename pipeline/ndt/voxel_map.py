@@ -6,10 +6,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.ndt import _kernels
-from pipeline.ndt.config import NdtConfig, NeighborSearch
-from pipeline.ndt.neighbourhood import Neighbourhood, build_neighbourhood
+from lidarbench.pipeline.ndt import _kernels
+from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
+from lidarbench.pipeline.ndt.neighbourhood import Neighbourhood, build_neighbourhood
 
 
 @dataclass(frozen=True)
@@ -78,7 +77,7 @@ class NdtMap:
     @classmethod
     def from_file(cls, path: str | Path, config: NdtConfig | None = None) -> NdtMap:
         """Build from a PCD or PLY point cloud file (read with open3d)."""
-        from pipeline.ndt.io import read_cloud
+        from lidarbench.pipeline.ndt.io import read_cloud
 
         return cls.build(read_cloud(path), config)
 

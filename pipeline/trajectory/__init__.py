@@ -3,10 +3,10 @@
 Importing this package is cheap; pandas is imported on the first read.
 """
 
-from pipeline.trajectory.core import Trajectory
-from pipeline.trajectory.formats import FORMAT_NAMES, FORMATS
-from pipeline.trajectory.read import TrajectoryFile, parse_trajectory, read_trajectory
-from pipeline.trajectory.write import (
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.trajectory.formats import FORMAT_NAMES, FORMATS
+from lidarbench.pipeline.trajectory.read import TrajectoryFile, parse_trajectory, read_trajectory
+from lidarbench.pipeline.trajectory.write import (
     format_trajectory,
     write_euroc,
     write_fastlio_csv,

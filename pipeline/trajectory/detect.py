@@ -5,9 +5,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from pipeline.diagnostics import InputError
-from pipeline.trajectory.formats import FORMATS, spec_for
-from pipeline.trajectory.text import physical_lines, strip_comment
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.trajectory.formats import FORMATS, spec_for
+from lidarbench.pipeline.trajectory.text import physical_lines, strip_comment
 
 HEAD_BYTES = 1 << 16
 _INT = re.compile(r"[+-]?\d+")

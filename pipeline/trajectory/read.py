@@ -6,15 +6,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.diagnostics import Finding, InputError, Severity
-from pipeline.trajectory import validate
-from pipeline.trajectory.core import Trajectory
-from pipeline.trajectory.detect import Layout, detect_layout
-from pipeline.trajectory.formats import spec_for, split_pose_columns
-from pipeline.trajectory.table import Table, read_table
-from pipeline.trajectory.text import check_text
-from pipeline.trajectory.units import to_seconds
+from lidarbench.pipeline.diagnostics import Finding, InputError, Severity
+from lidarbench.pipeline.trajectory import validate
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.trajectory.detect import Layout, detect_layout
+from lidarbench.pipeline.trajectory.formats import spec_for, split_pose_columns
+from lidarbench.pipeline.trajectory.table import Table, read_table
+from lidarbench.pipeline.trajectory.text import check_text
+from lidarbench.pipeline.trajectory.units import to_seconds
 
 
 @dataclass(frozen=True)

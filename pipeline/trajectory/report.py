@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from pipeline.diagnostics import Finding, Severity
+from lidarbench.pipeline.diagnostics import Finding, Severity
 
 MAX_LISTED = 5
 

@@ -17,12 +17,11 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.diagnostics import Finding, InputError, Severity
-from pipeline.trajectory.detect import Layout, split_fields
-from pipeline.trajectory.formats import FormatSpec
-from pipeline.trajectory.report import group_by_message
-from pipeline.trajectory.text import LineMap, physical_lines, strip_comment
+from lidarbench.pipeline.diagnostics import Finding, InputError, Severity
+from lidarbench.pipeline.trajectory.detect import Layout, split_fields
+from lidarbench.pipeline.trajectory.formats import FormatSpec
+from lidarbench.pipeline.trajectory.report import group_by_message
+from lidarbench.pipeline.trajectory.text import LineMap, physical_lines, strip_comment
 
 ENGINES = ("auto", "numpy", "pandas", "python")
 # Below this size numpy's loadtxt plus no pandas import is faster than pandas (measured break-even

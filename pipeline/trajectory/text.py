@@ -5,8 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from pipeline.diagnostics import InputError
+from lidarbench.pipeline.diagnostics import InputError
 
 UTF8_BOM = b"\xef\xbb\xbf"
 

@@ -18,9 +18,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-
-from pipeline.diagnostics import Finding, InputError, Severity
-from pipeline.trajectory.report import report_rows
+from lidarbench.pipeline.diagnostics import Finding, InputError, Severity
+from lidarbench.pipeline.trajectory.report import report_rows
 
 QUAT_SILENT = 1e-5
 QUAT_FIXABLE = 1e-2

@@ -10,9 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.trajectory.core import Trajectory
-from pipeline.trajectory.formats import spec_for
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.trajectory.formats import spec_for
 
 EUROC_HEADER = "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []"
 
@@ -44,7 +43,7 @@ def _tiers(traj: Trajectory) -> str:
 
 
 def _kitti(traj: Trajectory) -> str:
-    from pipeline.geometry import pose_matrices
+    from lidarbench.pipeline.geometry import pose_matrices
 
     table = pose_matrices(traj.positions, traj.quaternions)[:, :3, :].reshape(-1, 12).tolist()
     return _rows(" ".join(["%r"] * 12) + "\n", table)

@@ -1,11 +1,19 @@
 """The TIERS digital twin: procedural scenes, the platform's sensors, and bags with exact truth.
 
-from pipeline.twin import SimConfig, SceneConfig, simulate
+from lidarbench.pipeline.twin import SimConfig, SceneConfig, simulate
 result = simulate(SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=20, seed=1), Path("out"))
 """
 
-from pipeline.twin.config import LIDAR_KEYS, RESOLUTIONS, SCENES, MotionConfig, NoiseConfig, SceneConfig, SimConfig
-from pipeline.twin.simulate import SimResult, cached, output_paths, rebuild, simulate
+from lidarbench.pipeline.twin.config import (
+    LIDAR_KEYS,
+    RESOLUTIONS,
+    SCENES,
+    MotionConfig,
+    NoiseConfig,
+    SceneConfig,
+    SimConfig,
+)
+from lidarbench.pipeline.twin.simulate import SimResult, cached, output_paths, rebuild, simulate
 
 __all__ = [
     "LIDAR_KEYS",

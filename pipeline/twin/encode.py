@@ -7,9 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
-from pipeline.twin.lidar import Scan
+from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, OUSTER_DTYPE, VELODYNE_DTYPE
+from lidarbench.pipeline.twin.lidar import Scan
 
 RETRO = 0.9
 # Range image scale: the twin writes range in units of 4 mm so that OS1's 120 m fits in mono16.

@@ -9,9 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.twin.config import NoiseConfig
-from pipeline.twin.motion import GRAVITY, Motion
+from lidarbench.pipeline.twin.config import NoiseConfig
+from lidarbench.pipeline.twin.motion import GRAVITY, Motion
 
 
 @dataclass(frozen=True)

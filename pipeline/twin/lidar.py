@@ -9,11 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.twin.motion import Motion
-from pipeline.twin.patterns import FrameRays
-from pipeline.twin.scenes import Scene
-from pipeline.twin.sensors import RANGE_REFLECTANCE, LidarSpec
+from lidarbench.pipeline.twin.motion import Motion
+from lidarbench.pipeline.twin.patterns import FrameRays
+from lidarbench.pipeline.twin.scenes import Scene
+from lidarbench.pipeline.twin.sensors import RANGE_REFLECTANCE, LidarSpec
 
 
 class Caster:

@@ -9,10 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.twin.config import MotionConfig
+from lidarbench.pipeline.twin.scenes import Scene
 from scipy.interpolate import CubicSpline
-
-from pipeline.twin.config import MotionConfig
-from pipeline.twin.scenes import Scene
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
 

@@ -10,11 +10,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.twin.config import SceneConfig
+from lidarbench.pipeline.twin.meshkit import MeshBuilder
 from scipy.interpolate import RegularGridInterpolator
 from scipy.spatial import cKDTree
-
-from pipeline.twin.config import SceneConfig
-from pipeline.twin.meshkit import MeshBuilder
 
 WALL, FLOOR, CEILING, WOOD, METAL, DOOR, SIGN = 0.6, 0.3, 0.7, 0.45, 0.25, 0.35, 0.95
 BARK, SOIL, LEAF, ASPHALT, CONCRETE, GLASS = 0.3, 0.2, 0.5, 0.1, 0.55, 0.15

@@ -8,11 +8,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from lidarbench.pipeline.manifest import Manifest
+from lidarbench.pipeline.twin.config import ExtrinsicsKind, NoiseConfig, SimConfig
+from lidarbench.pipeline.twin.patterns import AVIA_PATTERN, HORIZON_PATTERN, FrameRays, ouster_rays, velodyne_rays
 from scipy.spatial.transform import Rotation
-
-from pipeline.manifest import Manifest
-from pipeline.twin.config import ExtrinsicsKind, NoiseConfig, SimConfig
-from pipeline.twin.patterns import AVIA_PATTERN, HORIZON_PATTERN, FrameRays, ouster_rays, velodyne_rays
 
 LidarKind = Literal["ouster", "velodyne", "livox"]
 KIND: dict[str, LidarKind] = {"OS0": "ouster", "OS1": "ouster", "Velo": "velodyne", "Avia": "livox", "Hori": "livox"}

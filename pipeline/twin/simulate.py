@@ -13,21 +13,26 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.pipeline.progress import Progress
+from lidarbench.pipeline.twin.config import LIDAR_KEYS, SimConfig
+from lidarbench.pipeline.twin.encode import (
+    RANGE_IMAGE_MM_PER_COUNT,
+    livox_points,
+    ouster_cloud,
+    ouster_images,
+    velodyne_cloud,
+)
+from lidarbench.pipeline.twin.imu import ImuSeries, synthesize_imu
+from lidarbench.pipeline.twin.lidar import Caster, scan
+from lidarbench.pipeline.twin.meshkit import write_ply
+from lidarbench.pipeline.twin.motion import GRAVITY, Motion
+from lidarbench.pipeline.twin.scenes import Scene, build_scene
+from lidarbench.pipeline.twin.sensors import IMU_RATE_HZ, LidarSpec, Mount, lidar_spec, mounts
 from scipy.spatial.transform import Rotation
 
-from pipeline.manifest import load_manifest
-from pipeline.progress import Progress
-from pipeline.twin.config import LIDAR_KEYS, SimConfig
-from pipeline.twin.encode import RANGE_IMAGE_MM_PER_COUNT, livox_points, ouster_cloud, ouster_images, velodyne_cloud
-from pipeline.twin.imu import ImuSeries, synthesize_imu
-from pipeline.twin.lidar import Caster, scan
-from pipeline.twin.meshkit import write_ply
-from pipeline.twin.motion import GRAVITY, Motion
-from pipeline.twin.scenes import Scene, build_scene
-from pipeline.twin.sensors import IMU_RATE_HZ, LidarSpec, Mount, lidar_spec, mounts
-
 if TYPE_CHECKING:
-    from pipeline.bags.writer import BagWriter
+    from lidarbench.pipeline.bags.writer import BagWriter
 
 WINDOW_S = 0.1
 _STREAMS = {"motion": 1, "extrinsics": 2, "phase": 3, "lidar": 4, "imu": 5, "mocap": 6, "gnss": 7, "ambient": 8}
@@ -211,7 +216,7 @@ def _mocap_messages(run: _Run, lo: float, hi: float, rng: np.random.Generator) -
 
 
 def _gnss_messages(run: _Run, lo: float, hi: float, rng: np.random.Generator) -> list[_Msg]:
-    from pipeline.bags.geodesy import enu_to_geodetic
+    from lidarbench.pipeline.bags.geodesy import enu_to_geodetic
 
     cfg = run.config
     t = _grid(lo, hi, cfg.gnss_rate_hz)
@@ -283,7 +288,7 @@ def cached(config: SimConfig, out_dir: Path) -> SimResult | None:
 def _simulate_into(
     config: SimConfig, paths: dict[str, Path], progress: Progress, timer: _Timer
 ) -> tuple[dict[str, int], _Run]:
-    from pipeline.bags.writer import BagWriter
+    from lidarbench.pipeline.bags.writer import BagWriter
 
     progress.update("scene", 0.0, config.scene.name)
     run = _prepare(config, timer)

@@ -6,9 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lidarbench.pipeline.progress import Progress
 from sqlalchemy.orm import Session, sessionmaker
-
-from pipeline.progress import Progress
 
 
 @dataclass(frozen=True)

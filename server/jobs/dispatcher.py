@@ -11,14 +11,13 @@ from dataclasses import dataclass, field
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 
+from lidarbench.server.jobs.kinds import job_kinds
+from lidarbench.server.jobs.store import artifacts_dir
+from lidarbench.server.jobs.worker import WorkerArgs, run_job
+from lidarbench.server.models import Job, utcnow
+from lidarbench.server.settings import Settings
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
-
-from server.jobs.kinds import job_kinds
-from server.jobs.store import artifacts_dir
-from server.jobs.worker import WorkerArgs, run_job
-from server.models import Job, utcnow
-from server.settings import Settings
 
 
 @dataclass

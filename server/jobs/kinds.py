@@ -32,15 +32,16 @@ class JobKind:
 
 
 BUILTIN = (
-    JobKind("score", "server.jobs.runners:score", False, "pipeline.evaluation",
+    JobKind("score", "lidarbench.server.jobs.runners:score", False, "lidarbench.pipeline.evaluation",
             "re-score one submission (params.submission_id) or every submission of a sequence"),
-    JobKind("build-map", "server.jobs.runners:build_map", True, "pipeline.mapping.build",
+    JobKind("build-map", "lidarbench.server.jobs.runners:build_map", True, "lidarbench.pipeline.mapping.build",
             "build the prior map of a sequence from its bag (Algorithm 1)"),
-    JobKind("localize", "server.jobs.runners:localize", True, "pipeline.ndt.sources",
+    JobKind("localize", "lidarbench.server.jobs.runners:localize", True, "lidarbench.pipeline.ndt.sources",
             "localise every scan of a bag in the sequence's built map with NDT"),
-    JobKind("groundtruth", "server.jobs.runners:groundtruth", True, "pipeline.mapping.groundtruth",
+    JobKind("groundtruth", "lidarbench.server.jobs.runners:groundtruth", True,
+            "lidarbench.pipeline.mapping.groundtruth",
             "build the map, then localise: a regenerated ground-truth trajectory"),
-    JobKind("calibrate", "server.jobs.runners:calibrate", True, "pipeline.calibration.run",
+    JobKind("calibrate", "lidarbench.server.jobs.runners:calibrate", True, "lidarbench.pipeline.calibration.run",
             "estimate the lidar extrinsics of a sequence's bag against OS0"),
 )
 

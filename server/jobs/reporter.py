@@ -8,11 +8,10 @@ import time
 from collections import deque
 from pathlib import Path
 
+from lidarbench.pipeline.progress import Progress
+from lidarbench.server.models import Job, utcnow
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
-
-from pipeline.progress import Progress
-from server.models import Job, utcnow
 
 LOG_TAIL_LINES = 200
 

@@ -9,14 +9,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.manifest import load_manifest
+from lidarbench.server.catalog import Catalog, local_artifacts
+from lidarbench.server.jobs.context import JobContext
+from lidarbench.server.models import Submission
+from lidarbench.server.scoring import Upload, score_upload
 from sqlalchemy import select
-
-from pipeline.diagnostics import InputError
-from pipeline.manifest import load_manifest
-from server.catalog import Catalog, local_artifacts
-from server.jobs.context import JobContext
-from server.models import Submission
-from server.scoring import Upload, score_upload
 
 
 def score(ctx: JobContext) -> dict[str, Any]:
@@ -81,9 +80,9 @@ def _bag(ctx: JobContext) -> Path:
 
 def build_map(ctx: JobContext) -> dict[str, Any]:
     """Algorithm 1 on the sequence's bag; map files in the job folder. params: bag, config (MapConfig)."""
-    from pipeline.mapping.build import build_map as run
-    from pipeline.mapping.build import summary
-    from pipeline.mapping.config import MapConfig
+    from lidarbench.pipeline.mapping.build import build_map as run
+    from lidarbench.pipeline.mapping.build import summary
+    from lidarbench.pipeline.mapping.config import MapConfig
 
     config = MapConfig.from_dict(dict(ctx.params.get("config") or {}))
     return summary(run(_bag(ctx), ctx.artifacts, config, ctx.progress))
@@ -92,8 +91,8 @@ def build_map(ctx: JobContext) -> dict[str, Any]:
 def groundtruth(ctx: JobContext) -> dict[str, Any]:
     """build-map then NDT of every scan: groundtruth.tum, ndt_fitness.csv, map and report in the job folder.
     params: bag, config ({"map": MapConfig, "ndt": NdtConfig fields})."""
-    from pipeline.mapping.build import summary
-    from pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
+    from lidarbench.pipeline.mapping.build import summary
+    from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
 
     config = GroundTruthConfig.from_dict(dict(ctx.params.get("config") or {}))
     gt = generate_ground_truth(_bag(ctx), ctx.artifacts, config, ctx.progress)
@@ -106,10 +105,10 @@ def localize(ctx: JobContext) -> dict[str, Any]:
     initial: "map-origin" (default: a build-map map, whose origin is base_link at the first scan) or "bag"
     (the bag's MOCAP/GNSS pose, for a map in that frame). Writes localization.tum (sensor poses in the map
     frame) and ndt_fitness.csv."""
-    from pipeline.bags.reader import open_bag
-    from pipeline.ndt import NdtConfig, NdtMap
-    from pipeline.ndt.sources import localize_bag
-    from pipeline.trajectory.write import write_tum
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.ndt import NdtConfig, NdtMap
+    from lidarbench.pipeline.ndt.sources import localize_bag
+    from lidarbench.pipeline.trajectory.write import write_tum
 
     sensor = str(ctx.params.get("sensor") or "OS0")
     maps = [m for m in local_artifacts(ctx.data_dir, str(ctx.sequence)).maps if "scans" not in m]
@@ -130,8 +129,8 @@ def localize(ctx: JobContext) -> dict[str, Any]:
 def _initial_pose(kind: str, bag_path: Path, manifest: Any, sensor: str) -> Any:
     """None lets the NDT take the bag's MOCAP/GNSS pose; "map-origin" is the sensor's extrinsic (the one
     build-map used: the twin's JSON beside the bag, else the published one)."""
-    from pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, twin_extrinsics_path
-    from pipeline.ndt.sources import InitialPose
+    from lidarbench.pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, twin_extrinsics_path
+    from lidarbench.pipeline.ndt.sources import InitialPose
 
     if kind == "bag":
         return None
@@ -145,8 +144,8 @@ def _initial_pose(kind: str, bag_path: Path, manifest: Any, sensor: str) -> Any:
 def calibrate(ctx: JobContext) -> dict[str, Any]:
     """Extrinsics of the bag's lidars against the OS0: calibration.json and .urdf in the job folder.
     params: bag, config (CalibrationConfig fields: sensors, initial, moments, ...)."""
-    from pipeline.calibration import CalibrationConfig
-    from pipeline.calibration.run import calibrate_bag
+    from lidarbench.pipeline.calibration import CalibrationConfig
+    from lidarbench.pipeline.calibration.run import calibrate_bag
 
     fields = dict(ctx.params.get("config") or {})
     if "sensors" in fields:

@@ -6,10 +6,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from lidarbench.server.models import Job, utcnow
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
-
-from server.models import Job, utcnow
 
 ACTIVE = ("queued", "starting", "running")
 FINISHED = ("succeeded", "failed", "cancelled", "interrupted")

@@ -10,15 +10,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.progress import Cancelled
+from lidarbench.server.db import make_engine, session_factory
+from lidarbench.server.jobs.context import JobContext
+from lidarbench.server.jobs.kinds import resolve
+from lidarbench.server.jobs.reporter import JobReporter
+from lidarbench.server.models import Job, utcnow
 from sqlalchemy import update
-
-from pipeline.diagnostics import InputError
-from pipeline.progress import Cancelled
-from server.db import make_engine, session_factory
-from server.jobs.context import JobContext
-from server.jobs.kinds import resolve
-from server.jobs.reporter import JobReporter
-from server.models import Job, utcnow
 
 
 @dataclass(frozen=True)

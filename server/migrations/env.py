@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 from alembic import context
+from lidarbench.server.models import Base
 from sqlalchemy import create_engine
-
-from server.models import Base
 
 config = context.config
 

@@ -5,14 +5,13 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
+from lidarbench.server.deps import MAX_ID, AdminUser, CatalogDep, CurrentUser, IdPath, SessionDep, SettingsDep
+from lidarbench.server.jobs.kinds import job_kinds
+from lidarbench.server.jobs.store import create_job, request_cancel, rerun
+from lidarbench.server.models import Job, Submission
+from lidarbench.server.schemas import ErrorOut, JobCreate, JobKindOut, JobOut
+from lidarbench.server.views import job_out, sequence_or_404
 from sqlalchemy import select
-
-from server.deps import MAX_ID, AdminUser, CatalogDep, CurrentUser, IdPath, SessionDep, SettingsDep
-from server.jobs.kinds import job_kinds
-from server.jobs.store import create_job, request_cancel, rerun
-from server.models import Job, Submission
-from server.schemas import ErrorOut, JobCreate, JobKindOut, JobOut
-from server.views import job_out, sequence_or_404
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorOut} for c in (401, 403, 404, 409, 422)}

@@ -5,10 +5,9 @@ from __future__ import annotations
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query
-
-from server import leaderboard as lb
-from server.deps import CatalogDep, SessionDep, SettingsDep
-from server.schemas import LeaderboardOut, LeaderboardRowOut
+from lidarbench.server import leaderboard as lb
+from lidarbench.server.deps import CatalogDep, SessionDep, SettingsDep
+from lidarbench.server.schemas import LeaderboardOut, LeaderboardRowOut
 
 router = APIRouter(prefix="/api/leaderboard", tags=["leaderboard"])
 

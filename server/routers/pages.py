@@ -10,20 +10,19 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
-
-from pipeline.diagnostics import InputError
-from server import leaderboard as lb
-from server import svg
-from server.accounts import user_for_token
-from server.catalog import Catalog, hidden_sequences, lidar_keys
-from server.deps import TOKEN_COOKIE, CatalogDep, IdPath, SessionDep, SettingsDep, request_token
-from server.forms import meta_from_fields, read_limited
-from server.models import User
-from server.pages import templates
-from server.routers.leaderboard import parse_query, row_out
-from server.schemas import SubmissionMeta
-from server.scoring import FRAMES, Upload, read_upload
-from server.submitting import (
+from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.server import leaderboard as lb
+from lidarbench.server import svg
+from lidarbench.server.accounts import user_for_token
+from lidarbench.server.catalog import Catalog, hidden_sequences, lidar_keys
+from lidarbench.server.deps import TOKEN_COOKIE, CatalogDep, IdPath, SessionDep, SettingsDep, request_token
+from lidarbench.server.forms import meta_from_fields, read_limited
+from lidarbench.server.models import User
+from lidarbench.server.pages import templates
+from lidarbench.server.routers.leaderboard import parse_query, row_out
+from lidarbench.server.schemas import SubmissionMeta
+from lidarbench.server.scoring import FRAMES, Upload, read_upload
+from lidarbench.server.submitting import (
     FieldErrors,
     LimitExceeded,
     NotAllowed,
@@ -33,7 +32,7 @@ from server.submitting import (
     list_for,
     soft_delete,
 )
-from server.views import submission_or_404, submission_out
+from lidarbench.server.views import submission_or_404, submission_out
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
 TEMPLATES = templates()
@@ -98,7 +97,7 @@ def submission_page(submission_id: IdPath, request: Request, session: SessionDep
 
 
 def _form_context(catalog: Catalog, values: dict[str, Any], user: User | None) -> dict[str, Any]:
-    from pipeline.trajectory.formats import FORMAT_NAMES
+    from lidarbench.pipeline.trajectory.formats import FORMAT_NAMES
 
     manifest = catalog.manifest
     return dict(values=values, user=user, sequences=[s for s in catalog.sequences if s.ground_truth.files],
@@ -236,12 +235,11 @@ def _safe_next(target: str) -> str:
 @router.get("/jobs", response_class=HTMLResponse)
 def jobs_page(request: Request, session: SessionDep, settings: SettingsDep, catalog: CatalogDep) -> Response:
     """Jobs with progress and log tail; admins start, cancel and re-run them. Refreshes itself while busy."""
+    from lidarbench.server.jobs.kinds import job_kinds
+    from lidarbench.server.jobs.store import ACTIVE
+    from lidarbench.server.models import Job
+    from lidarbench.server.views import job_out
     from sqlalchemy import select
-
-    from server.jobs.kinds import job_kinds
-    from server.jobs.store import ACTIVE
-    from server.models import Job
-    from server.views import job_out
 
     user = page_user(request, session)
     if user is None:
@@ -257,8 +255,8 @@ async def start_job_from_page(request: Request, session: SessionDep, settings: S
                               catalog: CatalogDep) -> Response:
     import json
 
-    from server.routers.jobs import start_job
-    from server.schemas import JobCreate
+    from lidarbench.server.routers.jobs import start_job
+    from lidarbench.server.schemas import JobCreate
 
     user = page_user(request, session)
     if user is None or not user.is_admin:
@@ -277,8 +275,8 @@ async def start_job_from_page(request: Request, session: SessionDep, settings: S
 
 @router.post("/jobs/{job_id}/{action}")
 def job_action_from_page(job_id: IdPath, action: str, request: Request, session: SessionDep) -> Response:
-    from server.jobs.store import request_cancel, rerun
-    from server.models import Job
+    from lidarbench.server.jobs.store import request_cancel, rerun
+    from lidarbench.server.models import Job
 
     user = page_user(request, session)
     if user is None or not user.is_admin:
@@ -299,7 +297,7 @@ def job_action_from_page(job_id: IdPath, action: str, request: Request, session:
 @router.get("/sequences", response_class=HTMLResponse)
 def sequences_page(request: Request, session: SessionDep, settings: SettingsDep, catalog: CatalogDep) -> HTMLResponse:
     """The manifest's sequences, then the digital twins (release "digital twin", the sim config as description)."""
-    from server.views import sequences_out
+    from lidarbench.server.views import sequences_out
 
     outs = sequences_out(catalog, settings, hidden_sequences(session))
     rows = list(zip(catalog.sequences, outs, strict=True))

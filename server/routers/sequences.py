@@ -5,12 +5,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import PlainTextResponse
-
-from server.catalog import hidden_sequences, is_hidden, set_hidden
-from server.deps import AdminUser, CatalogDep, SessionDep, SettingsDep
-from server.schemas import SequenceOut, SequencePatch
-from server.scoring import NotScorable, load_ground_truth
-from server.views import sequence_or_404, sequence_out, sequences_out
+from lidarbench.server.catalog import hidden_sequences, is_hidden, set_hidden
+from lidarbench.server.deps import AdminUser, CatalogDep, SessionDep, SettingsDep
+from lidarbench.server.schemas import SequenceOut, SequencePatch
+from lidarbench.server.scoring import NotScorable, load_ground_truth
+from lidarbench.server.views import sequence_or_404, sequence_out, sequences_out
 
 router = APIRouter(prefix="/api/sequences", tags=["sequences"])
 

@@ -6,13 +6,12 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, File, Form, HTTPException, Response, UploadFile
 from fastapi.concurrency import run_in_threadpool
-
-from server.catalog import is_hidden
-from server.deps import CurrentUser, IdPath, ManifestDep, SessionDep, SettingsDep
-from server.forms import meta_from_fields, read_limited
-from server.schemas import ErrorOut, SubmissionOut, SubmissionPatch
-from server.submitting import FieldErrors, check_owner, create_submission, list_for, soft_delete
-from server.views import submission_or_404, submission_out
+from lidarbench.server.catalog import is_hidden
+from lidarbench.server.deps import CurrentUser, IdPath, ManifestDep, SessionDep, SettingsDep
+from lidarbench.server.forms import meta_from_fields, read_limited
+from lidarbench.server.schemas import ErrorOut, SubmissionOut, SubmissionPatch
+from lidarbench.server.submitting import FieldErrors, check_owner, create_submission, list_for, soft_delete
+from lidarbench.server.views import submission_or_404, submission_out
 
 router = APIRouter(prefix="/api/submissions", tags=["submissions"])
 

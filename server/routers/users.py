@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-
-from server.deps import CurrentUser, SessionDep, SettingsDep
-from server.schemas import UserOut
-from server.submitting import submissions_today
+from lidarbench.server.deps import CurrentUser, SessionDep, SettingsDep
+from lidarbench.server.schemas import UserOut
+from lidarbench.server.submitting import submissions_today
 
 router = APIRouter(prefix="/api/users", tags=["users"])
 

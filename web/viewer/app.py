@@ -12,13 +12,12 @@ from pathlib import Path
 from typing import Any
 
 import viser
-
-from pipeline.manifest import Manifest, load_manifest
-from web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_sets
-from web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
-from web.viewer.links import Selection, parse_selection
-from web.viewer.map_view import MapCache
-from web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, step_stamp
+from lidarbench.pipeline.manifest import Manifest, load_manifest
+from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_sets
+from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
+from lidarbench.web.viewer.links import Selection, parse_selection
+from lidarbench.web.viewer.map_view import MapCache
+from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, step_stamp
 
 VIEWS = ("Browse", "Calibration", "Map", "Compare")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
@@ -53,7 +52,7 @@ def _page_query(client: viser.ClientHandle, timeout: float = 3.0) -> str:
 
 
 def read_ground_truth(path: Path) -> Any:
-    from pipeline.trajectory import read_trajectory
+    from lidarbench.pipeline.trajectory import read_trajectory
 
     return read_trajectory(path).trajectory
 
@@ -62,10 +61,10 @@ class ClientSession:
     """One browser tab: GUI, scene, clock and the views."""
 
     def __init__(self, app: ViewerApp, client: viser.ClientHandle, selection: Selection) -> None:
-        from web.viewer.browser import BrowserView
-        from web.viewer.calibration_view import CalibrationView
-        from web.viewer.compare_view import CompareView
-        from web.viewer.map_view import MapView
+        from lidarbench.web.viewer.browser import BrowserView
+        from lidarbench.web.viewer.calibration_view import CalibrationView
+        from lidarbench.web.viewer.compare_view import CompareView
+        from lidarbench.web.viewer.map_view import MapView
 
         self.app, self.client, self.selection = app, client, selection
         self.lock = threading.RLock()
@@ -189,7 +188,7 @@ class ClientSession:
     # --- sequence --------------------------------------------------------------------------------
 
     def _load_sequence(self, name: str) -> None:
-        from web.viewer.source import SequenceSource
+        from lidarbench.web.viewer.source import SequenceSource
 
         app = self.app
         files = sequence_files(app.settings, name, app.manifest)

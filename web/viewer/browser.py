@@ -10,8 +10,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
-
-from web.viewer.playback import (
+from lidarbench.web.viewer.playback import (
     COLOUR_MODES,
     DEFAULT_POINT_BUDGET,
     CloudFrame,
@@ -23,8 +22,8 @@ from web.viewer.playback import (
     prepare_cloud,
     sensor_colour,
 )
-from web.viewer.source import ImuSeries, image_to_rgb
-from web.viewer.view import View
+from lidarbench.web.viewer.source import ImuSeries, image_to_rgb
+from lidarbench.web.viewer.view import View
 
 IMAGE_PERIOD_S = 0.2  # wall seconds between image refreshes (JPEG encoding is the cost)
 PLOT_PERIOD_S = 0.25

@@ -7,11 +7,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from lidarbench.web.viewer.playback import Downsampler, prepare_cloud, sensor_colour
+from lidarbench.web.viewer.view import View
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
-
-from web.viewer.playback import Downsampler, prepare_cloud, sensor_colour
-from web.viewer.view import View
 
 REFERENCE = "OS0"
 POINTS_PER_SENSOR = 25_000  # drawn per lidar
@@ -126,7 +125,7 @@ class CalibrationView(View):
     def _table(self, lidars: list[str], extrinsics: dict[str, np.ndarray]) -> str:
         ctx = self.ctx
         assert ctx is not None
-        from web.viewer.data import read_calibration_residuals
+        from lidarbench.web.viewer.data import read_calibration_residuals
 
         stored = read_calibration_residuals(ctx.files.calibration) if ctx.files.calibration else {}
         by_key = {}

@@ -14,10 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from web.viewer.context import HIDDEN_LABEL
-from web.viewer.playback import colour_scalar, polyline_segments
-from web.viewer.view import View
+from lidarbench.web.viewer.context import HIDDEN_LABEL
+from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
+from lidarbench.web.viewer.view import View
 
 PALETTE = ((255, 99, 71), (65, 160, 255), (120, 220, 100), (230, 110, 230), (255, 200, 60),
            (80, 220, 220), (250, 150, 40), (170, 140, 255))
@@ -52,10 +51,10 @@ class Overlay:
 
 def load_candidate(candidate: Candidate, db_url: str) -> Any:
     """The candidate's Trajectory (parsed from the stored upload, or read from its file)."""
-    from pipeline.trajectory import parse_trajectory, read_trajectory
+    from lidarbench.pipeline.trajectory import parse_trajectory, read_trajectory
 
     if candidate.submission_id is not None:
-        from web.viewer.data import submission_file
+        from lidarbench.web.viewer.data import submission_file
 
         info, raw = submission_file(db_url, candidate.submission_id)
         fmt = info.format if info.format and info.format != "auto" else None
@@ -66,7 +65,7 @@ def load_candidate(candidate: Candidate, db_url: str) -> Any:
 
 def compute_overlay(ref: Any, est: Any, candidate: Candidate, colour: tuple[int, int, int], origin: np.ndarray,
                     extrinsic: np.ndarray | None, align: str) -> Overlay:
-    from pipeline.evaluation import ApeConfig, evaluate_ape
+    from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
 
     result = evaluate_ape(ref, est, ApeConfig(align=align, extrinsic=extrinsic))
     return Overlay(candidate, colour, result.stamps, result.errors, result.est_positions - origin,
@@ -128,7 +127,7 @@ class CompareView(View):
     # --- candidates --------------------------------------------------------------------------------
 
     def _candidates(self) -> list[Candidate]:
-        from web.viewer.data import list_submissions
+        from lidarbench.web.viewer.data import list_submissions
 
         ctx = self.ctx
         assert ctx is not None

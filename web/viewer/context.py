@@ -7,13 +7,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pipeline.manifest import Manifest
-from pipeline.trajectory.core import Trajectory
-from web.viewer.data import SequenceFiles, ViewerSettings, read_extrinsics_json
-from web.viewer.links import Selection
-from web.viewer.playback import PoseTrack
-from web.viewer.source import SequenceSource
+from lidarbench.pipeline.manifest import Manifest
+from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.web.viewer.data import SequenceFiles, ViewerSettings, read_extrinsics_json
+from lidarbench.web.viewer.links import Selection
+from lidarbench.web.viewer.playback import PoseTrack
+from lidarbench.web.viewer.source import SequenceSource
 
 HIDDEN_LABEL = "ground truth hidden for this sequence (benchmark test set)"
 

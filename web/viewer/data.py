@@ -13,8 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.manifest import Manifest, load_manifest
+from lidarbench.pipeline.manifest import Manifest, load_manifest
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 MAP_SUFFIXES = (".pcd", ".ply")
@@ -150,7 +149,7 @@ def sequence_files(settings: ViewerSettings, name: str, manifest: Manifest | Non
 
 
 def _matrix_from_entry(entry: dict) -> np.ndarray:
-    from pipeline.geometry import pose_matrix
+    from lidarbench.pipeline.geometry import pose_matrix
 
     if "matrix" in entry:
         return np.array(entry["matrix"], dtype=float).reshape(4, 4)

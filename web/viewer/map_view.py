@@ -10,11 +10,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.web.viewer.context import HIDDEN_LABEL
+from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
+from lidarbench.web.viewer.view import View
 from scipy.spatial.transform import Rotation
-
-from web.viewer.context import HIDDEN_LABEL
-from web.viewer.playback import colour_scalar, polyline_segments
-from web.viewer.view import View
 
 COARSEST_POINTS = 50_000
 DEFAULT_MAP_BUDGET = 1_500_000

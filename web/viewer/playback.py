@@ -10,10 +10,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from lidarbench.pipeline.bags.layouts import NORMALISED_DTYPE
+from lidarbench.pipeline.trajectory.core import Trajectory
 from scipy.spatial.transform import Rotation, Slerp
-
-from pipeline.bags.layouts import NORMALISED_DTYPE
-from pipeline.trajectory.core import Trajectory
 
 ColourMode = Literal["sensor", "intensity", "height", "time"]
 COLOUR_MODES: tuple[ColourMode, ...] = ("sensor", "intensity", "height", "time")
@@ -200,7 +199,7 @@ def prepare_cloud(
     points = points.reshape(-1)
     ns = int(round(stamp * 1e9)) if stamp_ns is None else int(stamp_ns)
     if points.dtype != NORMALISED_DTYPE and (budget is None or budget >= len(points)):
-        from pipeline.bags.decode import normalise
+        from lidarbench.pipeline.bags.decode import normalise
 
         # Every point is shown: one normalised copy, as the reader makes it, is the cheap way.
         points = normalise(gather_rows(points, None), ns)[0]
@@ -210,7 +209,7 @@ def prepare_cloud(
         xyz = rigid_transform(x[keep], y[keep], z[keep], sensor_to_world)
         intensity, point_time = _field(points, "intensity", keep), _field(points, "time", keep)
     else:
-        from pipeline.bags.decode import normalise
+        from lidarbench.pipeline.bags.decode import normalise
 
         # The candidates' records are copied out of the message once; the rest works on that copy.
         rows: dict[str, np.ndarray] = {}

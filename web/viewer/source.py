@@ -11,8 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pipeline.manifest import Manifest
+from lidarbench.pipeline.manifest import Manifest
 
 IMAGE_ROLES = ("range_image", "reflectivity_image", "color_image", "fisheye1_image")
 
@@ -53,7 +52,7 @@ class SequenceSource:
     """Frames of one bag on demand. Thread-safe: one lock around the reader."""
 
     def __init__(self, path: Path, manifest: Manifest) -> None:
-        from pipeline.bags.reader import open_bag
+        from lidarbench.pipeline.bags.reader import open_bag
 
         self.path = Path(path)
         self._manifest = manifest
@@ -131,7 +130,7 @@ class SequenceSource:
         normalised copy frame_at makes (15-30 ms for an OS0-128 frame). It uses the reader's
         message access below its public frame API; None (frame_at is used) for Livox streams or
         when the reader does not offer it."""
-        from pipeline.bags.infer import POINTS
+        from lidarbench.pipeline.bags.infer import POINTS
 
         bag = self._bag
         try:
@@ -179,8 +178,8 @@ def _cloud_view(msg: Any) -> np.ndarray:
     """The PointCloud2's points as a structured view of its bytes, unaligned as they come: the
     viewer copies only the records it keeps (playback.gather_rows), so the aligned copy of the
     whole message pointcloud2_raw makes is skipped. Padded rows: pointcloud2_raw."""
-    from pipeline.bags.decode import pointcloud2_raw
-    from pipeline.bags.layouts import Field, dtype_from_pointfields
+    from lidarbench.pipeline.bags.decode import pointcloud2_raw
+    from lidarbench.pipeline.bags.layouts import Field, dtype_from_pointfields
 
     h, w, step = int(msg.height), int(msg.width), int(msg.point_step)
     row_step = int(msg.row_step) or w * step

@@ -5,11 +5,10 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from web.viewer.context import ViewContext
+from lidarbench.web.viewer.context import ViewContext
 
 if TYPE_CHECKING:
-    from web.viewer.app import ClientSession
+    from lidarbench.web.viewer.app import ClientSession
 
 
 class View:
