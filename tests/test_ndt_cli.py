@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lidarbench.pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
-from lidarbench.pipeline.ndt.io import write_cloud
+from lidarbench.pipeline.pointcloud import write_points
 from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
 from lidarbench.pipeline.trajectory import Trajectory, read_trajectory, write_tum
 
@@ -22,14 +22,14 @@ N = 6
 def workspace(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp("ndt_cli")
     scene = SyntheticScene()
-    write_cloud(root / "map.pcd", scene.map_points(default_viewpoints(), SCAN, voxel=0.05))
+    write_points(root / "map.pcd", scene.map_points(default_viewpoints(), SCAN, voxel=0.05))
     stamps, poses = trajectory(N)
     stamps = stamps + 1_700_000_000.0
     scans = root / "scans"
     scans.mkdir()
     rng = np.random.default_rng(1)
     for i, pose in enumerate(poses):
-        write_cloud(scans / f"scan_{i:03d}.pcd", scene.scan(pose, SCAN, range_noise=0.01, rng=rng))
+        write_points(scans / f"scan_{i:03d}.pcd", scene.scan(pose, SCAN, range_noise=0.01, rng=rng))
     return {"root": root, "stamps": stamps, "poses": poses}
 
 

@@ -153,12 +153,13 @@ def test_map_cells_are_regularised_and_filtered():
 
 
 def test_map_from_pcd_and_ply_files(tmp_path, map_points):
-    from lidarbench.pipeline.ndt.io import read_cloud, write_cloud
+    from lidarbench.pipeline.pointcloud import read_points
+    from lidarbench.pipeline.pointcloud import write_points
 
     for suffix in (".pcd", ".ply"):
         path = tmp_path / f"map{suffix}"
-        write_cloud(path, map_points)
-        points = read_cloud(path)
+        write_points(path, map_points)
+        points = read_points(path)
         assert np.allclose(points, map_points, atol=1e-5)  # float32 on disk is fine
         direct = NdtMap.build(points)
         loaded = NdtMap.from_file(path)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lidarbench.pipeline.ndt.io import write_cloud
+from lidarbench.pipeline.pointcloud import write_points
 from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene
 from lidarbench.pipeline.trajectory import read_trajectory
 from scipy.interpolate import interp1d
@@ -42,7 +42,7 @@ def twin(tmp_path_factory):
     stamps = read_trajectory(result.trajectory, "tum").trajectory.stamps
     viewpoints = lidar_truth(result.trajectory, result.extrinsics, stamps[:: max(1, len(stamps) // 8)])
     caster = SyntheticScene(o3d.io.read_triangle_mesh(str(result.mesh)))
-    write_cloud(out / "map.pcd", caster.map_points(list(viewpoints), LidarPattern(), voxel=0.05))
+    write_points(out / "map.pcd", caster.map_points(list(viewpoints), LidarPattern(), voxel=0.05))
     return result, out
 
 

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register  # noqa: E402
-from lidarbench.pipeline.ndt.io import write_cloud  # noqa: E402
+from lidarbench.pipeline.pointcloud import write_points  # noqa: E402
 from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory  # noqa: E402
 
 BUILD = ROOT / "bench" / "build" / "ndt_vs_pcl"
@@ -210,11 +210,11 @@ def main() -> int:
 
     cfg = NdtConfig(resolution=args.resolution, scan_voxel=args.voxel)
     map_pcd = work / "map.pcd"
-    write_cloud(map_pcd, map_points)
+    write_points(map_pcd, map_points)
     scan_pcds = []
     for k, scan in enumerate(scans):
         path = work / "scans" / f"{k:04d}.pcd"
-        write_cloud(path, preprocess_scan(scan, cfg))
+        write_points(path, preprocess_scan(scan, cfg))
         scan_pcds.append(path)
     start = time.perf_counter()
     ndt_map = NdtMap.build(map_points, cfg)

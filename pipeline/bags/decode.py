@@ -40,6 +40,18 @@ def pointcloud2_raw(msg: Any) -> np.ndarray:
     return np.frombuffer(np.ascontiguousarray(rows), dtype=dtype, count=h * w)
 
 
+def pointcloud2_view(msg: Any) -> np.ndarray:
+    """The PointCloud2's points as a structured view of its bytes, unaligned as they come (a caller that keeps
+    only a few records copies just those); padded rows fall back to `pointcloud2_raw`."""
+    h, w, step = int(msg.height), int(msg.width), int(msg.point_step)
+    row_step = int(msg.row_step) or w * step
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if step <= 0 or h * w == 0 or row_step != w * step or data.size < h * w * step:
+        return pointcloud2_raw(msg)
+    fields = [Field(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    return np.frombuffer(data, dtype_from_pointfields(fields, step, bool(msg.is_bigendian)), count=h * w)
+
+
 def _time_seconds(raw: np.ndarray, stamp_ns: int) -> np.ndarray | None:
     names = raw.dtype.names or ()
     if "t" in names:  # Ouster: ns since the scan start (the stamp)

@@ -96,19 +96,33 @@ class RawFrame(Frame):
     message: object
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True)
 class ImuSeries:
-    """Every IMU sample of one stream as arrays: header stamps (N,) float64 s, angular velocity and linear
-    acceleration (N, 3), orientation (N, 4) xyzw with NaN rows where the driver publishes none."""
+    """Every IMU sample of one stream as arrays: header stamps (N,) float64 s, angular velocity (N, 3) rad/s and
+    linear acceleration (N, 3), orientation (N, 4) xyzw with NaN rows where the driver publishes none (None
+    when not read). The one IMU series of lidarbench: still detection (mapping), still moments
+    (calibration) and the viewer's IMU plot all take it from `pipeline.bags.imu.read_imu`."""
 
-    sensor: str
-    role: str
-    topic: str
-    frame_id: str
     stamps: np.ndarray
     angular_velocity: np.ndarray
     linear_acceleration: np.ndarray
-    orientation_xyzw: np.ndarray
+    orientation_xyzw: np.ndarray | None = None
+    sensor: str = ""
+    role: str = "imu"
+    topic: str = ""
+    frame_id: str = ""
+    accel_unit: str = "m/s^2"  # "g" for a raw Livox stream; read_imu converts to m/s^2
 
     def __len__(self) -> int:
         return int(self.stamps.size)
+
+
+@dataclass(frozen=True)
+class DriverCloud:
+    """One PointCloud2 message as its driver laid it out: `points` is a structured view of the message bytes
+    (fields x, y, z and whatever the driver adds), with no normalised copy; `stamp_ns` its header stamp."""
+
+    sensor: str
+    index: int
+    stamp_ns: int
+    points: np.ndarray

@@ -19,6 +19,7 @@ import numpy as np
 from lidarbench.pipeline.bags import decode as dec
 from lidarbench.pipeline.bags.backend import Backend
 from lidarbench.pipeline.bags.frames import (
+    DriverCloud,
     FixFrame,
     Frame,
     ImageFrame,
@@ -276,6 +277,25 @@ class TiersBag:
         index %= n
         t_ns, raw = self._raw(s, index)
         return self._decode(s, index, t_ns, raw)
+
+    def driver_cloud_at(self, sensor: str, t: float, role: str = "points") -> DriverCloud | None:
+        """The PointCloud2 message nearest to time t in its driver's layout, skipping the full-size normalised
+        copy `frame_at` makes (15-30 ms for an OS0-128 frame), for callers that keep a few per cent of the
+        points (the viewer). None for a stream that is not PointCloud2 (Livox CustomMsg: use `frame_at`)."""
+        s = self._stream(sensor, role)
+        if s.msgtype != POINTS:
+            return None
+        index = self.index_at(sensor, t, role)
+        _, raw = self._raw(s, index)
+        try:
+            msg = self._deserialize(raw, s.conn.msgtype)
+            stamp = msg.header.stamp
+            points = dec.pointcloud2_view(msg)
+        except Exception as err:  # a damaged message: name the place, as frame_at does
+            raise InputError.single(
+                f"cannot decode message {index} of {s.conn.topic} ({s.msgtype}): {err}", self.path
+            ) from None
+        return DriverCloud(s.sensor or "", index, int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), points)
 
     def imu_series(
         self, sensor: str, role: str = "imu", start: float | None = None, stop: float | None = None

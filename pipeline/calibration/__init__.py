@@ -12,9 +12,11 @@ _EXPORTS = {
     "CalibrationConfig": "lidarbench.pipeline.calibration.config",
     "CalibrationResult": "lidarbench.pipeline.calibration.result",
     "SensorCalibration": "lidarbench.pipeline.calibration.result",
-    "read_calibration": "lidarbench.pipeline.calibration.result",
+    "ExtrinsicSet": "lidarbench.pipeline.calibration.extrinsics",
+    "ExtrinsicsError": "lidarbench.pipeline.calibration.extrinsics",
     "load_extrinsics": "lidarbench.pipeline.calibration.extrinsics",
-    "manifest_extrinsics": "lidarbench.pipeline.calibration.extrinsics",
+    "manifest_set": "lidarbench.pipeline.calibration.extrinsics",
+    "read_extrinsics": "lidarbench.pipeline.calibration.extrinsics",
 }
 
 __all__ = sorted(_EXPORTS)

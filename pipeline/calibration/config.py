@@ -25,7 +25,7 @@ class CalibrationConfig:
     livox_frames: int = 5
     still_window_s: float = 0.6
     still_gyro_rad_s: float = 0.03
-    still_accel_std: float = 0.05  # m/s^2 (or g when the IMU reports g: both are well below motion)
+    still_accel_std: float = 0.05  # m/s^2 (pipeline.bags.imu converts a Livox IMU's g)
     imu_sensor: str = "OS0-128"
     max_range_m: float = 40.0
     min_range_m: float = 0.5

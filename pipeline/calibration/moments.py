@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from lidarbench.pipeline.bags.frames import ImuFrame, PointFrame
+from lidarbench.pipeline.bags.frames import PointFrame
+from lidarbench.pipeline.bags.imu import read_imu
 from lidarbench.pipeline.bags.reader import TiersBag
 from lidarbench.pipeline.calibration.config import LIVOX, CalibrationConfig
 
@@ -39,9 +40,8 @@ def still_times(bag: TiersBag, config: CalibrationConfig) -> tuple[list[float], 
 
 
 def _imu(bag: TiersBag, sensor: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    frames = [f for f in bag.frames(sensors=[sensor], roles=("imu",)) if isinstance(f, ImuFrame)]
-    t = np.array([f.stamp for f in frames])
-    return t, np.array([f.angular_velocity for f in frames]), np.array([f.linear_acceleration for f in frames])
+    series = read_imu(bag, sensor)
+    return series.stamps, series.angular_velocity, series.linear_acceleration
 
 
 def _is_still(t0: float, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, config: CalibrationConfig) -> bool:

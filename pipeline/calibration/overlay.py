@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,20 +25,23 @@ class OverlayCloud:
 
 
 def overlay(
-    bag: TiersBag, stamp: float, extrinsics: dict[str, np.ndarray], sensors: list[str] | None = None,
+    bag: TiersBag, stamp: float, extrinsics: Mapping[str, np.ndarray], sensors: list[str] | None = None,
     max_points: int = 200_000, livox_frames: int = CalibrationConfig.livox_frames,
 ) -> list[OverlayCloud]:
-    """Each lidar's cloud nearest `stamp` (Livox: `livox_frames` integrated) mapped by `extrinsics`."""
-    names = [s for s in (sensors or list(extrinsics)) if s in extrinsics and bag.has(s, "points")]
+    """Each lidar's cloud nearest `stamp` (Livox: `livox_frames` integrated) mapped by `extrinsics` (keyed by
+    sensor key, as pipeline.calibration.extrinsics reads them); clouds are labelled by sensor name."""
+    manifest = bag.manifest
+    keys = [manifest.sensor(s).key for s in (sensors or list(extrinsics))]
+    names = {k: manifest.sensor(k).name for k in keys if k in extrinsics and bag.has(k, "points")}
     config = CalibrationConfig(livox_frames=livox_frames, max_range_m=1e9, min_range_m=0.0)
-    moment = gather(bag, stamp, names, config)
+    moment = gather(bag, stamp, list(names.values()), config)
     rng = np.random.default_rng(0)
     out = []
-    for name in names:
+    for key, name in names.items():
         points = moment.clouds[name]
         if len(points) > max_points:
             points = points[rng.choice(len(points), max_points, replace=False)]
-        m = extrinsics[name]
+        m = extrinsics[key]
         base = (points @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
         out.append(OverlayCloud(name, base, SENSOR_COLOURS.get(name, (255, 255, 255))))
     return out

@@ -1,14 +1,18 @@
-"""Calibration results: per-sensor extrinsic, residuals, difference to the published values;
-written as JSON (read back by the viewer and by scoring) and as a URDF fragment."""
+"""Calibration results: per-sensor extrinsic, residuals, difference to the published values; written as JSON
+(read back through pipeline.calibration.extrinsics, the one reader) and as a URDF fragment.
+
+A calibration keeps its reference lidar: base_link is the OS0 frame turned 45 degrees, so the OS0's extrinsic
+is the published one by definition; the JSON records it as "reference_extrinsic" and the URDF has its joint."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.calibration.extrinsics import extrinsic_entry, extrinsics_document, write_extrinsics
 from lidarbench.pipeline.calibration.residuals import Residuals
+from lidarbench.pipeline.manifest import Manifest, load_manifest
 from scipy.spatial.transform import Rotation
 
 
@@ -35,15 +39,13 @@ class SensorCalibration:
     vs_published: Difference
     moments: list[float]
 
-    def to_dict(self) -> dict:
-        q = Rotation.from_matrix(self.extrinsic[:3, :3]).as_quat()
-        return {
-            "sensor": self.sensor, "frame_id": self.frame_id,
-            "translation": self.extrinsic[:3, 3].tolist(), "quaternion_xyzw": q.tolist(),
-            "matrix": self.extrinsic.tolist(), "initial_matrix": self.initial.tolist(),
-            "residuals": asdict(self.residuals), "residuals_initial": asdict(self.residuals_initial),
-            "vs_published": asdict(self.vs_published), "moments": self.moments,
-        }
+    def to_dict(self, manifest: Manifest | None = None) -> dict:
+        sensor = (manifest or load_manifest()).sensor(self.sensor)
+        return extrinsic_entry(
+            sensor, self.extrinsic, self.frame_id, initial_matrix=self.initial.tolist(),
+            residuals=asdict(self.residuals), residuals_initial=asdict(self.residuals_initial),
+            vs_published=asdict(self.vs_published), moments=self.moments,
+        )
 
 
 @dataclass
@@ -53,39 +55,44 @@ class CalibrationResult:
     initial: str = "published"
     sensors: list[SensorCalibration] = field(default_factory=list)
 
-    def to_dict(self) -> dict:
-        return {"reference": self.reference, "base_link": self.base_link, "initial": self.initial,
-                "sensors": [s.to_dict() for s in self.sensors]}
+    def reference_extrinsic(self, manifest: Manifest) -> tuple[str, np.ndarray]:
+        """(frame_id, matrix) of the reference lidar: its published extrinsic, which defines base_link."""
+        e = manifest.extrinsic(self.reference)
+        return e.frame_id, e.matrix()
 
-    def write(self, out_dir: Path) -> tuple[Path, Path]:
+    def to_dict(self, manifest: Manifest | None = None) -> dict:
+        manifest = manifest or load_manifest()
+        frame_id, matrix = self.reference_extrinsic(manifest)
+        reference = extrinsic_entry(manifest.sensor(self.reference), matrix, frame_id)
+        return extrinsics_document(
+            [s.to_dict(manifest) for s in self.sensors], reference=self.reference, base_link=self.base_link,
+            initial=self.initial, reference_extrinsic=reference,
+        )
+
+    def write(self, out_dir: Path, manifest: Manifest | None = None) -> tuple[Path, Path]:
+        manifest = manifest or load_manifest()
         out_dir.mkdir(parents=True, exist_ok=True)
-        json_path, urdf_path = out_dir / "calibration.json", out_dir / "calibration.urdf"
-        json_path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
-        urdf_path.write_text(urdf_fragment(self), encoding="utf-8")
+        json_path = write_extrinsics(out_dir / "calibration.json", self.to_dict(manifest))
+        urdf_path = out_dir / "calibration.urdf"
+        urdf_path.write_text(urdf_fragment(self, manifest), encoding="utf-8")
         return json_path, urdf_path
 
 
-def urdf_fragment(result: CalibrationResult) -> str:
-    """Fixed joints base_link -> sensor frame (the URDF convention: child pose in the parent)."""
+def urdf_fragment(result: CalibrationResult, manifest: Manifest | None = None) -> str:
+    """Fixed joints base_link -> sensor frame (the URDF convention: child pose in the parent), the reference
+    lidar first."""
+    manifest = manifest or load_manifest()
     lines = ['<?xml version="1.0"?>', '<robot name="tiers_calibrated">', '  <link name="base_link"/>']
-    for s in result.sensors:
-        roll, pitch, yaw = Rotation.from_matrix(s.extrinsic[:3, :3]).as_euler("xyz")
-        x, y, z = s.extrinsic[:3, 3]
+    joints = [result.reference_extrinsic(manifest), *((s.frame_id, s.extrinsic) for s in result.sensors)]
+    for frame_id, extrinsic in joints:
+        roll, pitch, yaw = Rotation.from_matrix(extrinsic[:3, :3]).as_euler("xyz")
+        x, y, z = extrinsic[:3, 3]
         lines += [
-            f'  <link name="{s.frame_id}"/>',
-            f'  <joint name="base_link_to_{s.frame_id}" type="fixed">',
+            f'  <link name="{frame_id}"/>',
+            f'  <joint name="base_link_to_{frame_id}" type="fixed">',
             '    <parent link="base_link"/>',
-            f'    <child link="{s.frame_id}"/>',
+            f'    <child link="{frame_id}"/>',
             f'    <origin xyz="{x:.6f} {y:.6f} {z:.6f}" rpy="{roll:.7f} {pitch:.7f} {yaw:.7f}"/>',
             "  </joint>",
         ]
     return "\n".join([*lines, "</robot>", ""])
-
-
-def read_calibration(path: Path) -> dict[str, np.ndarray]:
-    """Sensor name -> extrinsic (sensor -> base_link) from a calibration.json, for viewer and scoring."""
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        return {s["sensor"]: np.array(s["matrix"], dtype=float) for s in data["sensors"]}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: not a lidarbench calibration file ({exc})") from exc

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from lidarbench.pipeline.bags.reader import open_bag
 from lidarbench.pipeline.calibration.config import REFERENCE, CalibrationConfig
-from lidarbench.pipeline.calibration.extrinsics import load_extrinsics, manifest_extrinsics
+from lidarbench.pipeline.calibration.extrinsics import load_extrinsics, manifest_set
 from lidarbench.pipeline.calibration.gicp import joint_gicp
 from lidarbench.pipeline.calibration.moments import Moment, gather, still_times
 from lidarbench.pipeline.calibration.residuals import residuals
@@ -24,8 +24,8 @@ def calibrate_bag(
     config = config or CalibrationConfig()
     progress = progress or Progress()
     manifest = manifest or load_manifest()
-    initial = load_extrinsics(config.initial, manifest)
-    published = manifest_extrinsics(manifest)
+    published = manifest_set(manifest)
+    initial = load_extrinsics(config.initial, manifest).complete(published)
     with open_bag(path, manifest=manifest) as bag:
         wanted = [manifest.sensor(s).name for s in config.sensors]
         sensors = [s for s in wanted if bag.has(s, "points")]
@@ -41,13 +41,14 @@ def calibrate_bag(
             progress.update("reading clouds", (k + 1) / len(times) * 0.2)
     result = CalibrationResult(initial=str(config.initial))
     # base_link is defined by the OS0 (its frame turned 45 degrees), so the reference never moves.
-    reference_to_base = published[REFERENCE]
+    reference_to_base = published.matrix(manifest, REFERENCE)
     targets = [_transform(m.clouds[REFERENCE], reference_to_base) for m in moments]
     for i, sensor in enumerate(sensors):
         progress.update(f"calibrating {sensor}", 0.2 + 0.8 * i / len(sensors))
         frame_id = manifest.extrinsic(sensor).frame_id
         result.sensors.append(
-            _calibrate_one(sensor, frame_id, moments, targets, initial[sensor], published[sensor], config)
+            _calibrate_one(sensor, frame_id, moments, targets, initial.matrix(manifest, sensor),
+                           published.matrix(manifest, sensor), config)
         )
     progress.update("done", 1.0)
     return result, warnings

@@ -14,7 +14,7 @@ from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.mapping.fill import fill_from_spinning
 from lidarbench.pipeline.mapping.merge import merge_submaps, retry_submaps
 from lidarbench.pipeline.mapping.odometry import Odometry, run_odometry
-from lidarbench.pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
+from lidarbench.pipeline.mapping.sources import bag_extrinsics, read_imu
 from lidarbench.pipeline.mapping.still import StillPeriod, detect_still
 from lidarbench.pipeline.mapping.submaps import integrate_submaps
 from lidarbench.pipeline.mapping.write import write_map_outputs
@@ -86,11 +86,10 @@ def build_map(
     timings: dict[str, float] = {}
     with open_bag(bag_path) as bag:
         manifest = bag.manifest
-        source = Path(extrinsics_path) if extrinsics_path else twin_extrinsics_path(bag_path)
-        overrides = read_extrinsics_json(source) if source else {}
+        extrinsics = bag_extrinsics(bag_path, manifest, extrinsics_path)
         spin = manifest.sensor(config.spinning).name
         solid = manifest.sensor(config.solid_state).name
-        e_spin, e_solid = extrinsic_for(spin, manifest, overrides), extrinsic_for(solid, manifest, overrides)
+        e_spin, e_solid = extrinsics.matrix(manifest, spin), extrinsics.matrix(manifest, solid)
         for sensor, role in ((spin, "points"), (solid, "points"), (config.imu, "imu")):
             if not bag.has(sensor, role):
                 raise ValueError(f"{bag_path}: no {role} stream of {sensor}, which the prior map needs")

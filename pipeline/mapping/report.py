@@ -61,8 +61,10 @@ def reference_from_bag(bag_path: Path) -> tuple[str, Trajectory] | None:
 
 def twin_truth_paths(bag_path: Path) -> tuple[Path, Path] | None:
     """(truth TUM, scene mesh PLY) written by `lidarbench simulate` beside its bag."""
-    stem = bag_path.name[: -len(".bag")] if bag_path.name.endswith(".bag") else bag_path.name
-    tum, mesh = bag_path.parent / f"{stem}.base_link.tum", bag_path.parent / f"{stem}.scene.ply"
+    from lidarbench.pipeline.twin.config import files_beside
+
+    files = files_beside(bag_path)
+    tum, mesh = files["trajectory"], files["mesh"]
     return (tum, mesh) if tum.exists() and mesh.exists() else None
 
 

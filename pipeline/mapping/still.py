@@ -5,15 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.bags.frames import ImuSeries
 from lidarbench.pipeline.mapping.config import StillConfig
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
-
-
-@dataclass(frozen=True)
-class ImuSeries:
-    stamps: np.ndarray  # (N,) s
-    angular_velocity: np.ndarray  # (N, 3) rad/s
-    linear_acceleration: np.ndarray  # (N, 3) m/s^2
 
 
 @dataclass(frozen=True)

@@ -11,18 +11,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 from lidarbench.pipeline.geometry import matrices_to_pose
 from lidarbench.pipeline.mapping.config import MapConfig
+from lidarbench.pipeline.pointcloud import write_points
 from lidarbench.pipeline.trajectory import Trajectory, write_tum
 
 if TYPE_CHECKING:
     from lidarbench.pipeline.mapping.build import MapResult
-
-
-def write_cloud(path: Path, points: np.ndarray) -> None:
-    import open3d as o3d
-
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    if not o3d.io.write_point_cloud(str(path), cloud, write_ascii=False, compressed=False):
-        raise OSError(f"could not write {path}")
 
 
 def poses_trajectory(stamps: np.ndarray, poses: np.ndarray, source: str) -> Trajectory:
@@ -68,8 +61,8 @@ def write_map_outputs(result: MapResult, out_dir: Path, config: MapConfig, bag_p
         "submaps_csv": out_dir / "submaps.csv",
         "json": out_dir / "map.json",
     }
-    write_cloud(files["pcd"], result.points)
-    write_cloud(files["ply"], result.points)
+    write_points(files["pcd"], result.points)
+    write_points(files["ply"], result.points)
     stamps = np.array([s.stamp for s in result.submaps])
     write_tum(files["submaps_tum"], poses_trajectory(stamps, np.array([s.pose for s in result.submaps]), "gicp"))
     rough = np.array([s.rough_pose for s in result.submaps])

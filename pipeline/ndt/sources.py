@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 from lidarbench.pipeline.geometry import pose_matrices, pose_matrix
 from lidarbench.pipeline.ndt.config import NdtConfig
-from lidarbench.pipeline.ndt.io import read_cloud, scan_files
 from lidarbench.pipeline.ndt.sequence import LocalizationResult, localize_each, localize_sequence
 from lidarbench.pipeline.ndt.voxel_map import NdtMap
+from lidarbench.pipeline.pointcloud import read_points, scan_files
 from lidarbench.pipeline.progress import Progress
 from lidarbench.pipeline.trajectory.core import Trajectory
 
@@ -105,12 +105,12 @@ def localize_folder(
     files = scan_files(folder)
     if len(init) == len(files):
         initials = list(pose_matrices(init.positions, init.quaternions))
-        scans = ((float(s), read_cloud(f)) for s, f in zip(init.stamps, files, strict=True))
+        scans = ((float(s), read_points(f)) for s, f in zip(init.stamps, files, strict=True))
         return localize_each(ndt_map, scans, initials, config, progress)
     if len(init) == 1:
         stamps = folder_stamps(files, float(init.stamps[0]), rate_hz)
         first = pose_matrix(init.positions[0], init.quaternions[0])
-        scans = ((float(s), read_cloud(f)) for s, f in zip(stamps, files, strict=True))
+        scans = ((float(s), read_points(f)) for s, f in zip(stamps, files, strict=True))
         return localize_sequence(ndt_map, scans, first, config, progress, total=len(files))
     raise ValueError(
         f"{folder}: {len(files)} scans but the initial-pose file has {len(init)} poses "

@@ -77,9 +77,9 @@ class NdtMap:
     @classmethod
     def from_file(cls, path: str | Path, config: NdtConfig | None = None) -> NdtMap:
         """Build from a PCD or PLY point cloud file (read with open3d)."""
-        from lidarbench.pipeline.ndt.io import read_cloud
+        from lidarbench.pipeline.pointcloud import read_points
 
-        return cls.build(read_cloud(path), config)
+        return cls.build(read_points(path), config)
 
 
 def _finite_xyz(points: np.ndarray) -> np.ndarray:

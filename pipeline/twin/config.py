@@ -136,3 +136,28 @@ class SimConfig:
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+
+
+# The one spelling of a twin run's files (pipeline.sequence, the server and the viewer find runs by it).
+RUN_FILES: dict[str, str] = {
+    "trajectory": ".base_link.tum",  # exact base_link trajectory in the world frame (the twin's ground truth)
+    "mesh": ".scene.ply",  # the scene's triangle mesh, world frame (not a point-cloud map)
+    "extrinsics": ".extrinsics.json",  # sensor -> base_link as simulated
+    "config": ".sim.json",  # the SimConfig plus derived facts; written last, so it marks a complete run
+}
+
+
+def output_paths(config: SimConfig, out_dir: Path) -> dict[str, Path]:
+    """bag (a .bag file, or a ROS 2 bag folder), trajectory, mesh, extrinsics and config of a run."""
+    stem = f"twin_{config.scene.name}_{config.seed}"
+    out_dir = Path(out_dir)
+    bag = out_dir / (f"{stem}.bag" if config.fmt == "ros1" else stem)
+    return {"bag": bag, **{k: out_dir / f"{stem}{suffix}" for k, suffix in RUN_FILES.items()}}
+
+
+def files_beside(bag_path: Path) -> dict[str, Path]:
+    """The run files a twin bag would have beside it (whether or not they exist): a bag named
+    twin_<scene>_<seed>.bag (or the ROS 2 folder twin_<scene>_<seed>) shares its stem with them."""
+    bag_path = Path(bag_path)
+    stem = bag_path.name[: -len(".bag")] if bag_path.name.endswith(".bag") else bag_path.name
+    return {"bag": bag_path, **{k: bag_path.parent / f"{stem}{suffix}" for k, suffix in RUN_FILES.items()}}

@@ -14,7 +14,10 @@ from lidarbench.pipeline.twin.motion import GRAVITY, Motion
 
 
 @dataclass(frozen=True)
-class ImuSeries:
+class SimulatedImu:
+    """The samples a twin IMU publishes, with the biases drawn for it (the simulator's side; what a bag reader
+    returns is pipeline.bags.frames.ImuSeries)."""
+
     t: np.ndarray  # (N,) simulation time
     gyro: np.ndarray  # (N, 3) rad/s
     accel: np.ndarray  # (N, 3) m/s^2
@@ -43,14 +46,14 @@ def synthesize_imu(
     phase: float,
     noise: NoiseConfig,
     rng: np.random.Generator,
-) -> ImuSeries:
+) -> SimulatedImu:
     t = np.arange(phase, duration, 1.0 / rate_hz)
     gyro, accel = ideal_imu(motion, mount, t)
     gb = rng.normal(0, noise.gyro_bias_sigma, 3)
     ab = rng.normal(0, noise.accel_bias_sigma, 3)
     gyro = gyro + gb + rng.normal(0, noise.gyro_sigma, gyro.shape)
     accel = accel + ab + rng.normal(0, noise.accel_sigma, accel.shape)
-    return ImuSeries(t, gyro, accel, gb, ab)
+    return SimulatedImu(t, gyro, accel, gb, ab)
 
 
 def integrate_imu(

@@ -31,16 +31,13 @@ class Mount:
     matrix: np.ndarray
     source: str
 
-    def as_json(self) -> dict[str, object]:
-        return {
-            "sensor": self.name,
-            "frame_id": self.frame_id,
-            "parent": "base_link",
-            "translation": self.matrix[:3, 3].tolist(),
-            "quaternion_xyzw": Rotation.from_matrix(self.matrix[:3, :3]).as_quat().tolist(),
-            "matrix": self.matrix.tolist(),
-            "source": self.source,
-        }
+    def as_json(self, manifest: Manifest | None = None) -> dict[str, object]:
+        """This mount as an extrinsics entry (pipeline.calibration.extrinsics spells it)."""
+        from lidarbench.pipeline.calibration.extrinsics import extrinsic_entry
+        from lidarbench.pipeline.manifest import load_manifest
+
+        sensor = (manifest or load_manifest()).sensor(self.key)
+        return extrinsic_entry(sensor, self.matrix, self.frame_id, source=self.source)
 
 
 @dataclass(frozen=True)

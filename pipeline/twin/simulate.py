@@ -13,9 +13,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from lidarbench.pipeline.calibration.extrinsics import extrinsics_document, write_extrinsics
 from lidarbench.pipeline.manifest import load_manifest
 from lidarbench.pipeline.progress import Progress
-from lidarbench.pipeline.twin.config import LIDAR_KEYS, SimConfig
+from lidarbench.pipeline.twin.config import LIDAR_KEYS, SimConfig, output_paths
 from lidarbench.pipeline.twin.encode import (
     RANGE_IMAGE_MM_PER_COUNT,
     livox_points,
@@ -23,7 +24,7 @@ from lidarbench.pipeline.twin.encode import (
     ouster_images,
     velodyne_cloud,
 )
-from lidarbench.pipeline.twin.imu import ImuSeries, synthesize_imu
+from lidarbench.pipeline.twin.imu import SimulatedImu, synthesize_imu
 from lidarbench.pipeline.twin.lidar import Caster, scan
 from lidarbench.pipeline.twin.meshkit import write_ply
 from lidarbench.pipeline.twin.motion import GRAVITY, Motion
@@ -76,20 +77,8 @@ class _Run:
     caster: Caster
     lidar_phase: dict[str, float]
     sensor_clock: dict[str, float]
-    imus: dict[str, ImuSeries]
+    imus: dict[str, SimulatedImu]
     points: Counter = field(default_factory=Counter)  # valid returns per lidar key
-
-
-def output_paths(config: SimConfig, out_dir: Path) -> dict[str, Path]:
-    stem = f"twin_{config.scene.name}_{config.seed}"
-    bag = out_dir / (f"{stem}.bag" if config.fmt == "ros1" else stem)
-    return {
-        "bag": bag,
-        "trajectory": out_dir / f"{stem}.base_link.tum",
-        "mesh": out_dir / f"{stem}.scene.ply",
-        "extrinsics": out_dir / f"{stem}.extrinsics.json",
-        "config": out_dir / f"{stem}.sim.json",
-    }
 
 
 def rebuild(config: SimConfig) -> tuple[Scene, Motion, dict[str, Mount]]:
@@ -345,12 +334,9 @@ def _write_truth(run: _Run, result: SimResult) -> None:
     np.savetxt(paths["trajectory"], table, fmt=["%.6f"] + ["%.9f"] * 7,
                header="timestamp tx ty tz qx qy qz qw (base_link in world, lidarbench digital twin)")  # fmt: skip
     write_ply(paths["mesh"], run.scene.vertices, run.scene.triangles, run.scene.albedo)
-    extr = {
-        "kind": cfg.extrinsics,
-        "convention": "sensor -> base_link: p_base = R p_sensor + t",
-        "sensors": {k: m.as_json() for k, m in run.mounts.items()},
-    }
-    paths["extrinsics"].write_text(json.dumps(extr, indent=2) + "\n", encoding="utf-8")
+    write_extrinsics(paths["extrinsics"], extrinsics_document(
+        [m.as_json() for m in run.mounts.values()], keyed={m.name: k for k, m in run.mounts.items()},
+        kind=cfg.extrinsics))
     derived = {
         "world_frame": "ENU at gnss_origin (x east, y north, z up); MOCAP poses are of base_link in it",
         "start_time": cfg.start_time,

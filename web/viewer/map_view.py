@@ -111,14 +111,9 @@ def _level(voxel: float, xyz: np.ndarray, colours: np.ndarray) -> MapLevel:
 
 def read_map_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """(N, 3) float64 positions and (N, 3) uint8 colours (or None) of a .pcd/.ply map."""
-    import open3d as o3d
+    from lidarbench.pipeline.pointcloud import read_points_and_colours
 
-    cloud = o3d.io.read_point_cloud(str(path))
-    xyz = np.asarray(cloud.points, dtype=np.float64)
-    if len(xyz) == 0:
-        raise ValueError(f"{path}: map has no points (or open3d cannot read it)")
-    colours = (np.asarray(cloud.colors) * 255).astype(np.uint8) if cloud.has_colors() else None
-    return xyz, colours
+    return read_points_and_colours(path)
 
 
 def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None) -> MapLevels:
