@@ -1,20 +1,19 @@
 """Sequences as the server shows them: the manifest's entry (or a digital twin's, see server.twins), the
 admin settings, and the local artifacts found under <data>/sequences/<Name>/ (bags, built maps, generated
-ground truth, calibration)."""
+ground truth, calibration; found by pipeline.sequence's rules)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lidarbench.pipeline.benchmark.policy import Benchmark, benchmark
 from lidarbench.pipeline.manifest import Manifest, Sequence
+from lidarbench.pipeline.sequence import SequenceDir
 from lidarbench.server.models import SequenceSetting
 from lidarbench.server.twins import TWIN_RELEASE, Twin, find_twins
 from sqlalchemy import select
 from sqlalchemy.orm import Session
-
-BAG_SUFFIXES = (".bag", ".db3", ".mcap")
-MAP_SUFFIXES = (".pcd", ".ply")
 
 
 @dataclass(frozen=True)
@@ -58,6 +57,11 @@ class Catalog:
                 raise
             raise KeyError(f"{e.args[0]}; digital twins: {', '.join(t.name for t in self.twins)}") from None
 
+    def benchmark(self, name: str) -> Benchmark:
+        """How the sequence is scored (pipeline.benchmark.policy); NotScorable without ground truth."""
+        twin = self.twin(name)
+        return benchmark(self.manifest, name, twin.source if twin is not None else None)
+
     def find(self, name: str) -> Sequence | None:
         try:
             return self.sequence(name)
@@ -66,19 +70,10 @@ class Catalog:
 
 
 def local_artifacts(data_dir: Path, name: str) -> LocalArtifacts:
-    root = data_dir / "sequences" / name
-    if not root.is_dir():
-        return LocalArtifacts([], [], [], [])
-    files = sorted(p for p in root.rglob("*") if p.is_file())
-    rel = [p.relative_to(root) for p in files]
-    bags = [str(r) for r in rel if r.suffix in BAG_SUFFIXES]
-    bags += sorted({str(r.parent) for r in rel if r.name == "metadata.yaml"})  # ROS 2 bag folders
-    # *.scene.ply is the digital twin's truth mesh, not a point-cloud map
-    maps = [str(r) for r in rel if r.suffix in MAP_SUFFIXES and not r.name.endswith(".scene.ply")]
-    gt = [str(r) for r in rel if r.suffix == ".tum" and ("ground" in str(r).lower() or "gt" in r.stem.lower())]
-    calib = [str(r) for r in rel if r.suffix == ".urdf" or (r.suffix == ".json" and
-                                                           ("extrinsic" in r.name or "calibration" in r.name))]
-    return LocalArtifacts(bags, maps, gt, calib)
+    folder = SequenceDir(Path(data_dir) / "sequences" / name)
+    calibration = sorted({*folder.calibrations(), *folder.extrinsics_files()})
+    return LocalArtifacts(*([str(p) for p in paths] for paths in (folder.bags(), folder.maps(),
+                                                                   folder.ground_truth(), calibration)))
 
 
 def hidden_sequences(session: Session) -> set[str]:

@@ -1,11 +1,7 @@
-"""Scoring an uploaded trajectory: read it with the pipeline's readers, evaluate APE against the
-sequence's ground truth with the sensor's extrinsic, and summarise it the way the leaderboard shows it.
-
-Leaderboard convention (the paper's Table III): translation APE after SE(3) Umeyama alignment, mean and
-std in metres; N/A when the diverged rule fires. Ground truth: the FIRST file the manifest lists for the
-sequence (for Forest01/02 that is the TUM export of the MOCAP; the second file is the same data in the
-TIERS CSV layout). A digital-twin sequence (server.twins) is scored against the twin's exact base_link
-trajectory with the extrinsics the twin simulated."""
+"""Scoring an uploaded trajectory: read it with the pipeline's readers, score it by the benchmark policy
+(pipeline.benchmark.policy: which ground truth, extrinsic, alignment and diverged rule — the viewer's Compare
+view uses the same), and summarise it the way the leaderboard shows it (the paper's Table III: translation
+APE mean and std in metres; N/A when the diverged rule fires)."""
 
 from __future__ import annotations
 
@@ -15,17 +11,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.benchmark.policy import FRAMES, NotScorable, benchmark
 from lidarbench.pipeline.diagnostics import InputError
 from lidarbench.pipeline.manifest import GroundTruthFile, Manifest
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.server.catalog import Catalog
 
-FRAMES = ("sensor", "base_link")
+__all__ = ["FRAMES", "NotScorable", "Score", "Upload", "ground_truth_file", "load_ground_truth", "read_upload",
+           "score_upload", "sha256"]
 MAX_PLOT_POINTS = 1500
-
-
-class NotScorable(ValueError):
-    """The sequence cannot be scored (no ground truth); HTTP 409 with this message."""
 
 
 @dataclass(frozen=True)
@@ -64,23 +58,20 @@ class Score:
 
 
 def ground_truth_file(manifest: Manifest, sequence: str) -> GroundTruthFile:
-    seq = manifest.sequence(sequence)
-    if not seq.ground_truth.files:
-        raise NotScorable(f"sequence {seq.name} has no ground truth in the dataset, so it cannot be scored; "
-                          "pick a sequence with ground truth (see GET /api/sequences)")
-    return seq.ground_truth.files[0]
+    """The manifest entry of the file a dataset sequence is scored against (NotScorable without one)."""
+    label = benchmark(manifest, sequence, None).ground_truth.label
+    return next(f for f in manifest.sequence(sequence).ground_truth.files if f.path == label)
 
 
 def load_ground_truth(source: Manifest | Catalog, sequence: str) -> tuple[GroundTruthFile, Trajectory]:
-    from lidarbench.pipeline.trajectory.read import parse_trajectory
-
-    twin = source.twin(sequence) if isinstance(source, Catalog) else None
-    if twin is not None:
-        return twin.sequence.ground_truth.files[0], twin.load_ground_truth()
-    manifest = source.manifest if isinstance(source, Catalog) else source
-    gt = ground_truth_file(manifest, sequence)
-    path = manifest.resolve(gt.path)
-    return gt, parse_trajectory(path.read_bytes(), path.name, gt.format).trajectory
+    """The ground truth the sequence is scored against, with its manifest-shaped entry."""
+    if isinstance(source, Catalog):
+        twin = source.twin(sequence)
+        bench = source.benchmark(sequence)
+        if twin is not None:
+            return twin.sequence.ground_truth.files[0], bench.ground_truth.load()
+        return ground_truth_file(source.manifest, sequence), bench.ground_truth.load()
+    return ground_truth_file(source, sequence), benchmark(source, sequence, None).ground_truth.load()
 
 
 def read_upload(upload: Upload) -> tuple[Trajectory, str, list[str]]:
@@ -94,58 +85,29 @@ def read_upload(upload: Upload) -> tuple[Trajectory, str, list[str]]:
     return parsed.trajectory, str(parsed.format), warnings
 
 
-def sensor_extrinsic(catalog: Catalog, sequence: str, sensor: str) -> np.ndarray:
-    """sensor -> base_link: the twin's own for a digital twin (KeyError if it lacks that lidar), else the
-    manifest's published one."""
-    twin = catalog.twin(sequence)
-    if twin is not None:
-        return twin.extrinsic(catalog.manifest, sensor)
-    return catalog.manifest.extrinsic(sensor).matrix()
-
-
-def ape_config(catalog: Catalog, sequence: str, upload: Upload) -> Any:
-    from lidarbench.pipeline.evaluation import ApeConfig
-
-    extrinsic = sensor_extrinsic(catalog, sequence, upload.sensor) if upload.frame == "sensor" else None
-    return ApeConfig(align="se3", extrinsic=extrinsic)
-
-
 def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
-    """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError."""
-    from lidarbench.pipeline.evaluation import evaluate_ape
-
+    """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError, ExtrinsicsError
+    (a sensor the twin did not simulate)."""
     estimate, fmt, read_warnings = read_upload(upload)
-    gt_file, reference = load_ground_truth(catalog, sequence)
-    result = evaluate_ape(reference, estimate, ape_config(catalog, sequence, upload))
-    full = result.to_dict(arrays=True)
-    stats = result.stats
-    diverged = bool(result.diverged)
-    warnings = read_warnings + [str(w) for w in result.warnings]
+    bench = catalog.benchmark(sequence)
+    scored = bench.score(catalog.manifest, bench.ground_truth.load(), estimate, upload.sensor, upload.frame)
     return Score(
         format=fmt,
-        gt_file=gt_file.path,
-        ape_mean=None if diverged else _num(stats.get("mean")),
-        ape_std=None if diverged else _num(stats.get("std")),
-        ape_rmse=None if diverged else _num(stats.get("rmse")),
-        coverage=float(result.coverage),
-        matched=int(result.matched),
-        diverged=diverged,
-        diverged_reason=result.diverged_reason,
-        full=full,
-        warnings=warnings,
+        gt_file=bench.ground_truth.label,
+        ape_mean=scored.ape_mean,
+        ape_std=scored.ape_std,
+        ape_rmse=scored.ape_rmse,
+        coverage=scored.coverage,
+        matched=scored.matched,
+        diverged=scored.diverged,
+        diverged_reason=scored.diverged_reason,
+        full=scored.result.to_dict(arrays=True),
+        warnings=read_warnings + scored.warnings,
     )
 
 
 def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
-
-
-def _num(value: object) -> float | None:
-    try:
-        out = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        return None
-    return out if np.isfinite(out) else None
 
 
 def _json_default(value: object) -> object:

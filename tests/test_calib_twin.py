@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lidarbench.pipeline.bags.reader import open_bag
-from lidarbench.pipeline.calibration import CalibrationConfig, load_extrinsics, read_calibration
+from lidarbench.pipeline.calibration import CalibrationConfig, load_extrinsics
 from lidarbench.pipeline.calibration.overlay import overlay
 from lidarbench.pipeline.calibration.result import difference
 from lidarbench.pipeline.calibration.run import calibrate_bag
@@ -56,9 +56,9 @@ def test_every_lidar_recovered_to_1cm_and_0_1deg(twin, perturbed) -> None:
     result, warnings = calibrate_bag(twin.bag, config)
     assert [s.sensor for s in result.sensors] == list(LIDARS)
     for s in result.sensors:
-        start = difference(s.initial, truth[s.sensor])
+        start = difference(s.initial, truth.matrix(load_manifest(), s.sensor))
         assert start.translation_cm > 9.9 and start.rotation_deg > 2.9
-        final = difference(s.extrinsic, truth[s.sensor])
+        final = difference(s.extrinsic, truth.matrix(load_manifest(), s.sensor))
         assert final.translation_cm <= 1.0, (s.sensor, final)
         assert final.rotation_deg <= 0.1, (s.sensor, final)
         assert s.residuals.median_point_to_plane_m < s.residuals_initial.median_point_to_plane_m
@@ -77,11 +77,14 @@ def test_cli_writes_json_and_urdf_that_read_back(twin, perturbed, tmp_path: Path
     report = json.loads(proc.stdout)
     assert report["sensors"][0]["sensor"] == "Avia"
     assert set(report["sensors"][0]["vs_published"]) == {"translation_cm", "rotation_deg"}
-    calibrated = read_calibration(out / "calibration.json")
+    calibrated = load_extrinsics(out / "calibration.json", load_manifest())
     assert difference(calibrated["Avia"], truth["Avia"]).translation_cm <= 1.0
     urdf = (out / "calibration.urdf").read_text()
     assert '<joint name="base_link_to_avia_frame" type="fixed">' in urdf
-    assert load_extrinsics(out / "calibration.json", load_manifest()).keys() == {"Avia"}
+    # The calibration keeps its reference: the OS0 is the published one, which defines base_link.
+    assert calibrated.keys() == {"Avia", "OS0"} and calibrated.reference == "OS0" and not calibrated.filled
+    assert np.allclose(calibrated["OS0"], load_manifest().extrinsic("OS0").matrix())
+    assert '<joint name="base_link_to_os0_sensor" type="fixed">' in urdf
 
 
 def test_overlay_puts_every_lidar_in_base_link(twin) -> None:

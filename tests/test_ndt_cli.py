@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lidarbench.pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
-from lidarbench.pipeline.pointcloud import write_points
 from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
+from lidarbench.pipeline.pointcloud import write_points
 from lidarbench.pipeline.trajectory import Trajectory, read_trajectory, write_tum
 
 SCAN = LidarPattern(rings=64, columns=1024)

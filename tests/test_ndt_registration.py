@@ -153,8 +153,7 @@ def test_map_cells_are_regularised_and_filtered():
 
 
 def test_map_from_pcd_and_ply_files(tmp_path, map_points):
-    from lidarbench.pipeline.pointcloud import read_points
-    from lidarbench.pipeline.pointcloud import write_points
+    from lidarbench.pipeline.pointcloud import read_points, write_points
 
     for suffix in (".pcd", ".ply"):
         path = tmp_path / f"map{suffix}"

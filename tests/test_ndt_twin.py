@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lidarbench.pipeline.pointcloud import write_points
 from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene
+from lidarbench.pipeline.pointcloud import write_points
 from lidarbench.pipeline.trajectory import read_trajectory
 from scipy.interpolate import interp1d
 from scipy.spatial.transform import Rotation, Slerp

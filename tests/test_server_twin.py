@@ -54,7 +54,7 @@ def setup(tmp_path_factory):
     server = LiveServer(data, env={"LIDARBENCH_DAILY_LIMIT": "0"}).start()
     tokens = {"owner": server.add_user("owner"), "admin": server.add_user("boss", admin=True)}
     truth = read_trajectory(sim.trajectory).trajectory
-    extrinsic = load_extrinsics(sim.extrinsics, manifest)[manifest.sensor("OS0").name]
+    extrinsic = load_extrinsics(sim.extrinsics, manifest)["OS0"]
     text = twin_estimate(truth, extrinsic, seed=1)
     real = demo_trajectory(manifest, DemoRun(SHADOW, "TwinSLAM", "OS0", 0.004, 0.0004, 0.01, 0.004, 1, 1, 10))
     with server.client(tokens["owner"]) as owner:

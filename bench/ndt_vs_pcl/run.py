@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT))
 warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register  # noqa: E402
-from lidarbench.pipeline.pointcloud import write_points  # noqa: E402
 from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory  # noqa: E402
+from lidarbench.pipeline.pointcloud import write_points  # noqa: E402
 
 BUILD = ROOT / "bench" / "build" / "ndt_vs_pcl"
 SRC = Path(__file__).resolve().parent

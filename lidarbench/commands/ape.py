@@ -164,11 +164,7 @@ def _extrinsic(sensor: str, kind: str) -> Any:
         return manifest.extrinsic(sensor, kind).matrix()
     from lidarbench.pipeline.calibration.extrinsics import load_extrinsics
 
-    name = manifest.sensor(sensor).name
-    chosen = load_extrinsics(kind, manifest)
-    if name not in chosen:
-        raise KeyError(f"{kind} has no extrinsic for {name}; it has: {', '.join(chosen) or 'none'}")
-    return chosen[name]
+    return load_extrinsics(kind, manifest).matrix(manifest, sensor)
 
 
 def _oserror(e: Exception) -> str:

@@ -111,7 +111,7 @@ def localize(ctx: JobContext) -> dict[str, Any]:
     from lidarbench.pipeline.trajectory.write import write_tum
 
     sensor = str(ctx.params.get("sensor") or "OS0")
-    maps = [m for m in local_artifacts(ctx.data_dir, str(ctx.sequence)).maps if "scans" not in m]
+    maps = local_artifacts(ctx.data_dir, str(ctx.sequence)).maps  # scans/ folders are not maps
     map_path = _find(ctx, "map", maps, "built map (.pcd/.ply; run a build-map job first)")
     bag_path = _bag(ctx)
     config = NdtConfig(**dict(ctx.params.get("ndt") or {}))
@@ -129,15 +129,14 @@ def localize(ctx: JobContext) -> dict[str, Any]:
 def _initial_pose(kind: str, bag_path: Path, manifest: Any, sensor: str) -> Any:
     """None lets the NDT take the bag's MOCAP/GNSS pose; "map-origin" is the sensor's extrinsic (the one
     build-map used: the twin's JSON beside the bag, else the published one)."""
-    from lidarbench.pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, twin_extrinsics_path
+    from lidarbench.pipeline.calibration.extrinsics import bag_extrinsics
     from lidarbench.pipeline.ndt.sources import InitialPose
 
     if kind == "bag":
         return None
     if kind != "map-origin":
         raise InputError.single(f"params.initial must be 'map-origin' or 'bag', not {kind!r}")
-    source = twin_extrinsics_path(bag_path)
-    extrinsic = extrinsic_for(sensor, manifest, read_extrinsics_json(source) if source else {})
+    extrinsic = bag_extrinsics(bag_path, manifest).matrix(manifest, sensor)
     return InitialPose(extrinsic, f"map origin with the {sensor} extrinsic")
 
 
