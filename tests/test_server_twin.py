@@ -8,6 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import PERTURBED_TWIN
 from lidarbench.pipeline.calibration import load_extrinsics
 from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
 from lidarbench.pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
@@ -41,15 +42,11 @@ def twin_estimate(truth, extrinsic: np.ndarray, seed: int, drift: float = 0.01, 
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
-    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
-
+def setup(tmp_path_factory, place_twin):
     manifest = load_manifest()
     data = tmp_path_factory.mktemp("twin") / "data"
     # perturbed extrinsics: scoring with the manifest's instead of the twin's would give another figure
-    config = SimConfig(scene=SceneConfig("indoor_lab", seed=3), duration_s=4.0, seed=3, sensors=("OS0", "Avia"),
-                       resolution="512x10", ouster_images=False, mocap=False, extrinsics="perturbed")
-    sim = simulate(config, data / "sequences" / TWIN)
+    sim = place_twin(PERTURBED_TWIN, data / "sequences" / TWIN)
     shutil.copytree(data / "sequences" / TWIN, data / "sequences" / SHADOW)
     server = LiveServer(data, env={"LIDARBENCH_DAILY_LIMIT": "0"}).start()
     tokens = {"owner": server.add_user("owner"), "admin": server.add_user("boss", admin=True)}

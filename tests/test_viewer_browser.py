@@ -4,13 +4,12 @@ the server side (the ViewerApp in this process) and screenshots must not be blan
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHORT_TWIN
 from lidarbench.pipeline.trajectory import read_trajectory
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.pipeline.trajectory.write import format_trajectory
@@ -24,21 +23,16 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 SEQ = "Twin01"
 
 
-def _simulate(out: Path) -> None:
-    subprocess.run([sys.executable, "-m", "lidarbench", "simulate", "--scene", "indoor_lab", "--duration", "3",
-                    "--seed", "1", "--resolution", "1024x10", "--sensors", "OS0,OS1,Velo,Avia", "--out", str(out)],
-                   check=True, capture_output=True)
-
-
 def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
     """A built map as the mapping job would leave it: OS0 clouds placed by the truth, as PCD,
     shifted far from the origin (as a georeferenced map is) to exercise the re-centring."""
     import open3d as o3d
     from lidarbench.pipeline.bags.reader import open_bag
-    from lidarbench.web.viewer.data import read_extrinsics_json
+    from lidarbench.pipeline.calibration.extrinsics import read_extrinsics
+    from lidarbench.pipeline.manifest import load_manifest
     from lidarbench.web.viewer.playback import Downsampler, PoseTrack, prepare_cloud
 
-    extr = read_extrinsics_json(next(seq_dir.glob("*.extrinsics.json")))["OS0"]
+    extr = read_extrinsics(next(seq_dir.glob("*.extrinsics.json")), load_manifest())["OS0"]
     track = PoseTrack(truth, origin=np.zeros(3))
     clouds = []
     with open_bag(next(seq_dir.glob("*.bag"))) as bag:
@@ -102,10 +96,10 @@ def _make_db(url: str, gt: Trajectory) -> list[int]:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory):
+def world(tmp_path_factory, place_twin):
     data = tmp_path_factory.mktemp("viewer") / "data"
     seq_dir = data / "sequences" / SEQ
-    _simulate(seq_dir)
+    place_twin(SHORT_TWIN, seq_dir)
     truth = read_trajectory(next(seq_dir.glob("*.base_link.tum"))).trajectory
     _write_map(seq_dir, truth)
     _write_camera_bag(data / "sequences" / "Cams01")

@@ -3,17 +3,19 @@ error plot's cursor, and reading the data directory and the server's database.""
 
 from __future__ import annotations
 
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHORT_TWIN
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.pipeline.trajectory.write import format_trajectory
 from lidarbench.web.viewer.compare_view import Overlay, error_plot_data
 from lidarbench.web.viewer.data import (
     ViewerSettings,
     list_submissions,
-    read_extrinsics_json,
     sequence_files,
     sequence_names,
     submission_file,
@@ -163,35 +165,38 @@ def test_error_plot_cursor_follows_time():
     assert xs[peak] == 4.0 and cursor[peak] >= err.max() and err[peak] == pytest.approx(0.18)
 
 
-def _twin_like_folder(root: Path) -> Path:
-    seq = root / "sequences" / "Twin07"
-    seq.mkdir(parents=True)
-    (seq / "twin.bag").write_bytes(b"")
-    (seq / "twin.scene.ply").write_text("ply\n")
-    (seq / "twin.base_link.tum").write_text("0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n")
-    (seq / "twin.extrinsics.json").write_text(
-        '{"sensors": {"OS1": {"translation": [0, 1, 0], "quaternion_xyzw": [0, 0, 0, 1]}}}')
-    return seq
+def test_sequence_files_in_the_data_directory(tmp_path, place_twin):
+    from lidarbench.pipeline.calibration.extrinsics import ExtrinsicsError, read_extrinsics
+    from lidarbench.pipeline.manifest import load_manifest
 
-
-def test_sequence_files_in_the_data_directory(tmp_path):
-    seq = _twin_like_folder(tmp_path)
+    seq = tmp_path / "sequences" / "Twin07"
+    run = place_twin(SHORT_TWIN, seq)
     settings = ViewerSettings(data_dir=tmp_path)
     names = sequence_names(settings)
     assert names[0] == "Twin07" and "Indoor06" in names
     f = sequence_files(settings, "twin07")
-    assert f.bag == seq / "twin.bag" and f.map is None  # the twin's scene mesh is not a map
-    assert f.ground_truth == seq / "twin.base_link.tum" and not f.in_manifest
-    assert np.allclose(read_extrinsics_json(f.extrinsics_json)["OS1"][:3, 3], [0, 1, 0])
+    assert f.bag == run.bag and f.map is None  # the twin's scene mesh is not a map
+    # A twin sequence is scored (and compared) against its exact truth with its own extrinsics.
+    assert f.ground_truth == run.trajectory and not f.in_manifest and f.twin is not None
+    assert f.benchmark is not None and f.benchmark.twin and f.benchmark.ground_truth.path == run.trajectory
+    assert f.extrinsics_json == run.extrinsics
+    assert set(read_extrinsics(f.extrinsics_json, load_manifest())) == {"OS0", "OS1", "Velo", "Avia"}
     (seq / "maps").mkdir()
     (seq / "maps" / "gt_map.pcd").write_text("")
     assert sequence_files(settings, "Twin07").map == seq / "maps" / "gt_map.pcd"
     shipped = sequence_files(settings, "Indoor06")
     assert shipped.directory is None and shipped.ground_truth.name == "GT_indoor06.csv"
+    assert shipped.benchmark is not None and not shipped.benchmark.twin
+    # The same run in the folder of a dataset sequence is that sequence's local data: the benchmark is the
+    # dataset's, never the twin truth found by its file name.
+    place_twin(SHORT_TWIN, tmp_path / "sequences" / "Indoor07")
+    local = sequence_files(settings, "Indoor07")
+    assert local.bag is not None and local.ground_truth.name == "GT_indoor07.csv" and not local.benchmark.twin
+    assert local.extrinsics_json is not None and "dataset" in local.notes[0]  # clouds drawn as recorded
     bad = seq / "bad_extrinsics.json"
     bad.write_text("[1, 2")
-    with pytest.raises(ValueError, match="bad_extrinsics.json"):
-        read_extrinsics_json(bad)
+    with pytest.raises(ExtrinsicsError, match="bad_extrinsics.json"):
+        read_extrinsics(bad, load_manifest())
 
 
 def test_submissions_from_the_servers_database(tmp_path):
@@ -250,9 +255,10 @@ def test_lidarbench_view_rejects_a_missing_trajectory(tmp_path):
     assert main(["view", "--data", str(tmp_path), "--trajectory", f"x={tmp_path / 'nope.tum'}"]) == 2
 
 
-def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path):
-    """A calibration.json written by pipeline.calibration becomes the "calibrated" extrinsics of
-    the sequence, and its residuals reach the overlay's table."""
+def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path, place_twin):
+    """A calibration.json written by pipeline.calibration becomes the "calibrated" extrinsics of the
+    sequence, completed with the reference OS0 (issue 15: drawn turned 45 degrees without it), and its
+    residuals reach the overlay's table."""
     from lidarbench.pipeline.calibration import CalibrationResult, SensorCalibration
     from lidarbench.pipeline.calibration.residuals import Residuals
     from lidarbench.pipeline.calibration.result import difference
@@ -261,7 +267,8 @@ def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path):
     from lidarbench.web.viewer.data import read_calibration_residuals
 
     manifest = load_manifest()
-    seq = _twin_like_folder(tmp_path)
+    seq = tmp_path / "sequences" / "Twin07"
+    place_twin(SHORT_TWIN, seq)
     published = manifest.extrinsic("OS1").matrix()
     moved = published.copy()
     moved[:3, 3] += [0.02, 0.0, 0.0]
@@ -274,9 +281,19 @@ def test_calibration_job_output_is_read_as_the_calibrated_set(tmp_path):
     assert files.calibration == seq / "calib" / "calibration.json"
     sets, errors = extrinsic_sets(manifest, files)
     assert not errors and set(sets) == {"nominal", "published", "calibrated", "twin"}
-    assert np.allclose(sets["calibrated"]["OS1"], moved)
+    calibrated = sets["calibrated"]
+    assert np.allclose(calibrated["OS1"], moved)
+    assert np.allclose(calibrated["OS0"], manifest.extrinsic("OS0").matrix())  # the reference, kept
+    assert set(calibrated.filled) == {"Velo", "Avia", "Hori"} and "published extrinsic used" in calibrated.note()
     stored = read_calibration_residuals(files.calibration)
-    assert stored["OS1-64"]["residuals"]["median_point_to_plane_m"] == 0.012
+    assert stored["OS1"]["residuals"]["median_point_to_plane_m"] == 0.012
+    # A calibration.json from before the reference was recorded: the OS0 is filled, and said to be.
+    legacy = seq / "old" / "calibration.json"
+    legacy.parent.mkdir()
+    legacy.write_text(json.dumps({"reference": "OS0-128", "sensors": [result.sensors[0].to_dict(manifest)]}))
+    old_sets, _ = extrinsic_sets(manifest, replace(files, calibration=legacy))
+    assert "OS0" in old_sets["calibrated"].filled
+    assert np.allclose(old_sets["calibrated"]["OS0"], manifest.extrinsic("OS0").matrix())
 
 
 def _driver_clouds(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:

@@ -322,10 +322,10 @@ class BrowserView(View):
         self._last_plot = now
         lo, hi = np.searchsorted(series.stamps, [t - IMU_WINDOW_S, t])
         lo, hi = int(lo), max(int(hi), int(lo) + 2)
-        values = series.gyro if self.imu_signal.value == "gyro" else series.accel
+        values = series.angular_velocity if self.imu_signal.value == "gyro" else series.linear_acceleration
         xs = series.stamps[lo:hi] - t
         v = values[lo:hi]
         if len(xs) < 2:
             return
         self.imu_plot.data = (xs, v[:, 0], v[:, 1], v[:, 2])
-        self.imu_plot.title = f"{series.sensor} {self.imu_signal.value} (last {IMU_WINDOW_S:.0f} s)"
+        self.imu_plot.title = f"{self.imu_sensor.value} {self.imu_signal.value} (last {IMU_WINDOW_S:.0f} s)"

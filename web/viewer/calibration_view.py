@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.calibration.extrinsics import ExtrinsicSet
 from lidarbench.web.viewer.playback import Downsampler, prepare_cloud, sensor_colour
 from lidarbench.web.viewer.view import View
 from scipy.spatial import cKDTree
@@ -122,12 +123,12 @@ class CalibrationView(View):
         frame.position = tuple(extrinsic[:3, 3])
         frame.wxyz = (w, x, y, z)
 
-    def _table(self, lidars: list[str], extrinsics: dict[str, np.ndarray]) -> str:
+    def _table(self, lidars: list[str], extrinsics: ExtrinsicSet) -> str:
         ctx = self.ctx
         assert ctx is not None
         from lidarbench.web.viewer.data import read_calibration_residuals
 
-        stored = read_calibration_residuals(ctx.files.calibration) if ctx.files.calibration else {}
+        stored = read_calibration_residuals(ctx.files.calibration, ctx.manifest) if ctx.files.calibration else {}
         by_key = {}
         for name, values in stored.items():
             try:
@@ -147,5 +148,7 @@ class CalibrationView(View):
             colour = f"rgb{sensor_colour(key)}"
             rows.append(f"<tr><td><span style='color:{colour}'>■</span> {key}</td><td>{nn}</td><td>{ov}</td>"
                         f"<td>{dt:.1f} / {dr:.2f}</td><td>{job_s}</td></tr>")
+        note = extrinsics.note()
         return ("<table style='font-size:0.8em;width:100%'>" + "".join(rows) + "</table>"
-                f"<small>NN: median distance to the {REFERENCE} cloud within {GATE_M * 100:.0f} cm.</small>")
+                f"<small>NN: median distance to the {REFERENCE} cloud within {GATE_M * 100:.0f} cm."
+                + (f"<br>{note}" if note else "") + "</small>")

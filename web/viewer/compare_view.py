@@ -2,6 +2,10 @@
 after alignment, each in its colour or coloured by APE, with a legend of scores and an
 error-over-time plot whose cursor follows the timeline.
 
+Scores come from pipeline.benchmark.policy, as the leaderboard's do: the same ground-truth file, the
+same extrinsic (the twin's own on a twin sequence), the same diverged rule; with the leaderboard's
+alignment (se3) the legend shows the leaderboard's figures, and a diverged run shows N/A.
+
 For a sequence whose ground truth the server hides (benchmark test set) the view reads no ground
 truth: the submissions are drawn as uploaded (in base_link, not aligned), with no per-pose
 errors, no error plot, no colouring by error, and as scores only what the leaderboard publishes
@@ -11,12 +15,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from lidarbench.web.viewer.context import HIDDEN_LABEL
-from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
+from lidarbench.pipeline.benchmark.policy import LEADERBOARD_ALIGN
+from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext
+from lidarbench.web.viewer.playback import PoseTrack, colour_scalar, polyline_segments
 from lidarbench.web.viewer.view import View
+
+if TYPE_CHECKING:
+    from lidarbench.pipeline.benchmark.policy import Benchmark, BenchmarkScore
+    from lidarbench.pipeline.manifest import Manifest
+    from lidarbench.pipeline.trajectory.core import Trajectory
 
 PALETTE = ((255, 99, 71), (65, 160, 255), (120, 220, 100), (230, 110, 230), (255, 200, 60),
            (80, 220, 220), (250, 150, 40), (170, 140, 255))
@@ -47,6 +57,7 @@ class Overlay:
     stats: dict[str, float]
     coverage: float
     warnings: list[str]
+    score: BenchmarkScore | None = None  # None: a figures-only overlay (hidden ground truth)
 
 
 def load_candidate(candidate: Candidate, db_url: str) -> Any:
@@ -63,13 +74,38 @@ def load_candidate(candidate: Candidate, db_url: str) -> Any:
     return read_trajectory(candidate.path).trajectory
 
 
-def compute_overlay(ref: Any, est: Any, candidate: Candidate, colour: tuple[int, int, int], origin: np.ndarray,
-                    extrinsic: np.ndarray | None, align: str) -> Overlay:
-    from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
-
-    result = evaluate_ape(ref, est, ApeConfig(align=align, extrinsic=extrinsic))
+def compute_overlay(bench: Benchmark, manifest: Manifest, ref: Trajectory, est: Trajectory, candidate: Candidate,
+                    colour: tuple[int, int, int], origin: np.ndarray, align: str) -> Overlay:
+    """Score `est` by the benchmark policy (as the server does) and keep what the view draws."""
+    scored = bench.score(manifest, ref, est, candidate.sensor, candidate.frame, align)
+    result = scored.result
     return Overlay(candidate, colour, result.stamps, result.errors, result.est_positions - origin,
-                   dict(result.stats), result.coverage, list(result.warnings))
+                   dict(result.stats), scored.coverage, list(scored.warnings), scored)
+
+
+def benchmark_reference(ctx: ViewContext) -> tuple[Trajectory, PoseTrack] | None:
+    """The ground truth the leaderboard scores the sequence against and its pose track (the views' own when it
+    is the same file); None when the sequence cannot be scored or its ground truth is hidden."""
+    bench = ctx.files.benchmark
+    if bench is None or ctx.gt_hidden:
+        return None
+    if ctx.ground_truth is not None and ctx.track is not None and ctx.files.ground_truth == bench.ground_truth.path:
+        return ctx.ground_truth, ctx.track
+    try:
+        ref = bench.ground_truth.load()
+    except Exception as exc:  # a broken file must not take the tab down
+        ctx.errors.append(f"{bench.ground_truth.path}: {exc}")
+        return None
+    return ref, PoseTrack(ref)
+
+
+def score_text(o: Overlay) -> str:
+    """The legend's figures of one overlay: N/A with the reason when the leaderboard's rule calls it diverged."""
+    s, score = o.stats, o.score
+    if score is not None and score.diverged:
+        return f"APE N/A (diverged: {score.diverged_reason}); coverage {o.coverage:.0%}"
+    return (f"APE rmse {s.get('rmse', float('nan')):.3f} m, mean {s.get('mean', float('nan')):.3f}, "
+            f"max {s.get('max', float('nan')):.3f}; coverage {o.coverage:.0%}")
 
 
 def figures_only_overlay(candidate: Candidate, colour: tuple[int, int, int]) -> Overlay:
@@ -123,6 +159,7 @@ class CompareView(View):
         self._drawn: tuple | None = None
         self._plot_state: tuple | None = None
         self.hidden = False
+        self.reference: tuple[Any, PoseTrack] | None = None  # (ground truth, its track) of the benchmark
 
     # --- candidates --------------------------------------------------------------------------------
 
@@ -147,10 +184,11 @@ class CompareView(View):
         self.overlays.clear()
         self._drawn = self._plot_state = None
         self.hidden = ctx.gt_hidden
+        self.reference = None if self.hidden else benchmark_reference(ctx)
         if self.hidden:
             gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b><br><i>Only the leaderboard's scores are "
                          "shown: a submission's trajectory would reveal the ground truth to within its error.</i>")
-        elif ctx.ground_truth is None:
+        elif self.reference is None:
             gui.add_html("<i>No ground truth for this sequence: nothing to compare against.</i>")
         wanted = {f"sub:{i}" for i in ctx.selection.submissions}
         self.candidates = {c.key: c for c in self._candidates()}
@@ -163,11 +201,11 @@ class CompareView(View):
         self.plot = self.align = self.by_error = None
         if self.hidden:
             return
-        self.align = gui.add_dropdown("Alignment", ("se3", "sim3", "origin", "none"), initial_value="se3")
+        self.align = gui.add_dropdown("Alignment", ("se3", "sim3", "origin", "none"), initial_value=LEADERBOARD_ALIGN)
         self.by_error = gui.add_checkbox("Colour by APE error", False)
         for h in (self.align, self.by_error):
             h.on_update(lambda _: self._mark())
-        if ctx.ground_truth is not None:
+        if self.reference is not None:
             from viser import uplot
 
             self._uplot = uplot
@@ -181,12 +219,18 @@ class CompareView(View):
         self.session._dirty = True
         self.session._wake.set()
 
+    def _track(self) -> PoseTrack | None:
+        """The track the view draws against: the benchmark ground truth's, else the session's."""
+        if self.reference is not None:
+            return self.reference[1]
+        return self.ctx.track if self.ctx is not None else None
+
     def frame_camera(self) -> None:
-        ctx = self.ctx
+        track = self._track()
         if self.hidden and self.overlays:
             pos = np.concatenate([o.positions for o in self.overlays.values()])
-        elif ctx is not None and ctx.track is not None:
-            pos = ctx.track.positions
+        elif track is not None:
+            pos = track.positions
         else:
             return
         if len(pos):
@@ -195,21 +239,11 @@ class CompareView(View):
 
     # --- computing and drawing -------------------------------------------------------------------
 
-    def _extrinsic(self, c: Candidate) -> np.ndarray | None:
-        """Estimates in a sensor's frame get that sensor's published extrinsic (as the server scores)."""
-        ctx = self.ctx
-        assert ctx is not None
-        if not c.sensor or (c.frame or "").lower() in ("base_link", "base", ""):
-            return None
-        try:
-            return ctx.extrinsic_sets["published"][ctx.manifest.sensor(c.sensor).key]
-        except KeyError:
-            return None
-
     def _refresh_overlays(self) -> dict[str, Overlay]:
         """The overlays of the chosen candidates (kept ones re-used); published after drawing."""
         ctx = self.ctx
-        assert ctx is not None and ctx.track is not None and (self.hidden or ctx.ground_truth is not None)
+        track = self._track()
+        assert ctx is not None and track is not None and (self.hidden or self.reference is not None)
         align = None if self.hidden else self.align.value
         chosen = [k for k, cb in self.checks.items() if cb.value]
         overlays = {k: o for k, o in self.overlays.items() if k in chosen and o.stats.get("_align") == align}
@@ -223,7 +257,9 @@ class CompareView(View):
                 continue
             try:
                 est = load_candidate(c, ctx.settings.database_url)
-                o = compute_overlay(ctx.ground_truth, est, c, colour, ctx.track.origin, self._extrinsic(c), align)
+                assert self.reference is not None and ctx.files.benchmark is not None
+                o = compute_overlay(ctx.files.benchmark, ctx.manifest, self.reference[0], est, c, colour,
+                                    track.origin, align)
             except Exception as exc:  # bad uploads are shown, not raised
                 ctx.errors.append(f"{c.label}: {exc}")
                 continue
@@ -239,7 +275,7 @@ class CompareView(View):
 
     def update(self, t: float) -> bool:
         ctx = self.ctx
-        if ctx is None or ctx.track is None or (ctx.ground_truth is None and not self.hidden):
+        if ctx is None or self._track() is None or (self.reference is None and not self.hidden):
             return False
         state = self._state()
         rendered = False
@@ -273,13 +309,13 @@ class CompareView(View):
             self.session.fit_time_range(min(float(s[0]) for s in stamps), max(float(s[-1]) for s in stamps))
 
     def _draw(self, overlays: dict[str, Overlay]) -> None:
-        ctx = self.ctx
-        assert ctx is not None and ctx.track is not None
+        track = self._track()
+        assert track is not None
         scene = self.client.scene
         for name in [n for n in self.nodes if n.startswith(("est/", "marker/"))]:
             self.nodes.pop(name).remove()
         if "gt" not in self.nodes and not self.hidden:
-            self.node("gt", scene.add_line_segments(f"{self.root_name}/gt", polyline_segments(ctx.track.positions),
+            self.node("gt", scene.add_line_segments(f"{self.root_name}/gt", polyline_segments(track.positions),
                                                     GT_COLOUR, thickness=3.0, thickness_units="screen"))
             self.node("gt_now", scene.add_icosphere(f"{self.root_name}/gt_now", radius=0.08,
                                                            color=GT_COLOUR))
@@ -302,13 +338,14 @@ class CompareView(View):
         if self.hidden:
             return "".join(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: "
                            f"{published_figures(o.candidate.published)}</div>" for o in overlays.values())
+        bench = self.ctx.files.benchmark if self.ctx is not None else None
         rows = [f"<div><span style='color:rgb{GT_COLOUR}'>━</span> ground truth "
-                f"({self.ctx.files.ground_truth.name if self.ctx and self.ctx.files.ground_truth else ''})</div>"]
+                f"({Path(bench.ground_truth.label).name if bench is not None else ''})</div>"]
         for o in overlays.values():
-            s = o.stats
-            rows.append(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: "
-                        f"APE rmse {s.get('rmse', float('nan')):.3f} m, mean {s.get('mean', float('nan')):.3f}, "
-                        f"max {s.get('max', float('nan')):.3f}; coverage {o.coverage:.0%}</div>")
+            rows.append(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: {score_text(o)}</div>")
+        if self.align is not None and self.align.value != LEADERBOARD_ALIGN and overlays:
+            rows.append(f"<div><i>alignment {self.align.value}: the leaderboard's figures use "
+                        f"{LEADERBOARD_ALIGN}</i></div>")
         if self.by_error.value and overlays:
             rows.append(f"<div>colour: APE 0 (blue) … {top:.2f} m (red)</div>")
         return "".join(rows)
@@ -335,10 +372,10 @@ class CompareView(View):
         self.plot.data = error_plot_data(list(self.overlays.values()), clock.start, clock.end, t)
 
     def _update_markers(self, t: float) -> None:
-        ctx = self.ctx
-        assert ctx is not None and ctx.track is not None
+        track = self._track()
+        assert track is not None
         if "gt_now" in self.nodes:
-            self.nodes["gt_now"].position = tuple(ctx.track.pose(t)[:3, 3])
+            self.nodes["gt_now"].position = tuple(track.pose(t)[:3, 3])
         for key, o in self.overlays.items():
             if len(o.stamps) and f"marker/{key}" in self.nodes:
                 p = [np.interp(t, o.stamps, o.positions[:, i]) for i in range(3)]

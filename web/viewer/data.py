@@ -1,24 +1,24 @@
 """What the viewer reads from disk and from the server's database, as plain data.
 
-The viewer shares no code with server/: it reads the data directory (`<data>/sequences/<Name>/`:
-bags, built maps, generated ground truth, calibration.json) and the `submissions` table through
-SQLAlchemy Core on the same database URL. Columns used: submissions.id, sequence, method, sensor,
-frame, filename, format, raw, status, ape_mean, ape_std, ape_rmse, coverage, deleted_at, user_id;
-users.id, name; sequence_settings.name, hidden_ground_truth."""
+The viewer shares no code with server/: what a sequence folder (`<data>/sequences/<Name>/`) holds, how a
+sequence is scored and how extrinsics are read are pipeline's rules (pipeline.sequence,
+pipeline.benchmark.policy, pipeline.calibration.extrinsics), which the server uses too; the `submissions`
+table is read through SQLAlchemy Core on the same database URL. Columns used: submissions.id, sequence,
+method, sensor, frame, filename, format, raw, status, ape_mean, ape_std, ape_rmse, coverage, deleted_at,
+user_id; users.id, name; sequence_settings.name, hidden_ground_truth."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 from lidarbench.pipeline.manifest import Manifest, load_manifest
+from lidarbench.pipeline.sequence import DataDir, SequenceDir
 
-BAG_SUFFIXES = (".bag", ".mcap", ".db3")
-MAP_SUFFIXES = (".pcd", ".ply")
-GT_PATTERNS = ("groundtruth*.tum", "ground_truth*.tum", "gt*.tum", "*truth*.tum", "*.base_link.tum")
-NOT_MAPS = (".scene.ply",)  # the digital twin's scene mesh is not a built map
+if TYPE_CHECKING:
+    from lidarbench.pipeline.benchmark.policy import Benchmark
+    from lidarbench.pipeline.sequence import TwinRun
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,9 @@ class ViewerSettings:
 
 @dataclass(frozen=True)
 class SequenceFiles:
-    """The files the viewer can show for one sequence (None/empty when missing)."""
+    """The files the viewer can show for one sequence (None/empty when missing). `ground_truth` is what the
+    views draw: generated ground truth of the folder, else the benchmark's; `benchmark` is how the
+    leaderboard scores the sequence (None when it cannot be scored), which the Compare view uses."""
 
     name: str
     directory: Path | None
@@ -50,9 +52,11 @@ class SequenceFiles:
     map: Path | None = None
     ground_truth: Path | None = None
     calibration: Path | None = None
-    extrinsics_json: Path | None = None
+    extrinsics_json: Path | None = None  # the twin run's extrinsics (of a twin sequence)
     in_manifest: bool = True
     notes: tuple[str, ...] = field(default_factory=tuple)
+    benchmark: Benchmark | None = None
+    twin: TwinRun | None = None
 
 
 @dataclass(frozen=True)
@@ -77,114 +81,69 @@ class SubmissionInfo:
         return f"#{self.id} {self.method} ({self.user})"
 
 
-def _sequence_dirs(data_dir: Path) -> dict[str, Path]:
-    root = Path(data_dir) / "sequences"
-    if not root.is_dir():
-        return {}
-    return {p.name.lower(): p for p in sorted(root.iterdir()) if p.is_dir()}
-
-
 def sequence_names(settings: ViewerSettings, manifest: Manifest | None = None) -> list[str]:
     """Sequences on disk first (what can be browsed), then the rest of the manifest's."""
     manifest = manifest or load_manifest(settings.manifest_path)
-    on_disk = [p.name for p in _sequence_dirs(settings.data_dir).values()]
+    on_disk = [f.name for f in DataDir(Path(settings.data_dir)).folders()]
     known = {n.lower() for n in on_disk}
     return on_disk + [s.name for s in manifest.sequences if s.name.lower() not in known]
 
 
-def _first(paths: list[Path]) -> Path | None:
-    return sorted(paths, key=lambda p: (len(p.parts), str(p)))[0] if paths else None
-
-
-def find_bag(directory: Path) -> Path | None:
-    """A ROS1 .bag file, or a ROS2 bag (a folder with metadata.yaml, or a lone .mcap/.db3)."""
-    ros2 = [p.parent for p in directory.rglob("metadata.yaml")]
-    if ros2:
-        return _first(ros2)
-    return _first([p for p in directory.rglob("*") if p.suffix in BAG_SUFFIXES and p.is_file()])
-
-
-def find_map(directory: Path) -> Path | None:
-    """The built ground-truth map: prefer a name with "map" in it, then any .pcd/.ply."""
-    clouds = [p for p in directory.rglob("*") if p.suffix.lower() in MAP_SUFFIXES and p.is_file()
-              and not p.name.endswith(NOT_MAPS)]
-    named = [p for p in clouds if "map" in p.name.lower()]
-    return _first(named or clouds)
-
-
-def find_ground_truth(directory: Path | None, name: str, manifest: Manifest) -> Path | None:
-    """Generated ground truth under the sequence folder, else the shipped TIERS file."""
-    if directory is not None:
-        for pattern in GT_PATTERNS:
-            hits = list(directory.rglob(pattern))
-            if hits:
-                return _first(hits)
-    try:
-        seq = manifest.sequence(name)
-    except KeyError:
-        return None
-    files = seq.ground_truth.files
-    return manifest.resolve(files[0].path) if files else None
-
-
 def sequence_files(settings: ViewerSettings, name: str, manifest: Manifest | None = None) -> SequenceFiles:
+    """The sequence's files by pipeline.sequence's rules, and its benchmark by pipeline.benchmark.policy's."""
+    from lidarbench.pipeline.benchmark.policy import NotScorable, UnknownSequence, benchmark
+
     manifest = manifest or load_manifest(settings.manifest_path)
-    directory = _sequence_dirs(settings.data_dir).get(name.lower())
+    data = DataDir(Path(settings.data_dir))
+    folder = data.folder(name)
     try:
         manifest.sequence(name)
         in_manifest = True
     except KeyError:
         in_manifest = False
-    if directory is None:
-        gt = find_ground_truth(None, name, manifest)
-        return SequenceFiles(name, None, ground_truth=gt, in_manifest=in_manifest,
-                             notes=(f"no folder {Path(settings.data_dir) / 'sequences' / name}",))
-    calib = sorted(directory.rglob("calibration.json"), key=lambda p: p.stat().st_mtime)
-    extr = [p for p in directory.rglob("*extrinsic*.json")]
+    twin = data.twin(manifest, name) if folder is not None and not in_manifest else None
+    try:
+        bench = benchmark(manifest, name, twin)
+    except (NotScorable, UnknownSequence):
+        bench = None
+    shipped = bench.ground_truth.path if bench is not None else None
+    if folder is None:
+        return SequenceFiles(name, None, ground_truth=shipped, in_manifest=in_manifest, benchmark=bench,
+                             notes=(f"no folder {data.sequences_root / name}",))
+    bag = folder.bag()
+    # The bag's clouds are drawn with the extrinsics they were recorded with (those build-map uses too):
+    # the twin run's own when the bag is a twin's, whether or not the folder is scored as a twin sequence.
+    run = twin.run if twin is not None else folder.twin()
+    run = run if run is not None and run.bag == bag else None
     return SequenceFiles(
-        directory.name, directory, bag=find_bag(directory), map=find_map(directory),
-        ground_truth=find_ground_truth(directory, name, manifest),
-        calibration=calib[-1] if calib else None, extrinsics_json=_first(extr), in_manifest=in_manifest,
+        folder.name, folder.path, bag=bag, map=folder.map(),
+        ground_truth=folder.generated_ground_truth() or shipped, calibration=folder.calibration(),
+        extrinsics_json=run.extrinsics if run is not None else None, in_manifest=in_manifest, benchmark=bench,
+        twin=run, notes=_folder_notes(folder, twin is not None, in_manifest),
     )
 
 
-def _matrix_from_entry(entry: dict) -> np.ndarray:
-    from lidarbench.pipeline.geometry import pose_matrix
+def _folder_notes(folder: SequenceDir, is_twin: bool, in_manifest: bool) -> tuple[str, ...]:
+    sim = folder.newest_twin_sim_json()
+    if sim is None or is_twin:
+        return ()
+    if in_manifest:
+        return (f"{sim.name}: a twin run in the folder of a dataset sequence: scored against the dataset's ground "
+                "truth with the published extrinsics, as the leaderboard does",)
+    return (f"{sim.name}: an incomplete twin run (files missing), not a twin sequence",)
 
-    if "matrix" in entry:
-        return np.array(entry["matrix"], dtype=float).reshape(4, 4)
-    q = entry.get("quaternion_xyzw") or entry.get("rotation_xyzw") or entry.get("quaternion")
-    return pose_matrix(np.array(entry["translation"], dtype=float), np.array(q, dtype=float))
 
+def read_calibration_residuals(path: Path, manifest: Manifest | None = None) -> dict[str, dict]:
+    """Sensor key -> {"residuals", "residuals_initial", "vs_published"} as stored by the calibration job ({} for
+    a file that cannot be read: the residual table is optional)."""
+    from lidarbench.pipeline.calibration.extrinsics import ExtrinsicsError, read_extrinsics
 
-def read_extrinsics_json(path: Path) -> dict[str, np.ndarray]:
-    """Sensor -> 4x4 (sensor -> base_link) from a calibration.json or an extrinsics JSON: a list of
-    entries, {"sensors": [...]}, {"extrinsics": [...]} or {sensor: entry}; entries carry "matrix"
-    or "translation" + "quaternion_xyzw"."""
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        if isinstance(data, dict):
-            for key in ("sensors", "extrinsics"):
-                if isinstance(data.get(key), list | dict):
-                    data = data[key]
-                    break
-        if isinstance(data, dict):
-            return {str(k): _matrix_from_entry(v) for k, v in data.items() if isinstance(v, dict)}
-        return {str(e["sensor"]): _matrix_from_entry(e) for e in data}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: cannot read extrinsics ({exc})") from exc
-
-
-def read_calibration_residuals(path: Path) -> dict[str, dict]:
-    """Sensor -> {"residuals", "residuals_initial", "vs_published"} as stored by the calibration job."""
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        out = {}
-        for s in data.get("sensors", []):
-            out[str(s["sensor"])] = {k: s[k] for k in ("residuals", "residuals_initial", "vs_published") if k in s}
-        return out
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        calibration = read_extrinsics(path, manifest or load_manifest())
+    except ExtrinsicsError:
         return {}
+    wanted = ("residuals", "residuals_initial", "vs_published")
+    return {key: {k: d[k] for k in wanted if k in d} for key, d in calibration.details.items()}
 
 
 # --- the server's database (read only) -------------------------------------------------------------

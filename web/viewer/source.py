@@ -11,7 +11,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.bags.frames import ImuSeries
 from lidarbench.pipeline.manifest import Manifest
+
+__all__ = ["IMAGE_ROLES", "ImuSeries", "RawCloud", "SequenceSource", "image_to_rgb"]
 
 IMAGE_ROLES = ("range_image", "reflectivity_image", "color_image", "fisheye1_image")
 
@@ -28,24 +31,6 @@ class RawCloud:
     stamp_ns: int
     points: np.ndarray
     normalised: bool
-
-
-@dataclass(frozen=True)
-class ImuSeries:
-    """IMU samples of one sensor: stamps (N,), angular velocity (N,3) rad/s, acceleration (N,3) m/s^2."""
-
-    sensor: str
-    stamps: np.ndarray
-    gyro: np.ndarray
-    accel: np.ndarray
-
-
-def _vector(sample: Any, *names: str) -> np.ndarray:
-    for name in names:
-        value = getattr(sample, name, None)
-        if value is not None:
-            return np.asarray(value, dtype=np.float64).reshape(-1)[:3]
-    return np.full(3, np.nan)
 
 
 class SequenceSource:
@@ -115,39 +100,16 @@ class SequenceSource:
         return float(stamps[i])
 
     def cloud(self, key: str, t: float) -> RawCloud:
-        """The lidar message nearest to t, decoded as little as possible (see RawCloud)."""
+        """The lidar message nearest to t, decoded as little as possible (see RawCloud): a PointCloud2 in its
+        driver's layout (TiersBag.driver_cloud_at), a Livox frame normalised."""
         name = self._names[key]
         with self._lock:
-            raw = self._driver_cloud(name, t)
+            raw = self._bag.driver_cloud_at(name, t)
             if raw is not None:
-                return RawCloud(key, raw[0] * 1e-9, raw[0], raw[1], normalised=False)
+                return RawCloud(key, raw.stamp_ns * 1e-9, raw.stamp_ns, raw.points, normalised=False)
             frame = self._bag.frame_at(name, t, role="points")
         stamp = float(frame.stamp)
         return RawCloud(key, stamp, int(round(stamp * 1e9)), frame.points, normalised=True)
-
-    def _driver_cloud(self, name: str, t: float) -> tuple[int, np.ndarray] | None:
-        """(stamp ns, driver-layout array) of a PointCloud2 message, skipping the full-size
-        normalised copy frame_at makes (15-30 ms for an OS0-128 frame). It uses the reader's
-        message access below its public frame API; None (frame_at is used) for Livox streams or
-        when the reader does not offer it."""
-        from lidarbench.pipeline.bags.infer import POINTS
-
-        bag = self._bag
-        try:
-            stream = bag._stream(name, "points")
-            if stream.msgtype != POINTS:
-                return None
-            index = bag.index_at(name, t, "points")
-            _, data = bag._raw(stream, index)
-            msgtype = stream.conn.msgtype
-        except AttributeError:
-            return None
-        try:
-            msg = bag._deserialize(data, msgtype)
-            stamp = msg.header.stamp
-            return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), _cloud_view(msg)
-        except Exception as exc:  # a damaged message: name it, as frame_at would
-            raise ValueError(f"{self.path.name}: cannot decode message {index} of {stream.conn.topic}: {exc}") from None
 
     def frame(self, key: str, t: float, role: str = "points") -> Any:
         """The frame nearest to t (a cloud frame with .stamp/.points, or an image frame)."""
@@ -159,35 +121,18 @@ class SequenceSource:
         return [(k, r) for k in self.sensors for r in IMAGE_ROLES if self.has(k, r)]
 
     def imu(self, key: str) -> ImuSeries | None:
-        """All IMU samples of a sensor (role "imu"), or None when the bag has none."""
+        """All IMU samples of a sensor in SI units (pipeline.bags.imu.read_imu, the series mapping and
+        calibration use), or None when the bag has none."""
+        from lidarbench.pipeline.bags.imu import ImuError, read_imu
+
         name = self._names.get(key)
         if name is None or not self.has(key, "imu"):
             return None
-        stamps, gyro, accel = [], [], []
         with self._lock:
-            for sample in self._bag.frames([name], roles=("imu",)):
-                stamps.append(float(sample.stamp))
-                gyro.append(_vector(sample, "angular_velocity", "gyro"))
-                accel.append(_vector(sample, "linear_acceleration", "accel"))
-        if not stamps:
-            return None
-        return ImuSeries(key, np.array(stamps), np.array(gyro), np.array(accel))
-
-
-def _cloud_view(msg: Any) -> np.ndarray:
-    """The PointCloud2's points as a structured view of its bytes, unaligned as they come: the
-    viewer copies only the records it keeps (playback.gather_rows), so the aligned copy of the
-    whole message pointcloud2_raw makes is skipped. Padded rows: pointcloud2_raw."""
-    from lidarbench.pipeline.bags.decode import pointcloud2_raw
-    from lidarbench.pipeline.bags.layouts import Field, dtype_from_pointfields
-
-    h, w, step = int(msg.height), int(msg.width), int(msg.point_step)
-    row_step = int(msg.row_step) or w * step
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if step <= 0 or h * w == 0 or row_step != w * step or data.size < h * w * step:
-        return pointcloud2_raw(msg)
-    fields = [Field(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
-    return np.frombuffer(data, dtype_from_pointfields(fields, step, bool(msg.is_bigendian)), count=h * w)
+            try:
+                return read_imu(self._bag, name)
+            except ImuError:
+                return None
 
 
 def image_to_rgb(image: Any) -> np.ndarray:
