@@ -183,6 +183,61 @@ def markers(setup, text: str) -> set[str]:
     return {m for m in found if len(m.lstrip("-")) >= 8}
 
 
+def _sensor_poses(truth, extrinsic: np.ndarray, index: np.ndarray) -> str:
+    """The twin's exact OS0 poses (T_world_sensor = T_world_base @ E) at the given truth rows, as TUM."""
+    positions, quats = matrices_to_pose(pose_matrices(truth.positions[index], truth.quaternions[index]) @ extrinsic)
+    return "\n".join(" ".join(f"{v:.9f}" for v in (t, *p, *q))
+                     for t, p, q in zip(truth.stamps[index], positions, quats, strict=True)) + "\n"
+
+
+def test_compare_view_shows_the_leaderboards_score(setup):
+    """The viewer's Compare computation (its data layer, candidates and overlay) on the submissions of the
+    live server gives exactly the leaderboard's figures: a perfect sensor-frame estimate scores 0 with the
+    twin's own extrinsic (not ~0.6 mm as with the published one), and a run the leaderboard calls N/A is N/A."""
+    from lidarbench.web.viewer.compare_view import compute_overlay, load_candidate, score_text, submission_candidates
+    from lidarbench.web.viewer.data import ViewerSettings, sequence_files
+
+    server, manifest, truth = setup["server"], setup["manifest"], setup["truth"]
+    every = np.arange(0, len(truth), 20)
+    perfect = _sensor_poses(truth, setup["extrinsic"], every)
+    lost = twin_estimate(truth, setup["extrinsic"], seed=5, noise=8.0)  # RMSE above 5 m: diverged, N/A
+    with server.client(setup["tokens"]["owner"]) as owner:
+        sent = [upload(owner, text, sequence=TWIN, method=method, sensor="OS0", frame="sensor")
+                for method, text in (("Perfect", perfect), ("Lost", lost))]
+    assert all(r.status_code == 201 for r in sent), [r.text for r in sent]
+    ids = [r.json()["id"] for r in sent]
+    with server.client() as c:
+        board = {r["submission_id"]: r for r in c.get(f"/api/leaderboard?sequence={TWIN}").json()["rows"]}
+        served = {i: c.get(f"/api/submissions/{i}").json() for i in ids}
+    settings = ViewerSettings(data_dir=server.data)
+    files = sequence_files(settings, TWIN, manifest)
+    assert files.benchmark is not None and files.benchmark.ground_truth.label == served[ids[0]]["gt_file"]
+    reference = files.benchmark.ground_truth.load()
+    candidates = {c.submission_id: c for c in submission_candidates(settings.database_url, TWIN)}
+    assert set(ids) <= set(candidates) and setup["sub"]["id"] in candidates
+    for sub_id, candidate in candidates.items():
+        est = load_candidate(candidate, settings.database_url)
+        shown = compute_overlay(files.benchmark, manifest, reference, est, candidate, (255, 0, 0), np.zeros(3), "se3")
+        sub = served.get(sub_id) or setup["sub"]
+        assert shown.score.diverged == sub["diverged"], sub_id
+        for figure in ("ape_mean", "ape_std", "ape_rmse"):
+            value = getattr(shown.score, figure)
+            assert (value is None) == (sub[figure] is None), (sub_id, figure)  # N/A on both sides
+            assert value is None or value == pytest.approx(sub[figure], rel=0, abs=1e-12), (sub_id, figure)
+        if sub_id in board and board[sub_id]["ape_mean"] is not None:
+            assert board[sub_id]["ape_mean"] == pytest.approx(shown.score.ape_mean, rel=0, abs=1e-12)
+    perfect_shown = compute_overlay(files.benchmark, manifest, reference, load_candidate(candidates[ids[0]],
+                                    settings.database_url), candidates[ids[0]], (0, 0, 0), np.zeros(3), "se3")
+    assert perfect_shown.score.ape_rmse < 1e-6
+    with_published = evaluate_ape(reference, parse_trajectory(perfect.encode(), "p.tum").trajectory,
+                                  ApeConfig(align="se3", extrinsic=manifest.extrinsic("OS0").matrix()))
+    assert with_published.stats["rmse"] > 1e-4  # the test fails if the viewer used the published extrinsic
+    assert served[ids[1]]["diverged"] and served[ids[1]]["ape_mean"] is None
+    lost_shown = compute_overlay(files.benchmark, manifest, reference, load_candidate(candidates[ids[1]],
+                                 settings.database_url), candidates[ids[1]], (0, 0, 0), np.zeros(3), "se3")
+    assert "N/A" in score_text(lost_shown) and "rmse" not in score_text(lost_shown)
+
+
 def test_hidden_twin_ground_truth_is_served_by_no_route(setup):
     """Last in the module: the walk deletes the submission it is given (through the page's delete form)."""
     server, tokens = setup["server"], setup["tokens"]
@@ -212,3 +267,4 @@ def test_hidden_twin_ground_truth_is_served_by_no_route(setup):
         admin.patch(f"/api/sequences/{TWIN}", json={"hidden_ground_truth": False})
         served = admin.get(f"/api/sequences/{TWIN}/groundtruth").text
     assert any(m in served for m in secret)
+

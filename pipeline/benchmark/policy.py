@@ -34,6 +34,13 @@ FRAMES = ("sensor", "base_link")
 TWIN_GT_KIND = "twin truth"
 
 
+class UnknownSequence(SequenceError, KeyError):
+    """A name that is neither a manifest sequence nor a twin sequence (a KeyError too, for older callers)."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
 class NotScorable(SequenceError, ValueError):
     """The sequence cannot be scored (it has no ground truth); the server answers 409 with this message."""
 
@@ -123,7 +130,7 @@ class Benchmark:
 
 def benchmark(manifest: Manifest, sequence: str, twin: TwinSequence | None) -> Benchmark:
     """The benchmark of a manifest sequence (`twin` None) or of a digital-twin sequence. Raises NotScorable
-    for a manifest sequence without ground truth, SequenceError for an unknown name."""
+    for a manifest sequence without ground truth, UnknownSequence for an unknown name."""
     if twin is not None:
         run = twin.run
         gt = GroundTruthRef(run.truth, "tum", f"sequences/{twin.name}/{run.truth.name}", TWIN_GT_KIND)
@@ -131,7 +138,7 @@ def benchmark(manifest: Manifest, sequence: str, twin: TwinSequence | None) -> B
     try:
         seq = manifest.sequence(sequence)
     except KeyError as exc:
-        raise SequenceError(str(exc.args[0])) from None
+        raise UnknownSequence(str(exc.args[0])) from None
     if not seq.ground_truth.files:
         raise NotScorable(f"sequence {seq.name} has no ground truth in the dataset, so it cannot be scored; "
                           "pick a sequence with ground truth (see GET /api/sequences)")

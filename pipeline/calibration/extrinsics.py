@@ -29,6 +29,7 @@ from lidarbench.pipeline.manifest import Manifest, Sensor
 MANIFEST_KINDS = ("published", "nominal")
 REFERENCE_KEY = "OS0"  # the calibration reference: base_link is defined from it
 CONVENTION = "sensor -> base_link: p_base = R p_sensor + t"
+_GEOMETRY = ("sensor", "matrix", "translation", "quaternion_xyzw")
 
 
 class ExtrinsicsError(CalibrationError, ValueError):
@@ -39,13 +40,16 @@ class ExtrinsicsError(CalibrationError, ValueError):
 @dataclass(frozen=True, eq=False)
 class ExtrinsicSet(Mapping[str, np.ndarray]):
     """Sensor key -> 4x4 sensor->base_link. `source` is "published", "nominal" or the file read; `filled` the
-    keys taken from another set by `complete()`; `reference` the reference lidar's key of a calibration."""
+    keys taken from another set by `complete()`; `reference` the reference lidar's key of a calibration;
+    `details` each entry's other fields as the file has them (a calibration's residuals, vs_published, ...);
+    `meta` the file's top-level fields besides the entries."""
 
     matrices: dict[str, np.ndarray]
     source: str
     filled: tuple[str, ...] = ()
     reference: str | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    details: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.matrices[key]
@@ -58,11 +62,11 @@ class ExtrinsicSet(Mapping[str, np.ndarray]):
 
     def matrix(self, manifest: Manifest, sensor: str) -> np.ndarray:
         """The extrinsic of a sensor named by key or name; ExtrinsicsError naming the source when absent."""
-        key = manifest.sensor(sensor).key
-        if key not in self.matrices:
+        s = manifest.sensor(sensor)
+        if s.key not in self.matrices:
             have = ", ".join(self.matrices) or "none"
-            raise ExtrinsicsError(f"{self.source}: no extrinsic for {key}; it has: {have}")
-        return self.matrices[key]
+            raise ExtrinsicsError(f"{self.source} has no extrinsic for {s.name} ({s.key}); it has: {have}")
+        return self.matrices[s.key]
 
     def complete(self, fallback: ExtrinsicSet, keys: list[str] | None = None) -> ExtrinsicSet:
         """This set plus every sensor of `keys` (default: the fallback's) it lacks, taken from `fallback`."""
@@ -71,7 +75,7 @@ class ExtrinsicSet(Mapping[str, np.ndarray]):
         if not missing:
             return self
         merged = {**self.matrices, **{k: fallback[k] for k in missing}}
-        return ExtrinsicSet(merged, self.source, self.filled + missing, self.reference, self.meta)
+        return ExtrinsicSet(merged, self.source, self.filled + missing, self.reference, self.meta, self.details)
 
     def note(self) -> str | None:
         """What the UI should say about filled sensors (None when nothing was filled)."""
@@ -114,12 +118,14 @@ def read_extrinsics(path: str | Path, manifest: Manifest) -> ExtrinsicSet:
         raise ExtrinsicsError(f"{path}: not an extrinsics file: expected an object with a 'sensors' list or "
                               "object (a calibration.json or a digital twin's *.extrinsics.json)")
     out: dict[str, np.ndarray] = {}
+    details: dict[str, dict[str, Any]] = {}
     for n, (label, entry) in enumerate(items):
         where = f"{path}: sensors[{label if label is not None else n}]"
         if not isinstance(entry, dict):
             raise ExtrinsicsError(f"{where}: expected an object, got {type(entry).__name__}")
         sensor = _sensor(manifest, entry.get("sensor", label), where)
         out[sensor.key] = _matrix(entry, f"{where} ({sensor.key})")
+        details[sensor.key] = {k: v for k, v in entry.items() if k not in _GEOMETRY}
     reference = data.get("reference")
     ref_key = _sensor(manifest, reference, f"{path}: reference").key if isinstance(reference, str) else None
     ref_entry = data.get("reference_extrinsic")
@@ -127,7 +133,7 @@ def read_extrinsics(path: str | Path, manifest: Manifest) -> ExtrinsicSet:
         sensor = _sensor(manifest, ref_entry.get("sensor"), f"{path}: reference_extrinsic")
         out.setdefault(sensor.key, _matrix(ref_entry, f"{path}: reference_extrinsic ({sensor.key})"))
     meta = {k: v for k, v in data.items() if k not in ("sensors", "reference_extrinsic")}
-    return ExtrinsicSet(out, str(path), reference=ref_key, meta=meta)
+    return ExtrinsicSet(out, str(path), reference=ref_key, meta=meta, details=details)
 
 
 def read_sequence_extrinsics(path: str | Path, manifest: Manifest) -> ExtrinsicSet:

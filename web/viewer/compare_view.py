@@ -74,6 +74,17 @@ def load_candidate(candidate: Candidate, db_url: str) -> Any:
     return read_trajectory(candidate.path).trajectory
 
 
+def submission_candidates(db_url: str, sequence: str) -> list[Candidate]:
+    """The sequence's live submissions as candidates, with the figures the leaderboard publishes."""
+    from lidarbench.web.viewer.data import list_submissions
+
+    return [Candidate(f"sub:{s.id}", s.label + (f" {s.ape_rmse:.3f} m" if s.ape_rmse is not None else ""),
+                      submission_id=s.id, sensor=s.sensor, frame=s.frame,
+                      published={"ape_mean": s.ape_mean, "ape_std": s.ape_std, "ape_rmse": s.ape_rmse,
+                                 "coverage": s.coverage})
+            for s in list_submissions(db_url, sequence)]
+
+
 def compute_overlay(bench: Benchmark, manifest: Manifest, ref: Trajectory, est: Trajectory, candidate: Candidate,
                     colour: tuple[int, int, int], origin: np.ndarray, align: str) -> Overlay:
     """Score `est` by the benchmark policy (as the server does) and keep what the view draws."""
@@ -164,15 +175,9 @@ class CompareView(View):
     # --- candidates --------------------------------------------------------------------------------
 
     def _candidates(self) -> list[Candidate]:
-        from lidarbench.web.viewer.data import list_submissions
-
         ctx = self.ctx
         assert ctx is not None
-        out = [Candidate(f"sub:{s.id}", s.label + (f" {s.ape_rmse:.3f} m" if s.ape_rmse is not None else ""),
-                         submission_id=s.id, sensor=s.sensor, frame=s.frame,
-                         published={"ape_mean": s.ape_mean, "ape_std": s.ape_std, "ape_rmse": s.ape_rmse,
-                                    "coverage": s.coverage})
-               for s in list_submissions(ctx.settings.database_url, ctx.files.name)]
+        out = submission_candidates(ctx.settings.database_url, ctx.files.name)
         out += [Candidate(f"file:{i}", label, path=Path(path))
                 for i, (label, path) in enumerate(ctx.settings.trajectories)]
         return out
