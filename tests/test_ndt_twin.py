@@ -22,7 +22,10 @@ pytestmark = pytest.mark.slow
 
 def lidar_truth(base_tum: Path, extrinsics: Path, stamps: np.ndarray) -> np.ndarray:
     truth = read_trajectory(base_tum, "tum").trajectory
-    mount = np.array(json.loads(extrinsics.read_text())["sensors"]["OS0"]["matrix"])
+    from lidarbench.pipeline.calibration.extrinsics import read_extrinsics
+    from lidarbench.pipeline.manifest import load_manifest
+
+    mount = read_extrinsics(extrinsics, load_manifest())["OS0"]
     poses = np.tile(np.eye(4), (len(stamps), 1, 1))
     poses[:, :3, :3] = Slerp(truth.stamps, Rotation.from_quat(truth.quaternions))(stamps).as_matrix()
     poses[:, :3, 3] = interp1d(truth.stamps, truth.positions, axis=0)(stamps)

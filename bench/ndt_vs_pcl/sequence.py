@@ -8,7 +8,6 @@ The map is the twin's scene ray-cast from poses along the truth path (a stand-in
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 import warnings
@@ -27,7 +26,10 @@ def lidar_truth(base_tum: Path, extrinsics: Path, stamps: np.ndarray) -> np.ndar
     from scipy.spatial.transform import Rotation, Slerp
 
     truth = read_trajectory(base_tum, "tum").trajectory
-    mount = np.array(json.loads(extrinsics.read_text())["sensors"]["OS0"]["matrix"])
+    from lidarbench.pipeline.calibration.extrinsics import read_extrinsics
+    from lidarbench.pipeline.manifest import load_manifest
+
+    mount = read_extrinsics(extrinsics, load_manifest())["OS0"]
     poses = np.tile(np.eye(4), (len(stamps), 1, 1))
     poses[:, :3, :3] = Slerp(truth.stamps, Rotation.from_quat(truth.quaternions))(stamps).as_matrix()
     poses[:, :3, 3] = interp1d(truth.stamps, truth.positions, axis=0)(stamps)

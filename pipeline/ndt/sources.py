@@ -47,9 +47,12 @@ def initial_from_trajectory(traj: Trajectory, stamp: float, source: str) -> Init
 def initial_from_bag(bag: Any, sensor: str = "OS0") -> InitialPose:
     """The lidar's pose at its first scan from the MOCAP pose nearest in time (MOCAP poses are of
     base_link), else from the first GNSS fix (ENU position, no heading: identity base
-    orientation), else identity; base_link poses are carried to the lidar with its published
-    extrinsic. This is the lidar's pose in the map frame when the map is in the MOCAP/GNSS frame."""
-    extrinsic = bag.manifest.extrinsic(sensor).matrix()
+    orientation), else identity; base_link poses are carried to the lidar with the extrinsic its
+    clouds are processed with (pipeline.calibration.extrinsics.bag_extrinsics: a twin's own, else the
+    published one). This is the lidar's pose in the map frame when the map is in the MOCAP/GNSS frame."""
+    from lidarbench.pipeline.calibration.extrinsics import bag_extrinsics
+
+    extrinsic = bag_extrinsics(bag.path, bag.manifest).matrix(bag.manifest, sensor)
     first = float(bag.stamps(sensor)[0]) if bag.has(sensor) and bag.count(sensor) else bag.start
     if bag.has("MOCAP", "pose"):
         f = bag.frame_at("MOCAP", first, "pose")
