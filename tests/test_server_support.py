@@ -15,7 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from repo import REPO_ROOT
+
+# not `from repo import REPO_ROOT`: job workers import this module as tests.test_server_support, without tests/
+# on their path
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_port() -> int:
