@@ -3,9 +3,7 @@ and the files it writes (map PCD/PLY, submap poses TUM, per-submap fitness CSV/J
 
 from __future__ import annotations
 
-import json
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +11,10 @@ from lidarbench.pipeline.mapping.config import MapConfig
 from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.mapping.fill import fill_from_spinning
 from lidarbench.pipeline.mapping.merge import merge_submaps, retry_submaps
-from lidarbench.pipeline.mapping.odometry import Odometry, run_odometry
+from lidarbench.pipeline.mapping.odometry import run_odometry
 from lidarbench.pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
-from lidarbench.pipeline.mapping.still import StillPeriod, detect_still
+from lidarbench.pipeline.mapping.result import MapResult, SubmapRecord, summary, summary_json
+from lidarbench.pipeline.mapping.still import detect_still
 from lidarbench.pipeline.mapping.submaps import integrate_submaps
 from lidarbench.pipeline.mapping.write import write_map_outputs
 from lidarbench.pipeline.progress import Progress, silent
@@ -29,39 +28,6 @@ STAGES = {
     "fill": (0.8, 0.85),
     "denoise": (0.85, 1.0),
 }
-
-
-@dataclass(frozen=True)
-class SubmapRecord:
-    index: int
-    start: float
-    stop: float
-    frames: int
-    raw_points: int
-    points: int
-    rough_pose: np.ndarray
-    pose: np.ndarray
-    fitness: float
-    inlier_rmse: float
-    iterations: int
-    converged: bool
-    poor: bool
-
-    @property
-    def stamp(self) -> float:
-        return 0.5 * (self.start + self.stop)
-
-
-@dataclass
-class MapResult:
-    points: np.ndarray  # (N, 3) map in the odometry frame (base_link at the first spinning-lidar frame)
-    odometry: Odometry
-    periods: list[StillPeriod]
-    submaps: list[SubmapRecord]
-    extrinsics: dict[str, np.ndarray]  # sensor name -> sensor->base_link used
-    fill_frames: int = 0
-    timings: dict[str, float] = field(default_factory=dict)
-    files: dict[str, Path] = field(default_factory=dict)
 
 
 def _stage(progress: Progress, name: str) -> Progress:
@@ -161,31 +127,4 @@ def build_map(
     return result
 
 
-def summary(result: MapResult) -> dict[str, object]:
-    """Plain data for JSON output and the server."""
-    return {
-        "points": len(result.points),
-        "odometry_frames": len(result.odometry.stamps),
-        "still_periods": [[p.start, p.stop] for p in result.periods],
-        "submaps": [
-            {
-                "index": s.index,
-                "start": s.start,
-                "stop": s.stop,
-                "frames": s.frames,
-                "points": s.points,
-                "fitness": s.fitness,
-                "inlier_rmse": s.inlier_rmse,
-                "converged": s.converged,
-                "poor": s.poor,
-            }
-            for s in result.submaps
-        ],
-        "fill_frames": result.fill_frames,
-        "timings_s": result.timings,
-        "files": {k: str(v) for k, v in result.files.items()},
-    }
-
-
-def summary_json(result: MapResult) -> str:
-    return json.dumps(summary(result), indent=2)
+__all__ = ["MapResult", "SubmapRecord", "build_map", "summary", "summary_json"]

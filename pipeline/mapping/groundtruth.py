@@ -12,9 +12,10 @@ from typing import Any
 
 import numpy as np
 from lidarbench.pipeline.geometry import invert
-from lidarbench.pipeline.mapping.build import MapResult, build_map
+from lidarbench.pipeline.mapping.build import build_map
 from lidarbench.pipeline.mapping.config import MapConfig
 from lidarbench.pipeline.mapping.refine import RefineConfig
+from lidarbench.pipeline.mapping.result import GroundTruthResult, MapResult
 from lidarbench.pipeline.mapping.write import poses_trajectory
 from lidarbench.pipeline.progress import Progress, silent
 from lidarbench.pipeline.trajectory import Trajectory, write_tum
@@ -52,17 +53,6 @@ class GroundTruthConfig:
             return cls(MapConfig.from_dict(data))
         except (ValueError, TypeError) as exc:
             raise ValueError(f"{path}: {exc}") from None
-
-
-@dataclass
-class GroundTruthResult:
-    map: MapResult
-    trajectory: Trajectory  # base_link in the map frame, at the spinning-lidar scan stamps
-    localization: Any  # pipeline.ndt.LocalizationResult (sensor poses)
-    timings: dict[str, float]
-    files: dict[str, Path] = field(default_factory=dict)
-    ndt_trajectory: Trajectory | None = None  # before the GICP refinement, when there was one
-    refined: np.ndarray | None = None  # per scan: refinement accepted
 
 
 def localize_scans(

@@ -6,14 +6,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.mapping.result import GroundTruthResult
 from lidarbench.pipeline.mapping.still import StillPeriod
 from lidarbench.pipeline.trajectory import Trajectory
-
-if TYPE_CHECKING:
-    from lidarbench.pipeline.mapping.groundtruth import GroundTruthResult
 
 
 def still_spread(traj: Trajectory, periods: list[StillPeriod]) -> list[dict[str, Any]]:

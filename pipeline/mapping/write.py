@@ -6,15 +6,12 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from lidarbench.pipeline.geometry import matrices_to_pose
 from lidarbench.pipeline.mapping.config import MapConfig
+from lidarbench.pipeline.mapping.result import MapResult, summary
 from lidarbench.pipeline.trajectory import Trajectory, write_tum
-
-if TYPE_CHECKING:
-    from lidarbench.pipeline.mapping.build import MapResult
 
 
 def write_cloud(path: Path, points: np.ndarray) -> None:
@@ -56,8 +53,6 @@ def _submap_rows(result: MapResult) -> list[dict[str, object]]:
 
 
 def write_map_outputs(result: MapResult, out_dir: Path, config: MapConfig, bag_path: Path) -> dict[str, Path]:
-    from lidarbench.pipeline.mapping.build import summary
-
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {
         "pcd": out_dir / "map.pcd",

@@ -1,0 +1,88 @@
+"""What the prior-map and ground-truth pipelines return, apart from the stages that compute it (the writers and
+the report read these without importing the pipelines, so no module imports its own caller)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from lidarbench.pipeline.mapping.odometry import Odometry
+from lidarbench.pipeline.mapping.still import StillPeriod
+from lidarbench.pipeline.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class SubmapRecord:
+    index: int
+    start: float
+    stop: float
+    frames: int
+    raw_points: int
+    points: int
+    rough_pose: np.ndarray
+    pose: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    iterations: int
+    converged: bool
+    poor: bool
+
+    @property
+    def stamp(self) -> float:
+        return 0.5 * (self.start + self.stop)
+
+
+@dataclass
+class MapResult:
+    points: np.ndarray  # (N, 3) map in the odometry frame (base_link at the first spinning-lidar frame)
+    odometry: Odometry
+    periods: list[StillPeriod]
+    submaps: list[SubmapRecord]
+    extrinsics: dict[str, np.ndarray]  # sensor name -> sensor->base_link used
+    fill_frames: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+@dataclass
+class GroundTruthResult:
+    map: MapResult
+    trajectory: Trajectory  # base_link in the map frame, at the spinning-lidar scan stamps
+    localization: Any  # pipeline.ndt.LocalizationResult (sensor poses)
+    timings: dict[str, float]
+    files: dict[str, Path] = field(default_factory=dict)
+    ndt_trajectory: Trajectory | None = None  # before the GICP refinement, when there was one
+    refined: np.ndarray | None = None  # per scan: refinement accepted
+
+
+def summary(result: MapResult) -> dict[str, object]:
+    """Plain data for JSON output and the server."""
+    return {
+        "points": len(result.points),
+        "odometry_frames": len(result.odometry.stamps),
+        "still_periods": [[p.start, p.stop] for p in result.periods],
+        "submaps": [
+            {
+                "index": s.index,
+                "start": s.start,
+                "stop": s.stop,
+                "frames": s.frames,
+                "points": s.points,
+                "fitness": s.fitness,
+                "inlier_rmse": s.inlier_rmse,
+                "converged": s.converged,
+                "poor": s.poor,
+            }
+            for s in result.submaps
+        ],
+        "fill_frames": result.fill_frames,
+        "timings_s": result.timings,
+        "files": {k: str(v) for k, v in result.files.items()},
+    }
+
+
+def summary_json(result: MapResult) -> str:
+    return json.dumps(summary(result), indent=2)
