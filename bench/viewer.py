@@ -23,8 +23,10 @@ from pathlib import Path
 import numpy as np
 from lidarbench.web.viewer.app import ClientSession, ViewerApp
 from lidarbench.web.viewer.data import ViewerSettings
-from lidarbench.web.viewer.headless import chromium, count_animation_frames
 from lidarbench.web.viewer.links import viewer_link
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # headless Chromium is a test helper
+from headless import chromium, count_animation_frames  # noqa: E402
 
 SEQ = "BenchOS0"
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from lidarbench.pipeline.geometry import matrices_to_pose, pose_matrices, ypr_matrix
 from lidarbench.pipeline.ndt.io import write_cloud
-from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
 from lidarbench.pipeline.trajectory import Trajectory, read_trajectory, write_tum
+from ndt_synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
 
 SCAN = LidarPattern(rings=64, columns=1024)
 N = 6

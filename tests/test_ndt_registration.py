@@ -11,7 +11,7 @@ from lidarbench.pipeline.geometry import ypr_matrix
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register
 from lidarbench.pipeline.ndt.line_search import more_thuente
 from lidarbench.pipeline.ndt.registration import _Problem
-from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints
+from ndt_synthetic import LidarPattern, SyntheticScene, default_viewpoints
 
 SCAN = LidarPattern(rings=64, columns=1024)
 

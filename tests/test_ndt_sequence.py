@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from lidarbench.pipeline.geometry import ypr_matrix
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, localize_each, localize_sequence
-from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
 from lidarbench.pipeline.progress import Cancelled, Progress
+from ndt_synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
 from scipy.spatial.transform import Rotation
 
 SCAN = LidarPattern(rings=64, columns=1024)

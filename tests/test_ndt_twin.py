@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lidarbench.pipeline.ndt.io import write_cloud
-from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene
 from lidarbench.pipeline.trajectory import read_trajectory
+from ndt_synthetic import LidarPattern, SyntheticScene
 from scipy.interpolate import interp1d
 from scipy.spatial.transform import Rotation, Slerp
 

@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from headless import canvas_variance, chromium
 from lidarbench.pipeline.trajectory import read_trajectory
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.pipeline.trajectory.write import format_trajectory
 from lidarbench.web.viewer.app import ViewerApp
 from lidarbench.web.viewer.data import ViewerSettings
-from lidarbench.web.viewer.headless import canvas_variance, chromium
 from lidarbench.web.viewer.links import viewer_link
 from viewer_support import open_tab, until
 

@@ -16,13 +16,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from headless import chromium
 from lidarbench.pipeline.trajectory import read_trajectory
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.pipeline.trajectory.write import format_trajectory
 from lidarbench.web.viewer.app import ClientSession, ViewerApp
 from lidarbench.web.viewer.context import HIDDEN_LABEL
 from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden
-from lidarbench.web.viewer.headless import chromium
 from lidarbench.web.viewer.links import viewer_link
 from scipy.spatial import cKDTree
 from viewer_support import open_tab, until

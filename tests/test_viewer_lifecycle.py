@@ -10,9 +10,9 @@ import time
 import urllib.request
 
 import pytest
+from headless import chromium
 from lidarbench.web.viewer.app import start_viewer
 from lidarbench.web.viewer.data import ViewerSettings
-from lidarbench.web.viewer.headless import chromium
 from lidarbench.web.viewer.links import viewer_link
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

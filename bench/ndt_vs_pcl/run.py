@@ -28,11 +28,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the synthetic NDT scene is a test helper
 warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register  # noqa: E402
 from lidarbench.pipeline.ndt.io import write_cloud  # noqa: E402
-from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory  # noqa: E402
+from ndt_synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory  # noqa: E402
 
 BUILD = ROOT / "bench" / "build" / "ndt_vs_pcl"
 SRC = Path(__file__).resolve().parent

@@ -18,6 +18,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the synthetic NDT scene is a test helper
 warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
 
@@ -39,9 +40,9 @@ def main() -> int:
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.ndt import NdtConfig, NdtMap, initial_from_bag, localize_sequence
     from lidarbench.pipeline.ndt.sources import bag_scans
-    from lidarbench.pipeline.ndt.synthetic import LidarPattern, SyntheticScene
     from lidarbench.pipeline.trajectory import read_trajectory
     from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
+    from ndt_synthetic import LidarPattern, SyntheticScene
     from scipy.spatial.transform import Rotation
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -12,8 +12,8 @@ from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.mapping.fill import fill_from_spinning
 from lidarbench.pipeline.mapping.merge import merge_submaps, retry_submaps
 from lidarbench.pipeline.mapping.odometry import run_odometry
-from lidarbench.pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
 from lidarbench.pipeline.mapping.result import MapResult, SubmapRecord, summary, summary_json
+from lidarbench.pipeline.mapping.sources import extrinsic_for, read_extrinsics_json, read_imu, twin_extrinsics_path
 from lidarbench.pipeline.mapping.still import detect_still
 from lidarbench.pipeline.mapping.submaps import integrate_submaps
 from lidarbench.pipeline.mapping.write import write_map_outputs

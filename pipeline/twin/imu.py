@@ -51,29 +51,3 @@ def synthesize_imu(
     gyro = gyro + gb + rng.normal(0, noise.gyro_sigma, gyro.shape)
     accel = accel + ab + rng.normal(0, noise.accel_sigma, accel.shape)
     return ImuSeries(t, gyro, accel, gb, ab)
-
-
-def integrate_imu(
-    t: np.ndarray,
-    gyro: np.ndarray,
-    accel: np.ndarray,
-    rotation0: np.ndarray,
-    position0: np.ndarray,
-    velocity0: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Strapdown dead reckoning from an initial state (world frame, z up): returns rotations (N, 3, 3),
-    positions (N, 3), velocities (N, 3) at the sample times. Trapezoidal in acceleration, midpoint in rate;
-    used to check that the twin's IMU data integrate back to its trajectory."""
-    from scipy.spatial.transform import Rotation
-
-    n = len(t)
-    rot, pos, vel = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
-    rot[0], pos[0], vel[0] = rotation0, position0, velocity0
-    for k in range(n - 1):
-        dt = t[k + 1] - t[k]
-        rot[k + 1] = rot[k] @ Rotation.from_rotvec(0.5 * (gyro[k] + gyro[k + 1]) * dt).as_matrix()
-        a0 = rot[k] @ accel[k] + GRAVITY
-        a1 = rot[k + 1] @ accel[k + 1] + GRAVITY
-        vel[k + 1] = vel[k] + 0.5 * (a0 + a1) * dt
-        pos[k + 1] = pos[k] + vel[k] * dt + (2 * a0 + a1) / 6 * dt**2
-    return rot, pos, vel

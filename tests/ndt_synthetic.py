@@ -112,14 +112,14 @@ class SyntheticScene:
     def map_points(self, viewpoints: list[np.ndarray], pattern: LidarPattern = LidarPattern(), voxel: float = 0.05,
                    range_noise: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
         """A prior map: scans from the given poses merged in the scene frame, voxel-thinned."""
-        from lidarbench.pipeline.ndt._kernels import voxel_downsample
+        from lidarbench.pipeline.ndt import NdtConfig, preprocess_scan
 
         clouds = []
         for pose in viewpoints:
             pts = self.scan(pose, pattern, range_noise, rng)
             clouds.append(pts @ pose[:3, :3].T + pose[:3, 3])
         merged = np.ascontiguousarray(np.vstack(clouds))
-        return voxel_downsample(merged, voxel, 0.0, np.inf) if voxel > 0 else merged
+        return preprocess_scan(merged, NdtConfig(scan_voxel=voxel)) if voxel > 0 else merged
 
 
 def default_viewpoints() -> list[np.ndarray]:
