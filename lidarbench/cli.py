@@ -27,6 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one sub-command. A LidarbenchError (what the user gave cannot be used) or an OSError (a file that
+    cannot be read or written) becomes a one-line message and exit code 2; anything else is a programming
+    error and raises with its traceback."""
+    from lidarbench.commands._common import describe_os_error, fail
+    from lidarbench.pipeline.errors import LidarbenchError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -34,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except LidarbenchError as exc:
+        return fail(str(exc))
+    except OSError as exc:
+        return fail(describe_os_error(exc))
     return int(code or 0)
 
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
+from lidarbench.pipeline.errors import LidarbenchError
+
 
 class Severity(str, Enum):
     WARNING = "warning"
@@ -66,7 +68,7 @@ class Diagnostics:
             raise InputError(self.findings)
 
 
-class InputError(ValueError):
+class InputError(LidarbenchError):
     """Raised when an input cannot be used; carries every finding (errors first)."""
 
     def __init__(self, findings: list[Finding]) -> None:

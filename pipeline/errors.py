@@ -19,6 +19,14 @@ class BagError(LidarbenchError):
     """A bag that cannot be opened or read, or lacks what was asked of it."""
 
 
+class NoSuchStreamError(BagError, KeyError):
+    """A bag (or a release's topic map) without the sensor stream asked for. Also a KeyError: `TiersBag.has`
+    and web/viewer (source, calibration and compare views) probe for streams by catching KeyError."""
+
+    def __str__(self) -> str:  # KeyError's own str() would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
 class TrajectoryError(LidarbenchError):
     """A trajectory file that cannot be read."""
 
@@ -41,6 +49,23 @@ class TwinError(LidarbenchError):
 
 class SequenceError(LidarbenchError):
     """A sequence or sensor name that the manifest and the data directory do not know."""
+
+
+class UnknownNameError(SequenceError, KeyError):
+    """A sequence, sensor or extrinsic the manifest has no entry for. Also a KeyError: it is a failed lookup
+    by name, and server/ (catalog, views, leaderboard, submitting) and web/viewer catch such lookups as
+    KeyError to answer 404 or to skip an entry."""
+
+    def __str__(self) -> str:  # KeyError's own str() would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class ManifestError(LidarbenchError):
+    """A data manifest (data_manifest.json or $LIDARBENCH_MANIFEST) that is not valid JSON or not the schema."""
+
+
+class PointCloudError(LidarbenchError):
+    """A point-cloud file (.pcd / .ply) that cannot be read, or holds no points."""
 
 
 class BaselineError(LidarbenchError):

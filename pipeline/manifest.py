@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from functools import cached_property
 from importlib.resources import files
@@ -12,7 +11,8 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from lidarbench.pipeline.errors import ManifestError, UnknownNameError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 # The manifest and the dataset files it names (paths relative to this root) are package data of `lidarbench`:
 # in a checkout lidarbench/data_manifest.json and lidarbench/data are symlinks to the top-level copies.
@@ -131,21 +131,21 @@ class Manifest(_Model):
             return self._sequences[name.lower()]
         except KeyError:
             known = ", ".join(s.name for s in self.sequences)
-            raise KeyError(f"unknown sequence {name!r}; known: {known}") from None
+            raise UnknownNameError(f"unknown sequence {name!r}; known: {known}") from None
 
     def sensor(self, name_or_key: str) -> Sensor:
         needle = name_or_key.lower()
         for s in self.sensors:
             if needle in (s.name.lower(), s.key.lower()):
                 return s
-        raise KeyError(f"unknown sensor {name_or_key!r}; known: {', '.join(s.key for s in self.sensors)}")
+        raise UnknownNameError(f"unknown sensor {name_or_key!r}; known: {', '.join(s.key for s in self.sensors)}")
 
     def extrinsic(self, sensor: str, kind: Literal["published", "nominal"] = "published") -> Extrinsic:
         name = self.sensor(sensor).name
         for e in self.extrinsics[kind]:
             if e.sensor == name:
                 return e
-        raise KeyError(f"no {kind} extrinsic for sensor {name}")
+        raise UnknownNameError(f"no {kind} extrinsic for sensor {name}")
 
     def topics_for(self, release: Release) -> list[Topic]:
         return list(self.topics[release])
@@ -158,4 +158,8 @@ def load_manifest(path: str | Path | None = None) -> Manifest:
     """Read and validate the manifest (default: the repository's, or $LIDARBENCH_MANIFEST)."""
     path = Path(path or os.environ.get("LIDARBENCH_MANIFEST") or DEFAULT_MANIFEST)
     with open(path, encoding="utf-8") as f:
-        return Manifest.model_validate(json.load(f))
+        text = f.read()
+    try:
+        return Manifest.model_validate_json(text)
+    except ValidationError as exc:
+        raise ManifestError(f"{path}: not a valid lidarbench manifest: {exc}") from None

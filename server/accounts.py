@@ -7,6 +7,7 @@ import hashlib
 import re
 import secrets
 
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.server.models import User
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -14,7 +15,7 @@ from sqlalchemy.orm import Session
 NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
 
 
-class AccountError(ValueError):
+class AccountError(LidarbenchError):
     pass
 
 

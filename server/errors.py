@@ -6,6 +6,8 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.errors import LidarbenchError, UnknownNameError
+from lidarbench.pipeline.evaluation.errors import EvaluationError
 from lidarbench.server.jobs.store import JobStateError
 from lidarbench.server.scoring import NotScorable
 from lidarbench.server.submitting import FieldErrors, LimitExceeded, NotAllowed
@@ -39,16 +41,35 @@ def _validation(request: Request, exc: Exception) -> Response:
     return _json(422, f"invalid request: {text}", errors, request)
 
 
-def _input_error(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, InputError)
-    return _json(422, str(exc), [f.to_dict() for f in exc.findings])
+# The HTTP status of every user-facing error, most specific class first; any other LidarbenchError is a 422.
+STATUS: tuple[tuple[type[LidarbenchError], int], ...] = (
+    (InputError, 422),
+    (FieldErrors, 422),
+    (LimitExceeded, 429),
+    (NotAllowed, 403),
+    (JobStateError, 409),
+    (NotScorable, 409),
+    (EvaluationError, 409),  # valid files that cannot be scored as asked, as NotScorable
+    (UnknownNameError, 404),
+    (LidarbenchError, 422),
+)
 
 
-def _field_errors(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, FieldErrors)
-    errors: list[dict[str, object]] = [{"field": k, "message": v} for k, v in exc.fields.items()]
-    errors += [{"field": "file", **line} for line in exc.lines]
-    return _json(422, str(exc), errors)
+def status_of(exc: LidarbenchError) -> int:
+    return next(status for cls, status in STATUS if isinstance(exc, cls))
+
+
+def _domain(request: Request, exc: Exception) -> Response:
+    """Errors with per-line or per-field details answer JSON (the upload form reads them); the others an
+    HTML page to a browser."""
+    assert isinstance(exc, LidarbenchError)
+    if isinstance(exc, InputError):
+        return _json(422, str(exc), [f.to_dict() for f in exc.findings])
+    if isinstance(exc, FieldErrors):
+        errors: list[dict[str, object]] = [{"field": k, "message": v} for k, v in exc.fields.items()]
+        errors += [{"field": "file", **line} for line in exc.lines]
+        return _json(422, str(exc), errors)
+    return _json(status_of(exc), str(exc), None, request)
 
 
 def _http(request: Request, exc: Exception) -> Response:
@@ -63,10 +84,5 @@ def _http(request: Request, exc: Exception) -> Response:
 
 def install(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
-    app.add_exception_handler(InputError, _input_error)
-    app.add_exception_handler(FieldErrors, _field_errors)
+    app.add_exception_handler(LidarbenchError, _domain)
     app.add_exception_handler(StarletteHTTPException, _http)
-    app.add_exception_handler(LimitExceeded, lambda r, e: _json(429, str(e), None, r))
-    app.add_exception_handler(NotAllowed, lambda r, e: _json(403, str(e), None, r))
-    app.add_exception_handler(JobStateError, lambda r, e: _json(409, str(e), None, r))
-    app.add_exception_handler(NotScorable, lambda r, e: _json(409, str(e), None, r))

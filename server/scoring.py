@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.manifest import GroundTruthFile, Manifest
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.server.catalog import Catalog
@@ -24,7 +25,8 @@ FRAMES = ("sensor", "base_link")
 MAX_PLOT_POINTS = 1500
 
 
-class NotScorable(ValueError):
+# ValueError stays a second base: server/submitting.py turns a ValueError of score_upload into a field error.
+class NotScorable(LidarbenchError, ValueError):
     """The sequence cannot be scored (no ground truth); HTTP 409 with this message."""
 
 

@@ -19,6 +19,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
+from lidarbench.pipeline.errors import ConfigError
+
 _ENV = {
     "data_dir": "LIDARBENCH_DATA",
     "db_url": "LIDARBENCH_DB",
@@ -93,5 +95,5 @@ def _convert(type_name: object, raw: str, var: str) -> object:
         if text.startswith("float"):
             return float(raw)
     except ValueError:
-        raise ValueError(f"{var}={raw!r} is not a number") from None
+        raise ConfigError(f"{var}={raw!r} is not a number") from None
     return raw

@@ -7,6 +7,7 @@ from datetime import datetime, timedelta, timezone
 from typing import Any
 
 from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.manifest import Manifest
 from lidarbench.pipeline.trajectory.formats import FORMAT_NAMES
 from lidarbench.server.catalog import Catalog, lidar_keys
@@ -19,7 +20,7 @@ from sqlalchemy.orm import Session
 
 
 @dataclass
-class FieldErrors(ValueError):
+class FieldErrors(LidarbenchError):
     """Problems tied to form fields (HTTP 422). `lines` are the file's failing lines (number, text, message)."""
 
     fields: dict[str, str]
@@ -29,11 +30,11 @@ class FieldErrors(ValueError):
         return "; ".join(f"{k}: {v}" for k, v in self.fields.items())
 
 
-class LimitExceeded(RuntimeError):
+class LimitExceeded(LidarbenchError):
     """Daily submission limit reached (HTTP 429)."""
 
 
-class NotAllowed(PermissionError):
+class NotAllowed(LidarbenchError):
     """Not the owner and not an admin (HTTP 403)."""
 
 

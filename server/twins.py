@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.manifest import GroundTruth, GroundTruthFile, Manifest, Sequence
 
 TWIN_RELEASE = "digital twin"  # shown where a manifest sequence shows "previous" / "enhanced"
@@ -123,7 +124,7 @@ def _read_twin(folder: Path, sim_json: Path) -> Twin | None:
     try:
         doc = json.loads(sim_json.read_text(encoding="utf-8"))
         config = SimConfig.from_dict(doc["config"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, LidarbenchError):
         return None
     files = output_paths(config, folder)
     if files["config"] != sim_json or not all(p.exists() for p in files.values()):

@@ -14,6 +14,7 @@ from lidarbench.pipeline.calibration import CalibrationConfig, load_extrinsics, 
 from lidarbench.pipeline.calibration.overlay import overlay
 from lidarbench.pipeline.calibration.result import difference
 from lidarbench.pipeline.calibration.run import calibrate_bag
+from lidarbench.pipeline.errors import CalibrationError
 from lidarbench.pipeline.manifest import load_manifest
 from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
 from scipy.spatial.transform import Rotation
@@ -104,5 +105,5 @@ def test_bad_inputs_name_the_file(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "notes.bag" in proc.stderr and "Traceback" not in proc.stderr
     bad_initial = tmp_path / "initial.json"
     bad_initial.write_text('{"sensors": [{"sensor": "Avia", "matrix": [[2, 0, 0, 0]]}]}')
-    with pytest.raises(ValueError, match="initial.json"):
+    with pytest.raises(CalibrationError, match="initial.json"):
         load_extrinsics(bad_initial, load_manifest())

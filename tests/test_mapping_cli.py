@@ -17,10 +17,11 @@ def test_bad_config_names_file_and_line(tmp_path, capsys):
     config.write_text('{\n  "still": {"gyro_threshold": 0.02,}\n}\n')
     assert main(["build-map", str(bag), "--out", str(tmp_path / "out"), "--config", str(config)]) == 2
     err = capsys.readouterr().err
-    assert "map.json:2: invalid JSON" in err
+    assert "map.json:2:36: invalid JSON" in err
     config.write_text('{"merge": {"fine_resolution": 0.05, "bogus": 1}}')
     assert main(["groundtruth", str(bag), "--out", str(tmp_path / "out"), "--config", str(config)]) == 2
-    assert "unknown setting(s) bogus" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "map.json: map.merge: unknown setting 'bogus'; MergeConfig accepts: registration_type" in err
 
 
 def test_an_unreadable_bag_is_a_clear_error(tmp_path, capsys):

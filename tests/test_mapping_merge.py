@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.errors import MappingError
 from lidarbench.pipeline.geometry import invert
 from lidarbench.pipeline.mapping.config import MergeConfig
 from lidarbench.pipeline.mapping.merge import merge_submaps
@@ -63,5 +64,5 @@ def test_a_submap_that_does_not_overlap_scores_low(scene):
 
 
 def test_no_submaps_is_an_error():
-    with pytest.raises(ValueError, match="no submaps"):
+    with pytest.raises(MappingError, match="no submaps"):
         merge_submaps([], MergeConfig())

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.errors import ConfigError
 from lidarbench.pipeline.mapping.config import MapConfig, StillConfig
 from lidarbench.pipeline.mapping.odometry import Odometry
 from lidarbench.pipeline.mapping.still import ImuSeries, detect_still, imu_quiet
@@ -68,5 +69,5 @@ def test_config_round_trip_and_unknown_keys():
     config.still.accel_threshold = 0.01
     again = MapConfig.from_dict(config.to_dict())
     assert again == config
-    with pytest.raises(ValueError, match="config.still: unknown setting"):
+    with pytest.raises(ConfigError, match="config: still: unknown setting 'acel_threshold'; StillConfig accepts: "):
         MapConfig.from_dict({"still": {"acel_threshold": 0.1}})

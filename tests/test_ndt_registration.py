@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.errors import ConfigError, LocalizationError
 from lidarbench.pipeline.geometry import ypr_matrix
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, NeighborSearch, preprocess_scan, register
 from lidarbench.pipeline.ndt.line_search import more_thuente
@@ -169,9 +170,9 @@ def test_map_from_pcd_and_ply_files(tmp_path, map_points):
 def test_bad_inputs_are_reported(tmp_path, ndt_map):
     with pytest.raises(FileNotFoundError, match="missing.pcd"):
         NdtMap.from_file(tmp_path / "missing.pcd")
-    with pytest.raises(ValueError, match="resolution"):
+    with pytest.raises(ConfigError, match="resolution"):
         NdtConfig(resolution=0)
-    with pytest.raises(ValueError, match="no NDT cell"):
+    with pytest.raises(LocalizationError, match="no NDT cell"):
         NdtMap.build(np.random.default_rng(0).uniform(0, 100, (20, 3)))
     with pytest.raises(ValueError, match="map built at"):
         register(ndt_map, np.zeros((10, 3)), np.eye(4), NdtConfig(resolution=0.5))

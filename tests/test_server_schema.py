@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
+from lidarbench.pipeline.errors import ConfigError
 from lidarbench.server.accounts import add_user, user_for_token
 from lidarbench.server.db import prepare
 from lidarbench.server.models import Base
@@ -42,5 +43,5 @@ def test_settings_from_environment_and_flags(tmp_path):
     assert Settings.from_env(env, db_url="postgresql+psycopg://u@h/db").database_url == "postgresql+psycopg://u@h/db"
     assert "sequence=Indoor06" in s.viewer_link("Indoor06", 4) and "submission=4" in s.viewer_link("Indoor06", 4)
     assert Settings.from_env({}).viewer_link("Indoor06", 4) is None
-    with pytest.raises(ValueError, match="LIDARBENCH_DAILY_LIMIT"):
+    with pytest.raises(ConfigError, match="LIDARBENCH_DAILY_LIMIT"):
         Settings.from_env({"LIDARBENCH_DAILY_LIMIT": "ten"})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from collections.abc import Callable
@@ -18,22 +19,32 @@ def fail(message: str, code: int = 2) -> int:
     return code
 
 
+def given(args: argparse.Namespace, keys: dict[str, str]) -> dict[str, Any]:
+    """Config overrides from the flags the user passed: `keys` maps an argparse dest to a (dotted) config
+    key; a flag left at its "not given" default (None) overrides nothing, so defaults live in the configs."""
+    return {key: getattr(args, dest) for dest, key in keys.items() if getattr(args, dest, None) is not None}
+
+
+def describe_os_error(exc: OSError) -> str:
+    """"PATH: reason" when the error names its file (open() puts the path apart from the message)."""
+    if exc.filename and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc)
+
+
 def print_json(obj: Any) -> None:
     json.dump(obj, sys.stdout, indent=2, default=str)
     sys.stdout.write("\n")
 
 
 def with_progress(desc: str, work: Callable[[Progress], T]) -> tuple[T | None, int]:
-    """Run `work` under a CLI progress bar; the errors a user's input can cause become a message and an
-    exit code (2, or 130 when cancelled) instead of a traceback. Returns (result, 0) on success."""
-    from lidarbench.pipeline.diagnostics import InputError
+    """Run `work` under a CLI progress bar; a cancellation becomes exit code 130. User errors (LidarbenchError,
+    OSError) pass on to `lidarbench.cli.main`, which prints them. Returns (result, 0) on success."""
     from lidarbench.pipeline.progress import Cancelled, TqdmProgress
 
     bar = TqdmProgress(desc=desc)
     try:
         return work(bar.as_progress()), 0
-    except (InputError, OSError, ValueError, KeyError) as exc:
-        return None, fail(str(exc).strip("'\""))
     except Cancelled as exc:
         return None, fail(str(exc), code=130)
     finally:

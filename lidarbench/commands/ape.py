@@ -112,12 +112,9 @@ def execute(args: argparse.Namespace, metric: str) -> int:
         ref_file = _read(args.ref, args.ref_format)
         est_file = _read(args.est, args.est_format)
         extrinsic = _extrinsic(args.extrinsic, args.extrinsic_kind) if args.extrinsic else None
-    except InputError as e:
+    except InputError as e:  # every finding on its own line (other errors: lidarbench.cli.main prints them)
         for finding in e.findings:
             print(finding, file=sys.stderr)
-        return 2
-    except (OSError, KeyError, ValueError) as e:
-        print(f"lidarbench {metric}: error: {_oserror(e)}", file=sys.stderr)
         return 2
     try:
         result = _evaluate(args, metric, ref_file.trajectory, est_file.trajectory, extrinsic)
@@ -163,18 +160,13 @@ def _extrinsic(sensor: str, kind: str) -> Any:
     if kind in ("published", "nominal"):
         return manifest.extrinsic(sensor, kind).matrix()
     from lidarbench.pipeline.calibration.extrinsics import load_extrinsics
+    from lidarbench.pipeline.errors import CalibrationError
 
     name = manifest.sensor(sensor).name
     chosen = load_extrinsics(kind, manifest)
     if name not in chosen:
-        raise KeyError(f"{kind} has no extrinsic for {name}; it has: {', '.join(chosen) or 'none'}")
+        raise CalibrationError(f"{kind} has no extrinsic for {name}; it has: {', '.join(chosen) or 'none'}")
     return chosen[name]
-
-
-def _oserror(e: Exception) -> str:
-    if isinstance(e, OSError) and e.filename:
-        return f"{e.filename}: {e.strerror or e}"
-    return str(e.args[0] if isinstance(e, KeyError) and e.args else e)
 
 
 def _evaluate(args: argparse.Namespace, metric: str, ref: Any, est: Any, extrinsic: Any) -> Any:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lidarbench.commands._common import fail, print_json, with_progress
+from lidarbench.commands._common import fail, given, print_json, with_progress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -32,22 +32,29 @@ def add_common(p: argparse.ArgumentParser) -> None:
         help="extrinsics JSON (the twin's layout); default: the twin's file beside the bag, "
         "else the manifest's published extrinsics",
     )
-    p.add_argument("--no-fill", action="store_true", help="do not add OS0 points where the Avia never looked")
-    p.add_argument("--voxel", type=float, help="final map voxel size in metres (default 0.01)")
+    p.add_argument("--no-fill", action="store_const", const=False, dest="fill",
+                   help="do not add OS0 points where the Avia never looked (sets fill.enabled false)")
+    p.add_argument("--voxel", type=float, help="final map voxel size in metres (default: MapConfig denoise.voxel)")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
 
 
+MAP_FLAGS = {"fill": "fill.enabled", "voxel": "denoise.voxel"}
+
+
+def map_overrides(args: argparse.Namespace, prefix: str = "") -> dict[str, object]:
+    """The MapConfig settings the user's flags change (keys under `prefix`, e.g. "map.")."""
+    from lidarbench.pipeline.errors import ConfigError
+
+    if args.voxel is not None and args.voxel <= 0:
+        raise ConfigError(f"--voxel must be positive, got {args.voxel}")
+    return {prefix + key: value for key, value in given(args, MAP_FLAGS).items()}
+
+
 def map_config(args: argparse.Namespace) -> object:
+    from lidarbench.pipeline.config import load_config
     from lidarbench.pipeline.mapping.config import MapConfig
 
-    config = MapConfig.load(args.config) if args.config else MapConfig()
-    if args.no_fill:
-        config.fill.enabled = False
-    if args.voxel is not None:
-        if args.voxel <= 0:
-            raise ValueError(f"--voxel must be positive, got {args.voxel}")
-        config.denoise.voxel = args.voxel
-    return config
+    return load_config(MapConfig, args.config, map_overrides(args))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,10 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.bag.exists():
         return fail(f"{args.bag}: no such bag")
-    try:
-        config = map_config(args)
-    except (ValueError, TypeError) as exc:
-        return fail(str(exc))
+    config = map_config(args)
     result, code = with_progress("build-map", lambda p: build_map(args.bag, args.out, config, p, args.extrinsics))
     if result is None:
         return code

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lidarbench.commands._common import fail, print_json, with_progress
+from lidarbench.commands._common import given, print_json, with_progress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,11 +17,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "calibration.json and calibration.urdf, with residuals and the difference to the published values.",
     )
     p.add_argument("bag", type=Path, help="ROS1 .bag or ROS2 bag")
-    p.add_argument("--sensors", default="OS1,Velo,Avia,Hori", help="comma-separated lidars (default all but OS0)")
-    p.add_argument("--initial", default="published",
-                   help="initial guess: published, nominal, or an extrinsics/calibration JSON file")
-    p.add_argument("--moments", type=int, default=3, help="still moments to use (default 3)")
-    p.add_argument("--livox-frames", type=int, default=5, help="Livox frames integrated per moment (default 5)")
+    p.add_argument("--sensors", help="comma-separated lidars (default: CalibrationConfig.sensors, all but OS0)")
+    p.add_argument("--initial", help="initial guess: published, nominal, or an extrinsics/calibration JSON file "
+                   "(default: CalibrationConfig.initial, published)")
+    p.add_argument("--moments", type=int, help="still moments to use (default: CalibrationConfig.moments)")
+    p.add_argument("--livox-frames", type=int,
+                   help="Livox frames integrated per moment (default: CalibrationConfig.livox_frames)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
@@ -30,15 +31,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from lidarbench.pipeline.calibration.config import CalibrationConfig
     from lidarbench.pipeline.calibration.run import calibrate_bag
+    from lidarbench.pipeline.config import load_config
     from lidarbench.pipeline.manifest import load_manifest
 
     manifest = load_manifest()
-    try:
-        sensors = tuple(manifest.sensor(s.strip()).name for s in args.sensors.split(",") if s.strip())
-        config = CalibrationConfig(sensors=sensors, initial=args.initial, moments=args.moments,
-                                   livox_frames=args.livox_frames)
-    except (KeyError, ValueError) as exc:
-        return fail(str(exc).strip("'\""))
+    overrides = given(args, {"initial": "initial", "moments": "moments", "livox_frames": "livox_frames"})
+    if args.sensors is not None:
+        overrides["sensors"] = [manifest.sensor(s.strip()).name for s in args.sensors.split(",") if s.strip()]
+    config = load_config(CalibrationConfig, None, overrides, where="flags")
     done, code = with_progress("calibrate", lambda p: calibrate_bag(args.bag, config, p, manifest))
     if done is None:
         return code

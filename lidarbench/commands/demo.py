@@ -21,26 +21,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000, help="web server port (default 8000)")
     p.add_argument("--viewer-port", type=int, default=8080, help="3D viewer port (default 8080)")
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of twin recording (default 20)")
+    p.add_argument("--duration", type=float, help="seconds of twin recording (default: SimConfig.duration_s)")
     p.add_argument("--resolution", default="1024x10", choices=("2048x10", "1024x10", "512x10"),
                    help="Ouster mode of the twin sequence (default 1024x10)")
     p.add_argument("--prepare-only", action="store_true", help="build the demo data and exit without serving")
     p.set_defaults(func=run)
 
 
-def prepare_demo(data: Path, duration: float, resolution: str) -> Path:
+def prepare_demo(data: Path, duration: float | None, resolution: str) -> Path:
     """The demo twin bag under data/sequences/, simulated on first use and reused afterwards."""
+    from lidarbench.pipeline.config import load_config
     from lidarbench.pipeline.progress import TqdmProgress
-    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
+    from lidarbench.pipeline.twin import SimConfig, simulate
     from lidarbench.pipeline.twin.simulate import cached
 
-    config = SimConfig(scene=SceneConfig("indoor_lab", seed=7), duration_s=duration, seed=7, resolution=resolution)
+    demo = {"scene.name": "indoor_lab", "scene.seed": 7, "seed": 7, "resolution": resolution}
+    config = load_config(SimConfig, None, {**demo, **({} if duration is None else {"duration_s": duration})})
     out = data / "sequences" / DEMO_SEQUENCE
     found = cached(config, out)
     if found is not None:
         print(f"demo sequence: reusing {found.bag}", flush=True)
         return found.bag
-    print(f"demo sequence: simulating {duration:g} s of the indoor lab twin into {out} (first run only)", flush=True)
+    print(f"demo sequence: simulating {config.duration_s:g} s of the indoor lab twin into {out} (first run only)",
+          flush=True)
     bar = TqdmProgress("simulate")
     try:
         result = simulate(config, out, bar.as_progress(), overwrite=True)
@@ -50,15 +53,11 @@ def prepare_demo(data: Path, duration: float, resolution: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lidarbench.commands._common import fail
     from lidarbench.commands.serve import serve
     from lidarbench.server.seed import seed_demo
     from lidarbench.server.settings import Settings
 
-    try:
-        settings = Settings.from_env(host=args.host, port=args.port, data_dir=str(args.data))
-    except ValueError as exc:
-        return fail(str(exc))
+    settings = Settings.from_env(host=args.host, port=args.port, data_dir=str(args.data))
     prepare_demo(settings.data_dir, args.duration, args.resolution)
     seed_demo(settings)
     if args.prepare_only:

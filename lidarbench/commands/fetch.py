@@ -30,10 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from lidarbench.pipeline.manifest import load_manifest
 
     manifest = load_manifest()
-    try:
-        seq = manifest.sequence(args.sequence)
-    except KeyError as exc:
-        return fail(str(exc).strip("'\""))
+    seq = manifest.sequence(args.sequence)
     dest = args.data / "sequences" / seq.name
     copied = []
     for f in seq.ground_truth.files:

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import argparse
 
-from lidarbench.commands._common import fail, print_json, with_progress
-from lidarbench.commands.build_map import add_common
+from lidarbench.commands._common import fail, given, print_json, with_progress
+from lidarbench.commands.build_map import add_common, map_overrides
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -19,9 +19,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "has them, and on digital-twin bags the errors against the exact truth (trajectory and map).",
     )
     add_common(p)
-    p.add_argument("--resolution", type=float, help="NDT cell size in metres (default 0.75)")
-    p.add_argument("--refine", action="store_true", help="refine each NDT pose by GICP on the dense map")
+    p.add_argument("--resolution", type=float, help="NDT cell size in metres (default: GroundTruthConfig ndt)")
+    p.add_argument("--refine", action="store_const", const=True,
+                   help="refine each NDT pose by GICP on the dense map (sets refine.enabled)")
     p.set_defaults(func=run)
+
+
+GROUNDTRUTH_FLAGS = {"refine": "refine.enabled", "resolution": "ndt.resolution"}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,20 +33,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.bag.exists():
         return fail(f"{args.bag}: no such bag")
-    try:
-        config = GroundTruthConfig.load(args.config) if args.config else GroundTruthConfig()
-        if args.no_fill:
-            config.map.fill.enabled = False
-        if args.voxel is not None:
-            if args.voxel <= 0:
-                raise ValueError(f"--voxel must be positive, got {args.voxel}")
-            config.map.denoise.voxel = args.voxel
-        if args.refine:
-            config.refine.enabled = True
-        if args.resolution is not None:
-            config.ndt["resolution"] = args.resolution
-    except (ValueError, TypeError) as exc:
-        return fail(str(exc))
+    overrides = {**map_overrides(args, "map."), **given(args, GROUNDTRUTH_FLAGS)}
+    config = (GroundTruthConfig.load(args.config, overrides) if args.config
+              else GroundTruthConfig.from_dict({}, overrides))
     result, code = with_progress("groundtruth", lambda p: generate_ground_truth(args.bag, args.out, config, p))
     if result is None:
         return code

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from lidarbench.commands._common import fail, print_json, with_progress
+from lidarbench.commands._common import fail, given, print_json, with_progress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -28,22 +28,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         " scan (default: the bag's MOCAP pose or GNSS fix through the lidar's extrinsic)")
     p.add_argument("--sensor", default="OS0", help="lidar of the bag to localise (default OS0)")
     p.add_argument("--out", required=True, type=Path, help="output TUM trajectory")
-    p.add_argument("--resolution", type=float, default=1.0, help="NDT cell size in metres (default 1.0)")
-    p.add_argument("--scan-voxel", type=float, default=0.3, help="scan voxel filter in metres, 0 = off")
-    p.add_argument("--neighbors", choices=("direct1", "direct7", "direct26", "radius"), default="direct7",
-                   help="map cells each point is scored against (default direct7: the point's cell and its 6 face"
-                        " neighbours; radius, cells with a mean within one resolution as PCL 1.13, is ~15%% slower"
-                        " and more accurate)")
-    p.add_argument("--max-iterations", type=int, default=35)
-    p.add_argument("--min-fitness", type=float, default=0.5, help="flag matches with a lower inlier fraction")
-    p.add_argument("--max-jump", type=float, default=0.5,
-                   help="flag matches further than this (m) from the prediction / initial guess")
-    p.add_argument("--max-jump-deg", type=float, default=10.0, help="the same for rotation (degrees)")
-    p.add_argument("--no-deskew", action="store_true", help="do not deskew scans that carry per-point times")
+    # Each NDT flag overrides one NdtConfig field only when given; the defaults are NdtConfig's.
+    p.add_argument("--resolution", type=float, help="NDT cell size in metres (default: NdtConfig.resolution)")
+    p.add_argument("--scan-voxel", type=float, help="scan voxel filter in metres, 0 = off (NdtConfig.scan_voxel)")
+    p.add_argument("--neighbors", choices=("direct1", "direct7", "direct26", "radius"),
+                   help="map cells each point is scored against (default: NdtConfig.neighbor_search, direct7: the"
+                        " point's cell and its 6 face neighbours; radius, cells with a mean within one resolution"
+                        " as PCL 1.13, is ~15%% slower and more accurate)")
+    p.add_argument("--max-iterations", type=int, help="Newton iterations per scan (NdtConfig.max_iterations)")
+    p.add_argument("--min-fitness", type=float,
+                   help="flag matches with a lower inlier fraction (NdtConfig.min_fitness)")
+    p.add_argument("--max-jump", type=float, help="flag matches further than this (m) from the prediction / "
+                   "initial guess (NdtConfig.max_translation_jump)")
+    p.add_argument("--max-jump-deg", type=float,
+                   help="the same for rotation, in degrees (NdtConfig.max_rotation_jump)")
+    p.add_argument("--no-deskew", action="store_const", const=False, dest="deskew",
+                   help="do not deskew scans that carry per-point times")
     p.add_argument("--rate", type=float, default=10.0,
                    help="scan rate (Hz) for stamps in sequential folder mode when file names are not stamps")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
     p.set_defaults(func=run)
+
+
+NDT_FLAGS = {"resolution": "resolution", "scan_voxel": "scan_voxel", "neighbors": "neighbor_search",
+             "max_iterations": "max_iterations", "min_fitness": "min_fitness", "max_jump": "max_translation_jump",
+             "deskew": "deskew"}
 
 
 def fitness_path(out: Path) -> Path:
@@ -54,19 +63,17 @@ def run(args: argparse.Namespace) -> int:
     import math
     import warnings
 
+    from lidarbench.pipeline.config import load_config
     from lidarbench.pipeline.ndt import NdtConfig
 
     if (args.bag is None) == (args.scans is None):
         return fail("give either BAG or --scans DIR (not both)")
     if args.scans is not None and args.init is None:
         return fail("--scans needs --init INIT.tum (one pose per scan, or one pose for sequential mode)")
-    try:
-        config = NdtConfig(resolution=args.resolution, scan_voxel=args.scan_voxel, neighbor_search=args.neighbors,
-                           max_iterations=args.max_iterations, min_fitness=args.min_fitness,
-                           max_translation_jump=args.max_jump, max_rotation_jump=math.radians(args.max_jump_deg),
-                           deskew=not args.no_deskew)
-    except ValueError as exc:
-        return fail(str(exc))
+    overrides = given(args, NDT_FLAGS)
+    if args.max_jump_deg is not None:
+        overrides["max_rotation_jump"] = math.radians(args.max_jump_deg)
+    config = load_config(NdtConfig, None, overrides, where="flags")
     # open3d ships an older TBB than numba wants; numba then uses OpenMP, which is fine
     warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
     done, code = with_progress("localize", lambda p: _localize(args, config, p))
@@ -88,10 +95,11 @@ def _localize(args: argparse.Namespace, config: Any, progress: Any) -> tuple[Any
     if args.scans is not None:
         return localize_folder(ndt_map, args.scans, init, config, progress, rate_hz=args.rate), notes
     from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.errors import BagError
 
     with open_bag(args.bag) as bag:
         if not bag.has(args.sensor):
-            raise ValueError(f"{args.bag}: no points stream for sensor {args.sensor!r}")
+            raise BagError(f"{args.bag}: no points stream for sensor {args.sensor!r}")
         if init is not None:
             start = initial_from_trajectory(init, float(bag.stamps(args.sensor)[0]), str(args.init))
         else:

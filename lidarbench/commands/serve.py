@@ -29,15 +29,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lidarbench.commands._common import fail
     from lidarbench.server.settings import Settings
 
-    try:
-        settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
-                                     viewer_url=args.viewer_url, daily_limit=args.daily_limit,
-                                     workers=args.workers, max_upload_mb=args.max_upload_mb)
-    except ValueError as e:
-        return fail(str(e))
+    settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
+                                 viewer_url=args.viewer_url, daily_limit=args.daily_limit,
+                                 workers=args.workers, max_upload_mb=args.max_upload_mb)
     if args.seed_demo:
         from lidarbench.server.seed import seed_demo
 

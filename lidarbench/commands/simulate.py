@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lidarbench.commands._common import fail, print_json
+from lidarbench.commands._common import given, print_json
 
 SCENES = ("indoor_lab", "corridor", "hall", "forest", "road")
 SENSORS = ("OS0", "OS1", "Velo", "Avia", "Hori")
@@ -20,61 +20,67 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and write a bag with the enhanced release's topics, plus the truth: base_link trajectory (TUM), "
         "scene mesh (PLY), extrinsics (JSON) and the simulation config (JSON).",
     )
-    p.add_argument("--scene", choices=SCENES, default="indoor_lab")
-    p.add_argument("--duration", type=float, default=20.0, metavar="S", help="seconds of recording (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scene layout, motion and noise")
+    # Each flag overrides one SimConfig field only when given; the defaults are SimConfig's.
+    p.add_argument("--scene", choices=SCENES, help="procedural scene (default: SimConfig scene.name, indoor_lab)")
+    p.add_argument("--duration", type=float, metavar="S", help="seconds of recording (default: SimConfig.duration_s)")
+    p.add_argument("--seed", type=int, help="seed of the scene layout, motion and noise (default: SimConfig.seed)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    p.add_argument("--sensors", default=",".join(SENSORS), help=f"comma-separated lidars (default {','.join(SENSORS)})")
-    p.add_argument("--resolution", choices=RESOLUTIONS, default="2048x10", help="Ouster lidar mode")
-    p.add_argument("--ros2", action="store_true", help="write a rosbag2 folder instead of a ROS1 .bag")
-    p.add_argument("--extrinsics", choices=("published", "nominal", "perturbed"), default="published")
-    p.add_argument("--no-imu", action="store_true", help="leave out the lidars' IMUs")
-    p.add_argument("--no-images", action="store_true", help="leave out the Ouster range/reflectivity/near-IR images")
-    p.add_argument("--scale", type=float, default=1.0, help="scene size factor (default 1.0)")
-    p.add_argument("--clutter", type=float, default=1.0, help="factor on furniture/trunks/undergrowth counts")
+    p.add_argument("--sensors", help=f"comma-separated lidars of {','.join(SENSORS)} (default: all)")
+    p.add_argument("--resolution", choices=RESOLUTIONS, help="Ouster lidar mode (default: SimConfig.resolution)")
+    p.add_argument("--ros2", action="store_const", const="ros2", dest="fmt",
+                   help="write a rosbag2 folder instead of a ROS1 .bag")
+    p.add_argument("--extrinsics", choices=("published", "nominal", "perturbed"),
+                   help="extrinsics the twin mounts its sensors with (default: SimConfig.extrinsics, published)")
+    p.add_argument("--no-imu", action="store_const", const=False, dest="imus", help="leave out the lidars' IMUs")
+    p.add_argument("--no-images", action="store_const", const=False, dest="ouster_images",
+                   help="leave out the Ouster range/reflectivity/near-IR images")
+    p.add_argument("--scale", type=float, help="scene size factor (default: SimConfig scene.size_scale)")
+    p.add_argument("--clutter", type=float, help="factor on furniture/trunks/undergrowth counts (scene.clutter)")
     p.add_argument("--force", action="store_true", help="overwrite an existing bag of the same name")
     p.add_argument("--reuse", action="store_true", help="keep an existing run of the same config instead of failing")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
 
+SIM_FLAGS = {"scene": "scene.name", "duration": "duration_s", "seed": "seed", "resolution": "resolution",
+             "fmt": "fmt", "extrinsics": "extrinsics", "imus": "imus", "ouster_images": "ouster_images",
+             "scale": "scene.size_scale", "clutter": "scene.clutter"}
+
+
+def sim_overrides(args: argparse.Namespace) -> dict[str, object]:
+    overrides = given(args, SIM_FLAGS)
+    if args.seed is not None:
+        overrides["scene.seed"] = args.seed  # one --seed drives the layout as well as the motion and noise
+    if args.sensors is not None:
+        overrides["sensors"] = list(_sensors(args.sensors))
+    return overrides
+
+
 def _sensors(text: str) -> tuple[str, ...]:
+    from lidarbench.pipeline.errors import ConfigError
+
     by_lower = {s.lower(): s for s in SENSORS}
     out = []
     for item in filter(None, (t.strip() for t in text.split(","))):
         if item.lower() not in by_lower:
-            raise ValueError(f"unknown sensor {item!r} in --sensors; choose from {','.join(SENSORS)}")
+            raise ConfigError(f"unknown sensor {item!r} in --sensors; choose from {','.join(SENSORS)}")
         out.append(by_lower[item.lower()])
     if not out:
-        raise ValueError("--sensors names no sensor")
+        raise ConfigError("--sensors names no sensor")
     return tuple(dict.fromkeys(out))
 
 
 def run(args: argparse.Namespace) -> int:
+    from lidarbench.pipeline.config import load_config
     from lidarbench.pipeline.progress import TqdmProgress
-    from lidarbench.pipeline.twin import SceneConfig, SimConfig, cached, simulate
+    from lidarbench.pipeline.twin import SimConfig, cached, simulate
 
-    try:
-        config = SimConfig(
-            scene=SceneConfig(args.scene, seed=args.seed, size_scale=args.scale, clutter=args.clutter),
-            duration_s=args.duration,
-            seed=args.seed,
-            sensors=_sensors(args.sensors),
-            resolution=args.resolution,
-            imus=not args.no_imu,
-            ouster_images=not args.no_images,
-            extrinsics=args.extrinsics,
-            fmt="ros2" if args.ros2 else "ros1",
-        )
-    except ValueError as e:
-        return fail(str(e))
+    config = load_config(SimConfig, None, sim_overrides(args), where="flags")
     result = cached(config, args.out) if args.reuse else None
     if result is None:
         bar = TqdmProgress(desc="simulate")
         try:
             result = simulate(config, args.out, bar.as_progress(), overwrite=args.force or args.reuse)
-        except FileExistsError as e:
-            return fail(str(e))
         finally:
             bar.close()
     summary = {

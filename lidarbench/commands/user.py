@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from lidarbench.commands._common import fail, print_json
+from lidarbench.commands._common import print_json
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -26,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from sqlalchemy import select
 
-    from lidarbench.server.accounts import AccountError, add_user, rotate_token
+    from lidarbench.server.accounts import add_user, rotate_token
     from lidarbench.server.db import prepare
     from lidarbench.server.models import User
     from lidarbench.server.settings import Settings
@@ -48,8 +48,6 @@ def run(args: argparse.Namespace) -> int:
             else:
                 tok = rotate_token(session, args.name)
                 user = session.scalar(select(User).where(User.name == args.name))
-    except AccountError as e:
-        return fail(str(e))
     finally:
         engine.dispose()
     if args.json:

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from lidarbench.pipeline.bags.typestore import Format
 from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.errors import BagError
 
 
 def _bag_error(path: Path, problem: str, hint: str = "") -> InputError:
@@ -254,7 +255,7 @@ def _mcap_index_times(bio: Any, offset: int) -> np.ndarray:
     bio.seek(offset)
     head = bio.read(1 + 8 + 2 + 4)
     if len(head) < 15 or head[0] != 0x07:
-        raise ValueError(f"no MCAP message index at byte {offset}")
+        raise BagError(f"no MCAP message index at byte {offset}")
     (size,) = struct.unpack_from("<I", head, 11)
     entries = np.frombuffer(bio.read(size), dtype=np.dtype([("t", "<u8"), ("o", "<u8")]))
     return entries["t"].astype(np.int64)

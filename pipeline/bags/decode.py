@@ -10,12 +10,13 @@ from typing import Any
 import numpy as np
 from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, NORMALISED_DTYPE, Field, dtype_from_pointfields
 from lidarbench.pipeline.bags.typestore import Format
+from lidarbench.pipeline.errors import BagError
 
 _INTENSITY_NAMES = ("intensity", "reflectivity", "signal", "i")
 _RING_NAMES = ("ring", "line", "channel", "laser_id")
 
 
-class DecodeError(ValueError):
+class DecodeError(BagError):
     """A message whose content contradicts its own description (sizes, fields)."""
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.errors import BagError
 
 # sensor_msgs/PointField datatype constants.
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
@@ -139,19 +140,19 @@ def pointfields(dtype: np.dtype) -> list[Field]:
 
 
 def dtype_from_pointfields(fields: list[Field], point_step: int, is_bigendian: bool = False) -> np.dtype:
-    """The structured dtype of a PointCloud2 described by `fields` (unknown datatypes raise ValueError)."""
+    """The structured dtype of a PointCloud2 described by `fields` (unknown datatypes raise DecodeError)."""
     names, formats, offsets = [], [], []
     for f in fields:
         try:
             base = POINTFIELD_TO_NUMPY[f.datatype]
         except KeyError:
-            raise ValueError(f"PointField {f.name!r} has unknown datatype {f.datatype}") from None
+            raise BagError(f"PointField {f.name!r} has unknown datatype {f.datatype}") from None
         if is_bigendian:
             base = base.newbyteorder(">")
         if f.name in names or not f.name:
             continue  # duplicated or unnamed padding fields carry nothing we can address
         if f.offset + base.itemsize * max(f.count, 1) > point_step:
-            raise ValueError(f"PointField {f.name!r} at offset {f.offset} overruns point_step {point_step}")
+            raise BagError(f"PointField {f.name!r} at offset {f.offset} overruns point_step {point_step}")
         names.append(f.name)
         formats.append(base if f.count <= 1 else (base, (f.count,)))
         offsets.append(f.offset)

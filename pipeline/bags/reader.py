@@ -45,6 +45,7 @@ from lidarbench.pipeline.bags.infer import (
 from lidarbench.pipeline.bags.topics import PSEUDO_SENSORS
 from lidarbench.pipeline.bags.typestore import LIVOX_MSG, LIVOX_POINT, build_typestore, bundled_types
 from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.errors import NoSuchStreamError
 from lidarbench.pipeline.manifest import Manifest, Release, load_manifest
 
 
@@ -243,7 +244,7 @@ class TiersBag:
             return self._by_key[(name, role)]
         except KeyError:
             have = ", ".join(f"{s}/{r}" for s, r in self._by_key) or "none"
-            raise KeyError(f"{self.path.name} has no {role!r} stream for {name}; it has: {have}") from None
+            raise NoSuchStreamError(f"{self.path.name} has no {role!r} stream for {name}; it has: {have}") from None
 
     def stamps(self, sensor: str, role: str = "points") -> np.ndarray:
         """Record times (float64 s) of every message of the stream, from the bag index (no data read)."""
@@ -256,7 +257,7 @@ class TiersBag:
         """Index of the message whose record time is nearest to t (ties go to the earlier one)."""
         times = self._times(self._stream(sensor, role))
         if times.size == 0:
-            raise KeyError(f"{self.path.name}: stream {sensor}/{role} has no messages")
+            raise NoSuchStreamError(f"{self.path.name}: stream {sensor}/{role} has no messages")
         t_ns = int(round(t * 1e9))
         i = int(np.searchsorted(times, t_ns))
         if i == times.size or (i > 0 and t_ns - times[i - 1] <= times[i] - t_ns):
@@ -283,7 +284,7 @@ class TiersBag:
         """All IMU samples of a stream as arrays (one pass, no message objects)."""
         s = self._stream(sensor, role)
         if s.msgtype != IMU:
-            raise KeyError(f"{s.conn.topic} carries {s.msgtype}, not sensor_msgs/Imu")
+            raise NoSuchStreamError(f"{s.conn.topic} carries {s.msgtype}, not sensor_msgs/Imu")
         start_ns = None if start is None else int(round(start * 1e9))
         stop_ns = None if stop is None else int(round(stop * 1e9))
         stamps, rows, frame_id = [], [], ""
@@ -292,7 +293,7 @@ class TiersBag:
                 stamp, frame_id, values = dec.imu_from_bytes(raw, self.fmt)
                 stamps.append(stamp)
                 rows.append(values)
-        except (struct.error, ValueError) as err:
+        except (struct.error, ValueError, dec.DecodeError) as err:
             raise InputError.single(f"cannot decode {s.conn.topic}: {err}", self.path) from None
         v = np.array(rows, dtype=np.float64).reshape(-1, 37)
         orientation = v[:, 0:4].copy()

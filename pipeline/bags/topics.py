@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from lidarbench.pipeline.errors import NoSuchStreamError
 from lidarbench.pipeline.manifest import Manifest, Release, Topic, load_manifest
 
 PSEUDO_SENSORS = ("MOCAP", "GNSS")
@@ -47,7 +48,7 @@ class TopicMap:
             if t.sensor == name and t.role == role:
                 return t.topic
         roles = sorted({t.role for t in self.entries if t.sensor == name})
-        raise KeyError(
+        raise NoSuchStreamError(
             f"release {self.release!r} has no {role!r} topic for {name}; its roles: {', '.join(roles) or 'none'}"
         )
 

@@ -15,6 +15,7 @@ import numpy as np
 from lidarbench.pipeline.bags.layouts import LIVOX_POINT_DTYPE, pointfields
 from lidarbench.pipeline.bags.topics import TopicMap
 from lidarbench.pipeline.bags.typestore import LIVOX_MSG, Format, build_typestore
+from lidarbench.pipeline.errors import BagError
 from lidarbench.pipeline.manifest import Manifest, Release, load_manifest
 
 Storage = Literal["sqlite3", "mcap"]
@@ -66,7 +67,7 @@ class BagWriter:
         topics: dict[tuple[str, str], str] | None = None,
     ) -> None:
         if fmt not in ("ros1", "ros2"):
-            raise ValueError(f"unknown bag format {fmt!r}; expected 'ros1' or 'ros2'")
+            raise BagError(f"unknown bag format {fmt!r}; expected 'ros1' or 'ros2'")
         self.path = Path(path)
         self.release = release
         self.fmt = fmt

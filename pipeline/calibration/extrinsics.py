@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.errors import CalibrationError, LidarbenchError
 from lidarbench.pipeline.manifest import Manifest
 
 
@@ -23,9 +24,9 @@ def load_extrinsics(source: str | Path, manifest: Manifest) -> dict[str, np.ndar
         entries = data["sensors"]
         items = entries.values() if isinstance(entries, dict) else entries
         out = {manifest.sensor(e["sensor"]).name: np.array(e["matrix"], dtype=float) for e in items}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: not an extrinsics file with a 'sensors' list of matrices ({exc})") from exc
+    except (OSError, ValueError, KeyError, TypeError, LidarbenchError) as exc:
+        raise CalibrationError(f"{path}: not an extrinsics file with a 'sensors' list of matrices ({exc})") from exc
     for name, m in out.items():
         if m.shape != (4, 4) or not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-6):
-            raise ValueError(f"{path}: the matrix of {name} is not a rigid transform")
+            raise CalibrationError(f"{path}: the matrix of {name} is not a rigid transform")
     return out

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 from lidarbench.pipeline.calibration.residuals import Residuals
+from lidarbench.pipeline.errors import CalibrationError
 from scipy.spatial.transform import Rotation
 
 
@@ -88,4 +89,4 @@ def read_calibration(path: Path) -> dict[str, np.ndarray]:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
         return {s["sensor"]: np.array(s["matrix"], dtype=float) for s in data["sensors"]}
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: not a lidarbench calibration file ({exc})") from exc
+        raise CalibrationError(f"{path}: not a lidarbench calibration file ({exc})") from exc

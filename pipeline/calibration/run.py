@@ -12,6 +12,7 @@ from lidarbench.pipeline.calibration.gicp import joint_gicp
 from lidarbench.pipeline.calibration.moments import Moment, gather, still_times
 from lidarbench.pipeline.calibration.residuals import residuals
 from lidarbench.pipeline.calibration.result import CalibrationResult, SensorCalibration, difference
+from lidarbench.pipeline.errors import CalibrationError
 from lidarbench.pipeline.manifest import Manifest, load_manifest
 from lidarbench.pipeline.progress import Progress
 
@@ -31,7 +32,7 @@ def calibrate_bag(
         sensors = [s for s in wanted if bag.has(s, "points")]
         warnings = [f"{s} is not in {Path(path).name}: skipped" for s in wanted if s not in sensors]
         if not bag.has(REFERENCE, "points"):
-            raise ValueError(f"{Path(path).name} has no {REFERENCE} clouds: the OS0 is the calibration reference")
+            raise CalibrationError(f"{Path(path).name} has no {REFERENCE} clouds: the OS0 is the calibration reference")
         progress.update("still moments", 0.0)
         times, more = still_times(bag, config)
         warnings += more

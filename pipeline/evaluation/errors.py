@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from lidarbench.pipeline.errors import LidarbenchError
 
-class EvaluationError(ValueError):
+# ValueError stays a second base: server/submitting.py catches scoring failures as ValueError (with the
+# trajectory package's remaining ValueErrors).
+
+
+class EvaluationError(LidarbenchError, ValueError):
     """The trajectories are valid but cannot be scored with the requested settings
     (no matching stamps, degenerate alignment, orientation needed but absent, ...)."""

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.errors import MappingError
 from lidarbench.pipeline.mapping.config import MapConfig
 from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.mapping.fill import fill_from_spinning
@@ -59,7 +60,7 @@ def build_map(
         e_spin, e_solid = extrinsic_for(spin, manifest, overrides), extrinsic_for(solid, manifest, overrides)
         for sensor, role in ((spin, "points"), (solid, "points"), (config.imu, "imu")):
             if not bag.has(sensor, role):
-                raise ValueError(f"{bag_path}: no {role} stream of {sensor}, which the prior map needs")
+                raise MappingError(f"{bag_path}: no {role} stream of {sensor}, which the prior map needs")
 
         t = time.perf_counter()
         odometry = run_odometry(
@@ -76,7 +77,7 @@ def build_map(
         still_progress.update("still detection", 1.0, f"{len(periods)} still periods")
         timings["still detection"] = time.perf_counter() - t
         if not periods:
-            raise ValueError(f"{bag_path}: no still period found (thresholds: {config.still})")
+            raise MappingError(f"{bag_path}: no still period found (thresholds: {config.still})")
 
         t = time.perf_counter()
         frames = bag.frames([solid], start=periods[0].start - 0.5, stop=periods[-1].stop + 0.5)

@@ -1,11 +1,13 @@
-"""Settings of the prior-map pipeline, one dataclass per stage, loadable from JSON."""
+"""Settings of the prior-map pipeline, one dataclass per stage, loaded (JSON, overrides) by pipeline.config."""
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from lidarbench.pipeline.config import config_dict, load_config
 
 
 @dataclass
@@ -121,36 +123,12 @@ class MapConfig:
     denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return config_dict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MapConfig:
-        return _build(cls, data, "config")
+    def from_dict(cls, data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> MapConfig:
+        return load_config(cls, data, overrides)
 
     @classmethod
-    def load(cls, path: Path) -> MapConfig:
-        try:
-            data = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
-        try:
-            return cls.from_dict(data)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
-
-
-def _build(cls: type, data: dict[str, Any], where: str) -> Any:
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = set(data) - set(known)
-    if unknown:
-        raise ValueError(f"{where}: unknown setting(s) {', '.join(sorted(unknown))}")
-    kwargs: dict[str, Any] = {}
-    for name, value in data.items():
-        default = getattr(cls(), name)
-        if is_dataclass(default):
-            kwargs[name] = _build(type(default), value, f"{where}.{name}")
-        else:
-            kwargs[name] = value
-    return cls(**kwargs)
+    def load(cls, path: Path, overrides: Mapping[str, Any] | None = None) -> MapConfig:
+        return load_config(cls, Path(path), overrides)

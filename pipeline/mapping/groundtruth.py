@@ -4,55 +4,52 @@ then keeps the NDT-only result); the trajectory is of base_link in the map frame
 
 from __future__ import annotations
 
-import json
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.config import config_dict, load_config, read_json
 from lidarbench.pipeline.geometry import invert
 from lidarbench.pipeline.mapping.build import build_map
 from lidarbench.pipeline.mapping.config import MapConfig
 from lidarbench.pipeline.mapping.refine import RefineConfig
 from lidarbench.pipeline.mapping.result import GroundTruthResult, MapResult
 from lidarbench.pipeline.mapping.write import poses_trajectory
+from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
 from lidarbench.pipeline.progress import Progress, silent
 from lidarbench.pipeline.trajectory import Trajectory, write_tum
+
+
+def _ground_truth_ndt() -> NdtConfig:
+    # 0.75 m cells: on the twin runs 0.5 m and 1.0 m gave 0.19-0.24 deg rotation RMSE on a short run where 0.75 m
+    # gave 0.11; min_fitness 0.3 because the map covers only what the Avia and the OS0 fill saw; RADIUS
+    # neighbours, the more accurate search (NdtConfig)
+    return NdtConfig(resolution=0.75, scan_voxel=0.15, min_fitness=0.3, neighbor_search=NeighborSearch.RADIUS)
 
 
 @dataclass
 class GroundTruthConfig:
     map: MapConfig = field(default_factory=MapConfig)
-    # NDT settings (pipeline.ndt.NdtConfig fields). 0.75 m cells: on the twin runs 0.5 m and 1.0 m gave
-    # 0.19-0.24 deg rotation RMSE on a short run where 0.75 m gave 0.11; min_fitness 0.3 because the map
-    # covers only what the Avia and the OS0 fill saw; RADIUS neighbours, the more accurate search (NdtConfig)
-    ndt: dict[str, Any] = field(default_factory=lambda: {"resolution": 0.75, "scan_voxel": 0.15, "min_fitness": 0.3,
-                                                         "neighbor_search": "radius"})
+    ndt: NdtConfig = field(default_factory=_ground_truth_ndt)
     refine: RefineConfig = field(default_factory=RefineConfig)
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> GroundTruthConfig:
-        unknown = set(data) - {"map", "ndt", "refine"}
-        if unknown:
-            raise ValueError(f"config: unknown setting(s) {', '.join(sorted(unknown))}")
-        defaults = cls()
-        refine = RefineConfig(**data.get("refine", {}))
-        return cls(MapConfig.from_dict(data.get("map", {})), {**defaults.ndt, **data.get("ndt", {})}, refine)
+    def to_dict(self) -> dict[str, Any]:
+        return config_dict(self)
 
     @classmethod
-    def load(cls, path: Path) -> GroundTruthConfig:
-        """A JSON file with "map" and/or "ndt" sections, or a bare MapConfig object."""
-        try:
-            data = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
-        try:
-            if isinstance(data, dict) and set(data) <= {"map", "ndt", "refine"}:
-                return cls.from_dict(data)
-            return cls(MapConfig.from_dict(data))
-        except (ValueError, TypeError) as exc:
-            raise ValueError(f"{path}: {exc}") from None
+    def from_dict(cls, data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> GroundTruthConfig:
+        return load_config(cls, data, overrides)
+
+    @classmethod
+    def load(cls, path: Path, overrides: Mapping[str, Any] | None = None) -> GroundTruthConfig:
+        """A JSON file with "map", "ndt" and/or "refine" sections, or a bare MapConfig object."""
+        data = read_json(Path(path))
+        if isinstance(data, dict) and not set(data) <= {"map", "ndt", "refine"}:
+            data = {"map": data}
+        return load_config(cls, data, overrides, where=str(path))
 
 
 def localize_scans(
@@ -62,11 +59,11 @@ def localize_scans(
     import warnings
 
     from lidarbench.pipeline.bags.reader import open_bag
-    from lidarbench.pipeline.ndt import NdtConfig, NdtMap, localize_sequence
+    from lidarbench.pipeline.ndt import NdtMap, localize_sequence
     from lidarbench.pipeline.ndt.sources import bag_scans
 
     warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
-    ndt_config = NdtConfig(**config.ndt)
+    ndt_config = config.ndt
     spin = next(iter(result.extrinsics))
     extrinsic = result.extrinsics[spin]
     progress.update("ndt", 0.0, "building the NDT map")

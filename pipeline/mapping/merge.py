@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.errors import MappingError
 from lidarbench.pipeline.mapping.config import MergeConfig
 from lidarbench.pipeline.mapping.submaps import Submap
 from lidarbench.pipeline.progress import Progress, silent
@@ -93,7 +94,7 @@ def merge_submaps(submaps: list[Submap], config: MergeConfig, progress: Progress
     at its rough pose it would put a dense, wrongly placed surface into the map (see retry_submaps)."""
     progress = progress or silent()
     if not submaps:
-        raise ValueError("no submaps to merge (no still period with solid-state lidar frames)")
+        raise MappingError("no submaps to merge (no still period with solid-state lidar frames)")
     placed: list[np.ndarray] = []
     sparse: list[np.ndarray] = []
     placements: list[Placement] = []

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from lidarbench.pipeline.errors import MappingError
 from lidarbench.pipeline.geometry import invert
 from lidarbench.pipeline.mapping.config import OdometryConfig
 from lidarbench.pipeline.progress import Progress, silent
@@ -143,6 +144,6 @@ def run_odometry(
             fraction = (i + 1) / total if total else 0.0
             progress.update("odometry", fraction, f"frame {i + 1}" + (f"/{total}" if total else ""))
     if not stamps:
-        raise ValueError("no usable spinning-lidar frames for odometry")
+        raise MappingError("no usable spinning-lidar frames for odometry")
     progress.update("odometry", 1.0, f"{len(stamps)} frames")
     return Odometry(np.array(stamps), np.array(poses))

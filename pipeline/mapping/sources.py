@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.errors import CalibrationError, MappingError
 from lidarbench.pipeline.geometry import pose_matrix
 from lidarbench.pipeline.manifest import Manifest
 from lidarbench.pipeline.mapping.still import ImuSeries
@@ -26,15 +27,19 @@ def read_extrinsics_json(path: Path) -> dict[str, np.ndarray]:
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+        raise CalibrationError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
     out: dict[str, np.ndarray] = {}
     for key, item in data.get("sensors", {}).items():
-        if "matrix" in item:
-            m = np.asarray(item["matrix"], dtype=np.float64)
-        else:
-            m = pose_matrix(np.asarray(item["translation"]), np.asarray(item["quaternion_xyzw"]))
+        try:
+            if "matrix" in item:
+                m = np.asarray(item["matrix"], dtype=np.float64)
+            else:
+                m = pose_matrix(np.asarray(item["translation"]), np.asarray(item["quaternion_xyzw"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationError(f"{path}: extrinsic of {key} has no matrix or translation + quaternion_xyzw "
+                                   f"({exc})") from None
         if m.shape != (4, 4):
-            raise ValueError(f"{path}: extrinsic of {key} is not a 4x4 matrix")
+            raise CalibrationError(f"{path}: extrinsic of {key} is not a 4x4 matrix")
         out[key] = m
         if "sensor" in item:
             out[str(item["sensor"])] = m
@@ -59,7 +64,7 @@ def read_imu(bag: Any, sensor: str) -> ImuSeries:
         gyro.append(frame.angular_velocity)
         accel.append(frame.linear_acceleration)
     if len(stamps) < 3:
-        raise ValueError(f"{getattr(bag, 'path', 'bag')}: too few IMU samples of {sensor} ({len(stamps)})")
+        raise MappingError(f"{getattr(bag, 'path', 'bag')}: too few IMU samples of {sensor} ({len(stamps)})")
     acc = np.asarray(accel, dtype=np.float64)
     if 0.5 < float(np.median(np.linalg.norm(acc, axis=1))) < 2.0:
         acc = acc * STANDARD_GRAVITY

@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from lidarbench.pipeline.errors import ConfigError
+
 
 class NeighborSearch(str, Enum):
     """Which map cells a transformed scan point is scored against."""
@@ -61,15 +63,15 @@ class NdtConfig:
 
     def __post_init__(self) -> None:
         if self.resolution <= 0:
-            raise ValueError(f"resolution must be positive, got {self.resolution}")
+            raise ConfigError(f"resolution must be positive, got {self.resolution}")
         if not 0.0 <= self.outlier_ratio < 1.0:
-            raise ValueError(f"outlier_ratio must be in [0, 1), got {self.outlier_ratio}")
+            raise ConfigError(f"outlier_ratio must be in [0, 1), got {self.outlier_ratio}")
         if self.min_points_per_voxel < 3:
-            raise ValueError("min_points_per_voxel must be at least 3 for a covariance")
+            raise ConfigError("min_points_per_voxel must be at least 3 for a covariance")
         if self.max_iterations < 1:
-            raise ValueError("max_iterations must be at least 1")
+            raise ConfigError("max_iterations must be at least 1")
         if self.poor_pose not in ("prediction", "match"):
-            raise ValueError(f"poor_pose must be 'prediction' or 'match', got {self.poor_pose!r}")
+            raise ConfigError(f"poor_pose must be 'prediction' or 'match', got {self.poor_pose!r}")
         object.__setattr__(self, "neighbor_search", NeighborSearch(self.neighbor_search))
 
     def gaussian_constants(self) -> tuple[float, float]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.errors import PointCloudError
 
 CLOUD_SUFFIXES = (".pcd", ".ply")
 
@@ -17,11 +18,11 @@ def read_cloud(path: str | Path) -> np.ndarray:
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such point cloud file")
     if p.suffix.lower() not in CLOUD_SUFFIXES:
-        raise ValueError(f"{p}: unsupported point cloud format {p.suffix!r} (expected .pcd or .ply)")
+        raise PointCloudError(f"{p}: unsupported point cloud format {p.suffix!r} (expected .pcd or .ply)")
     cloud = o3d.io.read_point_cloud(str(p))
     pts = np.asarray(cloud.points, dtype=np.float64)
     if len(pts) == 0:
-        raise ValueError(f"{p}: the file holds no points (unreadable or empty)")
+        raise PointCloudError(f"{p}: the file holds no points (unreadable or empty)")
     return pts
 
 
@@ -40,5 +41,5 @@ def scan_files(folder: str | Path) -> list[Path]:
         raise NotADirectoryError(f"{d}: not a folder of scans")
     files = sorted(f for f in d.iterdir() if f.suffix.lower() in CLOUD_SUFFIXES)
     if not files:
-        raise ValueError(f"{d}: no .pcd or .ply scans in the folder")
+        raise PointCloudError(f"{d}: no .pcd or .ply scans in the folder")
     return files

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.errors import LocalizationError
 from lidarbench.pipeline.ndt import _kernels
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
 from lidarbench.pipeline.ndt.registration import NdtResult, preprocess_scan, register
@@ -240,7 +241,7 @@ def localize_each(
     for index, item in enumerate(scans):
         stamp, xyz, _ = _unpack(item)
         if index >= total:
-            raise ValueError(f"more scans than initial guesses ({total})")
+            raise LocalizationError(f"more scans than initial guesses ({total})")
         _report(progress, index, total, rows)
         start = time.perf_counter()
         guess = np.asarray(initials[index], dtype=np.float64)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.errors import LocalizationError
 from lidarbench.pipeline.geometry import pose_matrices, pose_matrix
 from lidarbench.pipeline.ndt.config import NdtConfig
 from lidarbench.pipeline.ndt.io import read_cloud, scan_files
@@ -112,7 +113,7 @@ def localize_folder(
         first = pose_matrix(init.positions[0], init.quaternions[0])
         scans = ((float(s), read_cloud(f)) for s, f in zip(stamps, files, strict=True))
         return localize_sequence(ndt_map, scans, first, config, progress, total=len(files))
-    raise ValueError(
+    raise LocalizationError(
         f"{folder}: {len(files)} scans but the initial-pose file has {len(init)} poses "
         "(give one pose per scan, or a single pose for sequential mode)"
     )

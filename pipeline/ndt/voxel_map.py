@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.errors import LocalizationError
 from lidarbench.pipeline.ndt import _kernels
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
 from lidarbench.pipeline.ndt.neighbourhood import Neighbourhood, build_neighbourhood
@@ -48,7 +49,7 @@ class NdtMap:
         config = config or NdtConfig()
         pts = _finite_xyz(points)
         if len(pts) == 0:
-            raise ValueError("cannot build an NDT map from an empty point cloud")
+            raise LocalizationError("cannot build an NDT map from an empty point cloud")
         cells, inverse, counts = _cells_of(pts, config.resolution)
         keep = counts >= config.min_points_per_voxel
         means = _grouped_mean(pts, inverse, counts)
@@ -57,7 +58,7 @@ class NdtMap:
         icovs, normals, good = _regularised_inverse(covs, config.eigenvalue_ratio)
         cells, means, icovs, normals, counts = cells[good], means[good], icovs[good], normals[good], counts[good]
         if len(cells) == 0:
-            raise ValueError(
+            raise LocalizationError(
                 f"no NDT cell has {config.min_points_per_voxel} points at resolution {config.resolution} m; "
                 "the map is too sparse for this resolution"
             )
@@ -96,7 +97,8 @@ def _cells_of(pts: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarra
     cell_of = np.floor(pts / resolution).astype(np.int64)
     offset = 1 << 20
     if np.abs(cell_of).max(initial=0) >= offset:
-        raise ValueError(f"map extends beyond {offset * resolution:.0f} m from the origin at {resolution} m cells")
+        raise LocalizationError(
+            f"map extends beyond {offset * resolution:.0f} m from the origin at {resolution} m cells")
     c = cell_of + offset
     keys = (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
     unique, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)

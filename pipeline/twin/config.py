@@ -5,11 +5,14 @@ Everything that changes the output is in `SimConfig`; the config is written besi
 
 from __future__ import annotations
 
-import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
+
+from lidarbench.pipeline.config import config_dict, load_config
+from lidarbench.pipeline.errors import ConfigError
 
 SceneName = Literal["indoor_lab", "corridor", "hall", "forest", "road"]
 SCENES: tuple[str, ...] = ("indoor_lab", "corridor", "hall", "forest", "road")
@@ -29,7 +32,7 @@ class SceneConfig:
 
     def __post_init__(self) -> None:
         if not self.size_scale > 0 or not self.clutter >= 0:
-            raise ValueError(f"scene size_scale must be > 0 and clutter >= 0, got {self.size_scale}, {self.clutter}")
+            raise ConfigError(f"scene size_scale must be > 0 and clutter >= 0, got {self.size_scale}, {self.clutter}")
 
 
 @dataclass(frozen=True)
@@ -91,14 +94,14 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0:
-            raise ValueError(f"duration must be positive, got {self.duration_s}")
+            raise ConfigError(f"duration must be positive, got {self.duration_s}")
         if self.resolution not in RESOLUTIONS:
-            raise ValueError(f"unknown resolution {self.resolution!r}; choose one of {', '.join(RESOLUTIONS)}")
+            raise ConfigError(f"unknown resolution {self.resolution!r}; choose one of {', '.join(RESOLUTIONS)}")
         unknown = [s for s in self.sensors if s not in LIDAR_KEYS]
         if unknown:
-            raise ValueError(f"unknown sensor(s) {', '.join(unknown)}; the twin simulates {', '.join(LIDAR_KEYS)}")
+            raise ConfigError(f"unknown sensor(s) {', '.join(unknown)}; the twin simulates {', '.join(LIDAR_KEYS)}")
         if self.scene.name not in SCENES:
-            raise ValueError(f"unknown scene {self.scene.name!r}; choose one of {', '.join(SCENES)}")
+            raise ConfigError(f"unknown scene {self.scene.name!r}; choose one of {', '.join(SCENES)}")
 
     @property
     def columns(self) -> int:
@@ -117,22 +120,11 @@ class SimConfig:
         return self.environment == "road" if self.gnss is None else self.gnss
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return config_dict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> SimConfig:
-        data = dict(data)
-        scene = SceneConfig(**data.pop("scene", {}))
-        motion = data.pop("motion", {})
-        motion = MotionConfig(**{**motion, "stop_duration_s": tuple(motion.get("stop_duration_s", (2.0, 5.0)))})
-        noise = data.pop("noise", {})
-        for key in ("gnss_sigma_m",):
-            if key in noise:
-                noise[key] = tuple(noise[key])
-        for key in ("sensors", "gnss_origin"):
-            if key in data:
-                data[key] = tuple(data[key])
-        return cls(scene=scene, motion=motion, noise=NoiseConfig(**noise), **data)
+    def from_dict(cls, data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> SimConfig:
+        return load_config(cls, data, overrides)
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.manifest import load_manifest
 from lidarbench.pipeline.progress import Progress
 from lidarbench.pipeline.twin.config import LIDAR_KEYS, SimConfig
@@ -275,7 +276,7 @@ def cached(config: SimConfig, out_dir: Path) -> SimResult | None:
         recorded = json.loads(paths["config"].read_text(encoding="utf-8"))
         same = SimConfig.from_dict(recorded["config"]) == config
         summary = recorded["result"]
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, LidarbenchError):  # an older or edited record: simulate again
         return None
     if not same:
         return None

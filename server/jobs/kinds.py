@@ -11,6 +11,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from lidarbench.pipeline.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class JobKind:
@@ -51,7 +53,7 @@ def job_kinds(extra: str = "") -> dict[str, JobKind]:
     for item in filter(None, (part.strip() for part in extra.split(","))):
         name, _, target = item.partition("=")
         if not target or ":" not in target:
-            raise ValueError(f"extra job kind {item!r} must look like name=module:function")
+            raise ConfigError(f"extra job kind {item!r} must look like name=module:function")
         kinds[name.strip()] = JobKind(name.strip(), target.strip(), False, None, f"site job {target.strip()}")
     return kinds
 

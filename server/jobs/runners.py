@@ -9,7 +9,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from lidarbench.pipeline.config import load_config
 from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.manifest import load_manifest
 from lidarbench.server.catalog import Catalog, local_artifacts
 from lidarbench.server.jobs.context import JobContext
@@ -40,7 +42,7 @@ def score(ctx: JobContext) -> dict[str, Any]:
             upload = Upload(sub.raw, sub.filename, sub.format, sub.sensor, sub.frame)
             try:
                 result = score_upload(catalog, sub.sequence, upload)
-            except (InputError, ValueError, KeyError) as e:  # KeyError: the sequence (a twin folder) is gone
+            except (LidarbenchError, ValueError, KeyError) as e:  # KeyError: the sequence (a twin folder) is gone
                 sub.error = str(e)
                 session.commit()
                 summary["failed"][sub_id] = str(e)
@@ -114,7 +116,7 @@ def localize(ctx: JobContext) -> dict[str, Any]:
     maps = [m for m in local_artifacts(ctx.data_dir, str(ctx.sequence)).maps if "scans" not in m]
     map_path = _find(ctx, "map", maps, "built map (.pcd/.ply; run a build-map job first)")
     bag_path = _bag(ctx)
-    config = NdtConfig(**dict(ctx.params.get("ndt") or {}))
+    config = load_config(NdtConfig, dict(ctx.params.get("ndt") or {}), where="params.ndt")
     ctx.progress.update("map", 0.0, f"NDT cells of {map_path.name}")
     ndt_map = NdtMap.from_file(map_path, config)
     with open_bag(bag_path) as bag:
@@ -147,10 +149,8 @@ def calibrate(ctx: JobContext) -> dict[str, Any]:
     from lidarbench.pipeline.calibration import CalibrationConfig
     from lidarbench.pipeline.calibration.run import calibrate_bag
 
-    fields = dict(ctx.params.get("config") or {})
-    if "sensors" in fields:
-        fields["sensors"] = tuple(fields["sensors"])
-    result, warnings = calibrate_bag(_bag(ctx), CalibrationConfig(**fields), ctx.progress)
+    config = load_config(CalibrationConfig, dict(ctx.params.get("config") or {}), where="params.config")
+    result, warnings = calibrate_bag(_bag(ctx), config, ctx.progress)
     json_path, urdf_path = result.write(ctx.artifacts)
     for w in warnings:
         ctx.progress.log(f"warning: {w}")

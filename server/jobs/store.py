@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.server.models import Job, utcnow
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
@@ -14,7 +15,7 @@ ACTIVE = ("queued", "starting", "running")
 FINISHED = ("succeeded", "failed", "cancelled", "interrupted")
 
 
-class JobStateError(ValueError):
+class JobStateError(LidarbenchError):
     """The job is not in a state that allows the request (HTTP 409)."""
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.progress import Cancelled
 from lidarbench.server.db import make_engine, session_factory
 from lidarbench.server.jobs.context import JobContext
@@ -75,6 +76,9 @@ def _call(target: str, ctx: JobContext, reporter: JobReporter) -> tuple[str, dic
     except InputError as e:
         for f in e.findings:
             reporter.log(str(f))
+        return "failed", None, str(e)
+    except LidarbenchError as e:  # a setting or input the pipeline cannot use: the message says which
+        reporter.log(str(e))
         return "failed", None, str(e)
     except Exception as e:  # the job fails, the server does not: every error lands in the table
         reporter.log(traceback.format_exc())
