@@ -185,6 +185,9 @@ def _scalar(hint: Any, value: Any, where: Where) -> Any:
     elif hint is type(None):
         if value is None:
             return None
+    elif isinstance(hint, type):  # any other class (e.g. a numpy array): an instance of it, given in code
+        if isinstance(value, hint):
+            return value
     else:
         raise TypeError(f"{where}: load_config cannot check values of type {hint!r}")  # a config we wrote
     raise ConfigError(f"{where}: expected {_name(hint)}, got {_shown(value)}")

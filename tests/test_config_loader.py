@@ -117,6 +117,15 @@ def test_cli_flags_override_only_what_was_given():
     assert (sim.seed, sim.scene.seed, sim.fmt, sim.imus, sim.sensors) == (3, 3, "ros2", False, ("OS0", "Avia"))
     assert sim.duration_s == SimConfig().duration_s
 
+    from lidarbench.pipeline.evaluation import RpeConfig
+
+    from lidarbench.commands.ape import SCORING_FLAGS
+
+    args = parser.parse_args(["rpe", "ref.tum", "est.tum"])
+    assert given(args, SCORING_FLAGS) == {}
+    args = parser.parse_args(["rpe", "ref.tum", "est.tum", "--delta-unit", "m", "--interpolate"])
+    assert load_config(RpeConfig, None, given(args, SCORING_FLAGS)) == RpeConfig(delta_unit="m", interpolate=True)
+
 
 def test_localize_flags_build_the_same_config_as_before():
     from lidarbench.cli import build_parser

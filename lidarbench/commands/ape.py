@@ -33,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_common_arguments(parser)
     parser.add_argument(
-        "--kitti", action="store_true", help="also compute the KITTI segment metric (100..800 m; %% and deg/100 m)"
+        "--kitti", action="store_const", const=True,
+        help="also compute the KITTI segment metric (100..800 m; %% and deg/100 m)",
     )
     parser.set_defaults(func=run)
 
@@ -42,30 +43,27 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments shared by `ape` and `rpe`."""
     parser.add_argument("ref", metavar="REF", help="reference (ground-truth) trajectory file")
     parser.add_argument("est", metavar="EST", help="estimated trajectory file")
+    # The scoring flags override ApeConfig / RpeConfig fields only when given: the defaults are the configs'.
     parser.add_argument(
         "--align",
         choices=list(ALIGN_TITLES),
-        default="se3",
-        help="alignment of EST to REF before scoring (default se3)",
+        help="alignment of EST to REF before scoring (default: ApeConfig.align, SE(3) as evo_ape -a)",
     )
     parser.add_argument(
         "--max-diff",
         type=float,
-        default=0.01,
         metavar="S",
-        help="max. time difference of associated poses in seconds (default 0.01)",
+        help="max. time difference of associated poses in seconds (default: ApeConfig.max_diff, evo's)",
     )
     parser.add_argument(
         "--offset",
         type=float,
-        default=0.0,
         metavar="S",
-        help="time offset added to EST's stamps for the association (default 0)",
+        help="time offset added to EST's stamps for the association (default: none)",
     )
     parser.add_argument(
         "--n-to-align",
         type=int,
-        default=None,
         metavar="N",
         help="fit the alignment on the first N matched poses only (default all)",
     )
@@ -74,8 +72,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pose-relation",
         choices=("trans", "rot", "full"),
-        default="trans",
-        help="trans: position error (m); rot: rotation angle (deg); full: |E - I| (default trans)",
+        help="trans: position error (m); rot: rotation angle (deg); full: |E - I| (default: ApeConfig.pose_relation,"
+        " trans)",
     )
     parser.add_argument(
         "--extrinsic",
@@ -92,7 +90,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--interpolate",
-        action="store_true",
+        action="store_const",
+        const=True,
         help="interpolate the denser trajectory at the matched stamps instead of snapping",
     )
     parser.add_argument("--plot", metavar="OUT.png", help="save a plot: error over time and the xy path by error")
@@ -169,21 +168,20 @@ def _extrinsic(sensor: str, kind: str) -> Any:
     return chosen[name]
 
 
+SCORING_FLAGS = {"align": "align", "pose_relation": "pose_relation", "max_diff": "max_diff", "offset": "offset",
+                 "n_to_align": "n_to_align", "interpolate": "interpolate", "kitti": "kitti", "delta": "delta",
+                 "delta_unit": "delta_unit"}
+
+
 def _evaluate(args: argparse.Namespace, metric: str, ref: Any, est: Any, extrinsic: Any) -> Any:
+    from lidarbench.commands._common import given
+    from lidarbench.pipeline.config import load_config
     from lidarbench.pipeline.evaluation import ApeConfig, RpeConfig, evaluate_ape, evaluate_rpe
 
-    common = dict(
-        align=args.align,
-        pose_relation=args.pose_relation,
-        max_diff=args.max_diff,
-        offset=args.offset,
-        n_to_align=args.n_to_align,
-        interpolate=args.interpolate,
-        extrinsic=extrinsic,
-    )
+    overrides = {**given(args, SCORING_FLAGS), "extrinsic": extrinsic}
     if metric == "rpe":
-        return evaluate_rpe(ref, est, RpeConfig(**common, delta=args.delta, delta_unit=args.delta_unit))
-    return evaluate_ape(ref, est, ApeConfig(**common, kitti=getattr(args, "kitti", False)))
+        return evaluate_rpe(ref, est, load_config(RpeConfig, None, overrides, where="flags"))
+    return evaluate_ape(ref, est, load_config(ApeConfig, None, overrides, where="flags"))
 
 
 def _table(s: dict[str, Any], args: argparse.Namespace, ref_file: Any, est_file: Any) -> str:

@@ -32,9 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", type=float, help="NDT cell size in metres (default: NdtConfig.resolution)")
     p.add_argument("--scan-voxel", type=float, help="scan voxel filter in metres, 0 = off (NdtConfig.scan_voxel)")
     p.add_argument("--neighbors", choices=("direct1", "direct7", "direct26", "radius"),
-                   help="map cells each point is scored against (default: NdtConfig.neighbor_search, direct7: the"
+                   help="map cells each point is scored against (default: NdtConfig.neighbor_search): direct7 is the"
                         " point's cell and its 6 face neighbours; radius, cells with a mean within one resolution"
-                        " as PCL 1.13, is ~15%% slower and more accurate)")
+                        " as PCL 1.13, is ~15%% slower and more accurate")
     p.add_argument("--max-iterations", type=int, help="Newton iterations per scan (NdtConfig.max_iterations)")
     p.add_argument("--min-fitness", type=float,
                    help="flag matches with a lower inlier fraction (NdtConfig.min_fitness)")

@@ -17,12 +17,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         epilog="exit codes: 0 scored, 1 cannot be scored with these settings, 2 invalid input",
     )
     add_common_arguments(parser)
-    parser.add_argument("--delta", type=float, default=1.0, help="distance between the poses of a pair (default 1)")
+    parser.add_argument("--delta", type=float, help="distance between the poses of a pair (default: RpeConfig.delta)")
     parser.add_argument(
         "--delta-unit",
         choices=("frames", "m"),
-        default="frames",
-        help="unit of --delta: frames or metres of travelled path (default frames)",
+        help="unit of --delta: frames or metres of travelled path (default: RpeConfig.delta_unit)",
     )
     parser.set_defaults(func=run)
 
