@@ -47,13 +47,13 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--align",
         choices=list(ALIGN_TITLES),
-        help="alignment of EST to REF before scoring (default: ApeConfig.align, SE(3) as evo_ape -a)",
+        help="alignment of EST to REF before scoring (default: ApeConfig.align)",
     )
     parser.add_argument(
         "--max-diff",
         type=float,
         metavar="S",
-        help="max. time difference of associated poses in seconds (default: ApeConfig.max_diff, evo's)",
+        help="max. time difference of associated poses in seconds (default: ApeConfig.max_diff)",
     )
     parser.add_argument(
         "--offset",
@@ -72,8 +72,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pose-relation",
         choices=("trans", "rot", "full"),
-        help="trans: position error (m); rot: rotation angle (deg); full: |E - I| (default: ApeConfig.pose_relation,"
-        " trans)",
+        help="trans: position error (m); rot: rotation angle (deg); full: |E - I| (default: ApeConfig.pose_relation)",
     )
     parser.add_argument(
         "--extrinsic",

@@ -17,9 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "calibration.json and calibration.urdf, with residuals and the difference to the published values.",
     )
     p.add_argument("bag", type=Path, help="ROS1 .bag or ROS2 bag")
-    p.add_argument("--sensors", help="comma-separated lidars (default: CalibrationConfig.sensors, all but OS0)")
+    p.add_argument("--sensors", help="comma-separated lidars (default: CalibrationConfig.sensors)")
     p.add_argument("--initial", help="initial guess: published, nominal, or an extrinsics/calibration JSON file "
-                   "(default: CalibrationConfig.initial, published)")
+                   "(default: CalibrationConfig.initial)")
     p.add_argument("--moments", type=int, help="still moments to use (default: CalibrationConfig.moments)")
     p.add_argument("--livox-frames", type=int,
                    help="Livox frames integrated per moment (default: CalibrationConfig.livox_frames)")

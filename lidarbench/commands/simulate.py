@@ -21,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "scene mesh (PLY), extrinsics (JSON) and the simulation config (JSON).",
     )
     # Each flag overrides one SimConfig field only when given; the defaults are SimConfig's.
-    p.add_argument("--scene", choices=SCENES, help="procedural scene (default: SimConfig scene.name, indoor_lab)")
+    p.add_argument("--scene", choices=SCENES, help="procedural scene (default: SimConfig scene.name)")
     p.add_argument("--duration", type=float, metavar="S", help="seconds of recording (default: SimConfig.duration_s)")
     p.add_argument("--seed", type=int, help="seed of the scene layout, motion and noise (default: SimConfig.seed)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ros2", action="store_const", const="ros2", dest="fmt",
                    help="write a rosbag2 folder instead of a ROS1 .bag")
     p.add_argument("--extrinsics", choices=("published", "nominal", "perturbed"),
-                   help="extrinsics the twin mounts its sensors with (default: SimConfig.extrinsics, published)")
+                   help="extrinsics the twin mounts its sensors with (default: SimConfig.extrinsics)")
     p.add_argument("--no-imu", action="store_const", const=False, dest="imus", help="leave out the lidars' IMUs")
     p.add_argument("--no-images", action="store_const", const=False, dest="ouster_images",
                    help="leave out the Ouster range/reflectivity/near-IR images")
