@@ -6,13 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from lidarbench.pipeline.errors import LidarbenchError
+from lidarbench.pipeline.errors import PointCloudError
 
 CLOUD_SUFFIXES = (".pcd", ".ply")
 
-
-class PointCloudError(LidarbenchError, ValueError):
-    """A point-cloud file that cannot be read or written; the message names the file."""
+__all__ = ["CLOUD_SUFFIXES", "PointCloudError", "read_points", "read_points_and_colours", "scan_files",
+           "write_points"]
 
 
 def read_points(path: str | Path) -> np.ndarray:

@@ -93,12 +93,13 @@ class TwinRun:
     @classmethod
     def read(cls, sim_json: Path) -> TwinRun | None:
         """The run a .sim.json describes, or None when it is unreadable or names files that are missing."""
+        from lidarbench.pipeline.errors import LidarbenchError
         from lidarbench.pipeline.twin.config import SimConfig, output_paths
 
         try:
             doc = json.loads(Path(sim_json).read_text(encoding="utf-8"))
             config = SimConfig.from_dict(doc["config"])
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, LidarbenchError):
             return None
         files = output_paths(config, Path(sim_json).parent)
         if files["config"] != Path(sim_json) or not all(p.exists() for p in files.values()):

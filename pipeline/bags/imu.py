@@ -13,8 +13,8 @@ STANDARD_GRAVITY = 9.80665
 MIN_SAMPLES = 3
 
 
-class ImuError(BagError, ValueError):
-    """A bag without a usable IMU stream of the sensor asked for. (A ValueError too, for older callers.)"""
+class ImuError(BagError):
+    """A bag without a usable IMU stream of the sensor asked for."""
 
 
 def read_imu(bag: Any, sensor: str, start: float | None = None, stop: float | None = None) -> ImuSeries:

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from lidarbench.pipeline.calibration.extrinsics import ExtrinsicsError, ExtrinsicSet, manifest_set
-from lidarbench.pipeline.errors import SequenceError
+from lidarbench.pipeline.errors import SequenceError, UnknownNameError
 from lidarbench.pipeline.evaluation.diverged import DivergedRule
 from lidarbench.pipeline.manifest import Manifest
 from lidarbench.pipeline.sequence import DataDir, TwinSequence
@@ -34,11 +34,8 @@ FRAMES = ("sensor", "base_link")
 TWIN_GT_KIND = "twin truth"
 
 
-class UnknownSequence(SequenceError, KeyError):
-    """A name that is neither a manifest sequence nor a twin sequence (a KeyError too, for older callers)."""
-
-    def __str__(self) -> str:  # KeyError would quote the message
-        return str(self.args[0]) if self.args else ""
+class UnknownSequence(UnknownNameError):
+    """A name that is neither a manifest sequence nor a twin sequence (a KeyError too, as UnknownNameError)."""
 
 
 class NotScorable(SequenceError, ValueError):
