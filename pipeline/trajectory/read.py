@@ -116,6 +116,7 @@ def _build(
         if stamp_unit.note:
             findings.append(Finding(Severity.WARNING, stamp_unit.note, path))
     repeats = validate.check_stamps(stamps, table.line_of, path, findings)
+    validate.check_magnitudes(stamps, positions, table.line_of, path, findings)
     if any(f.severity is Severity.ERROR for f in findings):
         raise InputError(findings)
     if layout.fmt == "kitti":

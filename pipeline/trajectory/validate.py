@@ -21,9 +21,14 @@ import numpy as np
 from lidarbench.pipeline.diagnostics import Finding, InputError, Severity
 from lidarbench.pipeline.trajectory.report import report_rows
 
+# Finite but absurd values overflow the squares and products of alignment (1e300**2 is inf) and stand for no
+# real run: 1e8 m is beyond any Earth-bound frame (ECEF and UTM stay under 1e7 m), 1e11 s is the year 5138.
+MAX_ABS_POSITION_M = 1e8
+MAX_ABS_STAMP_S = 1e11
 QUAT_SILENT = 1e-5
 QUAT_FIXABLE = 1e-2
 DUPLICATE_POLICIES = ("keep", "first", "mean")
+UNUSABLE_ORIENTATION = "orientation unusable"  # starts the finding of a file scored position-only
 
 LineOf = Callable[[int], int]
 
@@ -48,6 +53,23 @@ def check_stamps(stamps: np.ndarray, line_of: LineOf, path: str, findings: list[
         "decreasing stamps",
     )  # fmt: skip
     return np.flatnonzero(steps == 0) + 1
+
+
+def check_magnitudes(
+    stamps: np.ndarray, positions: np.ndarray, line_of: LineOf, path: str, findings: list[Finding]
+) -> None:
+    """Append an error per row whose stamp or position is finite but beyond any real trajectory."""
+    big = np.abs(positions) > MAX_ABS_POSITION_M
+    rows = np.flatnonzero(big.any(axis=1) | (np.abs(stamps) > MAX_ABS_STAMP_S))
+
+    def describe(r: int) -> str:
+        if abs(stamps[r]) > MAX_ABS_STAMP_S:
+            return f"stamp {float(stamps[r])!r} s is beyond {MAX_ABS_STAMP_S:g} s: not a real time"
+        axis = "xyz"[int(np.argmax(big[r]))]
+        value = float(positions[r, int(np.argmax(big[r]))])
+        return f"position {axis} = {value!r} m is beyond {MAX_ABS_POSITION_M:g} m: not a real position"
+
+    report_rows(findings, Severity.ERROR, path, rows, line_of, describe, "absurd magnitudes")
 
 
 def report_duplicates(
@@ -135,7 +157,7 @@ def _report_unusable(
     findings.append(
         Finding(
             Severity.WARNING,
-            f"orientation unusable: {len(bad)} of {n} orientations are not valid rotations "
+            f"{UNUSABLE_ORIENTATION}: {len(bad)} of {n} orientations are not valid rotations "
             f"(first on line {line_of(bad[0])}: {what(bad[0])}); positions kept, scored position-only",
             path,
             line_of(bad[0]),
