@@ -32,8 +32,26 @@ DEFAULT_MAX_DIFF = 0.01
 _BRUTE_FORCE_CHUNK = 4_000_000
 
 
+@dataclass(frozen=True)
+class Span:
+    """Pose count and first/last stamp of one side of a failed association."""
+
+    poses: int
+    first: float
+    last: float
+
+
 class AssociationError(EvaluationError):
-    """No pose pairs could be formed."""
+    """No pose pairs could be formed. When no stamps match, the spans of both sides and the search settings
+    are attached, so a caller that must not reveal the reference (hidden ground truth) can word its own message."""
+
+    def __init__(self, message: str, reference: Span | None = None, estimate: Span | None = None,
+                 max_diff: float | None = None, offset: float | None = None) -> None:
+        super().__init__(message)
+        self.reference = reference
+        self.estimate = estimate
+        self.max_diff = max_diff
+        self.offset = offset
 
 
 @dataclass(frozen=True)
@@ -131,7 +149,8 @@ def associate(
     if len(i_short) == 0:
         raise AssociationError(
             f"no matching stamps between reference and estimate with max. time difference {max_diff} s "
-            f"and time offset {offset} s (reference {_span(ref)}, estimate {_span(est)})"
+            f"and time offset {offset} s (reference {_span(ref)}, estimate {_span(est)})",
+            _span_of(ref), _span_of(est), max_diff, offset,
         )
     short_matched = short.subset(i_short)
     if interpolated:
@@ -143,6 +162,10 @@ def associate(
     if est_longer:
         return Association(short_matched, long_matched, i_short, i_long, method)
     return Association(long_matched, short_matched, i_long, i_short, method)
+
+
+def _span_of(traj: Trajectory) -> Span | None:
+    return Span(len(traj), float(traj.stamps[0]), float(traj.stamps[-1])) if len(traj) else None
 
 
 def _span(traj: Trajectory) -> str:
