@@ -32,13 +32,26 @@ def _thin(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, MAX_POINTS)).round().astype(int)) if n else np.zeros(0, int)
 
 
+def as_float(values: object) -> np.ndarray:
+    """A float array of stored values, with null (None) as NaN: a diverged run stores nulls."""
+    array = np.asarray(values, dtype=object)
+    if array.size == 0:
+        return np.zeros(array.shape, float)
+    return np.where(array == None, np.nan, array).astype(float)  # noqa: E711 (elementwise)
+
+
 def _ticks(lo: float, hi: float, count: int = 5) -> list[float]:
+    if not (np.isfinite(lo) and np.isfinite(hi)) or not np.isfinite(hi - lo):
+        return []
     if hi <= lo:
         return [lo]
     raw = (hi - lo) / count
     step = 10 ** np.floor(np.log10(raw))
     step *= min((m for m in (1, 2, 5, 10) if m * step >= raw), default=10)
-    return [float(v) for v in np.arange(np.ceil(lo / step) * step, hi + step * 1e-9, step)]
+    start = np.ceil(lo / step) * step
+    if not np.isfinite(start) or start + step == start:  # the span is below the float resolution at lo
+        return [lo, hi]
+    return [float(v) for v in np.arange(start, hi + step * 1e-9, step)][: 4 * count]
 
 
 def _polyline(xs: np.ndarray, ys: np.ndarray, css: str, label: str) -> str:
@@ -64,7 +77,10 @@ def _frame(box: Box, xlabel: str, ylabel: str, xt: list[tuple[float, str]], yt: 
 def error_over_time(stamps: np.ndarray, errors: np.ndarray, title: str = "APE translation (m)") -> str:
     """Per-pose error against time since the first matched pose."""
     box = Box()
-    if len(stamps) == 0:
+    stamps, errors = as_float(stamps), as_float(errors)
+    keep = np.isfinite(stamps) & np.isfinite(errors) if stamps.shape == errors.shape else np.zeros(0, bool)
+    stamps, errors = stamps[keep], errors[keep]
+    if len(stamps) == 0 or not np.isfinite(stamps[-1] - stamps[0]):
         return ""
     idx = _thin(len(stamps))
     t = stamps[idx] - stamps[0]
@@ -82,11 +98,16 @@ def error_over_time(stamps: np.ndarray, errors: np.ndarray, title: str = "APE tr
 def xy_paths(reference: np.ndarray | None, estimate: np.ndarray) -> str:
     """Top view (x right, y up) of the aligned estimate, and of the ground truth when it may be shown."""
     box = Box(width=520, height=520, left=60, right=15, top=15, bottom=40)
+    estimate = _finite_xy(estimate)
+    reference = None if reference is None else _finite_xy(reference)
     if len(estimate) == 0:
         return ""
-    both = estimate[:, :2] if reference is None else np.vstack([reference[:, :2], estimate[:, :2]])
+    both = estimate if reference is None else np.vstack([reference, estimate])
     lo, hi = both.min(axis=0), both.max(axis=0)
-    span = float(max(hi - lo)) * 1.05 or 1.0
+    with np.errstate(over="ignore"):
+        span = float(max(hi - lo)) * 1.05 or 1.0
+    if not np.isfinite(span):
+        return ""
     centre = (lo + hi) / 2
     origin = centre - span / 2
     scale = min(box.inner_w, box.inner_h) / span
@@ -98,9 +119,18 @@ def xy_paths(reference: np.ndarray | None, estimate: np.ndarray) -> str:
     yt = [(box.top + box.inner_h - (v - origin[1]) * scale, f"{v:g}") for v in _ticks(origin[1], origin[1] + span)]
     body = _frame(box, "x (m)", "y (m)", xt, yt)
     if reference is not None:
-        body += _polyline(*to_px(reference[_thin(len(reference)), :2]), "gt", "ground truth")
-    body += _polyline(*to_px(estimate[_thin(len(estimate)), :2]), "est", "estimate (SE(3)-aligned)")
+        body += _polyline(*to_px(reference[_thin(len(reference))]), "gt", "ground truth")
+    body += _polyline(*to_px(estimate[_thin(len(estimate))]), "est", "estimate (SE(3)-aligned)")
     return _svg(box, body, "xy-paths")
+
+
+def _finite_xy(points: object) -> np.ndarray:
+    """The x, y columns of the rows that are finite (a stored path may hold nulls or overflowed values)."""
+    xy = as_float(points)
+    if xy.ndim != 2 or xy.shape[1] < 2:
+        return np.zeros((0, 2))
+    xy = xy[:, :2]
+    return xy[np.isfinite(xy).all(axis=1)]
 
 
 def _svg(box: Box, body: str, css_id: str) -> str:
