@@ -14,15 +14,18 @@ from lidarbench.server.catalog import Catalog
 from lidarbench.server.db import prepare
 from lidarbench.server.jobs.dispatcher import Dispatcher
 from lidarbench.server.jobs.store import mark_interrupted
-from lidarbench.server.limits import BodySizeLimit
+from lidarbench.server.limits import BodySizeLimit, FailureLimiter
+from lidarbench.server.openapi import HeadAsGet, openapi_schema
 from lidarbench.server.pages import WEB
 from lidarbench.server.routers import jobs, leaderboard, pages, sequences, submissions, users
 from lidarbench.server.settings import Settings
 
 DESCRIPTION = """Scores SLAM trajectories on the TIERS multi-lidar dataset and runs the ground-truth jobs.
 
-Authenticate with `Authorization: Bearer <token>` (tokens: `lidarbench user add NAME`). Every error is a 4xx
-JSON body `{"detail": "...", "errors": [...]}`."""
+Authenticate with `Authorization: Bearer <token>` (tokens: `lidarbench user add NAME`); repeated invalid
+tokens from one client are answered 429 with `Retry-After`. Every error is a 4xx JSON body
+`{"detail": "...", "errors": [...]}` (`ErrorOut`), validation errors (422) included. Timestamps are RFC 3339
+in UTC. Every GET route answers HEAD too."""
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -50,6 +53,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="lidarbench", description=DESCRIPTION, version="0.1.0", lifespan=lifespan)
     app.state.settings = settings
+    app.state.auth_failures = FailureLimiter(settings.auth_failures, settings.auth_window_s)
     app.state.manifest = load_manifest(settings.manifest_path)
     errors.install(app)
     for router in (sequences.router, submissions.router, leaderboard.router, jobs.router, users.router,
@@ -57,4 +61,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(router)
     app.mount("/static", StaticFiles(directory=str(WEB / "static")), name="static")
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
+    app.add_middleware(HeadAsGet)
+    app.openapi = lambda: openapi_schema(app)  # type: ignore[method-assign]
     return app

@@ -69,7 +69,8 @@ def _domain(request: Request, exc: Exception) -> Response:
         errors: list[dict[str, object]] = [{"field": k, "message": v} for k, v in exc.fields.items()]
         errors += [{"field": "file", **line} for line in exc.lines]
         return _json(422, str(exc), errors)
-    return _json(status_of(exc), str(exc), None, request)
+    headers = {"Retry-After": str(exc.retry_after)} if isinstance(exc, LimitExceeded) else None
+    return _json(status_of(exc), str(exc), None, request, headers)
 
 
 def _http(request: Request, exc: Exception) -> Response:

@@ -1,8 +1,13 @@
-"""Request body size limit, enforced before the body is parsed (HTTP 413)."""
+"""Request body size limit, enforced before the body is parsed (HTTP 413), and the limit on failed logins
+and bad tokens (HTTP 429 with Retry-After)."""
 
 from __future__ import annotations
 
 import json
+import math
+import threading
+import time
+from collections import deque
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
@@ -71,3 +76,44 @@ class BodySizeLimit:
         await send({"type": "http.response.start", "status": 413,
                     "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
         await send({"type": "http.response.body", "body": body})
+
+
+class FailureLimiter:
+    """Failed authentications per key ("client:<ip>", "account:<name>") in a sliding window.
+
+    In memory, per server process (kept on app.state): a restart forgets the counts, which only gives a
+    guesser another `max_failures` tries; a shared store would be needed for several server processes."""
+
+    def __init__(self, max_failures: int, window_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.max_failures = max_failures
+        self.window_s = window_s
+        self.clock = clock
+        self.failures: dict[str, deque[float]] = {}
+        self.lock = threading.Lock()  # handlers run in the thread pool
+
+    def retry_after(self, *keys: str) -> int | None:
+        """Whole seconds until the keys may try again, or None when none of them is blocked."""
+        if self.max_failures <= 0:
+            return None
+        now = self.clock()
+        waits = []
+        with self.lock:
+            for key in keys:
+                times = self._recent(key, now)
+                if len(times) >= self.max_failures:
+                    waits.append(times[len(times) - self.max_failures] + self.window_s - now)
+        return max(1, math.ceil(max(waits))) if waits else None
+
+    def record(self, *keys: str) -> None:
+        now = self.clock()
+        with self.lock:
+            for key in keys:
+                self._recent(key, now).append(now)
+            if len(self.failures) > 100_000:  # a flood of distinct keys must not grow memory without bound
+                self.failures = {k: v for k, v in self.failures.items() if v and v[-1] > now - self.window_s}
+
+    def _recent(self, key: str, now: float) -> deque[float]:
+        times = self.failures.setdefault(key, deque())
+        while times and times[0] <= now - self.window_s:
+            times.popleft()
+        return times

@@ -109,6 +109,28 @@ class Job(Base):
         return json.loads(self.result_json) if self.result_json else None
 
 
+class LoginSession(Base):
+    """A browser's login: the cookie holds a random session id whose SHA-256 is stored here (never the API token),
+    so a session expires, ends at logout, and a stolen cookie is not a long-lived API credential."""
+
+    __tablename__ = "login_sessions"
+
+    id_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    expires_at: Mapped[datetime] = mapped_column(DateTime, index=True)
+
+
+class UploadReservation(Base):
+    """A slot of the daily limit held by an upload while it is scored (see server.submitting.reserve_slot)."""
+
+    __tablename__ = "upload_reservations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+
+
 class SequenceSetting(Base):
     """Admin settings per sequence; a sequence without a row has the defaults."""
 

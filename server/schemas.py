@@ -2,12 +2,47 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any, Literal
+import unicodedata
+from datetime import datetime, timezone
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, field_validator
 
 Frame = Literal["sensor", "base_link"]
+
+# Unicode categories no name or link needs: control characters (NUL breaks PostgreSQL text, ESC starts terminal
+# escapes, CR/LF forge lines in logs and CSV exports), line/paragraph separators and lone surrogates (which
+# cannot be stored as UTF-8); and the bidirectional overrides that make a name render as another one.
+REFUSED_CATEGORIES = {"Cc": "a control character", "Zl": "a line separator", "Zp": "a paragraph separator",
+                      "Cs": "a lone surrogate"}
+BIDI_CONTROLS = set("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+
+
+def text_problem(value: str) -> str | None:
+    """Why a text field cannot be stored as given, or None."""
+    for i, char in enumerate(value):
+        what = REFUSED_CATEGORIES.get(unicodedata.category(char))
+        if what is None and char in BIDI_CONTROLS:
+            what = "a bidirectional override"
+        if what is not None:
+            return f"contains {what} (U+{ord(char):04X}) at position {i + 1}; use printable text only"
+    return None
+
+
+def _plain_text(value: str | None) -> str | None:
+    problem = text_problem(value) if value else None
+    if problem:
+        raise ValueError(problem)
+    return value
+
+
+def _utc(value: datetime) -> datetime:
+    """Stored times are naive UTC; the API sends them as RFC 3339 with the UTC offset."""
+    return value.replace(tzinfo=timezone.utc) if value.tzinfo is None else value.astimezone(timezone.utc)
+
+
+PlainText = Annotated[str, AfterValidator(_plain_text)]
+UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
 
 
 def _http_url(value: str | None) -> str | None:
@@ -17,8 +52,36 @@ def _http_url(value: str | None) -> str | None:
 
 
 class ErrorOut(BaseModel):
+    """Every 4xx body, validation errors (422) included."""
+
     detail: str = Field(description="what went wrong and what to do about it")
-    errors: list[dict[str, Any]] = Field(default_factory=list, description="per-field or per-line problems")
+    errors: list[dict[str, Any]] = Field(default_factory=list, description="per-field problems (field, message) "
+                                         "or per-line problems of a file (line, column, severity, message, text)")
+
+
+ERROR_TEXT = {
+    400: "the request body cannot be parsed (e.g. a broken multipart form)",
+    401: "no valid API token (send `Authorization: Bearer <token>`)",
+    403: "not allowed: not the owner or not an admin, hidden ground truth, or a cookie-authenticated change "
+         "from another origin",
+    404: "no such sequence, submission or job",
+    409: "not possible in the current state (e.g. the sequence has no ground truth, the job has finished)",
+    413: "the upload is larger than the server's limit",
+    422: "invalid parameters, form fields or file (the errors name the field or the file's line)",
+    429: "too many requests: the daily submission limit, or too many invalid tokens (see Retry-After)",
+}
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses` for the error statuses a route can send, all with the ErrorOut body."""
+    out: dict[int | str, dict[str, Any]] = {}
+    for code in codes:
+        entry: dict[str, Any] = {"model": ErrorOut, "description": ERROR_TEXT[code]}
+        if code == 429:
+            entry["headers"] = {"Retry-After": {"description": "seconds to wait (after invalid tokens)",
+                                                "schema": {"type": "integer"}}}
+        out[code] = entry
+    return out
 
 
 class SubmissionMeta(BaseModel):
@@ -26,19 +89,20 @@ class SubmissionMeta(BaseModel):
 
     model_config = ConfigDict(str_strip_whitespace=True)
 
-    sequence: str = Field(min_length=1, max_length=40, description="sequence name, e.g. Indoor06")
-    method: str = Field(min_length=1, max_length=80, description="method name as it should appear in the ranking")
-    sensor: str = Field(min_length=1, max_length=16, description="lidar the trajectory was computed from (OS0, OS1, "
-                        "Velo, Avia, Hori)")
+    sequence: PlainText = Field(min_length=1, max_length=40, description="sequence name, e.g. Indoor06")
+    method: PlainText = Field(min_length=1, max_length=80,
+                              description="method name as it should appear in the ranking")
+    sensor: PlainText = Field(min_length=1, max_length=16, description="lidar the trajectory was computed from "
+                              "(OS0, OS1, Velo, Avia, Hori)")
     frame: Frame = Field("sensor", description="frame the poses describe: 'sensor' (the lidar's own frame; the "
                          "server applies the sensor->base_link extrinsic) or 'base_link'")
-    format: str | None = Field(None, max_length=32, description="file format; empty = detect")
-    paper_url: str | None = Field(None, max_length=500)
-    code_url: str | None = Field(None, max_length=500)
+    format: PlainText | None = Field(None, max_length=32, description="file format; empty = detect")
+    paper_url: PlainText | None = Field(None, max_length=500)
+    code_url: PlainText | None = Field(None, max_length=500)
     cpu_percent: float | None = Field(None, ge=0, le=10000, description="self-reported CPU, % of one core")
     ram_mb: float | None = Field(None, ge=0, le=1e7, description="self-reported RAM in MB")
     pose_rate_hz: float | None = Field(None, ge=0, le=1e5, description="self-reported pose output rate")
-    platform: str | None = Field(None, max_length=80, description="e.g. Intel PC, AGX MAX, NX 15W")
+    platform: PlainText | None = Field(None, max_length=80, description="e.g. Intel PC, AGX MAX, NX 15W")
 
     @field_validator("paper_url", "code_url")
     @classmethod
@@ -56,13 +120,13 @@ class SubmissionPatch(BaseModel):
 
     model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
 
-    method: str | None = Field(None, min_length=1, max_length=80)
-    paper_url: str | None = Field(None, max_length=500)
-    code_url: str | None = Field(None, max_length=500)
+    method: PlainText | None = Field(None, min_length=1, max_length=80)
+    paper_url: PlainText | None = Field(None, max_length=500)
+    code_url: PlainText | None = Field(None, max_length=500)
     cpu_percent: float | None = Field(None, ge=0, le=10000)
     ram_mb: float | None = Field(None, ge=0, le=1e7)
     pose_rate_hz: float | None = Field(None, ge=0, le=1e5)
-    platform: str | None = Field(None, max_length=80)
+    platform: PlainText | None = Field(None, max_length=80)
 
     @field_validator("paper_url", "code_url")
     @classmethod
@@ -97,27 +161,31 @@ class SubmissionOut(BaseModel):
     pose_rate_hz: float | None
     platform: str | None
     warnings: list[str]
-    created_at: datetime
+    created_at: UtcDatetime
     page_url: str
     viewer_url: str | None
 
 
 class TwinOut(BaseModel):
-    """What a digital-twin sequence was simulated with (its *.sim.json)."""
+    """What a digital-twin sequence was simulated with (its *.sim.json). For a twin whose ground truth is hidden
+    only what cannot regenerate the truth is sent: no seeds, config, file names (they carry the seed) or path
+    length (`redacted`: true)."""
 
     scene: str
-    scene_seed: int
-    seed: int
+    scene_seed: int | None
+    seed: int | None
     sensors: list[str]
-    resolution: str
+    resolution: str | None
     extrinsics: str = Field(description="published, nominal or perturbed: the extrinsics the twin used")
     mocap: bool
     gnss: bool
     path_length_m: float | None
     summary: str
     files: dict[str, str] = Field(description="bag, trajectory (ground truth), mesh, extrinsics, config: file "
-                                  "names in the sequence folder")
-    config: dict[str, Any] = Field(description="the full SimConfig (lidarbench simulate can repeat the run)")
+                                  "names in the sequence folder (empty when redacted)")
+    config: dict[str, Any] | None = Field(description="the full SimConfig (lidarbench simulate can repeat the "
+                                          "run); null when redacted")
+    redacted: bool = False
 
 
 class SequenceOut(BaseModel):
@@ -140,14 +208,15 @@ class SequenceOut(BaseModel):
 class SequencePatch(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    hidden_ground_truth: bool
+    hidden_ground_truth: StrictBool
 
 
 class JobCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    kind: str = Field(description="score, build-map, localize, groundtruth, calibrate (GET /api/jobs/kinds)")
-    sequence: str | None = None
+    kind: PlainText = Field(max_length=32, description="score, build-map, localize, groundtruth, calibrate "
+                            "(GET /api/jobs/kinds)")
+    sequence: PlainText | None = Field(None, max_length=40)
     params: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -162,16 +231,16 @@ class JobOut(BaseModel):
     progress: float
     stage: str | None
     message: str | None
-    log_tail: str
+    log_tail: str = Field(description="the job's last log lines (admins only; empty for others)")
     error: str | None
-    result: dict[str, Any] | None
-    artifacts_dir: str | None
+    result: dict[str, Any] | None = Field(description="what the job produced (admins only)")
+    artifacts_dir: str | None = Field(description="server folder of the job's outputs (admins only)")
     rerun_of: int | None
     cancel_requested: bool
-    pid: int | None = Field(description="worker process id while it runs")
-    created_at: datetime
-    started_at: datetime | None
-    finished_at: datetime | None
+    pid: int | None = Field(description="worker process id while it runs (admins only)")
+    created_at: UtcDatetime
+    started_at: UtcDatetime | None
+    finished_at: UtcDatetime | None
 
 
 class JobKindOut(BaseModel):

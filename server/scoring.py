@@ -15,10 +15,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from lidarbench.pipeline.diagnostics import InputError
+from lidarbench.pipeline.diagnostics import Finding, InputError, Severity
 from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.manifest import GroundTruthFile, Manifest
 from lidarbench.pipeline.trajectory.core import Trajectory
+from lidarbench.pipeline.trajectory.validate import UNUSABLE_ORIENTATION
 from lidarbench.server.catalog import Catalog
 
 FRAMES = ("sensor", "base_link")
@@ -92,8 +93,18 @@ def read_upload(upload: Upload) -> tuple[Trajectory, str, list[str]]:
     if not upload.data.strip():
         raise InputError.single("the file is empty", upload.filename)
     parsed = parse_trajectory(upload.data, upload.filename, upload.format or None)
+    if not parsed.trajectory.has_orientation:  # a zero or non-unit quaternion: refused, not scored position-only
+        raise InputError([_orientation_error(f) for f in parsed.findings if f.message.startswith(
+            UNUSABLE_ORIENTATION)] or [Finding(Severity.ERROR, "the orientations are not valid rotations",
+                                               upload.filename)])
     warnings = [str(f) for f in parsed.findings]
     return parsed.trajectory, str(parsed.format), warnings
+
+
+def _orientation_error(finding: Finding) -> Finding:
+    message = finding.message.split("; positions kept")[0]
+    return Finding(Severity.ERROR, f"{message}: every pose needs a unit quaternion (or rotation matrix)",
+                   finding.path, finding.line, finding.column)
 
 
 def sensor_extrinsic(catalog: Catalog, sequence: str, sensor: str) -> np.ndarray:

@@ -4,6 +4,14 @@ Environment variables (all optional):
   LIDARBENCH_DATA            data directory (default ./var)
   LIDARBENCH_DB              SQLAlchemy URL (default sqlite:///<data>/lidarbench.db, WAL mode)
   LIDARBENCH_DAILY_LIMIT     submissions per user per UTC day (default 10; 0 = unlimited)
+  LIDARBENCH_ADMIN_DAILY_LIMIT  submissions per admin per UTC day (default 100; 0 = unlimited)
+  LIDARBENCH_SESSION_HOURS   lifetime of a browser login (default 168 = one week)
+  LIDARBENCH_AUTH_FAILURES   failed logins / bad tokens per client (and per account) within
+                             LIDARBENCH_AUTH_WINDOW_S seconds (default 10 in 60) before answering 429
+  LIDARBENCH_HEADER_TIMEOUT_S  seconds a client may take to send a request's headers (default 10)
+  LIDARBENCH_BODY_TIMEOUT_S  longest pause inside a request body, in seconds (default 30)
+  LIDARBENCH_KEEP_ALIVE_S    idle keep-alive connections are closed after this many seconds (default 5)
+  LIDARBENCH_MAX_CONNECTIONS connections and requests at once; beyond it new requests get 503 (default 200)
   LIDARBENCH_MAX_UPLOAD_MB   largest accepted trajectory file in MB (default 20)
   LIDARBENCH_VIEWER_URL      base URL of the viser viewer, e.g. http://localhost:8080/ (default: no link)
   LIDARBENCH_WORKERS         job worker processes running at once (default 1)
@@ -25,6 +33,14 @@ _ENV = {
     "data_dir": "LIDARBENCH_DATA",
     "db_url": "LIDARBENCH_DB",
     "daily_limit": "LIDARBENCH_DAILY_LIMIT",
+    "admin_daily_limit": "LIDARBENCH_ADMIN_DAILY_LIMIT",
+    "session_hours": "LIDARBENCH_SESSION_HOURS",
+    "auth_failures": "LIDARBENCH_AUTH_FAILURES",
+    "auth_window_s": "LIDARBENCH_AUTH_WINDOW_S",
+    "header_timeout_s": "LIDARBENCH_HEADER_TIMEOUT_S",
+    "body_timeout_s": "LIDARBENCH_BODY_TIMEOUT_S",
+    "keep_alive_s": "LIDARBENCH_KEEP_ALIVE_S",
+    "max_connections": "LIDARBENCH_MAX_CONNECTIONS",
     "max_upload_mb": "LIDARBENCH_MAX_UPLOAD_MB",
     "viewer_url": "LIDARBENCH_VIEWER_URL",
     "workers": "LIDARBENCH_WORKERS",
@@ -41,6 +57,18 @@ class Settings:
     host: str = "127.0.0.1"
     port: int = 8000
     daily_limit: int = 10
+    # Admins are trusted, but an admin token that leaks must not be able to tune a method to the test set.
+    admin_daily_limit: int = 100
+    session_hours: float = 168.0
+    # 10 failures a minute lets a person mistype a token several times; a guesser gets 10 tries a minute.
+    auth_failures: int = 10
+    auth_window_s: float = 60.0
+    # A slow client holds a file descriptor: headers must arrive within header_timeout_s of the connection (or
+    # of the previous response); a body may pause at most body_timeout_s (uploads are at most a few MB).
+    header_timeout_s: float = 10.0
+    body_timeout_s: float = 30.0
+    keep_alive_s: int = 5
+    max_connections: int = 200  # well under the usual 1024 open files per process
     max_upload_mb: float = 20.0
     viewer_url: str | None = None
     workers: int = 1

@@ -2,21 +2,27 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
 from lidarbench.pipeline.diagnostics import InputError
 from lidarbench.pipeline.errors import LidarbenchError
+from lidarbench.pipeline.evaluation import AlignmentError, AssociationError
 from lidarbench.pipeline.manifest import Manifest
 from lidarbench.pipeline.trajectory.formats import FORMAT_NAMES
-from lidarbench.server.catalog import Catalog, lidar_keys
-from lidarbench.server.models import Submission, User, utcnow
-from lidarbench.server.schemas import SubmissionMeta
+from lidarbench.server.catalog import Catalog, is_hidden, lidar_keys
+from lidarbench.server.models import Submission, UploadReservation, User, utcnow
+from lidarbench.server.schemas import SubmissionMeta, text_problem
 from lidarbench.server.scoring import NotScorable, Upload, score_upload, sha256
 from lidarbench.server.settings import Settings
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
+
+# A reservation lives while its upload is scored (seconds); one older than this was left by a server that died
+# mid-upload and no longer holds a slot.
+RESERVATION_TTL = timedelta(minutes=10)
 
 
 @dataclass
@@ -31,7 +37,11 @@ class FieldErrors(LidarbenchError):
 
 
 class LimitExceeded(LidarbenchError):
-    """Daily submission limit reached (HTTP 429)."""
+    """Daily submission limit reached (HTTP 429 with Retry-After: the seconds until the next UTC day)."""
+
+    def __init__(self, message: str, retry_after: int) -> None:
+        super().__init__(message)
+        self.retry_after = retry_after
 
 
 class NotAllowed(LidarbenchError):
@@ -42,22 +52,52 @@ def day_start(now: datetime) -> datetime:
     return now.replace(hour=0, minute=0, second=0, microsecond=0)
 
 
-def submissions_today(session: Session, user: User) -> int:
+def submissions_today(session: Session, user: User | int) -> int:
     """Counted over the UTC day; deleted submissions count too, or deleting would reset the limit."""
     since = day_start(utcnow())
+    user_id = user if isinstance(user, int) else user.id
     return int(session.scalar(select(func.count(Submission.id)).where(
-        Submission.user_id == user.id, Submission.created_at >= since)) or 0)
+        Submission.user_id == user_id, Submission.created_at >= since)) or 0)
 
 
-def check_limit(session: Session, settings: Settings, user: User) -> None:
-    if settings.daily_limit <= 0 or user.is_admin:
-        return
-    used = submissions_today(session, user)
-    if used >= settings.daily_limit:
+def daily_limit(settings: Settings, user: User) -> int:
+    """Submissions `user` may make per UTC day (0: unlimited); admins have their own, larger limit."""
+    return settings.admin_daily_limit if user.is_admin else settings.daily_limit
+
+
+def reserve_slot(session: Session, settings: Settings, user: User) -> int | None:
+    """Count today's submissions and take a slot in one transaction; the reservation's id (None: no limit).
+
+    The user's row is updated first: PostgreSQL then holds that row's lock and SQLite its database write lock
+    until the commit, so concurrent uploads of one user count one after another (counting, scoring and then
+    inserting let 30 of 30 simultaneous uploads through a limit of 20). Scoring runs after the commit, with
+    the slot held by the reservation row."""
+    limit, user_id = daily_limit(settings, user), user.id
+    if limit <= 0:
+        return None
+    session.rollback()  # a fresh transaction that starts with the lock
+    session.execute(update(User).where(User.id == user_id).values(is_admin=User.is_admin))
+    now = utcnow()
+    held = session.scalar(select(func.count(UploadReservation.id)).where(
+        UploadReservation.user_id == user_id, UploadReservation.created_at > now - RESERVATION_TTL)) or 0
+    used = submissions_today(session, user_id) + int(held)
+    if used >= limit:
+        session.rollback()
         reset = day_start(datetime.now(timezone.utc)) + timedelta(days=1)
+        wait = max(1, int((reset - datetime.now(timezone.utc)).total_seconds()))
         raise LimitExceeded(
-            f"daily submission limit reached: {used} of {settings.daily_limit} today; the limit keeps the "
-            f"test set from being tuned to. Try again after {reset:%Y-%m-%d %H:%M} UTC")
+            f"daily submission limit reached: {used} of {limit} today; the limit keeps the test set from being "
+            f"tuned to. Try again after {reset:%Y-%m-%d %H:%M} UTC", wait)
+    reservation = UploadReservation(user_id=user_id, created_at=now)
+    session.add(reservation)
+    session.commit()
+    return reservation.id
+
+
+def release_slot(session: Session, reservation: int | None) -> None:
+    """Give the slot back (the upload was refused) or drop it once its submission row is in the same commit."""
+    if reservation is not None:
+        session.execute(delete(UploadReservation).where(UploadReservation.id == reservation))
 
 
 def check_meta(catalog: Catalog, meta: SubmissionMeta) -> SubmissionMeta:
@@ -94,15 +134,30 @@ def create_submission(session: Session, settings: Settings, manifest: Manifest, 
                       meta: SubmissionMeta, filename: str, data: bytes, enforce_limit: bool = True) -> Submission:
     catalog = Catalog.load(manifest, settings.data_dir)
     meta = check_meta(catalog, meta)
-    if enforce_limit:
-        check_limit(session, settings, user)
+    problem = text_problem(filename or "")
+    if problem:
+        raise FieldErrors({"file": f"the file name {problem}"})
+    reservation = reserve_slot(session, settings, user) if enforce_limit else None
+    try:
+        sub = _score_and_store(session, catalog, user, meta, filename, data, reservation)
+    except BaseException:
+        session.rollback()
+        release_slot(session, reservation)
+        session.commit()
+        raise
+    return sub
+
+
+def _score_and_store(session: Session, catalog: Catalog, user: User, meta: SubmissionMeta, filename: str,
+                     data: bytes, reservation: int | None) -> Submission:
     upload = Upload(data, (filename or "trajectory.txt")[-255:], meta.format, meta.sensor, meta.frame)
     try:
         score = score_upload(catalog, meta.sequence, upload)
     except InputError as e:
         raise file_errors(e, data) from None
     except ValueError as e:  # EvaluationError and friends: valid file, but not scorable against this GT
-        raise FieldErrors({"file": f"{filename}: {e}"}) from None
+        message = evaluation_message(e, is_hidden(session, meta.sequence))
+        raise FieldErrors({"file": f"{filename}: {message}"}) from None
     sub = Submission(
         user_id=user.id, sequence=meta.sequence, method=meta.method, sensor=meta.sensor, frame=meta.frame,
         filename=upload.filename, format=score.format, raw=data, raw_sha256=sha256(data),
@@ -111,8 +166,30 @@ def create_submission(session: Session, settings: Settings, manifest: Manifest, 
     )
     score.apply_to(sub)
     session.add(sub)
+    release_slot(session, reservation)  # the submission takes the slot in the same commit
     session.commit()
     return sub
+
+
+def evaluation_message(error: ValueError, hidden: bool) -> str:
+    """What the web says when a valid file cannot be scored. Never the CLI's flags (a web user cannot pass
+    them), and for hidden ground truth nothing about the reference (its pose count or time span)."""
+    if isinstance(error, AssociationError) and error.estimate is not None:
+        est = error.estimate
+        around = "" if hidden or error.reference is None else (
+            f" (the ground truth spans {error.reference.first:.6f} .. {error.reference.last:.6f} s)")
+        return (f"no stamp of the trajectory ({est.poses} poses, {est.first:.6f} .. {est.last:.6f} s) matches a "
+                f"ground-truth stamp within {error.max_diff} s{around}: give the stamps in the sequence's time, in "
+                "seconds since the epoch as in the bag")
+    if isinstance(error, AlignmentError):
+        return ("the matched positions are degenerate (collinear or a single point), so the SE(3) alignment the "
+                "leaderboard uses is not defined; upload a trajectory that moves in more than one direction")
+    if hidden:
+        return "the trajectory cannot be scored against the hidden ground truth of this sequence"
+    text = str(error)
+    if "--" in text:  # a hint written for the command line
+        text = "; ".join(p for p in re.split(r"\s*(?:;|—)\s*", text) if "--" not in p) or "cannot be scored"
+    return text
 
 
 def file_errors(error: InputError, data: bytes) -> FieldErrors:

@@ -2,24 +2,27 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, HTTPException, Query, Request
 from lidarbench.server.deps import MAX_ID, AdminUser, CatalogDep, CurrentUser, IdPath, SessionDep, SettingsDep
 from lidarbench.server.jobs.kinds import job_kinds
 from lidarbench.server.jobs.store import create_job, request_cancel, rerun
-from lidarbench.server.models import Job, Submission
-from lidarbench.server.schemas import ErrorOut, JobCreate, JobKindOut, JobOut
+from lidarbench.server.models import Job, Submission, User
+from lidarbench.server.schemas import JobCreate, JobKindOut, JobOut, error_responses
 from lidarbench.server.views import job_out, sequence_or_404
 from sqlalchemy import select
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
-ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorOut} for c in (401, 403, 404, 409, 422)}
+JobStatus = Literal["queued", "starting", "running", "succeeded", "failed", "cancelled", "interrupted"]
+ADMIN_ONLY = error_responses(401, 403, 404, 409, 422, 429)
 
 
-def _job_or_404(session: SessionDep, job_id: IdPath) -> Job:
+def _job_or_404(session: SessionDep, job_id: IdPath, user: User | None = None) -> Job:
+    """The job; for a user who is not an admin, only one of their own (others' are a 404, not a 403: the ids
+    of other people's jobs are not confirmed either)."""
     job = session.get(Job, job_id)
-    if job is None:
+    if job is None or (user is not None and not user.is_admin and job.user_id != user.id):
         raise HTTPException(404, f"no job {job_id}; list them with GET /api/jobs")
     return job
 
@@ -39,15 +42,19 @@ def list_kinds(settings: SettingsDep) -> list[JobKindOut]:
     return out
 
 
-@router.get("", response_model=list[JobOut], responses=ERRORS)
-def list_jobs(_user: CurrentUser, session: SessionDep, status: str | None = None, limit: int = 100) -> list[JobOut]:
-    query = select(Job).order_by(Job.id.desc()).limit(max(1, min(limit, 1000)))
+@router.get("", response_model=list[JobOut], responses=error_responses(401, 422, 429))
+def list_jobs(user: CurrentUser, session: SessionDep, status: JobStatus | None = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[JobOut]:
+    """Admins: every job. Others: their own jobs only, without server paths, PIDs or logs."""
+    query = select(Job).order_by(Job.id.desc()).limit(limit)
     if status:
         query = query.where(Job.status == status)
-    return [job_out(j) for j in session.scalars(query)]
+    if not user.is_admin:
+        query = query.where(Job.user_id == user.id)
+    return [job_out(j, admin=user.is_admin) for j in session.scalars(query)]
 
 
-@router.post("", response_model=JobOut, status_code=202, responses=ERRORS)
+@router.post("", response_model=JobOut, status_code=202, responses=ADMIN_ONLY)
 def start_job(body: JobCreate, request: Request, admin: AdminUser, session: SessionDep, settings: SettingsDep,
               catalog: CatalogDep) -> JobOut:
     """Queue a job; it runs in a worker process. Poll GET /api/jobs/{id} for progress. The sequence may be
@@ -66,7 +73,7 @@ def start_job(body: JobCreate, request: Request, admin: AdminUser, session: Sess
         _check_score_params(session, body.params, sequence)
     job = create_job(session, kind.name, sequence, body.params, admin.id)
     _wake(request)
-    return job_out(job)
+    return job_out(job, admin=True)
 
 
 def _check_score_params(session: SessionDep, params: dict[str, Any], sequence: str | None) -> None:
@@ -78,22 +85,22 @@ def _check_score_params(session: SessionDep, params: dict[str, Any], sequence: s
         raise HTTPException(422, f"params.submission_id {sub_id!r} is not an existing submission id")
 
 
-@router.get("/{job_id}", response_model=JobOut, responses=ERRORS)
-def get_job(job_id: IdPath, _user: CurrentUser, session: SessionDep) -> JobOut:
-    return job_out(_job_or_404(session, job_id))
+@router.get("/{job_id}", response_model=JobOut, responses=error_responses(401, 404, 422, 429))
+def get_job(job_id: IdPath, user: CurrentUser, session: SessionDep) -> JobOut:
+    return job_out(_job_or_404(session, job_id, user), admin=user.is_admin)
 
 
-@router.post("/{job_id}/cancel", response_model=JobOut, responses=ERRORS)
+@router.post("/{job_id}/cancel", response_model=JobOut, responses=ADMIN_ONLY)
 def cancel_job(job_id: IdPath, _admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
     """Queued: cancelled at once. Running: asked to stop; terminated after the grace period if it does not."""
     job = request_cancel(session, _job_or_404(session, job_id))
     _wake(request)
-    return job_out(job)
+    return job_out(job, admin=True)
 
 
-@router.post("/{job_id}/rerun", response_model=JobOut, status_code=202, responses=ERRORS)
+@router.post("/{job_id}/rerun", response_model=JobOut, status_code=202, responses=ADMIN_ONLY)
 def rerun_job(job_id: IdPath, admin: AdminUser, session: SessionDep, request: Request) -> JobOut:
     """Run a finished, failed, cancelled or interrupted job again (a new job; rerun_of names this one)."""
     job = rerun(session, _job_or_404(session, job_id), admin.id)
     _wake(request)
-    return job_out(job)
+    return job_out(job, admin=True)

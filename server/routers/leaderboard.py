@@ -7,7 +7,7 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Query
 from lidarbench.server import leaderboard as lb
 from lidarbench.server.deps import CatalogDep, SessionDep, SettingsDep
-from lidarbench.server.schemas import LeaderboardOut, LeaderboardRowOut
+from lidarbench.server.schemas import LeaderboardOut, LeaderboardRowOut, error_responses
 
 router = APIRouter(prefix="/api/leaderboard", tags=["leaderboard"])
 
@@ -37,7 +37,7 @@ def row_out(row: lb.Row, settings: SettingsDep) -> LeaderboardRowOut:
     return LeaderboardRowOut(**data)
 
 
-@router.get("", response_model=LeaderboardOut)
+@router.get("", response_model=LeaderboardOut, responses=error_responses(404, 422))
 def get_leaderboard(
     session: SessionDep, settings: SettingsDep, catalog: CatalogDep,
     sequence: str = Query(lb.OVERALL, description="a sequence name, or 'overall'"),

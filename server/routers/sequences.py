@@ -7,7 +7,7 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import PlainTextResponse
 from lidarbench.server.catalog import hidden_sequences, is_hidden, set_hidden
 from lidarbench.server.deps import AdminUser, CatalogDep, SessionDep, SettingsDep
-from lidarbench.server.schemas import SequenceOut, SequencePatch
+from lidarbench.server.schemas import SequenceOut, SequencePatch, error_responses
 from lidarbench.server.scoring import NotScorable, load_ground_truth
 from lidarbench.server.views import sequence_or_404, sequence_out, sequences_out
 
@@ -20,13 +20,13 @@ def list_sequences(session: SessionDep, settings: SettingsDep, catalog: CatalogD
     return sequences_out(catalog, settings, hidden_sequences(session))
 
 
-@router.get("/{name}", response_model=SequenceOut)
+@router.get("/{name}", response_model=SequenceOut, responses=error_responses(404))
 def get_sequence(name: str, session: SessionDep, settings: SettingsDep, catalog: CatalogDep) -> SequenceOut:
     seq = sequence_or_404(catalog, name)
     return sequence_out(seq, settings, hidden_sequences(session), catalog.twin(seq.name))
 
 
-@router.patch("/{name}", response_model=SequenceOut)
+@router.patch("/{name}", response_model=SequenceOut, responses=error_responses(401, 403, 404, 422, 429))
 def patch_sequence(name: str, patch: SequencePatch, _admin: AdminUser, session: SessionDep,
                    settings: SettingsDep, catalog: CatalogDep) -> SequenceOut:
     """Admin: hide a sequence's ground truth (it is still scored on the server, never served)."""
@@ -36,7 +36,8 @@ def patch_sequence(name: str, patch: SequencePatch, _admin: AdminUser, session: 
 
 
 @router.get("/{name}/groundtruth", response_class=PlainTextResponse,
-            responses={200: {"content": {"text/plain": {}}, "description": "TUM file: stamp x y z qx qy qz qw"}})
+            responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}},
+                             "description": "TUM file: stamp x y z qx qy qz qw"}, **error_responses(403, 404, 409)})
 def get_ground_truth(name: str, session: SessionDep, catalog: CatalogDep) -> PlainTextResponse:
     """The ground truth used for scoring, as a TUM file (not for hidden-ground-truth sequences)."""
     seq = sequence_or_404(catalog, name)

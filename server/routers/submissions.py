@@ -7,21 +7,19 @@ from typing import Annotated, Any
 from fastapi import APIRouter, File, Form, HTTPException, Response, UploadFile
 from fastapi.concurrency import run_in_threadpool
 from lidarbench.server.catalog import is_hidden
-from lidarbench.server.deps import CurrentUser, IdPath, ManifestDep, SessionDep, SettingsDep
+from lidarbench.server.deps import CurrentUser, IdPath, ManifestDep, OptionalUser, SessionDep, SettingsDep
 from lidarbench.server.forms import meta_from_fields, read_limited
-from lidarbench.server.schemas import ErrorOut, SubmissionOut, SubmissionPatch
+from lidarbench.server.schemas import SubmissionOut, SubmissionPatch, error_responses
 from lidarbench.server.submitting import FieldErrors, check_owner, create_submission, list_for, soft_delete
-from lidarbench.server.views import submission_or_404, submission_out
+from lidarbench.server.views import finite_json, redact_for, submission_or_404, submission_out
 
 router = APIRouter(prefix="/api/submissions", tags=["submissions"])
 
-ERRORS: dict[int | str, dict[str, Any]] = {
-    401: {"model": ErrorOut}, 403: {"model": ErrorOut}, 404: {"model": ErrorOut}, 413: {"model": ErrorOut},
-    422: {"model": ErrorOut}, 429: {"model": ErrorOut},
-}
+OWNER_ONLY = error_responses(401, 403, 404, 422, 429)
 
 
-@router.post("", response_model=SubmissionOut, status_code=201, responses=ERRORS)
+@router.post("", response_model=SubmissionOut, status_code=201,
+             responses=error_responses(400, 401, 403, 409, 413, 422, 429))
 async def upload(
     user: CurrentUser, session: SessionDep, settings: SettingsDep, manifest: ManifestDep,
     file: Annotated[UploadFile, File(description="trajectory file: TUM, TIERS CSV, FAST-LIO CSV, KITTI, EuRoC")],
@@ -37,23 +35,27 @@ async def upload(
         code_url=code_url, cpu_percent=cpu_percent, ram_mb=ram_mb, pose_rate_hz=pose_rate_hz, platform=platform))
     filename, data = await read_limited(file, settings.max_upload_bytes)
     sub = await run_in_threadpool(create_submission, session, settings, manifest, user, meta, filename, data)
-    return submission_out(sub, settings)
+    return submission_out(sub, settings, redact=redact_for(session, user, sub.sequence))
 
 
-@router.get("", response_model=list[SubmissionOut], responses=ERRORS)
+@router.get("", response_model=list[SubmissionOut], responses=error_responses(401, 422, 429))
 def list_submissions(user: CurrentUser, session: SessionDep, settings: SettingsDep,
                      all: bool = False) -> list[SubmissionOut]:
     """Your own submissions; admins with ?all=true: everyone's, deleted ones included."""
-    return [submission_out(s, settings) for s in list_for(session, user, everyone=all)]
+    return [submission_out(s, settings, redact=redact_for(session, user, s.sequence))
+            for s in list_for(session, user, everyone=all)]
 
 
-@router.get("/{submission_id}", response_model=SubmissionOut, responses=ERRORS)
-def get_submission(submission_id: IdPath, session: SessionDep, settings: SettingsDep) -> SubmissionOut:
-    """The scores as the leaderboard shows them (public, like the ranking)."""
-    return submission_out(submission_or_404(session, submission_id), settings)
+@router.get("/{submission_id}", response_model=SubmissionOut, responses=error_responses(401, 404, 422, 429))
+def get_submission(submission_id: IdPath, user: OptionalUser, session: SessionDep,
+                   settings: SettingsDep) -> SubmissionOut:
+    """The scores as the leaderboard shows them (public, like the ranking). For a hidden-ground-truth sequence
+    only the leaderboard's figures: no matched count, evaluation notes or a diverged run's figures."""
+    sub = submission_or_404(session, submission_id)
+    return submission_out(sub, settings, redact=redact_for(session, user, sub.sequence))
 
 
-@router.get("/{submission_id}/score", responses=ERRORS)
+@router.get("/{submission_id}/score", responses=error_responses(403, 404, 422))
 def get_score(submission_id: IdPath, session: SessionDep) -> dict[str, Any]:
     """The full evaluation: statistics, per-pose errors, matched stamps, aligned estimate, reference.
     Not served for sequences whose ground truth is hidden."""
@@ -61,10 +63,12 @@ def get_score(submission_id: IdPath, session: SessionDep) -> dict[str, Any]:
     if is_hidden(session, sub.sequence):
         raise HTTPException(403, f"{sub.sequence} has hidden ground truth: only the summary statistics are "
                                  f"public (GET /api/submissions/{sub.id})")
-    return sub.score or {}
+    return finite_json(sub.score or {})  # type: ignore[no-any-return]
 
 
-@router.get("/{submission_id}/file", responses=ERRORS)
+@router.get("/{submission_id}/file", response_class=Response, responses={
+    200: {"content": {"text/plain": {"schema": {"type": "string"}}}, "description": "the file as uploaded"},
+    **OWNER_ONLY})
 def get_file(submission_id: IdPath, user: CurrentUser, session: SessionDep) -> Response:
     """The uploaded file as it was received (owner or admin)."""
     sub = submission_or_404(session, submission_id)
@@ -74,7 +78,7 @@ def get_file(submission_id: IdPath, user: CurrentUser, session: SessionDep) -> R
                     headers={"Content-Disposition": f'attachment; filename="{safe}"'})
 
 
-@router.patch("/{submission_id}", response_model=SubmissionOut, responses=ERRORS)
+@router.patch("/{submission_id}", response_model=SubmissionOut, responses=OWNER_ONLY)
 def edit_submission(submission_id: IdPath, patch: SubmissionPatch, user: CurrentUser, session: SessionDep,
                     settings: SettingsDep) -> SubmissionOut:
     """Change the name, links or self-reported resources (owner or admin); the file and score stay."""
@@ -86,10 +90,10 @@ def edit_submission(submission_id: IdPath, patch: SubmissionPatch, user: Current
     for name, value in changes.items():
         setattr(sub, name, value)
     session.commit()
-    return submission_out(sub, settings)
+    return submission_out(sub, settings, redact=redact_for(session, user, sub.sequence))
 
 
-@router.delete("/{submission_id}", status_code=204, responses=ERRORS)
+@router.delete("/{submission_id}", status_code=204, response_class=Response, responses=OWNER_ONLY)
 def delete_submission(submission_id: IdPath, user: CurrentUser, session: SessionDep) -> Response:
     """Remove from the ranking and every page (owner or admin). The row is kept for the daily limit."""
     soft_delete(session, user, submission_or_404(session, submission_id))
