@@ -49,6 +49,7 @@ def serve(settings: Settings, viewer_port: int | None = 8080) -> int:
     import uvicorn
 
     from lidarbench.server.app import create_app
+    from lidarbench.server.connections import MAX_HEADER_BYTES, protocol_class
 
     viewer = None
     if viewer_port is not None and settings.viewer_url is None:
@@ -66,7 +67,10 @@ def serve(settings: Settings, viewer_port: int | None = 8080) -> int:
     if settings.viewer_url:
         print(f"lidarbench: 3D viewer          {settings.viewer_url}", flush=True)
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning",
+                    http=protocol_class(settings.header_timeout_s, settings.body_timeout_s),
+                    timeout_keep_alive=settings.keep_alive_s, limit_concurrency=settings.max_connections,
+                    h11_max_incomplete_event_size=MAX_HEADER_BYTES)
     finally:
         if viewer is not None:
             viewer.stop()
