@@ -6,21 +6,29 @@ from __future__ import annotations
 from typing import Any
 from urllib.parse import urlencode
 
-import numpy as np
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from lidarbench.pipeline.diagnostics import InputError
 from lidarbench.server import leaderboard as lb
 from lidarbench.server import svg
-from lidarbench.server.accounts import user_for_token
 from lidarbench.server.catalog import Catalog, hidden_sequences, lidar_keys
-from lidarbench.server.deps import TOKEN_COOKIE, CatalogDep, IdPath, SessionDep, SettingsDep, request_token
+from lidarbench.server.deps import (
+    CatalogDep,
+    IdPath,
+    SessionDep,
+    SettingsDep,
+    check_same_origin,
+    end_login,
+    request_user,
+    start_login,
+    token_login,
+)
 from lidarbench.server.forms import meta_from_fields, read_limited
 from lidarbench.server.models import User
 from lidarbench.server.pages import templates
 from lidarbench.server.routers.leaderboard import parse_query, row_out
-from lidarbench.server.schemas import SubmissionMeta
+from lidarbench.server.schemas import SubmissionMeta, text_problem
 from lidarbench.server.scoring import FRAMES, Upload, read_upload
 from lidarbench.server.submitting import (
     FieldErrors,
@@ -32,7 +40,7 @@ from lidarbench.server.submitting import (
     list_for,
     soft_delete,
 )
-from lidarbench.server.views import submission_or_404, submission_out
+from lidarbench.server.views import redact_for, submission_or_404, submission_out
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
 TEMPLATES = templates()
@@ -41,8 +49,7 @@ MODALITIES = ("spinning", "solid-state")
 
 
 def page_user(request: Request, session: SessionDep) -> User | None:
-    token = request_token(request)
-    return user_for_token(session, token) if token else None
+    return request_user(request, session)
 
 
 def render(request: Request, name: str, status: int = 200, **context: Any) -> HTMLResponse:
@@ -84,14 +91,16 @@ def submission_page(submission_id: IdPath, request: Request, session: SessionDep
     hidden = sub.sequence.lower() in hidden_sequences(session)
     plots = {}
     score = sub.score or {}
-    if not hidden and score.get("errors"):
-        stamps, errors = np.asarray(score["stamps"]), np.asarray(score["errors"])
-        plots["errors"] = svg.error_over_time(stamps, errors)
-        plots["paths"] = svg.xy_paths(np.asarray(score["ref_positions"]), np.asarray(score["est_positions"]))
+    if not hidden and score.get("errors"):  # svg copes with nulls and non-finite values of a diverged run
+        plots["errors"] = svg.error_over_time(score.get("stamps") or [], score["errors"])
+        plots["paths"] = svg.xy_paths(score.get("ref_positions"), score.get("est_positions") or [])
     user = page_user(request, session)
     can_edit = user is not None and (user.is_admin or user.id == sub.user_id)
-    stats = {k: score.get(k) for k in ("rmse", "mean", "median", "std", "min", "max")}
-    return render(request, "submission.html", sub=sub, out=submission_out(sub, settings), hidden=hidden,
+    redact = redact_for(session, user, sub.sequence)
+    # hidden ground truth: only the leaderboard's figures (median/min/max per upload would be an APE oracle)
+    stats = {k: None if redact else score.get(k) for k in ("rmse", "mean", "median", "std", "min", "max")}
+    return render(request, "submission.html", sub=sub, out=submission_out(sub, settings, redact=redact),
+                  hidden=hidden, redact=redact,
                   plots=plots, stats=stats, score=score, user=user, can_edit=can_edit,
                   seq=catalog.find(sub.sequence))  # None once a twin's folder is gone
 
@@ -115,9 +124,9 @@ def submit_form(request: Request, session: SessionDep, catalog: CatalogDep, sequ
 async def submit_post(request: Request, session: SessionDep, settings: SettingsDep,
                       catalog: CatalogDep) -> Response:
     form = await request.form()
-    values = {k: v for k, v in form.items() if isinstance(v, str)}
-    token = (values.get("token") or "").strip() or request_token(request)
-    user = user_for_token(session, token) if token else None
+    values = {k: v for k, v in form.items() if isinstance(v, str) and k != "token"}  # never written back
+    token = str(form.get("token") or "").strip() or None
+    user = token_login(request, session, token) if token else page_user(request, session)
     ctx = _form_context(catalog, values, user)
     try:
         meta, filename, data = await _checked_form(form, values, token, user, settings.max_upload_bytes)
@@ -128,8 +137,8 @@ async def submit_post(request: Request, session: SessionDep, settings: SettingsD
     except LimitExceeded as e:
         return render(request, "submit.html", status=429, **{**ctx, "errors": {"form": str(e)}})
     response = RedirectResponse(f"/submissions/{sub.id}", status_code=303)
-    if values.get("token"):
-        response.set_cookie(TOKEN_COOKIE, values["token"].strip(), httponly=True, samesite="lax")
+    if token:
+        start_login(request, response, session, settings, user)
     return response
 
 
@@ -170,22 +179,28 @@ def login_form(request: Request, session: SessionDep, next: str = "/my") -> HTML
 
 
 @router.post("/login", response_class=HTMLResponse)
-async def login_post(request: Request, session: SessionDep) -> Response:
+async def login_post(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
+    if request.headers.get("origin"):  # a login posted from another site would log this browser in
+        check_same_origin(request)
     form = await request.form()
     token = str(form.get("token") or "").strip()
+    name = str(form.get("name") or "").strip() or None
     target = _safe_next(str(form.get("next") or "/my"))
-    if not token or user_for_token(session, token) is None:
+    user = token_login(request, session, token, name) if token else None
+    if user is None:
         return render(request, "login.html", status=401, user=None, next=target,
-                      error="that token is not valid; ask an admin for one (`lidarbench user add NAME`)")
+                      error="that token is not valid" + (f" for user {name}" if name else "")
+                      + "; ask an admin for one (`lidarbench user add NAME`)")
     response = RedirectResponse(target, status_code=303)
-    response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="lax")
+    start_login(request, response, session, settings, user)
     return response
 
 
 @router.post("/logout")
-def logout() -> Response:
+def logout(request: Request, session: SessionDep) -> Response:
+    check_same_origin(request)
     response = RedirectResponse("/leaderboard", status_code=303)
-    response.delete_cookie(TOKEN_COOKIE)
+    end_login(request, response, session)
     return response
 
 
@@ -194,8 +209,8 @@ def my_submissions(request: Request, session: SessionDep, settings: SettingsDep)
     user = page_user(request, session)
     if user is None:
         return RedirectResponse("/login?next=/my", status_code=303)
-    subs = [submission_out(s, settings) for s in list_for(session, user, everyone=user.is_admin)
-            if s.deleted_at is None]
+    subs = [submission_out(s, settings, redact=redact_for(session, user, s.sequence))
+            for s in list_for(session, user, everyone=user.is_admin) if s.deleted_at is None]
     return render(request, "my.html", user=user, subs=subs)
 
 
@@ -222,6 +237,8 @@ async def edit_from_page(submission_id: IdPath, request: Request, session: Sessi
     name = str(form.get("method") or "").strip()
     if not name or len(name) > 80:
         raise HTTPException(422, "the method name must be 1-80 characters")
+    if text_problem(name):
+        raise HTTPException(422, f"method: {text_problem(name)}")
     sub.method = name
     session.commit()
     return RedirectResponse(f"/submissions/{sub.id}", status_code=303)
@@ -244,7 +261,10 @@ def jobs_page(request: Request, session: SessionDep, settings: SettingsDep, cata
     user = page_user(request, session)
     if user is None:
         return RedirectResponse("/login?next=/jobs", status_code=303)
-    jobs = [job_out(j) for j in session.scalars(select(Job).order_by(Job.id.desc()).limit(50))]
+    query = select(Job).order_by(Job.id.desc()).limit(50)
+    if not user.is_admin:  # others see only their own jobs, without server paths, PIDs or logs
+        query = query.where(Job.user_id == user.id)
+    jobs = [job_out(j, admin=user.is_admin) for j in session.scalars(query)]
     kinds = [(k, k.available()) for k in job_kinds(settings.extra_job_kinds).values()]
     return render(request, "jobs.html", user=user, jobs=jobs, kinds=kinds, sequences=catalog.sequences,
                   busy=any(j.status in ACTIVE for j in jobs), error=None)
