@@ -132,7 +132,11 @@ def end_login(request: Request, response: Response, session: Session) -> None:
 
 
 def optional_user(request: Request, session: SessionDep) -> User | None:
-    return request_user(request, session)
+    user = request_user(request, session)
+    # End the lookup's transaction: it would hold a pooled connection through the whole request (an upload
+    # is scored for seconds), and 16 concurrent uploads exhausted SQLAlchemy's default pool of 5 + 10.
+    session.commit()
+    return user
 
 
 def require_user(user: Annotated[User | None, Depends(optional_user)]) -> User:

@@ -11,7 +11,9 @@ from lidarbench.pipeline.evaluation.errors import EvaluationError
 from lidarbench.server.jobs.store import JobStateError
 from lidarbench.server.scoring import NotScorable
 from lidarbench.server.submitting import FieldErrors, LimitExceeded, NotAllowed
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 
 def _json(status: int, detail: str, errors: list[dict[str, object]] | None = None,
@@ -83,7 +85,19 @@ def _http(request: Request, exc: Exception) -> Response:
     return _json(exc.status_code, detail, None, request, getattr(exc, "headers", None))
 
 
+def _busy(request: Request, exc: Exception) -> Response:
+    """No database connection came free in time: the server is overloaded, not the request wrong."""
+    return _json(503, "the server is busy; try again in a few seconds", None, request, {"Retry-After": "5"})
+
+
+def _gone(_: Request, exc: Exception) -> Response:
+    """The client went away mid-request (or was cut off by the read deadline): nobody reads this answer."""
+    return Response(status_code=400)
+
+
 def install(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(LidarbenchError, _domain)
     app.add_exception_handler(StarletteHTTPException, _http)
+    app.add_exception_handler(PoolTimeout, _busy)
+    app.add_exception_handler(ClientDisconnect, _gone)
