@@ -10,13 +10,18 @@ from sqlalchemy.orm import Session, sessionmaker
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 
 
+# Sync handlers run on anyio's thread pool (40 threads): with a pool as large, a handler never waits for a
+# connection another thread holds (the default 5 + 10 gave 503s to 30 concurrent uploads on a loaded machine).
+POOL = {"pool_size": 5, "max_overflow": 45, "pool_timeout": 60}
+
+
 def make_engine(url: str) -> Engine:
     """An engine; SQLite files get WAL mode, foreign keys and a busy timeout (worker processes write too)."""
     if url.startswith("sqlite"):
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, **POOL)
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, **POOL)
 
 
 def _sqlite_pragmas(dbapi_connection: object, _record: object) -> None:

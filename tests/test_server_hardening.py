@@ -394,3 +394,18 @@ def test_nothing_stored_was_lost_and_the_log_has_no_tracebacks(server):
     assert len(rows) >= LIMIT + 3 and all(r[3] for r in rows)
     assert "Traceback" not in server.log()
     assert np.isfinite([r[4] for r in rows if r[4] is not None]).all()
+
+
+@pytest.mark.postgres
+@pytest.mark.slow
+def test_thirty_concurrent_uploads_against_a_limit_of_twenty_on_postgresql(tmp_path, postgres_url, indoor06):
+    srv = LiveServer(tmp_path / "pg", db_url=postgres_url, env=ENV).start()
+    try:
+        token = srv.add_user("pgcrowd")
+        check_exactly_the_limit(concurrent_uploads(srv, token, indoor06, 30))
+        with srv.client(token) as c:
+            assert c.get("/api/users/me").json()["submissions_today"] == LIMIT
+            assert len(c.get("/api/submissions").json()) == LIMIT
+    finally:
+        srv.stop()
+    assert "Traceback" not in srv.log()
