@@ -186,6 +186,39 @@ def markers(setup, text: str) -> set[str]:
     return {m for m in found if len(m.lstrip("-")) >= 8}
 
 
+def test_a_hidden_twin_reveals_no_seed_config_pose_count_or_time_span(setup):
+    """What `lidarbench simulate` would need to rebuild the truth (scene, seeds, config), the file names that
+    carry the run seed, and the truth's pose count and span in a rejection: none of it to anyone but an admin."""
+    server, tokens, sim, truth = setup["server"], setup["tokens"], setup["sim"], setup["truth"]
+    stem = sim.trajectory.name.split(".")[0]  # twin_indoor_lab_<seed>
+    late = "\n".join(" ".join([f"{float(ln.split()[0]) + 900:.6f}", *ln.split()[1:]])
+                     for ln in setup["text"].splitlines() if not ln.startswith("#"))
+    span = {f"{len(truth)} poses", f"{truth.stamps[0]:.6f}", f"{truth.stamps[-1]:.6f}", f"{truth.stamps[0]:.1f}"}
+    with server.client(tokens["admin"]) as admin, server.client(tokens["owner"]) as owner, server.client() as anon:
+        shown = anon.get(f"/api/sequences/{TWIN}").json()
+        assert shown["twin"]["seed"] == 3 and stem in str(shown)  # visible: all of it, the check can fail
+        assert admin.patch(f"/api/sequences/{TWIN}", json={"hidden_ground_truth": True}).status_code == 200
+        try:
+            bodies = {f"{who} {path}": c.get(path).text for who, c in (("anonymous", anon), ("owner", owner))
+                      for path in (f"/api/sequences/{TWIN}", f"/leaderboard?sequence={TWIN}", "/api/submissions",
+                                   f"/submissions/{setup['sub']['id']}", f"/api/submissions/{setup['sub']['id']}")}
+            # the listings: the twin's entry (the Indoor06 folder holds a copy of the run, as its local data)
+            bodies["listing"] = str(next(x for x in anon.get("/api/sequences").json() if x["name"] == TWIN))
+            bodies["page"] = next(row for row in anon.get("/sequences").text.split("<tr>") if f">{TWIN}<" in row)
+            rejected = upload(owner, late, "late.tum", sequence=TWIN, method="Late")
+            one = anon.get(f"/api/sequences/{TWIN}").json()
+            full = admin.get(f"/api/sequences/{TWIN}").json()
+        finally:
+            admin.patch(f"/api/sequences/{TWIN}", json={"hidden_ground_truth": False})
+    assert one["twin"]["redacted"] and one["twin"]["config"] is None and one["twin"]["seed"] is None
+    assert one["bags"] == [] and "seed" not in one["description"]
+    for where, body in bodies.items():
+        assert stem not in body and "seed 3" not in body and '"seed":3' not in body, where
+    assert rejected.status_code == 422 and "match" in rejected.text
+    assert not [s for s in span if s in rejected.text], rejected.text
+    assert full["twin"]["redacted"]  # the API shows no admin more: the twin's folder is the admin's anyway
+
+
 def test_hidden_twin_ground_truth_is_served_by_no_route(setup):
     """Last in the module: the walk deletes the submission it is given (through the page's delete form)."""
     server, tokens = setup["server"], setup["tokens"]
