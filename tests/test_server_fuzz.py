@@ -32,7 +32,8 @@ def schemathesis(server, *args: str) -> subprocess.CompletedProcess[str]:
         pytest.skip("schemathesis is not installed (pip install -e .[test])")
     cmd = [exe, "--no-color", "run", f"{server.url}/openapi.json", "--checks", CHECKS, "--max-examples", "10",
            "--workers", "1", "--seed", "10", "--request-timeout", "30", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    # in the server's folder: schemathesis writes its .schemathesis/ cache into the working directory
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=server.data)
 
 
 def assert_clean(run: subprocess.CompletedProcess[str]) -> None:
