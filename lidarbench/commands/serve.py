@@ -17,6 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--db", help="SQLAlchemy URL (default sqlite:///<data>/lidarbench.db, WAL mode)")
     parser.add_argument("--viewer-url", help="base URL of the viser viewer, for the 3D comparison links")
     parser.add_argument("--daily-limit", type=int, help="submissions per user per UTC day (0: no limit)")
+    parser.add_argument("--admin-daily-limit", type=int,
+                        help="submissions per admin per UTC day (default 100; 0: no limit)")
     parser.add_argument("--workers", type=int, help="job worker processes at once (default 1)")
     parser.add_argument("--max-upload-mb", type=float, help="largest accepted trajectory file (default 20)")
     parser.add_argument("--seed-demo", action="store_true", help="create a demo user and scored submissions")
@@ -33,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
                                  viewer_url=args.viewer_url, daily_limit=args.daily_limit,
+                                     admin_daily_limit=args.admin_daily_limit,
                                  workers=args.workers, max_upload_mb=args.max_upload_mb)
     if args.seed_demo:
         from lidarbench.server.seed import seed_demo
