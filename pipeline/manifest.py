@@ -5,19 +5,15 @@
 from __future__ import annotations
 
 import json
-import os
 from functools import cached_property
-from importlib.resources import files
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from lidarbench.pipeline.manifest_view import DEFAULT_MANIFEST, PACKAGE_ROOT, manifest_path, match_sensor, pose_matrix
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-# The manifest and the dataset files it names (paths relative to this root) are package data of `lidarbench`:
-# in a checkout lidarbench/data_manifest.json and lidarbench/data are symlinks to the top-level copies.
-PACKAGE_ROOT = Path(str(files("lidarbench")))
-DEFAULT_MANIFEST = PACKAGE_ROOT / "data_manifest.json"
+__all__ = ["DEFAULT_MANIFEST", "PACKAGE_ROOT", "Manifest", "load_manifest"]
 
 Release = Literal["previous", "enhanced"]
 Environment = Literal["indoor", "forest", "road"]
@@ -94,9 +90,7 @@ class Extrinsic(_Model):
     source: str
 
     def matrix(self) -> np.ndarray:
-        from lidarbench.pipeline.geometry import pose_matrix
-
-        return pose_matrix(np.array(self.translation), np.array(self.quaternion_xyzw))
+        return pose_matrix(self.translation, self.quaternion_xyzw)
 
 
 class Manifest(_Model):
@@ -134,11 +128,7 @@ class Manifest(_Model):
             raise KeyError(f"unknown sequence {name!r}; known: {known}") from None
 
     def sensor(self, name_or_key: str) -> Sensor:
-        needle = name_or_key.lower()
-        for s in self.sensors:
-            if needle in (s.name.lower(), s.key.lower()):
-                return s
-        raise KeyError(f"unknown sensor {name_or_key!r}; known: {', '.join(s.key for s in self.sensors)}")
+        return self.sensors[match_sensor([(s.key, s.name) for s in self.sensors], name_or_key)]
 
     def extrinsic(self, sensor: str, kind: Literal["published", "nominal"] = "published") -> Extrinsic:
         name = self.sensor(sensor).name
@@ -156,6 +146,5 @@ class Manifest(_Model):
 
 def load_manifest(path: str | Path | None = None) -> Manifest:
     """Read and validate the manifest (default: the repository's, or $LIDARBENCH_MANIFEST)."""
-    path = Path(path or os.environ.get("LIDARBENCH_MANIFEST") or DEFAULT_MANIFEST)
-    with open(path, encoding="utf-8") as f:
+    with open(manifest_path(path), encoding="utf-8") as f:
         return Manifest.model_validate(json.load(f))

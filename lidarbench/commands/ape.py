@@ -1,27 +1,38 @@
 """`lidarbench ape REF EST`: absolute pose error of a trajectory against a reference, as evo_ape.
 
-Exit codes: 0 scored; 1 the files are valid but cannot be scored with these settings (no matching
+REF and EST are trajectory files or bags: `lidarbench ape BAG --ref-topic T --est-topic T` scores two
+topics of one bag (evo_ape bag BAG REF_TOPIC EST_TOPIC), `lidarbench ape BAG EST.tum --ref-topic T`
+one topic against a file.
+
+Exit codes: 0 scored; 1 the inputs are valid but cannot be scored with these settings (no matching
 stamps, degenerate alignment, orientation needed but missing); 2 unreadable or invalid input (each
 problem printed as file:line: problem).
 
 Only argparse is imported at module level: the CLI imports every command module to build its
-parser, and `lidarbench ape` must start fast (no scipy, pandas, open3d, viser or server).
+parser, and `lidarbench ape` must start fast (no scipy, pandas, pydantic, open3d, viser or server).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from typing import Any
 
 FORMATS = ("tum", "tiers_csv", "fastlio_csv", "kitti", "euroc")
 STAT_ORDER = ("rmse", "mean", "median", "std", "min", "max", "sse")
-ALIGN_TITLES = {
-    "se3": "SE(3) Umeyama alignment",
-    "sim3": "Sim(3) Umeyama alignment",
-    "origin": "origin alignment",
-    "none": "no alignment",
-}
+ALIGNS = ("se3", "sim3", "scale", "origin", "none")
+RELATIONS = ("trans", "rot", "full", "rot_part", "angle_deg", "angle_rad", "point_distance")
+RELATION_HELP = (
+    "trans: |translation of the error pose| (m; evo translation_part); rot or angle_deg: its rotation "
+    "angle (deg); angle_rad: the same in rad; rot_part: |R - I| (evo rotation_part); full: |E - I| "
+    "(evo full_transformation); point_distance: APE |p - q|, RPE the difference of the pair distances "
+    "(m) (default trans)"
+)
+ALIGN_HELP = (
+    "alignment of EST to REF before scoring: se3 = evo -a (default here, the paper's convention; evo's own "
+    "default is none), sim3 = evo -as, scale = evo -s (scale correction only), origin = evo --align_origin, none"
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,14 +51,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments shared by `ape` and `rpe`."""
-    parser.add_argument("ref", metavar="REF", help="reference (ground-truth) trajectory file")
-    parser.add_argument("est", metavar="EST", help="estimated trajectory file")
+    parser.add_argument("ref", metavar="REF", help="reference (ground-truth) trajectory file, or a bag")
     parser.add_argument(
-        "--align",
-        choices=list(ALIGN_TITLES),
-        default="se3",
-        help="alignment of EST to REF before scoring (default se3)",
+        "est", metavar="EST", nargs="?", help="estimated trajectory file, or a bag (default: the bag REF)"
     )
+    parser.add_argument(
+        "--ref-topic",
+        metavar="T",
+        help="REF's topic when REF is a bag: PoseStamped, PoseWithCovarianceStamped, TransformStamped or "
+        "Odometry, or TOPIC:PARENT.CHILD for a transform on a tf topic (e.g. /tf:map.base_link); ROS1 and ROS2",
+    )
+    parser.add_argument("--est-topic", metavar="T", help="EST's topic when EST (or REF alone) is a bag; as --ref-topic")
+    parser.add_argument("--align", choices=ALIGNS, default="se3", help=ALIGN_HELP)
     parser.add_argument(
         "--max-diff",
         type=float,
@@ -71,11 +86,12 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--ref-format", choices=FORMATS, help="format of REF (default: detected)")
     parser.add_argument("--est-format", choices=FORMATS, help="format of EST (default: detected)")
+    parser.add_argument("--pose-relation", choices=RELATIONS, default="trans", help=RELATION_HELP)
     parser.add_argument(
-        "--pose-relation",
-        choices=("trans", "rot", "full"),
-        default="trans",
-        help="trans: position error (m); rot: rotation angle (deg); full: |E - I| (default trans)",
+        "--repair-rotations",
+        action="store_true",
+        help="score KITTI rotation matrices as their nearest rotations (evo, and the default, score them as "
+        "they are; reported as a warning)",
     )
     parser.add_argument(
         "--extrinsic",
@@ -103,36 +119,50 @@ def run(args: argparse.Namespace) -> int:
     return execute(args, "ape")
 
 
+@dataclass
+class Source:
+    """One side of the comparison as read: a file or a bag topic."""
+
+    label: str
+    trajectory: Any
+    format: str
+    time_unit: str
+    findings: list[Any]
+
+
 def execute(args: argparse.Namespace, metric: str) -> int:
-    """Read both files, score, print; shared by `ape` and `rpe`."""
+    """Read both inputs, score, print; shared by `ape` and `rpe`."""
     from lidarbench.pipeline.diagnostics import InputError
+    from lidarbench.pipeline.errors import LidarbenchError
     from lidarbench.pipeline.evaluation import EvaluationError
 
     try:
-        ref_file = _read(args.ref, args.ref_format)
-        est_file = _read(args.est, args.est_format)
+        ref, est = read_sources(args)
         extrinsic = _extrinsic(args.extrinsic, args.extrinsic_kind) if args.extrinsic else None
     except InputError as e:
         for finding in e.findings:
             print(finding, file=sys.stderr)
         return 2
-    except (OSError, KeyError, ValueError) as e:
+    except EvaluationError as e:
+        print(f"lidarbench {metric}: error: {e}", file=sys.stderr)
+        return 2
+    except (LidarbenchError, OSError, KeyError, ValueError) as e:
         print(f"lidarbench {metric}: error: {_oserror(e)}", file=sys.stderr)
         return 2
     try:
-        result = _evaluate(args, metric, ref_file.trajectory, est_file.trajectory, extrinsic)
+        result = _evaluate(args, metric, ref.trajectory, est.trajectory, extrinsic)
     except EvaluationError as e:
         print(f"lidarbench {metric}: error: {e}", file=sys.stderr)
         return 1
-    warnings = [str(f) for f in (*ref_file.findings, *est_file.findings)] + list(result.warnings)
+    warnings = [str(f) for f in (*ref.findings, *est.findings)] + list(result.warnings)
     summary = result.to_dict()
     summary.update(
-        ref_file=str(args.ref),
-        est_file=str(args.est),
-        ref_format=ref_file.format,
-        est_format=est_file.format,
-        ref_time_unit=ref_file.time_unit,
-        est_time_unit=est_file.time_unit,
+        ref_file=ref.label,
+        est_file=est.label,
+        ref_format=ref.format,
+        est_format=est.format,
+        ref_time_unit=ref.time_unit,
+        est_time_unit=est.time_unit,
         warnings=warnings,
         extrinsic=args.extrinsic,
     )
@@ -146,24 +176,71 @@ def execute(args: argparse.Namespace, metric: str) -> int:
 
         print_json(summary)
     else:
-        print(_table(summary, args, ref_file, est_file))
+        print(_table(summary, ref, est))
     return 0
 
 
-def _read(path: str, fmt: str | None) -> Any:
+def read_sources(args: argparse.Namespace) -> tuple[Source, Source]:
+    """REF and EST from files or bag topics (see the module docstring)."""
+    from lidarbench.pipeline.evaluation import EvaluationError
+
+    est_path = args.est
+    if est_path is None:
+        if not (args.ref_topic and args.est_topic):
+            raise EvaluationError("give EST, or a bag as REF with both --ref-topic and --est-topic")
+        est_path = args.ref
+    ref = _source(args.ref, args.ref_topic, args.ref_format, "REF", "--ref-topic", args.repair_rotations)
+    est = _source(est_path, args.est_topic, args.est_format, "EST", "--est-topic", args.repair_rotations)
+    return ref, est
+
+
+def _source(path: str, topic: str | None, fmt: str | None, name: str, flag: str, repair: bool) -> Source:
+    from lidarbench.pipeline.evaluation import EvaluationError
+
+    if _is_bag(path):
+        if not topic:
+            from lidarbench.pipeline.bags.poses import pose_topics
+
+            listing = ", ".join(t.spec for t in pose_topics(path)) or "none"
+            raise EvaluationError(
+                f"{name} {path} is a bag: choose its topic with {flag} (topics with poses: {listing})"
+            )
+        from lidarbench.pipeline.bags.poses import read_pose_topic
+
+        trajectory, findings = read_pose_topic(path, topic)
+        return Source(f"{path}:{topic}", trajectory, "bag", "s", findings)
+    if topic:
+        raise EvaluationError(f"{flag} {topic} given but {name} {path} is not a bag")
     from lidarbench.pipeline.trajectory import read_trajectory
 
-    return read_trajectory(path, fmt)
+    f = read_trajectory(path, fmt, repair_rotations=repair)
+    return Source(path, f.trajectory, f.format, f.time_unit, list(f.findings))
+
+
+def _is_bag(path: str) -> bool:
+    # Decided without importing the bag reader (rosbags) for the usual text files.
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir() or p.suffix in (".bag", ".db3", ".mcap"):
+        return True
+    try:
+        with p.open("rb") as f:
+            return f.read(13) == b"#ROSBAG V2.0\n"
+    except OSError:
+        return False
 
 
 def _extrinsic(sensor: str, kind: str) -> Any:
+    if kind in ("published", "nominal"):
+        # the manifest's lookup rules without pydantic validation: see pipeline.manifest_view
+        from lidarbench.pipeline.manifest_view import extrinsic_matrix
+
+        return extrinsic_matrix(sensor, kind)
+    from lidarbench.pipeline.calibration.extrinsics import load_extrinsics
     from lidarbench.pipeline.manifest import load_manifest
 
     manifest = load_manifest()
-    if kind in ("published", "nominal"):
-        return manifest.extrinsic(sensor, kind).matrix()
-    from lidarbench.pipeline.calibration.extrinsics import load_extrinsics
-
     name = manifest.sensor(sensor).name
     chosen = load_extrinsics(kind, manifest)
     if name not in chosen:
@@ -190,21 +267,25 @@ def _evaluate(args: argparse.Namespace, metric: str, ref: Any, est: Any, extrins
         extrinsic=extrinsic,
     )
     if metric == "rpe":
-        return evaluate_rpe(ref, est, RpeConfig(**common, delta=args.delta, delta_unit=args.delta_unit))
+        config = RpeConfig(**common, delta=args.delta, delta_unit=args.delta_unit, all_pairs=args.all_pairs)
+        return evaluate_rpe(ref, est, config)
     return evaluate_ape(ref, est, ApeConfig(**common, kitti=getattr(args, "kitti", False)))
 
 
-def _table(s: dict[str, Any], args: argparse.Namespace, ref_file: Any, est_file: Any) -> str:
-    title = f"{s['metric'].upper()} w.r.t. {s['pose_relation']} ({s['unit']}), {ALIGN_TITLES[s['align']]}"
+def _table(s: dict[str, Any], ref: Source, est: Source) -> str:
+    title = f"{s['metric'].upper()} w.r.t. {s['pose_relation']} ({s['unit']}), {s['align_title']}"
     if s["metric"] == "rpe":
-        title += f", delta {s['delta']:g} {s['delta_unit']} ({s['pairs']} pairs)"
+        pairs = "all pairs" if s["all_pairs"] else "consecutive pairs"
+        title += f", delta {s['delta']:g} {s['delta_unit']} ({s['pairs']} {pairs})"
+    default = " (lidarbench's default; evo's default is none)" if s["align"] == "se3" else ""
     lines = [
         title,
-        f"  reference  {args.ref}  [{ref_file.format}, {s['ref_poses']} poses, stamps {ref_file.time_unit}]",
-        f"  estimate   {args.est}  [{est_file.format}, {s['est_poses']} poses, stamps {est_file.time_unit}]",
+        f"  alignment  {s['align']} = evo {s['align_evo_flags']}{default}",
+        f"  reference  {ref.label}  [{ref.format}, {s['ref_poses']} poses, stamps {ref.time_unit}]",
+        f"  estimate   {est.label}  [{est.format}, {s['est_poses']} poses, stamps {est.time_unit}]",
         f"  matched    {s['matched']} poses ({s['association']}), coverage {100 * s['coverage']:.1f} %",
     ]
-    if s["align"] in ("se3", "sim3"):
+    if s["align"] in ("se3", "sim3", "scale"):
         lines.append(f"  aligned on {s['aligned_poses']} poses, scale {s['scale']:.6f}")
     lines.append("")
     lines += [f"  {k:>7}  {s[k]:.6f}" for k in STAT_ORDER]

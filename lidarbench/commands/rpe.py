@@ -13,7 +13,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "rpe",
         help="relative pose error (drift) of a trajectory against a reference (evo_rpe-identical numbers)",
         description="Associate, align and score the relative motion of EST against REF over pairs DELTA apart; "
-        "numbers identical to evo 1.38.1's evo_rpe with consecutive pairs.",
+        "numbers identical to evo 1.38.1's evo_rpe (consecutive pairs, or --all-pairs).",
         epilog="exit codes: 0 scored, 1 cannot be scored with these settings, 2 invalid input",
     )
     add_common_arguments(parser)
@@ -23,6 +23,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("frames", "m"),
         default="frames",
         help="unit of --delta: frames or metres of travelled path (default frames)",
+    )
+    parser.add_argument(
+        "--all-pairs",
+        action="store_true",
+        help="evo_rpe --all_pairs: a pair from every pose (the pose DELTA frames later, or the one closest to "
+        "DELTA m of path within 10 %%) instead of consecutive pairs",
     )
     parser.set_defaults(func=run)
 

@@ -6,6 +6,9 @@ Pipeline of both metrics (evo 1.38.1's order):
 3. alignment fitted on the first ``n_to_align`` pairs and applied to the whole estimate;
 4. the errors and their statistics.
 
+The default alignment is SE(3) (the paper's convention); evo's default is none. Every result says
+which alignment it used (``align`` and ``align_title`` in the JSON, the table's header).
+
 Extrinsic convention: ``extrinsic`` E is the 4x4 transform from the sensor frame to base_link,
 p_base = E @ p_sensor (the manifest's Extrinsic.matrix()). The estimate gives sensor poses
 T_world_sensor, the reference describes base_link, so each estimated pose becomes
@@ -22,6 +25,7 @@ import numpy as np
 from lidarbench.pipeline.evaluation.alignment import Alignment, AlignMethod, fit_alignment
 from lidarbench.pipeline.evaluation.diverged import DivergedRule
 from lidarbench.pipeline.evaluation.errors import EvaluationError
+from lidarbench.pipeline.evaluation.frames import rotation_offset_warning
 from lidarbench.pipeline.evaluation.kitti import KittiResult, kitti_segment_errors
 from lidarbench.pipeline.evaluation.metrics import (
     DeltaUnit,
@@ -32,7 +36,7 @@ from lidarbench.pipeline.evaluation.metrics import (
     statistics,
 )
 from lidarbench.pipeline.evaluation.points import PointsScore, points_score
-from lidarbench.pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices
+from lidarbench.pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices, rotate
 from lidarbench.pipeline.evaluation.sync import DEFAULT_MAX_DIFF, Association, associate
 from lidarbench.pipeline.trajectory.core import Trajectory
 
@@ -62,6 +66,7 @@ class ApeConfig:
 class RpeConfig(ApeConfig):
     delta: float = 1.0
     delta_unit: DeltaUnit = DeltaUnit.FRAMES
+    all_pairs: bool = False  # evo_rpe --all_pairs: a pair from every pose instead of consecutive pairs
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -140,10 +145,11 @@ class RpeResult:
     diverged: bool
     diverged_reason: str | None
     warnings: list[str] = field(default_factory=list)
+    all_pairs: bool = False
 
     def to_dict(self, arrays: bool = False) -> dict[str, object]:
         out: dict[str, object] = {"metric": "rpe", **_summary(self)}
-        out.update(delta=self.delta, delta_unit=self.delta_unit.value, pairs=self.pairs)
+        out.update(delta=self.delta, delta_unit=self.delta_unit.value, pairs=self.pairs, all_pairs=self.all_pairs)
         if arrays:
             out["errors"] = self.errors.tolist()
             out["stamps"] = self.stamps.tolist()
@@ -164,6 +170,8 @@ def _summary(r: ApeResult | RpeResult) -> dict[str, object]:
         "coverage": r.coverage,
         "association": r.association,
         "align": r.alignment.method.value,
+        "align_title": r.alignment.method.title,
+        "align_evo_flags": r.alignment.method.evo_flags,
         "alignment_matrix": r.alignment.matrix.tolist(),
         "scale": r.alignment.scale,
         "aligned_poses": r.alignment.poses_used,
@@ -222,7 +230,7 @@ def evaluate_rpe(ref: Trajectory, est: Trajectory, config: RpeConfig | None = No
     aligned estimate, as evo does with all_pairs=False)."""
     config = config or RpeConfig()
     p = _prepare(ref, est, config)
-    pairs = rpe_pairs(p.est_positions, config.delta, config.delta_unit)
+    pairs = rpe_pairs(p.est_positions, config.delta, config.delta_unit, config.all_pairs)
     errors = rpe_errors(p.ref_positions, p.est_positions, pairs, config.pose_relation, p.ref_rotations, p.est_rotations)
     if p.ref_rotations is None or p.est_rotations is None:
         p.warnings.append("position-only data: relative translations compared in the world frame")
@@ -250,6 +258,7 @@ def evaluate_rpe(ref: Trajectory, est: Trajectory, config: RpeConfig | None = No
         diverged,
         reason,
         p.warnings,
+        config.all_pairs,
     )
 
 
@@ -265,10 +274,17 @@ def apply_extrinsic(est: Trajectory, extrinsic: np.ndarray) -> Trajectory:
                 "extrinsic cannot be applied; evaluate without --extrinsic or supply orientations"
             )
         return est
-    r = quaternions_to_matrices(est.quaternions)
-    positions = est.positions + np.einsum("nij,j->ni", r, inv_t)
-    quats = matrices_to_quaternions(np.matmul(r, inv_r))
-    return Trajectory(est.stamps, positions, quats, True, est.has_stamps, dict(est.meta))
+    r = rotation_matrices(est)
+    positions = rotate(r, np.broadcast_to(inv_t, est.positions.shape)) + est.positions
+    rotated = np.matmul(r, inv_r)
+    quats = matrices_to_quaternions(rotated)
+    raw = rotated if est.rotations is not None else None
+    return Trajectory(est.stamps, positions, quats, True, est.has_stamps, dict(est.meta), raw)
+
+
+def rotation_matrices(traj: Trajectory) -> np.ndarray:
+    """The matrices evaluation scores: a KITTI file's own, else those of the quaternions."""
+    return traj.rotations if traj.rotations is not None else quaternions_to_matrices(traj.quaternions)
 
 
 def _prepare(ref: Trajectory, est: Trajectory, config: ApeConfig) -> _Prepared:
@@ -301,8 +317,12 @@ def _prepare(ref: Trajectory, est: Trajectory, config: ApeConfig) -> _Prepared:
     ref_rot = est_rot = None
     needs_rot = oriented and (config.pose_relation.needs_orientation or isinstance(config, RpeConfig) or config.kitti)
     if needs_rot:
-        ref_rot = quaternions_to_matrices(assoc.ref.quaternions)
-        est_rot = alignment.apply_rotations(quaternions_to_matrices(assoc.est.quaternions))
+        ref_rot = rotation_matrices(assoc.ref)
+        est_rot = alignment.apply_rotations(rotation_matrices(assoc.est))
+    if oriented:
+        offset = rotation_offset_warning(assoc, alignment, ref_rot, est_rot, config.extrinsic is not None)
+        if offset:
+            warnings.append(offset)
     return _Prepared(
         assoc,
         alignment,
@@ -317,12 +337,16 @@ def _prepare(ref: Trajectory, est: Trajectory, config: ApeConfig) -> _Prepared:
 
 def _fit(assoc: Association, config: ApeConfig, oriented: bool, warnings: list[str]) -> Alignment:
     n = config.n_to_align
-    if n is not None and n >= 0 and config.align in (AlignMethod.SE3, AlignMethod.SIM3) and n > len(assoc):
+    umeyama = (AlignMethod.SE3, AlignMethod.SIM3, AlignMethod.SCALE)
+    if n is not None and n >= 0 and config.align in umeyama and n > len(assoc):
         warnings.append(f"--n-to-align {n} exceeds the {len(assoc)} matched poses; all are used")
     if config.align is AlignMethod.ORIGIN and not oriented:
         warnings.append("origin alignment of position-only data: first positions matched by translation only")
-    first_q = (assoc.ref.quaternions[0], assoc.est.quaternions[0]) if oriented else (None, None)
-    return fit_alignment(config.align, assoc.ref.positions, assoc.est.positions, *first_q, n_to_align=n)
+    first_r: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+    if oriented and config.align is AlignMethod.ORIGIN:
+        first = np.arange(1)
+        first_r = (rotation_matrices(assoc.ref.subset(first))[0], rotation_matrices(assoc.est.subset(first))[0])
+    return fit_alignment(config.align, assoc.ref.positions, assoc.est.positions, *first_r, n_to_align=n)
 
 
 def _coverage(ref: Trajectory, assoc: Association) -> float:

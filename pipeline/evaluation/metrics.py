@@ -1,11 +1,17 @@
-"""Absolute and relative pose errors with evo 1.38.1's definitions, vectorised.
+"""Absolute and relative pose errors with evo 1.38.1's definitions and arithmetic order, vectorised.
 
 Poses are given as positions (N, 3) and rotation matrices (N, 3, 3).
 
-APE (Kuemmerle et al.): E_i = inv(P_i) @ Q_i for estimate P and reference Q.
+APE (Kuemmerle et al.): E_i = inv(P_i) @ Q_i for estimate P and reference Q; for ``trans`` and
+``point_distance`` evo uses the position difference p_i - q_i directly (so do we).
 RPE (TUM RGB-D): E_ij = inv(inv(Q_i) Q_j) @ (inv(P_i) P_j) for the index pairs (i, j).
-Relations: ``trans`` = |translation of E| (m; for APE simply |p_i - q_i|), ``rot`` = rotation angle
-of E in degrees, ``full`` = Frobenius norm of E - I (dimensionless, evo's "full transformation").
+Relations (evo's names in brackets): ``trans`` = |translation of E| (m) [translation_part],
+``rot`` and ``angle_deg`` = rotation angle of E in degrees [rotation_angle_deg], ``angle_rad`` the
+same in radians, ``rot_part`` = |R(E) - I|_F [rotation_part], ``full`` = |E - I|_F
+[full_transformation], ``point_distance`` = for APE |p_i - q_i|, for RPE the difference of the pair
+distances | |q_j - q_i| - |p_j - p_i| | [point_distance].
+Each inverse and product is formed in evo's order (see se3.relative): at UTM-scale coordinates the
+last digits of a centimetre error depend on it.
 """
 
 from __future__ import annotations
@@ -15,23 +21,42 @@ from enum import Enum
 
 import numpy as np
 from lidarbench.pipeline.evaluation.errors import EvaluationError
-from lidarbench.pipeline.evaluation.se3 import rotation_angles
+from lidarbench.pipeline.evaluation.se3 import relative, so3_log_angles
 
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max", "sse")
 
 
 class PoseRelation(str, Enum):
     TRANS = "trans"
-    ROT = "rot"
+    ROT = "rot"  # lidarbench's historical name for angle_deg
     FULL = "full"
+    ROT_PART = "rot_part"
+    ANGLE_DEG = "angle_deg"
+    ANGLE_RAD = "angle_rad"
+    POINT_DISTANCE = "point_distance"
 
     @property
     def unit(self) -> str:
-        return {"trans": "m", "rot": "deg", "full": "-"}[self.value]
+        return _UNITS[self.value]
+
+    @property
+    def evo_name(self) -> str:
+        return _EVO_NAMES[self.value]
 
     @property
     def needs_orientation(self) -> bool:
-        return self is not PoseRelation.TRANS
+        return self not in (PoseRelation.TRANS, PoseRelation.POINT_DISTANCE)
+
+
+_UNITS = {
+    "trans": "m", "rot": "deg", "full": "-", "rot_part": "-", "angle_deg": "deg", "angle_rad": "rad",
+    "point_distance": "m",
+}  # fmt: skip
+_EVO_NAMES = {
+    "trans": "translation_part", "rot": "rotation_angle_deg", "full": "full_transformation",
+    "rot_part": "rotation_part", "angle_deg": "rotation_angle_deg", "angle_rad": "rotation_angle_rad",
+    "point_distance": "point_distance",
+}  # fmt: skip
 
 
 class DeltaUnit(str, Enum):
@@ -55,14 +80,23 @@ def statistics(errors: np.ndarray) -> dict[str, float]:
     }
 
 
-def _relation_error(e_rot: np.ndarray | None, e_trans: np.ndarray, relation: PoseRelation) -> np.ndarray:
+def _norms(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _relation_error(e_rot: np.ndarray, e_trans: np.ndarray, relation: PoseRelation) -> np.ndarray:
+    """The error of each E = [e_rot, e_trans] under ``relation`` (not point_distance)."""
     if relation is PoseRelation.TRANS:
-        return np.sqrt(np.einsum("ij,ij->i", e_trans, e_trans))
-    assert e_rot is not None
-    if relation is PoseRelation.ROT:
-        return np.rad2deg(rotation_angles(e_rot))
+        return _norms(e_trans)
+    if relation in (PoseRelation.ROT, PoseRelation.ANGLE_DEG):
+        return np.rad2deg(so3_log_angles(e_rot))
+    if relation is PoseRelation.ANGLE_RAD:
+        return so3_log_angles(e_rot)
     dr = e_rot - np.eye(3)
-    return np.sqrt(np.einsum("ijk,ijk->i", dr, dr) + np.einsum("ij,ij->i", e_trans, e_trans))
+    rot_sq = np.einsum("ijk,ijk->i", dr, dr)
+    if relation is PoseRelation.ROT_PART:
+        return np.sqrt(rot_sq)
+    return np.sqrt(rot_sq + np.einsum("ij,ij->i", e_trans, e_trans))
 
 
 def ape_errors(
@@ -72,35 +106,69 @@ def ape_errors(
     ref_rotations: np.ndarray | None = None,
     est_rotations: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per-pose APE; rotations are needed for ``rot`` and ``full`` only."""
-    if relation is PoseRelation.TRANS:
-        return _relation_error(None, est_positions - ref_positions, relation)
+    """Per-pose APE; rotations are needed for every relation but ``trans`` and ``point_distance``."""
+    if not relation.needs_orientation:
+        return _norms(est_positions - ref_positions)
     if ref_rotations is None or est_rotations is None:
         raise EvaluationError(f"APE w.r.t. {relation.value} needs orientations")
-    est_rt = np.swapaxes(est_rotations, 1, 2)
-    e_rot = np.matmul(est_rt, ref_rotations)
-    e_trans = np.einsum("nij,nj->ni", est_rt, ref_positions - est_positions)
+    e_rot, e_trans = relative(est_rotations, est_positions, ref_rotations, ref_positions)
     return _relation_error(e_rot, e_trans, relation)
 
 
-def rpe_pairs(est_positions: np.ndarray, delta: float, unit: DeltaUnit) -> tuple[np.ndarray, np.ndarray]:
-    """Consecutive index pairs (i, j) of evo's RPE with all_pairs=False, chosen on the estimate:
-    every ``delta`` frames, or each time the travelled path since the last pair start reaches
-    ``delta`` metres."""
+def rpe_pairs(
+    est_positions: np.ndarray, delta: float, unit: DeltaUnit, all_pairs: bool = False, rel_tol: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) of evo's RPE, chosen on the (aligned) estimate.
+
+    Consecutive pairs: every ``delta`` frames, or each time the travelled path since the last pair
+    start reaches ``delta`` metres. ``all_pairs``: from every pose, the pose ``delta`` frames later,
+    or the later pose whose path distance from it is closest to ``delta`` metres (kept when within
+    ``rel_tol * delta``, evo's default tolerance of 10 %)."""
     n = len(est_positions)
     if unit is DeltaUnit.FRAMES:
         if delta < 1 or float(delta) != int(delta):
             raise EvaluationError(f"delta must be a positive integer number of frames, got {delta}")
-        ids = np.arange(0, n, int(delta))
+        step = int(delta)
+        if all_pairs:
+            i = np.arange(max(n - step, 0), dtype=np.intp)
+            pairs = (i, i + step)
+        else:
+            ids = np.arange(0, n, step)
+            pairs = (ids[:-1], ids[1:])
     else:
         if delta <= 0:
             raise EvaluationError(f"delta must be a positive distance in metres, got {delta}")
-        ids = _path_ids(est_positions, float(delta))
-    if len(ids) < 2:
+        if all_pairs:
+            pairs = _path_all_pairs(est_positions, float(delta), float(delta) * rel_tol)
+        else:
+            ids = _path_ids(est_positions, float(delta))
+            pairs = (ids[:-1], ids[1:])
+    if len(pairs[0]) == 0:
         raise EvaluationError(
             f"delta = {delta} ({unit.value}) produced no pose pairs among {n} poses; try a smaller delta"
         )
-    return ids[:-1], ids[1:]
+    return pairs
+
+
+def _path_all_pairs(positions: np.ndarray, delta: float, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """evo's all-pairs path search without its O(n^2) scan: the accumulated distance is sorted, so
+    the closest candidate is next to the binary-search position. Among equal distances (a pause)
+    evo's argmin takes the first, so each candidate is moved to the start of its run."""
+    d = np.concatenate(([0.0], np.cumsum(_norms(positions[:-1] - positions[1:]))))
+    n = len(d)
+    i = np.arange(n - 1, dtype=np.intp)
+    hi = np.searchsorted(d, d[i] + delta, side="left")
+    best = np.full(n - 1, -1, dtype=np.intp)
+    best_err = np.full(n - 1, np.inf)
+    for cand in (hi - 1, hi, hi + 1):
+        c = np.clip(cand, i + 1, n - 1)
+        c = np.maximum(np.searchsorted(d, d[c], side="left"), i + 1)  # first of its run of equal distances
+        err = np.abs((d[c] - d[i]) - delta)
+        better = (err < best_err) | ((err == best_err) & (c < best))
+        best = np.where(better, c, best)
+        best_err = np.where(better, err, best_err)
+    keep = best_err <= tol
+    return i[keep], best[keep]
 
 
 def _path_ids(positions: np.ndarray, delta: float) -> np.ndarray:
@@ -135,24 +203,18 @@ def rpe_errors(
     ref_rotations: np.ndarray | None = None,
     est_rotations: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per-pair RPE. Without orientations (position-only data) only ``trans`` is defined and the
-    relative translations are taken in the world frame (rotations treated as identity)."""
+    """Per-pair RPE. Without orientations (position-only data) only ``trans`` and ``point_distance``
+    are defined; ``trans`` then compares the relative translations in the world frame."""
     i, j = pairs
+    if relation is PoseRelation.POINT_DISTANCE:
+        ref_d = _norms(ref_positions[i] - ref_positions[j])
+        est_d = _norms(est_positions[i] - est_positions[j])
+        return np.abs(ref_d - est_d)
     if ref_rotations is None or est_rotations is None:
         if relation.needs_orientation:
             raise EvaluationError(f"RPE w.r.t. {relation.value} needs orientations")
-        e = (est_positions[j] - est_positions[i]) - (ref_positions[j] - ref_positions[i])
-        return _relation_error(None, e, relation)
-    q_rot, q_trans = _relative(ref_rotations, ref_positions, i, j)
-    p_rot, p_trans = _relative(est_rotations, est_positions, i, j)
-    q_rot_t = np.swapaxes(q_rot, 1, 2)
-    e_rot = np.matmul(q_rot_t, p_rot)
-    e_trans = np.einsum("nij,nj->ni", q_rot_t, p_trans - q_trans)
+        return _norms((est_positions[j] - est_positions[i]) - (ref_positions[j] - ref_positions[i]))
+    q_rot, q_trans = relative(ref_rotations[i], ref_positions[i], ref_rotations[j], ref_positions[j])
+    p_rot, p_trans = relative(est_rotations[i], est_positions[i], est_rotations[j], est_positions[j])
+    e_rot, e_trans = relative(q_rot, q_trans, p_rot, p_trans)
     return _relation_error(e_rot, e_trans, relation)
-
-
-def _relative(
-    rotations: np.ndarray, positions: np.ndarray, i: np.ndarray, j: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    ri_t = np.swapaxes(rotations[i], 1, 2)
-    return np.matmul(ri_t, rotations[j]), np.einsum("nij,nj->ni", ri_t, positions[j] - positions[i])

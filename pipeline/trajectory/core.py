@@ -13,10 +13,15 @@ class Trajectory:
 
     stamps: (N,) float64 seconds (for stamp-less formats such as KITTI: the pose index).
     positions: (N, 3) float64 metres.
-    quaternions: (N, 4) float64 in x, y, z, w order (TUM order), unit norm.
+    quaternions: (N, 4) float64 in x, y, z, w order (TUM order), unit norm to within 1e-5 (as read:
+        consumers normalise, as evo does).
     has_orientation: False when the orientations are unusable (e.g. non-unit quaternions in the
         source file); evaluation is then position-only.
     has_stamps: False for formats without time (KITTI); association is then by index.
+    rotations: (N, 3, 3) rotation matrices exactly as the file gave them (KITTI), or None. Evaluation
+        uses them instead of the quaternions, as evo uses a KITTI file's matrices as they are (printed
+        with 9 digits they are off orthonormal by 1e-7..1e-6); ``quaternions`` then hold the nearest
+        rotations, for display and conversion.
     """
 
     stamps: np.ndarray
@@ -25,6 +30,7 @@ class Trajectory:
     has_orientation: bool = True
     has_stamps: bool = True
     meta: dict[str, str] = field(default_factory=dict, compare=False)
+    rotations: np.ndarray | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.stamps)
@@ -33,6 +39,8 @@ class Trajectory:
                 f"inconsistent trajectory shapes: stamps {self.stamps.shape}, "
                 f"positions {self.positions.shape}, quaternions {self.quaternions.shape}"
             )
+        if self.rotations is not None and self.rotations.shape != (n, 3, 3):
+            raise ValueError(f"rotations must have shape ({n}, 3, 3), got {self.rotations.shape}")
 
     def __len__(self) -> int:
         return len(self.stamps)
@@ -49,6 +57,7 @@ class Trajectory:
             self.has_orientation,
             self.has_stamps,
             dict(self.meta),
+            None if self.rotations is None else self.rotations[index],
         )
 
     def path_length(self) -> float:

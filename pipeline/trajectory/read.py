@@ -42,14 +42,22 @@ class TrajectoryFile:
 
 
 def read_trajectory(
-    path: str | Path, fmt: str | None = None, *, min_poses: int = 2, duplicates: str = "keep"
+    path: str | Path,
+    fmt: str | None = None,
+    *,
+    min_poses: int = 2,
+    duplicates: str = "keep",
+    repair_rotations: bool = False,
 ) -> TrajectoryFile:
-    """Read and check a trajectory file; `fmt` None auto-detects. Raises InputError (all findings)."""
+    """Read and check a trajectory file; `fmt` None auto-detects. Raises InputError (all findings).
+    ``repair_rotations``: score KITTI matrices as their nearest rotations (evo scores them as they are)."""
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
         raise InputError.single(f"cannot read the file: {exc.strerror or exc}", path) from None
-    return parse_trajectory(data, str(path), fmt, min_poses=min_poses, duplicates=duplicates)
+    return parse_trajectory(
+        data, str(path), fmt, min_poses=min_poses, duplicates=duplicates, repair_rotations=repair_rotations
+    )
 
 
 def parse_trajectory(
@@ -60,6 +68,7 @@ def parse_trajectory(
     min_poses: int = 2,
     duplicates: str = "keep",
     engine: str = "auto",
+    repair_rotations: bool = False,
 ) -> TrajectoryFile:
     """Parse trajectory file contents (e.g. upload bytes); `name` is used in messages.
 
@@ -78,7 +87,7 @@ def parse_trajectory(
         table = read_table(raw, layout, spec, name, engine=engine)
     except InputError as exc:
         raise InputError(findings + exc.findings + _format_hint(raw, layout, name, exc.findings)) from None
-    return _build(table, layout, name, min_poses, duplicates, findings)
+    return _build(table, layout, name, min_poses, duplicates, findings, repair_rotations)
 
 
 def _header_note(layout: Layout, path: str) -> list[Finding]:
@@ -102,7 +111,13 @@ def _format_hint(raw: bytes, layout: Layout, name: str, findings: list[Finding])
 
 
 def _build(
-    table: Table, layout: Layout, path: str, min_poses: int, duplicates: str, findings: list[Finding]
+    table: Table,
+    layout: Layout,
+    path: str,
+    min_poses: int,
+    duplicates: str,
+    findings: list[Finding],
+    repair_rotations: bool = False,
 ) -> TrajectoryFile:
     spec = spec_for(layout.fmt)
     values = table.values
@@ -118,8 +133,11 @@ def _build(
     repeats = validate.check_stamps(stamps, table.line_of, path, findings)
     if any(f.severity is Severity.ERROR for f in findings):
         raise InputError(findings)
+    rotations = None
     if layout.fmt == "kitti":
-        quaternions, usable = validate.check_rotations(orientation, table.line_of, path, findings)
+        quaternions, rotations, usable = validate.check_rotations(
+            orientation, table.line_of, path, findings, repair_rotations
+        )
     else:
         quaternions, usable = validate.check_quaternions(orientation, table.line_of, path, findings)
     validate.report_duplicates(repeats, stamps, duplicates, table.line_of, path, findings)
@@ -132,5 +150,6 @@ def _build(
         has_orientation=usable,
         has_stamps=spec.stamp_unit != "index",
         meta={"source": path, "format": layout.fmt, "time_unit": unit, "parser": table.engine},
+        rotations=rotations,
     )
     return TrajectoryFile(trajectory, layout.fmt, unit, findings, layout.detected, path)

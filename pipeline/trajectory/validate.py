@@ -6,11 +6,16 @@ Policies (documented here because they change what gets scored):
   them, so scores stay identical to evo's and pose counts match the dataset's; `duplicates="first"`
   keeps the first pose of each stamp and `"mean"` averages the positions (and the quaternions,
   sign-aligned, then normalised) of the poses sharing a stamp.
-- Quaternions within QUAT_SILENT of unit norm are normalised silently (text rounding); within
+- Quaternions within QUAT_SILENT of unit norm are kept as read (text rounding; every consumer
+  normalises, as evo's quaternion_matrix does, and normalising twice would change the last digits
+  of UTM-scale scores); within
   QUAT_FIXABLE they are normalised with a warning; beyond that (or zero, as in GT_road03.csv)
   the orientation of the whole file is unusable: positions are kept, has_orientation=False, and
   the trajectory is scored position-only.
-- KITTI rotation matrices get the same treatment by their distance from orthonormality.
+- KITTI rotation matrices are scored as they are, as evo does (real files print 9 digits and are
+  off orthonormal by 1e-7..1e-6): they are kept beside their nearest-rotation quaternions. Far from
+  a rotation (beyond QUAT_FIXABLE, or det <= 0) the orientation is unusable as above. Replacing them
+  by their nearest rotations is an explicit choice (``repair_rotations``), reported as a warning.
 """
 
 from __future__ import annotations
@@ -103,11 +108,20 @@ def check_quaternions(q: np.ndarray, line_of: LineOf, path: str, findings: list[
         lambda r: f"quaternion norm {norms[r]:.9f} is not 1: normalised",
         "slightly non-unit quaternions (normalised)",
     )  # fmt: skip
-    return q / norms[:, None], True
+    if not len(fixed):
+        return q, True
+    out = q.copy()
+    out[fixed] /= norms[fixed, None]
+    return out, True
 
 
-def check_rotations(r: np.ndarray, line_of: LineOf, path: str, findings: list[Finding]) -> tuple[np.ndarray, bool]:
-    """Quaternions (x, y, z, w) of KITTI rotation matrices, and whether they are usable."""
+def check_rotations(
+    r: np.ndarray, line_of: LineOf, path: str, findings: list[Finding], repair: bool = False
+) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """(quaternions x, y, z, w of the nearest rotations, the matrices to score, usable) of KITTI
+    rotation matrices. The matrices to score are the file's own unless ``repair``."""
+    from lidarbench.pipeline.evaluation.se3 import matrices_to_quaternions, nearest_rotations
+
     gram = np.einsum("nji,njk->nik", r, r) - np.eye(3)
     off = np.max(np.abs(gram), axis=(1, 2))
     det = np.linalg.det(r)
@@ -117,16 +131,27 @@ def check_rotations(r: np.ndarray, line_of: LineOf, path: str, findings: list[Fi
             findings, path, bad, len(r), line_of,
             lambda k: f"rotation is not orthonormal (max |R^T R - I| = {off[k]:.3g}, det = {det[k]:.3g})",
         )  # fmt: skip
-        return _identity(len(r)), False
-    fixed = np.flatnonzero(off > QUAT_SILENT)
+        return _identity(len(r)), None, False
+    nearest = nearest_rotations(r)
+    if repair:
+        fixed = np.flatnonzero(off > 0.0)
+        if len(fixed):
+            findings.append(
+                Finding(
+                    Severity.WARNING,
+                    f"{len(fixed)} of {len(r)} rotation matrices replaced by their nearest rotations "
+                    f"(--repair-rotations; largest max |R^T R - I| = {off.max():.3g}): scores differ from evo's",
+                    path,
+                )
+            )
+        return matrices_to_quaternions(nearest), nearest, True
+    far = np.flatnonzero(off > QUAT_SILENT)
     report_rows(
-        findings, Severity.WARNING, path, fixed, line_of,
-        lambda k: f"rotation is slightly non-orthonormal (max |R^T R - I| = {off[k]:.3g}): nearest rotation used",
-        "slightly non-orthonormal rotations (corrected)",
+        findings, Severity.WARNING, path, far, line_of,
+        lambda k: f"rotation is not orthonormal (max |R^T R - I| = {off[k]:.3g}): scored as it is, as evo does",
+        "non-orthonormal rotations (scored as they are; --repair-rotations uses the nearest rotations)",
     )  # fmt: skip
-    from scipy.spatial.transform import Rotation  # only KITTI needs it; import cost 0.3 s
-
-    return Rotation.from_matrix(r).as_quat(), True
+    return matrices_to_quaternions(nearest), np.ascontiguousarray(r, dtype=np.float64), True
 
 
 def _report_unusable(
