@@ -105,7 +105,8 @@ def test_euroc_17_columns_with_velocity_and_biases():
     assert tf.format == "euroc" and tf.time_unit == "ns"
     np.testing.assert_allclose(tf.trajectory.positions[1], [4.688177, -1.786770, 0.787350])
     q = np.array([-0.153029, -0.827383, -0.082152, 0.534108])
-    np.testing.assert_allclose(tf.trajectory.quaternions[0], q / np.linalg.norm(q))
+    # within 1e-5 of unit norm the quaternion is kept as read (evo normalises only inside its matrix)
+    np.testing.assert_array_equal(tf.trajectory.quaternions[0], q)
     # float64 epoch seconds resolve ~0.24 us, so nanosecond differences survive only to that level
     assert tf.trajectory.stamps[1] - tf.trajectory.stamps[0] == pytest.approx(0.005000192, abs=3e-7)
 

@@ -34,7 +34,8 @@ def test_shipped_file_reads_with_detected_format(gt):
     assert traj.has_stamps
     assert np.all(np.diff(traj.stamps) >= 0)
     norms = np.linalg.norm(traj.quaternions, axis=1)
-    np.testing.assert_allclose(norms, 1.0, atol=1e-12)
+    # kept as read within 1e-5 of unit norm (evo normalises only when it forms the matrix)
+    np.testing.assert_allclose(norms, 1.0, atol=1e-5)
     # Stamps end up in seconds: epoch ~1.6e9 s, FAST-LIO since sensor start ~1e3 s.
     assert 1e3 < traj.stamps[0] < 2e9
     assert 1.0 < traj.duration < 1000.0
@@ -127,7 +128,7 @@ def test_indoor06_duplicate_policies(policy, expected):
     traj = tf.trajectory
     assert len(traj) == expected
     assert np.all(np.diff(traj.stamps) > 0)
-    np.testing.assert_allclose(np.linalg.norm(traj.quaternions, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(traj.quaternions, axis=1), 1.0, atol=1e-5)
     if policy == "first":
         np.testing.assert_array_equal(traj.positions[:2], kept.positions[[0, 2]])
     else:

@@ -173,7 +173,8 @@ def test_slightly_off_unit_quaternion_is_normalised_with_a_warning(engine):
 def test_text_rounding_of_quaternions_is_silent():
     tf = parse_trajectory(GOOD + "1.2 0 0 0 0.70710678 0 0 0.70710678\n", "q.tum")
     assert tf.findings == [] and tf.trajectory.has_orientation
-    assert np.linalg.norm(tf.trajectory.quaternions[2]) == pytest.approx(1.0, abs=1e-15)
+    # kept as read, as evo keeps it (its quaternion_matrix normalises; so does ours)
+    np.testing.assert_array_equal(tf.trajectory.quaternions[2], [0.70710678, 0, 0, 0.70710678])
 
 
 def test_zero_quaternion_makes_the_file_position_only(engine):
@@ -203,12 +204,20 @@ def test_kitti_bad_rotation_makes_the_file_position_only():
     assert "rotation is not orthonormal (max |R^T R - I| = 3, det = 4)" in tf.findings[0].message
 
 
-def test_kitti_slightly_off_rotation_is_corrected_with_a_warning():
+def test_kitti_slightly_off_rotation_is_scored_as_it_is_with_a_warning():
     text = "1 0 0 0 0 1 0 0 0 0 1 0\n1.001 0 0 0 0 1 0 0 0 0 1 0\n"
     tf = parse_trajectory(text, "k.txt")
     assert tf.trajectory.has_orientation
     assert [(f.line, f.severity) for f in tf.findings] == [(2, Severity.WARNING)]
-    assert "slightly non-orthonormal" in tf.findings[0].message
+    assert "scored as it is, as evo does" in tf.findings[0].message
+    assert tf.trajectory.rotations[1, 0, 0] == 1.001
+
+
+def test_kitti_repair_is_explicit_and_reported():
+    text = "1 0 0 0 0 1 0 0 0 0 1 0\n1.001 0 0 0 0 1 0 0 0 0 1 0\n"
+    tf = parse_trajectory(text, "k.txt", repair_rotations=True)
+    np.testing.assert_allclose(tf.trajectory.rotations[1], np.eye(3), atol=1e-15)
+    assert any("replaced by their nearest rotations" in f.message for f in tf.findings)
 
 
 def test_missing_file_is_an_input_error(tmp_path):
