@@ -1,33 +1,60 @@
 """The `lidarbench` command. Each sub-command lives in lidarbench/commands/<name>.py and exposes
 `register(subparsers)`; heavy libraries are imported only inside the command's run function so
-that e.g. `lidarbench ape` stays import-light."""
+that e.g. `lidarbench ape` stays import-light. When the command line names a sub-command, only that
+module is imported (a whole-process `lidarbench ape` is timed against evo_ape: every other
+command's imports would count); `lidarbench --help` and unknown names build the full parser."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import pkgutil
+import os
 import sys
 
 from lidarbench import commands
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_names() -> list[str]:
+    """Sub-command module names, from the files of lidarbench/commands (no pkgutil: it costs an import)."""
+    names = set()
+    for path in commands.__path__:
+        for entry in os.scandir(path):
+            stem, dot, ext = entry.name.partition(".")
+            if dot and ext == "py" and not stem.startswith("_"):
+                names.add(stem)
+    return sorted(names)
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    return _build(only)[0]
+
+
+def _build(only: str | None) -> tuple[argparse.ArgumentParser, set[str]]:
+    """The parser and the sub-command names it knows."""
     parser = argparse.ArgumentParser(
         prog="lidarbench",
         description="Browse, regenerate ground truth for, and score SLAM on the TIERS multi-lidar dataset.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"lidarbench.commands.{info.name}")
+    for name in [only] if only else command_names():
+        module = importlib.import_module(f"lidarbench.commands.{name}")
         module.register(sub)
-    return parser
+    return parser, set(sub.choices)
+
+
+def _named_command(argv: list[str]) -> str | None:
+    """The module of the sub-command `argv` starts with, when it is one (e.g. build-map -> build_map)."""
+    if not argv or argv[0].startswith("-"):
+        return None
+    name = argv[0].replace("-", "_")
+    return name if name in command_names() else None
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser, names = _build(_named_command(argv))
+    if argv and argv[0] not in names:  # a module registering under another name than its file's
+        parser = build_parser()
     args = parser.parse_args(argv)
     try:
         code = args.func(args)
