@@ -2,18 +2,21 @@
 
 Cases
   * indoor06: data/tiers/ground_truth/GT_indoor06.csv (14,872 poses, 8,445 repeated stamps) against
-    a noisy copy of it (2 cm position noise, 2 ms stamp jitter), TUM.
+    a 7,436-pose estimate made from every other pose (2 cm position noise, 2 ms stamp jitter), TUM.
   * synthetic 1M: a 1,000,000-pose 100 Hz random drive and a noisy copy, TUM.
 Measurements (medians of --runs runs, ours and evo interleaved so both see the same machine load)
   * whole process: `lidarbench ape REF EST --json` vs `evo_ape tum REF EST -a` (start-up, imports,
-    reading, association, SE(3) Umeyama alignment, APE translation, output);
+    reading, association, SE(3) Umeyama alignment, APE translation, output), and each process's peak
+    resident memory (os.wait4). Both run with the same interpreter, after one untimed warm-up run
+    each, with bytecode caching on (PYTHONDONTWRITEBYTECODE removed, as on a normal install: pip
+    compiles evo's modules, and without caching our editable checkout would recompile per run);
   * in process: parse + score inside one Python process, imports done: read_trajectory x2 +
     evaluate_ape vs evo's file_interface.read_tum_trajectory_file x2 + sync.associate_trajectories +
     PoseTrajectory3D.align + metrics.APE.
 It also checks that both report the same RMSE and matched count, and prints every ratio
-(ours / evo; the goal is <= 0.5 everywhere).
+(ours / evo). Goals (issue 11): whole process <= 0.2 on both pairs, peak memory <= evo's.
 
-    .venv/bin/python bench/ape_vs_evo.py [--runs 5] [--big-runs 5] [--big-poses 1000000] [--skip-big]
+    .venv/bin/python bench/ape_vs_evo.py [--runs 7] [--big-runs 3] [--big-poses 1000000] [--skip-big]
                                          [--workdir /tmp/lidarbench-bench-ape]
 """
 
@@ -21,7 +24,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -34,7 +39,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 INDOOR06 = REPO / "data" / "tiers" / "ground_truth" / "GT_indoor06.csv"
-GOAL = 0.5
+GOAL_WHOLE = 0.2
+GOAL_IN_PROCESS = 0.5
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
 @dataclass
@@ -43,6 +50,7 @@ class Timing:
     what: str
     ours: list[float]
     evo: list[float]
+    goal: float = GOAL_WHOLE
 
     @property
     def ratio(self) -> float:
@@ -62,9 +70,9 @@ def _noisy_copy(rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def prepare_indoor06(workdir: Path) -> tuple[Path, Path]:
-    est = workdir / "indoor06_est.tum"
+    est = workdir / "indoor06_est7k.tum"
     if not est.exists():
-        rows = np.loadtxt(INDOOR06)
+        rows = np.loadtxt(INDOOR06)[::2]
         noisy = _noisy_copy(rows, np.random.default_rng(6))
         _write_tum(est, noisy[:, 0], noisy[:, 1:4], noisy[:, 4:8])
     return INDOOR06, est
@@ -86,16 +94,35 @@ def prepare_big(workdir: Path, n: int) -> tuple[Path, Path]:
     return ref, est
 
 
+def _evo_ape_command() -> list[str]:
+    """evo_ape beside this interpreter, on PATH, or its entry point run by this interpreter."""
+    found = BIN / "evo_ape"
+    if found.exists():
+        return [str(found)]
+    on_path = shutil.which("evo_ape")
+    if on_path:
+        return [on_path]
+    return [sys.executable, "-c", "import sys; from evo.cli.entry_points import ape; sys.argv[0] = 'evo_ape'; ape()"]
+
+
 def _timed(cmd: list[str]) -> tuple[float, subprocess.CompletedProcess[str]]:
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=ENV)
     return time.perf_counter() - t0, proc
 
 
-def whole_process(case: str, ref: Path, est: Path, runs: int) -> Timing:
+def _peak_kib(cmd: list[str]) -> int:
+    """Peak resident memory (KiB) of one run of `cmd`, from the kernel's accounting of that child."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO, env=ENV)
+    _, _, usage = os.wait4(proc.pid, 0)
+    return int(usage.ru_maxrss)
+
+
+def whole_process(case: str, ref: Path, est: Path, runs: int) -> tuple[Timing, Timing]:
     ours_cmd = [str(BIN / "lidarbench"), "ape", str(ref), str(est), "--json"]
-    evo_cmd = [str(BIN / "evo_ape"), "tum", str(ref), str(est), "-a"]
+    evo_cmd = [*_evo_ape_command(), "tum", str(ref), str(est), "-a"]
     timing = Timing(case, "whole process", [], [])
+    memory = Timing(case, "peak memory", [float(_peak_kib(ours_cmd))], [float(_peak_kib(evo_cmd))], 1.0)
     for _ in range(runs):
         t, ours = _timed(ours_cmd)
         timing.ours.append(t)
@@ -105,13 +132,13 @@ def whole_process(case: str, ref: Path, est: Path, runs: int) -> Timing:
         raise SystemExit(f"lidarbench ape failed ({ours.returncode}):\n{ours.stderr}")
     if evo.returncode != 0:
         print(f"  evo_ape failed on {case} (exit {evo.returncode}): {evo.stderr.strip()[-300:]}")
-        return timing
+        return timing, memory
     ours_rmse = json.loads(ours.stdout)["rmse"]
     match = re.search(r"rmse\s+([0-9.eE+-]+)", evo.stdout)
     evo_rmse = float(match.group(1)) if match else float("nan")
     print(f"  {case}: RMSE lidarbench {ours_rmse:.6f} m, evo_ape {evo_rmse:.6f} m (evo prints 6 decimals); "
-          f"evo_ape exit {evo.returncode}{', stderr: ' + evo.stderr.strip()[:200] if evo.stderr.strip() else ''}")
-    return timing
+          f"peak memory lidarbench {memory.ours[0] / 1024:.0f} MiB, evo_ape {memory.evo[0] / 1024:.0f} MiB")
+    return timing, memory
 
 
 def _ours_in_process(ref: Path, est: Path) -> tuple[float, int]:
@@ -136,7 +163,7 @@ def _evo_in_process(ref: Path, est: Path) -> tuple[float, int]:
 
 
 def in_process(case: str, ref: Path, est: Path, runs: int) -> Timing:
-    timing = Timing(case, "in process", [], [])
+    timing = Timing(case, "in process", [], [], GOAL_IN_PROCESS)
     results: dict[str, tuple[float, int]] = {}
     for _ in range(runs):
         for name, fn, into in (("ours", _ours_in_process, timing.ours), ("evo", _evo_in_process, timing.evo)):
@@ -157,11 +184,14 @@ def _warm_up(ref: Path, est: Path) -> None:
 
 def report(timings: list[Timing]) -> None:
     print()
-    print(f"{'case':<16} {'measurement':<14} {'lidarbench (s)':>15} {'evo (s)':>10} {'ratio':>7}  goal <= {GOAL}")
+    print(f"{'case':<16} {'measurement':<14} {'lidarbench':>12} {'evo':>10} {'ratio':>7}  goal")
     for t in timings:
-        ok = "met" if t.ratio <= GOAL else "MISSED"
-        print(f"{t.case:<16} {t.what:<14} {statistics.median(t.ours):>15.3f} {statistics.median(t.evo):>10.3f} "
-              f"{t.ratio:>7.3f}  {ok}   (runs: {len(t.ours)}; ours {_fmt(t.ours)}; evo {_fmt(t.evo)})")
+        ok = "met" if t.ratio <= t.goal else "MISSED"
+        unit = "MiB" if t.what == "peak memory" else "s"
+        scale = 1024.0 if unit == "MiB" else 1.0
+        print(f"{t.case:<16} {t.what:<14} {statistics.median(t.ours) / scale:>9.3f} {unit:<3}"
+              f"{statistics.median(t.evo) / scale:>9.3f} {t.ratio:>7.3f}  <= {t.goal} {ok}"
+              + (f"   (runs: {len(t.ours)}; ours {_fmt(t.ours)}; evo {_fmt(t.evo)})" if unit == "s" else ""))
 
 
 def _fmt(values: list[float]) -> str:
@@ -170,8 +200,8 @@ def _fmt(values: list[float]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", type=int, default=5, help="runs per measurement on indoor06 (default 5)")
-    parser.add_argument("--big-runs", type=int, default=5, help="runs per measurement on the 1M pair (default 5)")
+    parser.add_argument("--runs", type=int, default=7, help="runs per measurement on indoor06 (default 7)")
+    parser.add_argument("--big-runs", type=int, default=3, help="runs per measurement on the 1M pair (default 3)")
     parser.add_argument("--big-poses", type=int, default=1_000_000)
     parser.add_argument("--skip-big", action="store_true", help="indoor06 only")
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/lidarbench-bench-ape"),
@@ -184,14 +214,17 @@ def main(argv: list[str] | None = None) -> int:
                       args.big_runs))
     timings: list[Timing] = []
     print("whole process (lidarbench ape --json  vs  evo_ape tum -a):")
+    for _case, ref, est, _ in cases:  # untimed warm-up: bytecode caches, page cache
+        _timed([str(BIN / "lidarbench"), "ape", str(ref), str(est), "--json"])
+        _timed([*_evo_ape_command(), "tum", str(ref), str(est), "-a"])
     for case, ref, est, runs in cases:
-        timings.append(whole_process(case, ref, est, runs))
+        timings.extend(whole_process(case, ref, est, runs))
     print("in process (parse + score):")
     _warm_up(*cases[0][1:3])
     for case, ref, est, runs in cases:
         timings.append(in_process(case, ref, est, runs))
     report(timings)
-    return 0 if all(t.ratio <= GOAL for t in timings) else 1
+    return 0 if all(t.ratio <= t.goal for t in timings) else 1
 
 
 

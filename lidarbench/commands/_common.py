@@ -19,8 +19,8 @@ def fail(message: str, code: int = 2) -> int:
 
 
 def print_json(obj: Any) -> None:
-    json.dump(obj, sys.stdout, indent=2, default=str)
-    sys.stdout.write("\n")
+    # one write: json.dump with indent streams many small chunks to stdout
+    sys.stdout.write(json.dumps(obj, indent=2, default=str) + "\n")
 
 
 def with_progress(desc: str, work: Callable[[Progress], T]) -> tuple[T | None, int]:

@@ -30,7 +30,9 @@ def body_offset(ref_rot: np.ndarray, est_rot: np.ndarray) -> tuple[np.ndarray, f
     d = np.matmul(np.swapaxes(ref_rot, 1, 2), est_rot)
     mean = nearest_rotations(d.mean(axis=0)[None])[0]
     dev = np.rad2deg(rotation_angles(np.matmul(mean.T[None], d)))
-    return mean, float(np.rad2deg(rotation_angles(mean[None])[0])), float(np.percentile(dev, 90))
+    # the 90th percentile by partition: np.percentile imports numpy.ma on first use (~10 ms)
+    k = int(0.9 * (len(dev) - 1))
+    return mean, float(np.rad2deg(rotation_angles(mean[None])[0])), float(np.partition(dev, k)[k])
 
 
 def rotation_offset_warning(
@@ -45,7 +47,8 @@ def rotation_offset_warning(
     n = len(assoc)
     if n < 3:
         return None
-    pick = np.unique(np.linspace(0, n - 1, min(n, _SAMPLE)).round().astype(np.intp))
+    pick = np.linspace(0, n - 1, min(n, _SAMPLE)).round().astype(np.intp)
+    pick = pick[np.r_[True, np.diff(pick) > 0]]  # not np.unique: it imports numpy.ma (~10 ms)
     if ref_rot is None or est_rot is None:
         ref_rot = _matrices(assoc.ref, pick)
         est_rot = alignment.apply_rotations(_matrices(assoc.est, pick))

@@ -72,12 +72,23 @@ def statistics(errors: np.ndarray) -> dict[str, float]:
     return {
         "rmse": math.sqrt(np.mean(sq)),
         "mean": float(np.mean(errors)),
-        "median": float(np.median(errors)),
+        "median": _median(errors),
         "std": float(np.std(errors)),
         "min": float(np.min(errors)),
         "max": float(np.max(errors)),
         "sse": float(np.sum(sq)),
     }
+
+
+def _median(errors: np.ndarray) -> float:
+    """np.median's value (the middle element, or the mean of the two middle ones) without its first
+    call importing numpy.ma (~10 ms of a whole-process `lidarbench ape`)."""
+    n = len(errors)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(errors, k)[k])
+    part = np.partition(errors, [k - 1, k])
+    return float(np.mean(part[k - 1 : k + 1]))
 
 
 def _norms(v: np.ndarray) -> np.ndarray:
