@@ -33,6 +33,8 @@ POSE_TYPES = (
     "nav_msgs/msg/Odometry",
 )
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+# rosbags' ROS1 store lacks tf2_msgs; a bag that does not embed the definition still decodes with it
+TF_DEFINITION = "geometry_msgs/TransformStamped[] transforms"
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 
 
@@ -71,6 +73,10 @@ class _PoseBag:
             if c.msgdef is not None and c.msgdef.data
         ]
         self.store = build_typestore(self.backend.fmt, embedded, bundled=False)
+        if TF_TYPE not in self.store.fielddefs:
+            from rosbags.typesys import get_types_from_msg
+
+            self.store.register(get_types_from_msg(TF_DEFINITION, TF_TYPE))
         self.by_topic: dict[str, list[Any]] = {}
         for c in conns:
             self.by_topic.setdefault(c.topic, []).append(c)
