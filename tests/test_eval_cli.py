@@ -141,3 +141,58 @@ def test_ape_imports_neither_open3d_nor_viser_nor_server(est_csv: Path) -> None:
     top = {m.split(".")[0] for m in last["modules"]} | {".".join(m.split(".")[:2]) for m in last["modules"]}
     assert not top & {"open3d", "viser", "lidarbench.server", "lidarbench.web"}
     assert "matplotlib" not in top  # only with --plot
+
+
+EXAMPLE = REPO_ROOT / "data" / "examples" / "indoor06_os0_estimate.tum"
+INDOOR06 = GT / "GT_indoor06.csv"
+
+
+def test_readme_rpe_example_warns_of_the_os0_frame_and_is_right_with_the_extrinsic() -> None:
+    wrong = json.loads(_run("rpe", INDOOR06, EXAMPLE, "--delta", "1", "--delta-unit", "m", "--json").stdout)
+    assert wrong["rmse"] > 0.5
+    offset = [w for w in wrong["warnings"] if "fixed" in w]
+    assert offset and ("44." in offset[0] or "45." in offset[0]) and "about z" in offset[0]
+    assert offset[0].endswith("score with --extrinsic OS0")
+    right = _run("rpe", INDOOR06, EXAMPLE, "--extrinsic", "OS0", "--delta", "1", "--delta-unit", "m", "--json")
+    fixed = json.loads(right.stdout)
+    assert fixed["rmse"] < 0.05 and not [w for w in fixed["warnings"] if "fixed" in w]
+
+
+def test_default_alignment_is_named_in_the_table_and_the_json(est_csv: Path) -> None:
+    table = _run("ape", REF, est_csv).stdout
+    assert "SE(3) Umeyama alignment" in table.splitlines()[0]
+    assert "alignment  se3 = evo -a (lidarbench's default; evo's default is none)" in table
+    out = json.loads(_run("rpe", REF, est_csv, "--json", "--align", "scale").stdout)
+    assert (out["align"], out["align_evo_flags"], out["align_title"]) == ("scale", "-s", "scale correction only")
+
+
+def test_help_documents_every_new_option() -> None:
+    ape = _run("ape", "--help").stdout
+    for flag in ("--ref-topic", "--est-topic", "scale", "point_distance", "rot_part", "angle_rad", "--repair-rotations",
+                 "evo's own", "TOPIC:PARENT.CHILD"):
+        assert flag in ape, flag
+    assert "--all-pairs" in _run("rpe", "--help").stdout
+
+
+@pytest.mark.parametrize(
+    ("metric", "ours", "evo"),
+    [("ape", ["--align", "scale", "--pose-relation", "point_distance"], ["-s", "-r", "point_distance"]),
+     ("rpe", ["--align", "sim3", "--all-pairs", "--delta", "2", "--delta-unit", "m", "--pose-relation", "angle_rad"],
+      ["-as", "--all_pairs", "-d", "2", "-u", "m", "-r", "angle_rad"])],
+)
+def test_cli_equals_the_evo_cli(tmp_path: Path, metric: str, ours: list[str], evo: list[str]) -> None:
+    gt = read_trajectory(REF).trajectory
+    est = noisy(gt, np.random.default_rng(3))
+    ref_path, est_path = write_trajectory(tmp_path / "ref.tum", gt, "tum"), write_trajectory(tmp_path / "est.tum", est, "tum")
+    mine = json.loads(_run(metric, ref_path, est_path, "--json", *ours).stdout)
+    zip_path = tmp_path / "evo.zip"
+    code = f"import sys; from evo.cli.entry_points import {metric}; sys.argv[0] = 'evo_{metric}'; {metric}()"
+    proc = subprocess.run([sys.executable, "-c", code, "tum", ref_path, est_path, *evo, "--save_results", zip_path],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    import zipfile
+
+    with zipfile.ZipFile(zip_path) as z:
+        stats = json.loads(z.read("stats.json"))
+    for key, value in stats.items():
+        assert abs(mine[key] - value) <= 1e-9 * max(abs(value), 1e-3), (key, mine[key], value)
