@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -183,15 +184,14 @@ def test_help_documents_every_new_option() -> None:
 def test_cli_equals_the_evo_cli(tmp_path: Path, metric: str, ours: list[str], evo: list[str]) -> None:
     gt = read_trajectory(REF).trajectory
     est = noisy(gt, np.random.default_rng(3))
-    ref_path, est_path = write_trajectory(tmp_path / "ref.tum", gt, "tum"), write_trajectory(tmp_path / "est.tum", est, "tum")
+    ref_path = write_trajectory(tmp_path / "ref.tum", gt, "tum")
+    est_path = write_trajectory(tmp_path / "est.tum", est, "tum")
     mine = json.loads(_run(metric, ref_path, est_path, "--json", *ours).stdout)
     zip_path = tmp_path / "evo.zip"
     code = f"import sys; from evo.cli.entry_points import {metric}; sys.argv[0] = 'evo_{metric}'; {metric}()"
     proc = subprocess.run([sys.executable, "-c", code, "tum", ref_path, est_path, *evo, "--save_results", zip_path],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    import zipfile
-
     with zipfile.ZipFile(zip_path) as z:
         stats = json.loads(z.read("stats.json"))
     for key, value in stats.items():
