@@ -196,3 +196,20 @@ def test_cli_equals_the_evo_cli(tmp_path: Path, metric: str, ours: list[str], ev
         stats = json.loads(z.read("stats.json"))
     for key, value in stats.items():
         assert abs(mine[key] - value) <= 1e-9 * max(abs(value), 1e-3), (key, mine[key], value)
+
+
+@pytest.mark.parametrize("extra", [[], ["--extrinsic", "OS0"], ["--pose-relation", "angle_deg", "--align", "origin"]])
+def test_ape_keeps_scipy_pydantic_and_pandas_out(extra: list[str]) -> None:
+    # scipy.spatial (~0.4-1.3 s) and pydantic (through the manifest) were most of a whole-process run
+    code = (
+        "import json, sys\n"
+        "from lidarbench.cli import main\n"
+        f"code = main(['ape', {str(INDOOR06)!r}, {str(EXAMPLE)!r}, '--json', *{extra!r}])\n"
+        "print(json.dumps({'code': code, 'modules': sorted(sys.modules)}))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    top = {m.split(".")[0] for m in last["modules"]}
+    assert last["code"] == 0 and not top & {"scipy", "pydantic", "pandas", "open3d", "viser", "rosbags"}
+    assert "lidarbench.commands.fetch" not in last["modules"]  # only the named command's module is imported

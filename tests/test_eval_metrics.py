@@ -200,3 +200,17 @@ def test_to_dict_is_json_ready_and_arrays_on_request() -> None:
     assert len(full["errors"]) == 200 and len(json.loads(json.dumps(full))["est_positions"]) == 200
     rpe = evaluate_rpe(ref, est, RpeConfig(delta=10)).to_dict(arrays=True)
     assert rpe["pairs"] == len(rpe["errors"]) == 19
+
+
+def test_fixed_body_frame_offset_is_reported_with_the_matching_sensor_or_the_generic_fix() -> None:
+    from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
+    from lidarbench.pipeline.evaluation.se3 import matrices_to_quaternions, quaternions_to_matrices
+
+    ref = _curve(400)
+    rot = quaternions_to_matrices(ref.quaternions)
+    for offset, expected in ((_yaw(np.array([np.pi / 4]))[0], "--extrinsic OS0"), (_yaw(np.array([1.0]))[0], "SENSOR")):
+        turned = Trajectory(ref.stamps, ref.positions, matrices_to_quaternions(rot @ offset))
+        warnings = evaluate_ape(ref, turned, ApeConfig()).warnings
+        hits = [w for w in warnings if "fixed" in w]
+        assert len(hits) == 1 and hits[0].endswith(expected if expected != "SENSOR" else "computed from)"), hits
+    assert not [w for w in evaluate_ape(ref, ref, ApeConfig()).warnings if "fixed" in w]
