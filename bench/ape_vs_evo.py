@@ -111,11 +111,20 @@ def _timed(cmd: list[str]) -> tuple[float, subprocess.CompletedProcess[str]]:
     return time.perf_counter() - t0, proc
 
 
+_PEAK_HELPER = (
+    "import os, subprocess, sys\n"
+    "p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
+    "print(os.wait4(p.pid, 0)[2].ru_maxrss)\n"
+)
+
+
 def _peak_kib(cmd: list[str]) -> int:
-    """Peak resident memory (KiB) of one run of `cmd`, from the kernel's accounting of that child."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO, env=ENV)
-    _, _, usage = os.wait4(proc.pid, 0)
-    return int(usage.ru_maxrss)
+    """Peak resident memory (KiB) of one run of `cmd`, from the kernel's accounting of that child.
+
+    A small helper process starts it: a child forked from this process would be charged this
+    process's own resident pages (the generated 1M-pose arrays) until it execs."""
+    out = subprocess.run([sys.executable, "-c", _PEAK_HELPER, *cmd], capture_output=True, text=True, cwd=REPO, env=ENV)
+    return int(out.stdout.strip())
 
 
 def whole_process(case: str, ref: Path, est: Path, runs: int) -> tuple[Timing, Timing]:
