@@ -39,7 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "ape",
         help="absolute pose error of a trajectory against a reference (evo_ape-identical numbers)",
-        description="Associate, align and score EST against REF; numbers identical to evo 1.38.1's evo_ape.",
+        description="Associate, align and score EST against REF; numbers identical to evo 1.38.1's evo_ape. "
+        "REF and EST are trajectory files (TUM, TIERS CSV, FAST-LIO CSV, KITTI, EuRoC) or topics of ROS1/ROS2 bags: "
+        "`lidarbench ape BAG --ref-topic T --est-topic T`, or `lidarbench ape REF.tum BAG --est-topic T`.",
         epilog="exit codes: 0 scored, 1 cannot be scored with these settings, 2 invalid input",
     )
     add_common_arguments(parser)
