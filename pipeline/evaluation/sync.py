@@ -133,7 +133,8 @@ def associate(
             f"no matching stamps between reference and estimate with max. time difference {max_diff} s "
             f"and time offset {offset} s (reference {_span(ref)}, estimate {_span(est)})"
         )
-    short_matched = short.subset(i_short)
+    # i_short is increasing and unique: all of it means every pose, in order (no 1M-pose copy)
+    short_matched = short if len(i_short) == len(short) else short.subset(i_short)
     if interpolated:
         long_matched, i_long = interpolate(long_, short_matched.stamps - long_offset)
         method = "interpolated"
