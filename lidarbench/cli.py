@@ -51,6 +51,12 @@ def _named_command(argv: list[str]) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one sub-command. A LidarbenchError (what the user gave cannot be used) or an OSError (a file that
+    cannot be read or written) becomes a one-line message and exit code 2; anything else is a programming
+    error and raises with its traceback."""
+    from lidarbench.commands._common import describe_os_error, fail
+    from lidarbench.pipeline.errors import LidarbenchError
+
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, names = _build(_named_command(argv))
     if argv and argv[0] not in names:  # a module registering under another name than its file's
@@ -61,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except LidarbenchError as exc:
+        return fail(str(exc))
+    except OSError as exc:
+        return fail(describe_os_error(exc))
     return int(code or 0)
 
 

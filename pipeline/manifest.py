@@ -4,14 +4,14 @@
 
 from __future__ import annotations
 
-import json
 from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from lidarbench.pipeline.errors import ManifestError, UnknownNameError
 from lidarbench.pipeline.manifest_view import DEFAULT_MANIFEST, PACKAGE_ROOT, manifest_path, match_sensor, pose_matrix
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 __all__ = ["DEFAULT_MANIFEST", "PACKAGE_ROOT", "Manifest", "load_manifest"]
 
@@ -125,7 +125,7 @@ class Manifest(_Model):
             return self._sequences[name.lower()]
         except KeyError:
             known = ", ".join(s.name for s in self.sequences)
-            raise KeyError(f"unknown sequence {name!r}; known: {known}") from None
+            raise UnknownNameError(f"unknown sequence {name!r}; known: {known}") from None
 
     def sensor(self, name_or_key: str) -> Sensor:
         return self.sensors[match_sensor([(s.key, s.name) for s in self.sensors], name_or_key)]
@@ -135,7 +135,7 @@ class Manifest(_Model):
         for e in self.extrinsics[kind]:
             if e.sensor == name:
                 return e
-        raise KeyError(f"no {kind} extrinsic for sensor {name}")
+        raise UnknownNameError(f"no {kind} extrinsic for sensor {name}")
 
     def topics_for(self, release: Release) -> list[Topic]:
         return list(self.topics[release])
@@ -146,5 +146,10 @@ class Manifest(_Model):
 
 def load_manifest(path: str | Path | None = None) -> Manifest:
     """Read and validate the manifest (default: the repository's, or $LIDARBENCH_MANIFEST)."""
-    with open(manifest_path(path), encoding="utf-8") as f:
-        return Manifest.model_validate(json.load(f))
+    path = manifest_path(path)
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    try:
+        return Manifest.model_validate_json(text)
+    except ValidationError as exc:
+        raise ManifestError(f"{path}: not a valid lidarbench manifest: {exc}") from None

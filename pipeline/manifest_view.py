@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.errors import UnknownNameError
 
 # The manifest and the dataset files it names (paths relative to this root) are package data of `lidarbench`:
 # in a checkout lidarbench/data_manifest.json and lidarbench/data are symlinks to the top-level copies.
@@ -42,7 +43,7 @@ def match_sensor(sensors: Sequence[tuple[str, str]], name_or_key: str) -> int:
     for i, (key, name) in enumerate(sensors):
         if needle in (name.lower(), key.lower()):
             return i
-    raise KeyError(f"unknown sensor {name_or_key!r}; known: {', '.join(k for k, _ in sensors)}")
+    raise UnknownNameError(f"unknown sensor {name_or_key!r}; known: {', '.join(k for k, _ in sensors)}")
 
 
 def pose_matrix(translation: Sequence[float], quaternion_xyzw: Sequence[float]) -> np.ndarray:
@@ -62,13 +63,13 @@ def _sensor_pairs(raw: dict[str, Any]) -> list[tuple[str, str]]:
 def extrinsic_entry(raw: dict[str, Any], sensor: str, kind: str = "published") -> dict[str, Any]:
     """The raw extrinsic record of `sensor` (key or name) in the `kind` set."""
     if kind not in EXTRINSIC_KINDS:
-        raise KeyError(f"unknown extrinsic set {kind!r}; known: {', '.join(EXTRINSIC_KINDS)}")
+        raise UnknownNameError(f"unknown extrinsic set {kind!r}; known: {', '.join(EXTRINSIC_KINDS)}")
     pairs = _sensor_pairs(raw)
     name = pairs[match_sensor(pairs, sensor)][1]
     for e in raw["extrinsics"][kind]:
         if e["sensor"] == name:
             return e
-    raise KeyError(f"no {kind} extrinsic for sensor {name}")
+    raise UnknownNameError(f"no {kind} extrinsic for sensor {name}")
 
 
 def extrinsic_matrix(sensor: str, kind: str = "published", path: str | Path | None = None) -> np.ndarray:

@@ -27,7 +27,7 @@ RELATION_HELP = (
     "trans: |translation of the error pose| (m; evo translation_part); rot or angle_deg: its rotation "
     "angle (deg); angle_rad: the same in rad; rot_part: |R - I| (evo rotation_part); full: |E - I| "
     "(evo full_transformation); point_distance: APE |p - q|, RPE the difference of the pair distances "
-    "(m) (default trans)"
+    "(m) (default: ApeConfig.pose_relation)"
 )
 ALIGN_HELP = (
     "alignment of EST to REF before scoring: se3 = evo -a (default here, the paper's convention; evo's own "
@@ -46,7 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_common_arguments(parser)
     parser.add_argument(
-        "--kitti", action="store_true", help="also compute the KITTI segment metric (100..800 m; %% and deg/100 m)"
+        "--kitti", action="store_const", const=True,
+        help="also compute the KITTI segment metric (100..800 m; %% and deg/100 m)",
     )
     parser.set_defaults(func=run)
 
@@ -64,31 +65,29 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
         "Odometry, or TOPIC:PARENT.CHILD for a transform on a tf topic (e.g. /tf:map.base_link); ROS1 and ROS2",
     )
     parser.add_argument("--est-topic", metavar="T", help="EST's topic when EST (or REF alone) is a bag; as --ref-topic")
-    parser.add_argument("--align", choices=ALIGNS, default="se3", help=ALIGN_HELP)
+    # The scoring flags override ApeConfig / RpeConfig fields only when given: the defaults are the configs'.
+    parser.add_argument("--align", choices=ALIGNS, help=ALIGN_HELP)
     parser.add_argument(
         "--max-diff",
         type=float,
-        default=0.01,
         metavar="S",
-        help="max. time difference of associated poses in seconds (default 0.01)",
+        help="max. time difference of associated poses in seconds (default: ApeConfig.max_diff)",
     )
     parser.add_argument(
         "--offset",
         type=float,
-        default=0.0,
         metavar="S",
-        help="time offset added to EST's stamps for the association (default 0)",
+        help="time offset added to EST's stamps for the association (default: none)",
     )
     parser.add_argument(
         "--n-to-align",
         type=int,
-        default=None,
         metavar="N",
         help="fit the alignment on the first N matched poses only (default all)",
     )
     parser.add_argument("--ref-format", choices=FORMATS, help="format of REF (default: detected)")
     parser.add_argument("--est-format", choices=FORMATS, help="format of EST (default: detected)")
-    parser.add_argument("--pose-relation", choices=RELATIONS, default="trans", help=RELATION_HELP)
+    parser.add_argument("--pose-relation", choices=RELATIONS, help=RELATION_HELP)
     parser.add_argument(
         "--repair-rotations",
         action="store_true",
@@ -110,7 +109,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--interpolate",
-        action="store_true",
+        action="store_const",
+        const=True,
         help="interpolate the denser trajectory at the matched stamps instead of snapping",
     )
     parser.add_argument("--plot", metavar="OUT.png", help="save a plot: error over time and the xy path by error")
@@ -243,10 +243,12 @@ def _extrinsic(sensor: str, kind: str) -> Any:
     from lidarbench.pipeline.manifest import load_manifest
 
     manifest = load_manifest()
+    from lidarbench.pipeline.errors import CalibrationError
+
     name = manifest.sensor(sensor).name
     chosen = load_extrinsics(kind, manifest)
     if name not in chosen:
-        raise KeyError(f"{kind} has no extrinsic for {name}; it has: {', '.join(chosen) or 'none'}")
+        raise CalibrationError(f"{kind} has no extrinsic for {name}; it has: {', '.join(chosen) or 'none'}")
     return chosen[name]
 
 
@@ -256,22 +258,20 @@ def _oserror(e: Exception) -> str:
     return str(e.args[0] if isinstance(e, KeyError) and e.args else e)
 
 
+SCORING_FLAGS = {"align": "align", "pose_relation": "pose_relation", "max_diff": "max_diff", "offset": "offset",
+                 "n_to_align": "n_to_align", "interpolate": "interpolate", "kitti": "kitti", "delta": "delta",
+                 "delta_unit": "delta_unit", "all_pairs": "all_pairs"}
+
+
 def _evaluate(args: argparse.Namespace, metric: str, ref: Any, est: Any, extrinsic: Any) -> Any:
+    from lidarbench.commands._common import given
+    from lidarbench.pipeline.config import load_config
     from lidarbench.pipeline.evaluation import ApeConfig, RpeConfig, evaluate_ape, evaluate_rpe
 
-    common = dict(
-        align=args.align,
-        pose_relation=args.pose_relation,
-        max_diff=args.max_diff,
-        offset=args.offset,
-        n_to_align=args.n_to_align,
-        interpolate=args.interpolate,
-        extrinsic=extrinsic,
-    )
+    overrides = {**given(args, SCORING_FLAGS), "extrinsic": extrinsic}
     if metric == "rpe":
-        config = RpeConfig(**common, delta=args.delta, delta_unit=args.delta_unit, all_pairs=args.all_pairs)
-        return evaluate_rpe(ref, est, config)
-    return evaluate_ape(ref, est, ApeConfig(**common, kitti=getattr(args, "kitti", False)))
+        return evaluate_rpe(ref, est, load_config(RpeConfig, None, overrides, where="flags"))
+    return evaluate_ape(ref, est, load_config(ApeConfig, None, overrides, where="flags"))
 
 
 def _table(s: dict[str, Any], ref: Source, est: Source) -> str:
