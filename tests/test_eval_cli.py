@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -141,3 +142,74 @@ def test_ape_imports_neither_open3d_nor_viser_nor_server(est_csv: Path) -> None:
     top = {m.split(".")[0] for m in last["modules"]} | {".".join(m.split(".")[:2]) for m in last["modules"]}
     assert not top & {"open3d", "viser", "lidarbench.server", "lidarbench.web"}
     assert "matplotlib" not in top  # only with --plot
+
+
+EXAMPLE = REPO_ROOT / "data" / "examples" / "indoor06_os0_estimate.tum"
+INDOOR06 = GT / "GT_indoor06.csv"
+
+
+def test_readme_rpe_example_warns_of_the_os0_frame_and_is_right_with_the_extrinsic() -> None:
+    wrong = json.loads(_run("rpe", INDOOR06, EXAMPLE, "--delta", "1", "--delta-unit", "m", "--json").stdout)
+    assert wrong["rmse"] > 0.5
+    offset = [w for w in wrong["warnings"] if "fixed" in w]
+    assert offset and ("44." in offset[0] or "45." in offset[0]) and "about z" in offset[0]
+    assert offset[0].endswith("score with --extrinsic OS0")
+    right = _run("rpe", INDOOR06, EXAMPLE, "--extrinsic", "OS0", "--delta", "1", "--delta-unit", "m", "--json")
+    fixed = json.loads(right.stdout)
+    assert fixed["rmse"] < 0.05 and not [w for w in fixed["warnings"] if "fixed" in w]
+
+
+def test_default_alignment_is_named_in_the_table_and_the_json(est_csv: Path) -> None:
+    table = _run("ape", REF, est_csv).stdout
+    assert "SE(3) Umeyama alignment" in table.splitlines()[0]
+    assert "alignment  se3 = evo -a (lidarbench's default; evo's default is none)" in table
+    out = json.loads(_run("rpe", REF, est_csv, "--json", "--align", "scale").stdout)
+    assert (out["align"], out["align_evo_flags"], out["align_title"]) == ("scale", "-s", "scale correction only")
+
+
+def test_help_documents_every_new_option() -> None:
+    ape = _run("ape", "--help").stdout
+    for flag in ("--ref-topic", "--est-topic", "scale", "point_distance", "rot_part", "angle_rad", "--repair-rotations",
+                 "evo's own", "TOPIC:PARENT.CHILD"):
+        assert flag in ape, flag
+    assert "--all-pairs" in _run("rpe", "--help").stdout
+
+
+@pytest.mark.parametrize(
+    ("metric", "ours", "evo"),
+    [("ape", ["--align", "scale", "--pose-relation", "point_distance"], ["-s", "-r", "point_distance"]),
+     ("rpe", ["--align", "sim3", "--all-pairs", "--delta", "2", "--delta-unit", "m", "--pose-relation", "angle_rad"],
+      ["-as", "--all_pairs", "-d", "2", "-u", "m", "-r", "angle_rad"])],
+)
+def test_cli_equals_the_evo_cli(tmp_path: Path, metric: str, ours: list[str], evo: list[str]) -> None:
+    gt = read_trajectory(REF).trajectory
+    est = noisy(gt, np.random.default_rng(3))
+    ref_path = write_trajectory(tmp_path / "ref.tum", gt, "tum")
+    est_path = write_trajectory(tmp_path / "est.tum", est, "tum")
+    mine = json.loads(_run(metric, ref_path, est_path, "--json", *ours).stdout)
+    zip_path = tmp_path / "evo.zip"
+    code = f"import sys; from evo.cli.entry_points import {metric}; sys.argv[0] = 'evo_{metric}'; {metric}()"
+    proc = subprocess.run([sys.executable, "-c", code, "tum", ref_path, est_path, *evo, "--save_results", zip_path],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    with zipfile.ZipFile(zip_path) as z:
+        stats = json.loads(z.read("stats.json"))
+    for key, value in stats.items():
+        assert abs(mine[key] - value) <= 1e-9 * max(abs(value), 1e-3), (key, mine[key], value)
+
+
+@pytest.mark.parametrize("extra", [[], ["--extrinsic", "OS0"], ["--pose-relation", "angle_deg", "--align", "origin"]])
+def test_ape_keeps_scipy_pydantic_and_pandas_out(extra: list[str]) -> None:
+    # scipy.spatial (~0.4-1.3 s) and pydantic (through the manifest) were most of a whole-process run
+    code = (
+        "import json, sys\n"
+        "from lidarbench.cli import main\n"
+        f"code = main(['ape', {str(INDOOR06)!r}, {str(EXAMPLE)!r}, '--json', *{extra!r}])\n"
+        "print(json.dumps({'code': code, 'modules': sorted(sys.modules)}))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    top = {m.split(".")[0] for m in last["modules"]}
+    assert last["code"] == 0 and not top & {"scipy", "pydantic", "pandas", "open3d", "viser", "rosbags"}
+    assert "lidarbench.commands.fetch" not in last["modules"]  # only the named command's module is imported

@@ -152,7 +152,8 @@ def associate(
             f"and time offset {offset} s (reference {_span(ref)}, estimate {_span(est)})",
             _span_of(ref), _span_of(est), max_diff, offset,
         )
-    short_matched = short.subset(i_short)
+    # i_short is increasing and unique: all of it means every pose, in order (no 1M-pose copy)
+    short_matched = short if len(i_short) == len(short) else short.subset(i_short)
     if interpolated:
         long_matched, i_long = interpolate(long_, short_matched.stamps - long_offset)
         method = "interpolated"
