@@ -5,22 +5,26 @@ result = simulate(SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=20
 """
 
 from lidarbench.pipeline.twin.config import (
+    EFFECTS,
     LIDAR_KEYS,
     RESOLUTIONS,
     SCENES,
     MotionConfig,
     NoiseConfig,
+    RealismConfig,
     SceneConfig,
     SimConfig,
 )
 from lidarbench.pipeline.twin.simulate import SimResult, cached, output_paths, rebuild, simulate
 
 __all__ = [
+    "EFFECTS",
     "LIDAR_KEYS",
     "RESOLUTIONS",
     "SCENES",
     "MotionConfig",
     "NoiseConfig",
+    "RealismConfig",
     "SceneConfig",
     "SimConfig",
     "SimResult",

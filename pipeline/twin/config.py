@@ -19,6 +19,10 @@ SCENES: tuple[str, ...] = ("indoor_lab", "corridor", "hall", "forest", "road")
 LIDAR_KEYS: tuple[str, ...] = ("OS0", "OS1", "Velo", "Avia", "Hori")
 RESOLUTIONS: dict[str, tuple[int, int]] = {"2048x10": (2048, 10), "1024x10": (1024, 10), "512x10": (512, 10)}
 ExtrinsicsKind = Literal["published", "nominal", "perturbed"]
+Realism = Literal["ideal", "real"]
+EFFECTS: tuple[str, ...] = (
+    "clock", "imu_bias_walk", "vibration", "ouster_beams", "livox_patterns", "dynamics", "glass",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,63 @@ class NoiseConfig:
 
 
 @dataclass(frozen=True)
+class RealismConfig:
+    """How the twin departs from an ideal platform. Each effect's switch is None (follow the preset: on with
+    `SimConfig.realism == "real"`, off with "ideal") or True/False (forced either way); its parameters default to
+    values that resemble the TIERS recordings, with the source of each figure beside it."""
+
+    # 1. Clocks. Paper (Sec. III-B): lidars PTP-synchronised over ethernet, system latency below 5 ms. Each
+    # lidar (and its built-in IMU, which shares its clock) gets a constant offset drawn uniformly within
+    # +-clock_offset_max_ms, plus per-message Gaussian jitter on the header stamps (software PTP / driver
+    # stamping: tens of microseconds).
+    clock: bool | None = None
+    clock_offset_max_ms: float = 4.0
+    stamp_jitter_ms: float = 0.05
+    # 2. IMU bias random walk (rate random walk, per sqrt(Hz)) on top of the constant bias and white noise.
+    # From bias instability B over a ~100 s correlation time: sigma_rw ~ B / sqrt(100 s). BMI088 (Livox) datasheet
+    # gyro bias stability 2 deg/h -> 1e-6 rad/s^2/sqrt(Hz); ICM-20948 (Ouster) lists none, 5 deg/h is typical of
+    # its Allan plots -> 2.4e-6. Accelerometer: ~40 ug (BMI088) / ~70 ug (ICM-20948) instability -> 4e-5 / 7e-5.
+    imu_bias_walk: bool | None = None
+    gyro_walk: dict[str, float] = field(default_factory=lambda: {"ouster": 2.4e-6, "livox": 1.0e-6})  # rad/s^2/rtHz
+    accel_walk: dict[str, float] = field(default_factory=lambda: {"ouster": 7e-5, "livox": 4e-5})  # m/s^3/rtHz
+    # 3. Platform vibration, in the truth. Standing ("still") cart: slow sway of a person's hands on the handle and
+    # floor compliance, sub-millimetre at 0.3-0.8 Hz (so its acceleration stays ~5e-3 m/s^2, under the paper's
+    # 0.01 m/s^2 stillness threshold). Moving: wheel/floor vibration at 4-12 Hz scaled by speed.
+    vibration: bool | None = None
+    still_vibration_mm: float = 0.5  # per-axis amplitude while still
+    still_vibration_deg: float = 0.005
+    moving_vibration_mm: float = 0.3  # per-axis amplitude at cruise speed (4-12 Hz: ~0.2-1.7 m/s^2)
+    moving_vibration_deg: float = 0.05
+    # 4. Ouster beams: non-uniform beam altitude table (see twin/patterns.py OUSTER_ALTITUDE_*) and the
+    # lidar_origin_to_beam_origin offset of the Ouster firmware metadata (OS0 27.67 mm, OS1 15.806 mm).
+    ouster_beams: bool | None = None
+    # 5. Livox traces: the Horizon's own non-repetitive pattern (6 lines zig-zagging across a rectangular 81.7 x
+    # 25.1 deg FoV) instead of the Avia-like rosette; the Avia keeps its 6-line rosette.
+    livox_patterns: bool | None = None
+    # 6. Dynamic geometry: people walking beside the platform indoors, vegetation swaying in the forest.
+    dynamics: bool | None = None
+    people: int = 3
+    people_speed_mps: float = 1.2
+    sway_items: int = 60
+    sway_deg: float = 4.0
+    # 7. Glass: panes in front of indoor walls, and the return model of GLASS-albedo triangles everywhere
+    # (the road's facades too): most beams pass through (return from behind), some are mirrored (ghosts behind
+    # the glass), some drop out, the rest return from the pane.
+    glass: bool | None = None
+    glass_panes: int = 4
+    glass_through: float = 0.55
+    glass_mirror: float = 0.1
+    glass_dropout: float = 0.2
+
+    def __post_init__(self) -> None:
+        shares = (self.glass_through, self.glass_mirror, self.glass_dropout)
+        if min(shares) < 0 or sum(shares) > 1:
+            raise ConfigError(f"glass_through, glass_mirror and glass_dropout must be >= 0 with sum <= 1, got {shares}")
+        if self.clock_offset_max_ms < 0 or self.stamp_jitter_ms < 0:
+            raise ConfigError("clock_offset_max_ms and stamp_jitter_ms must be >= 0")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """One twin run. `sensors` are manifest keys; `resolution` applies to the Ouster lidars."""
 
@@ -86,6 +147,10 @@ class SimConfig:
     livox_imu_in_g: bool = True  # the Livox driver publishes accelerations in g, not m/s^2
     motion: MotionConfig = field(default_factory=MotionConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
+    # "ideal" stays the default: the ground-truth, calibration and NDT tests' targets were set on ideal twins
+    # and tests that want the realistic platform say realism="real" (issue 16).
+    realism: Realism = "ideal"
+    effects: RealismConfig = field(default_factory=RealismConfig)
     truth_rate_hz: float = 200.0
     mocap_rate_hz: float = 120.0
     gnss_rate_hz: float = 5.0
@@ -102,6 +167,13 @@ class SimConfig:
             raise ConfigError(f"unknown sensor(s) {', '.join(unknown)}; the twin simulates {', '.join(LIDAR_KEYS)}")
         if self.scene.name not in SCENES:
             raise ConfigError(f"unknown scene {self.scene.name!r}; choose one of {', '.join(SCENES)}")
+
+    def effect(self, name: str) -> bool:
+        """Whether a realism effect (one of EFFECTS) is on in this run."""
+        if name not in EFFECTS:
+            raise ConfigError(f"unknown realism effect {name!r}; choose one of {', '.join(EFFECTS)}")
+        forced = getattr(self.effects, name)
+        return self.realism == "real" if forced is None else bool(forced)
 
     @property
     def columns(self) -> int:

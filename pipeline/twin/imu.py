@@ -2,7 +2,8 @@
 
 gyro = body angular rate of the sensor frame; accel = specific force R_ws^T (a_sensor - g), where the
 sensor's acceleration includes the lever-arm terms of its offset from base_link. Each IMU has a
-constant bias drawn once from the seed and white noise per sample."""
+constant bias drawn once from the seed and white noise per sample; the realistic preset adds a bias random
+walk (rate random walk) drawn from its own stream."""
 
 from __future__ import annotations
 
@@ -19,7 +20,25 @@ class ImuSeries:
     gyro: np.ndarray  # (N, 3) rad/s
     accel: np.ndarray  # (N, 3) m/s^2
     gyro_bias: np.ndarray  # (3,)
-    accel_bias: np.ndarray  # (3,)
+    accel_bias: np.ndarray  # (3,) at the first sample
+    gyro_walk: np.ndarray | None = None  # (N, 3) bias random walk added on top of gyro_bias (None: off)
+    accel_walk: np.ndarray | None = None  # (N, 3)
+
+
+@dataclass(frozen=True)
+class BiasWalk:
+    """Random-walk densities of the biases: gyro rad/s^2/sqrt(Hz), accel m/s^3/sqrt(Hz)."""
+
+    gyro: float
+    accel: float
+    rng: np.random.Generator
+
+
+def random_walk(density: float, n: int, dt: float, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) Wiener process starting at 0 with increments N(0, density^2 dt)."""
+    steps = rng.normal(0.0, density * np.sqrt(dt), (n, 3))
+    steps[0] = 0.0
+    return np.cumsum(steps, axis=0)
 
 
 def ideal_imu(motion: Motion, mount: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -43,6 +62,7 @@ def synthesize_imu(
     phase: float,
     noise: NoiseConfig,
     rng: np.random.Generator,
+    walk: BiasWalk | None = None,
 ) -> ImuSeries:
     t = np.arange(phase, duration, 1.0 / rate_hz)
     gyro, accel = ideal_imu(motion, mount, t)
@@ -50,4 +70,8 @@ def synthesize_imu(
     ab = rng.normal(0, noise.accel_bias_sigma, 3)
     gyro = gyro + gb + rng.normal(0, noise.gyro_sigma, gyro.shape)
     accel = accel + ab + rng.normal(0, noise.accel_sigma, accel.shape)
-    return ImuSeries(t, gyro, accel, gb, ab)
+    if walk is None:
+        return ImuSeries(t, gyro, accel, gb, ab)
+    gw = random_walk(walk.gyro, len(t), 1.0 / rate_hz, walk.rng)
+    aw = random_walk(walk.accel, len(t), 1.0 / rate_hz, walk.rng)
+    return ImuSeries(t, gyro + gw, accel + aw, gb, ab, gw, aw)

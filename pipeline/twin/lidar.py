@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from lidarbench.pipeline.twin.motion import Motion
 from lidarbench.pipeline.twin.patterns import FrameRays
-from lidarbench.pipeline.twin.scenes import Scene
+from lidarbench.pipeline.twin.scenes import GLASS, Scene
 from lidarbench.pipeline.twin.sensors import RANGE_REFLECTANCE, LidarSpec
 
 
@@ -19,15 +19,26 @@ class Caster:
     """open3d's Embree ray caster over the scene mesh, with the per-triangle albedo beside it."""
 
     def __init__(self, scene: Scene) -> None:
+        self._build(scene.vertices, scene.triangles, scene.albedo)
+
+    @classmethod
+    def from_mesh(cls, vertices: np.ndarray, triangles: np.ndarray, albedo: np.ndarray) -> Caster:
+        """A caster over a bare mesh (e.g. one frame's dynamic objects)."""
+        out = cls.__new__(cls)
+        out._build(vertices, triangles, albedo)
+        return out
+
+    def _build(self, vertices: np.ndarray, triangles: np.ndarray, albedo: np.ndarray) -> None:
         import open3d as o3d
 
         self._o3d = o3d
         self._scene = o3d.t.geometry.RaycastingScene()
         mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(scene.vertices.astype(np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(scene.triangles.astype(np.int32))
+        mesh.vertex.positions = o3d.core.Tensor(vertices.astype(np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(triangles.astype(np.int32))
         self._scene.add_triangles(mesh)
-        self.albedo = scene.albedo.astype(np.float32)
+        self.albedo = albedo.astype(np.float32)
+        self.glass = self.albedo == np.float32(GLASS)
         self.rays_cast = 0
         self._reach: dict[float, np.ndarray] = {}
 
@@ -41,6 +52,11 @@ class Caster:
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distances (inf on a miss), triangle ids, and |cos| of the incidence angle."""
+        t, prim, _, cos = self.cast_normals(origins, directions)
+        return t, prim, cos
+
+    def cast_normals(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Distances, triangle ids, the hit triangles' unit normals (N, 3) and |cos| of the incidence angle."""
         rays = np.empty((len(origins), 6), dtype=np.float32)
         rays[:, :3] = origins
         rays[:, 3:] = directions
@@ -50,7 +66,7 @@ class Caster:
         prim = hit["primitive_ids"].numpy()
         n = hit["primitive_normals"].numpy()
         cos = np.abs(n[:, 0] * rays[:, 3] + n[:, 1] * rays[:, 4] + n[:, 2] * rays[:, 5])
-        return t, prim, cos
+        return t, prim, n, cos
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distance from points to the nearest surface (for free-space and on-surface checks)."""
@@ -103,6 +119,77 @@ def _rotate(r: np.ndarray, d: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class GlassModel:
+    """What a beam does at a GLASS-albedo triangle (shares of beams; the rest return from the pane itself).
+    Real lidars see mostly through window glass, with specular ghosts mirrored behind it and drop-outs."""
+
+    through: float
+    mirror: float
+    dropout: float
+    rng: np.random.Generator
+
+
+@dataclass
+class _Hits:
+    """Per-ray result of the casts: distance along the ray, reflectance, |cos| of incidence, max range."""
+
+    t: np.ndarray
+    albedo: np.ndarray
+    cos: np.ndarray
+    reach: np.ndarray
+
+
+def _static_hits(caster: Caster, origins: np.ndarray, dirs: np.ndarray, max_range_m: float,
+                 glass: GlassModel | None) -> _Hits:  # fmt: skip
+    if glass is None:
+        t, prim, cos = caster.cast(origins, dirs)
+        tri = np.where(np.isfinite(t), prim, 0)  # misses carry an invalid id; they fail the range test anyway
+        return _Hits(t, caster.albedo[tri], cos, caster.reach(max_range_m)[tri])
+    t, prim, normals, cos = caster.cast_normals(origins, dirs)
+    tri = np.where(np.isfinite(t), prim, 0)
+    hits = _Hits(t, caster.albedo[tri], cos, caster.reach(max_range_m)[tri])
+    on_glass = np.nonzero(np.isfinite(t) & caster.glass[tri])[0]
+    if len(on_glass):
+        _glass_returns(caster, hits, on_glass, origins, dirs, normals, max_range_m, glass)
+    return hits
+
+
+def _glass_returns(caster: Caster, hits: _Hits, idx: np.ndarray, origins: np.ndarray, dirs: np.ndarray,
+                   normals: np.ndarray, max_range_m: float, glass: GlassModel) -> None:  # fmt: skip
+    """Beams through the pane return from what is behind it; mirrored ones from what the reflection meets,
+    reported along the original beam (a ghost behind the glass); dropped ones return nothing."""
+    u = glass.rng.uniform(size=len(idx))
+    through = u < glass.through
+    mirror = (u >= glass.through) & (u < glass.through + glass.mirror)
+    drop = (u >= glass.through + glass.mirror) & (u < glass.through + glass.mirror + glass.dropout)
+    hits.t[idx[drop]] = np.inf
+    bounce = through | mirror
+    if not bounce.any():
+        return
+    i = idx[bounce]
+    d = dirs[i].astype(np.float32)
+    n = normals[i]
+    reflected = d - 2 * (d * n).sum(1, keepdims=True) * n
+    d2 = np.where(mirror[bounce][:, None], reflected, d).astype(np.float32)
+    eps = np.float32(1e-3)
+    o2 = origins[i] + d * hits.t[i][:, None] + d2 * eps
+    t2, prim2, cos2 = caster.cast(o2, d2)
+    tri2 = np.where(np.isfinite(t2), prim2, 0)
+    hits.t[i] = hits.t[i] + eps + t2
+    hits.albedo[i], hits.cos[i], hits.reach[i] = caster.albedo[tri2], cos2, caster.reach(max_range_m)[tri2]
+
+
+def _dynamic_hits(hits: _Hits, dynamic: Caster, origins: np.ndarray, dirs: np.ndarray, max_range_m: float) -> None:
+    """Keep the nearer of the static and the dynamic return, per ray."""
+    t, prim, cos = dynamic.cast(origins, dirs)
+    nearer = np.nonzero(t < hits.t)[0]
+    if len(nearer):
+        tri = prim[nearer]
+        hits.t[nearer], hits.cos[nearer] = t[nearer], cos[nearer]
+        hits.albedo[nearer], hits.reach[nearer] = dynamic.albedo[tri], dynamic.reach(max_range_m)[tri]
+
+
 def scan(
     spec: LidarSpec,
     rays: FrameRays,
@@ -111,21 +198,37 @@ def scan(
     mount: np.ndarray,
     caster: Caster,
     rng: np.random.Generator,
+    glass: GlassModel | None = None,
+    dynamic: Caster | None = None,
 ) -> Scan:
+    """One frame. `glass` (realistic preset) changes returns at GLASS triangles; `dynamic` is the frame's moving
+    geometry (people, swaying plants), cast apart from the static scene with the nearer hit kept."""
     r_ws, origin = sensor_poses(motion, mount, stamp + rays.pose_offsets)
     idx = rays.pose_index
     r32 = r_ws.astype(np.float32)
-    if rays.shape is not None and len(rays.pose_offsets) == rays.shape[1]:
+    organised = rays.shape is not None and len(rays.pose_offsets) == rays.shape[1]
+    if organised:
         # organised: one pose per column, so rotate a (rows, columns) grid without gathering matrices
         world_dirs = _rotate(r32[None], rays.directions.reshape(*rays.shape, 3)).reshape(-1, 3)
     else:
         world_dirs = _rotate(r32 if len(r32) == len(rays) else r32[idx], rays.directions)
-    t_hit, prim, cos = caster.cast(origin if len(origin) == len(rays) else origin[idx], world_dirs)
-    tri = np.where(np.isfinite(t_hit), prim, 0)  # misses carry an invalid id; they fail the range test anyway
-    measured = t_hit
+    origins = origin if len(origin) == len(rays) else origin[idx]
+    if rays.origins is not None:  # beams leaving off-axis (Ouster beam origin): rotate their offsets too
+        shape = (*rays.shape, 3) if organised and rays.shape else rays.origins.shape
+        offsets = _rotate(r32[None] if organised else (r32 if len(r32) == len(rays) else r32[idx]),
+                          rays.origins.reshape(shape)).reshape(-1, 3)  # fmt: skip
+        origins = origins + offsets
+    hits = _static_hits(caster, origins, world_dirs, spec.max_range_m, glass)
+    if dynamic is not None:
+        _dynamic_hits(hits, dynamic, origins, world_dirs, spec.max_range_m)
+    measured = hits.t
     if spec.sigma_m > 0:
-        measured = t_hit + np.float32(spec.sigma_m) * rng.standard_normal(len(t_hit), dtype=np.float32)
-    valid = (measured >= spec.min_range_m) & (measured <= caster.reach(spec.max_range_m)[tri])
+        measured = hits.t + np.float32(spec.sigma_m) * rng.standard_normal(len(hits.t), dtype=np.float32)
+    valid = (measured >= spec.min_range_m) & (measured <= hits.reach)
     rng_m = np.where(valid, measured, np.float32(0))
-    albedo = np.where(valid, caster.albedo[tri], np.float32(0))
-    return Scan(stamp, rays, rays.directions * rng_m[:, None], rng_m, valid, albedo, cos)
+    albedo = np.where(valid, hits.albedo, np.float32(0))
+    if rays.origins is None:
+        return Scan(stamp, rays, rays.directions * rng_m[:, None], rng_m, valid, albedo, hits.cos)
+    points = np.where(valid[:, None], rays.origins + rays.directions * rng_m[:, None], np.float32(0))
+    reported = np.where(valid, rng_m + np.float32(rays.range_offset_m), np.float32(0))
+    return Scan(stamp, rays, points.astype(np.float32), reported, valid, albedo, hits.cos)

@@ -26,6 +26,11 @@ def _smoothstep_d(x: np.ndarray) -> np.ndarray:
     return np.where(inside, 30 * x**2 * (1 - x) ** 2, 0.0)
 
 
+def _smoothstep_dd(x: np.ndarray) -> np.ndarray:
+    inside = (x > 0) & (x < 1)
+    return np.where(inside, 60 * x * (1 - x) * (1 - 2 * x), 0.0)
+
+
 def _smoothstep_int(x: np.ndarray) -> np.ndarray:
     """Integral of the smoothstep from 0 to x (0 before, grows linearly with slope 1 after x = 1)."""
     xc = np.clip(x, 0.0, 1.0)
@@ -78,6 +83,9 @@ class SpeedProfile:
     def accel(self, t: np.ndarray) -> np.ndarray:
         return self.cruise / self.ramp * self._terms(t, _smoothstep_d)
 
+    def jerk(self, t: np.ndarray) -> np.ndarray:
+        return self.cruise / self.ramp**2 * self._terms(t, _smoothstep_dd)
+
     def still_intervals(self, duration: float) -> list[tuple[float, float]]:
         """Intervals where the platform does not move (speed exactly zero)."""
         out, t0 = [], 0.0
@@ -102,10 +110,55 @@ def speed_profile(cfg: MotionConfig, duration: float, rng: np.random.Generator) 
     return SpeedProfile(cfg.speed_mps, cfg.ramp_s, np.array(starts), np.array(stops))
 
 
-class Motion:
-    """The platform trajectory over a scene's closed path."""
+@dataclass(frozen=True)
+class Vibration:
+    """Small platform vibration on six axes (world x, y, z in m; roll, pitch, yaw in rad): a slow sway present
+    all the time plus a faster one scaled by speed / cruise. Each is a sum of three sinusoids per axis with
+    weights summing to one, so `still_amp` / `moving_amp` bound the axis' excursion. Analytic derivatives keep
+    the IMU consistent with the truth."""
 
-    def __init__(self, scene: Scene, cfg: MotionConfig, duration: float, rng: np.random.Generator) -> None:
+    still_amp: np.ndarray  # (6,)
+    moving_amp: np.ndarray  # (6,)
+    still_freq_hz: np.ndarray  # (6, 3)
+    moving_freq_hz: np.ndarray  # (6, 3)
+    phases: np.ndarray  # (2, 6, 3)
+    weights: np.ndarray  # (2, 6, 3)
+
+    @classmethod
+    def draw(cls, still_m: float, still_rad: float, moving_m: float, moving_rad: float,
+             rng: np.random.Generator) -> Vibration:  # fmt: skip
+        w = rng.uniform(0.5, 1.0, (2, 6, 3))
+        return cls(
+            np.array([still_m] * 3 + [still_rad] * 3), np.array([moving_m] * 3 + [moving_rad] * 3),
+            rng.uniform(0.3, 0.8, (6, 3)), rng.uniform(4.0, 12.0, (6, 3)),
+            rng.uniform(0, 2 * np.pi, (2, 6, 3)), w / w.sum(-1, keepdims=True),
+        )  # fmt: skip
+
+    def _waves(self, t: np.ndarray, which: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        f = self.still_freq_hz if which == 0 else self.moving_freq_hz
+        w = 2 * np.pi * f
+        ph = t[:, None, None] * w + self.phases[which]
+        c = self.weights[which]
+        sin, cos = np.sin(ph), np.cos(ph)
+        return (c * sin).sum(-1), (c * w * cos).sum(-1), -(c * w**2 * sin).sum(-1)
+
+    def terms(self, t: np.ndarray, m: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, ...]:
+        """(value, first, second derivative), each (N, 6); `m` is speed / cruise with its two derivatives."""
+        g, g1, g2 = self._waves(t, 0)
+        h, h1, h2 = self._waves(t, 1)
+        m0, m1, m2 = (x[:, None] for x in m)
+        a0, a1 = self.still_amp, self.moving_amp
+        value = a0 * g + a1 * m0 * h
+        first = a0 * g1 + a1 * (m1 * h + m0 * h1)
+        second = a0 * g2 + a1 * (m2 * h + 2 * m1 * h1 + m0 * h2)
+        return value, first, second
+
+
+class Motion:
+    """The platform trajectory over a scene's closed path, optionally with a small vibration on top."""
+
+    def __init__(self, scene: Scene, cfg: MotionConfig, duration: float, rng: np.random.Generator,
+                 vibration: Vibration | None = None) -> None:  # fmt: skip
         self.cfg = cfg
         self.duration = duration
         self.profile = speed_profile(cfg, duration, rng)
@@ -119,6 +172,7 @@ class Motion:
         self._z = _periodic(s, z, self.length)
         self._roll = _periodic(s, np.arctan(side), self.length)
         self._sway = rng.uniform(0, 2 * np.pi, 4)
+        self.vibration = vibration
 
     def _sway_terms(self, t: np.ndarray, v: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, ...]:
         """Roll/pitch sway proportional to speed (zero while still) and their time derivatives."""
@@ -150,6 +204,13 @@ class Motion:
         dpitch = -(z2 / slope) / (1 + (z1 / slope) ** 2) * v + dspitch
         roll = self._roll(s) + sroll
         droll = self._roll(s, 1) * v + dsroll
+        if self.vibration is not None:
+            cruise = self.cfg.speed_mps
+            m = (v / cruise, a / cruise, self.profile.jerk(t) / cruise)
+            vib, vib1, vib2 = self.vibration.terms(t, m)
+            position, velocity, acceleration = position + vib[:, :3], velocity + vib1[:, :3], acceleration + vib2[:, :3]
+            roll, pitch, yaw = roll + vib[:, 3], pitch + vib[:, 4], yaw + vib[:, 5]
+            droll, dpitch, dyaw = droll + vib1[:, 3], dpitch + vib1[:, 4], dyaw + vib1[:, 5]
         rotation = euler_zyx_matrices(yaw, pitch, roll)
         omega = np.column_stack(
             [

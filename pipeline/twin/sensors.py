@@ -10,7 +10,16 @@ from typing import Literal
 import numpy as np
 from lidarbench.pipeline.manifest import Manifest
 from lidarbench.pipeline.twin.config import ExtrinsicsKind, NoiseConfig, SimConfig
-from lidarbench.pipeline.twin.patterns import AVIA_PATTERN, HORIZON_PATTERN, FrameRays, ouster_rays, velodyne_rays
+from lidarbench.pipeline.twin.patterns import (
+    AVIA_PATTERN,
+    HORIZON_PATTERN,
+    HORIZON_REAL_PATTERN,
+    OUSTER_BEAM_ORIGIN_M,
+    FrameRays,
+    ouster_altitudes,
+    ouster_rays,
+    velodyne_rays,
+)
 from scipy.spatial.transform import Rotation
 
 LidarKind = Literal["ouster", "velodyne", "livox"]
@@ -54,6 +63,8 @@ class LidarSpec:
     sigma_m: float
     channels: int | None
     fov_v_deg: float | None
+    real_beams: bool = False  # Ouster: the non-uniform altitude table and the beam-origin offset
+    real_pattern: bool = False  # Livox: the sensor's own trace (Horizon zig-zag)
 
     @property
     def period_s(self) -> float:
@@ -62,14 +73,21 @@ class LidarSpec:
     def rays(self, sensor_time: float, columns: int) -> FrameRays:
         """The frame starting at `sensor_time` (s since the sensor started); spinning patterns repeat."""
         if self.kind == "ouster":
-            return ouster_rays(int(self.channels or 0), float(self.fov_v_deg or 0), columns, self.rate_hz)
+            channels, fov = int(self.channels or 0), float(self.fov_v_deg or 0)
+            if not self.real_beams:
+                return ouster_rays(channels, fov, columns, self.rate_hz)
+            table = tuple(ouster_altitudes(self.key, channels, fov).tolist())
+            return ouster_rays(channels, fov, columns, self.rate_hz, table, OUSTER_BEAM_ORIGIN_M[self.key])
         if self.kind == "velodyne":
             return velodyne_rays(self.rate_hz)
-        pattern = AVIA_PATTERN if self.key == "Avia" else HORIZON_PATTERN
+        if self.key == "Avia":
+            return AVIA_PATTERN.rays(sensor_time, self.period_s)
+        pattern = HORIZON_REAL_PATTERN if self.real_pattern else HORIZON_PATTERN
         return pattern.rays(sensor_time, self.period_s)
 
 
-def lidar_spec(manifest: Manifest, key: str, noise: NoiseConfig) -> LidarSpec:
+def lidar_spec(manifest: Manifest, key: str, noise: NoiseConfig, real_beams: bool = False,
+               real_pattern: bool = False) -> LidarSpec:  # fmt: skip
     s = manifest.sensor(key)
     return LidarSpec(
         key=s.key,
@@ -81,6 +99,8 @@ def lidar_spec(manifest: Manifest, key: str, noise: NoiseConfig) -> LidarSpec:
         sigma_m=noise.range_sigma_m.get(s.key, 0.02),
         channels=s.channels,
         fov_v_deg=s.fov_v_deg,
+        real_beams=real_beams and KIND[s.key] == "ouster",
+        real_pattern=real_pattern and KIND[s.key] == "livox",
     )
 
 

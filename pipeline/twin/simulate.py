@@ -16,7 +16,8 @@ import numpy as np
 from lidarbench.pipeline.errors import LidarbenchError
 from lidarbench.pipeline.manifest import load_manifest
 from lidarbench.pipeline.progress import Progress
-from lidarbench.pipeline.twin.config import LIDAR_KEYS, SimConfig
+from lidarbench.pipeline.twin.config import EFFECTS, LIDAR_KEYS, SimConfig
+from lidarbench.pipeline.twin.dynamic import Dynamics, build_dynamics
 from lidarbench.pipeline.twin.encode import (
     RANGE_IMAGE_MM_PER_COUNT,
     livox_points,
@@ -24,19 +25,24 @@ from lidarbench.pipeline.twin.encode import (
     ouster_images,
     velodyne_cloud,
 )
-from lidarbench.pipeline.twin.imu import ImuSeries, synthesize_imu
-from lidarbench.pipeline.twin.lidar import Caster, scan
+from lidarbench.pipeline.twin.glass import with_glass_panes
+from lidarbench.pipeline.twin.imu import BiasWalk, ImuSeries, synthesize_imu
+from lidarbench.pipeline.twin.lidar import Caster, GlassModel, scan
 from lidarbench.pipeline.twin.meshkit import write_ply
-from lidarbench.pipeline.twin.motion import GRAVITY, Motion
+from lidarbench.pipeline.twin.motion import GRAVITY, Motion, Vibration
+from lidarbench.pipeline.twin.patterns import OUSTER_BEAM_ORIGIN_M, ouster_altitudes
 from lidarbench.pipeline.twin.scenes import Scene, build_scene
-from lidarbench.pipeline.twin.sensors import IMU_RATE_HZ, LidarSpec, Mount, lidar_spec, mounts
+from lidarbench.pipeline.twin.sensors import IMU_RATE_HZ, KIND, LidarSpec, Mount, lidar_spec, mounts
 from scipy.spatial.transform import Rotation
 
 if TYPE_CHECKING:
     from lidarbench.pipeline.bags.writer import BagWriter
 
 WINDOW_S = 0.1
-_STREAMS = {"motion": 1, "extrinsics": 2, "phase": 3, "lidar": 4, "imu": 5, "mocap": 6, "gnss": 7, "ambient": 8}
+# Streams 9+ belong to the realistic preset's effects: the ideal preset never draws from them, so its output for a
+# seed is the same as before they existed, and each effect can be switched without shifting the others.
+_STREAMS = {"motion": 1, "extrinsics": 2, "phase": 3, "lidar": 4, "imu": 5, "mocap": 6, "gnss": 7, "ambient": 8,
+            "clock": 9, "jitter": 10, "imu_walk": 11, "vibration": 12, "dynamics": 13, "glass": 14, "panes": 15}
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,10 @@ class _Run:
     lidar_phase: dict[str, float]
     sensor_clock: dict[str, float]
     imus: dict[str, ImuSeries]
+    clock_offset: dict[str, float] = field(default_factory=dict)  # s added to every stamp of a sensor (realism)
+    imu_jitter: dict[str, np.ndarray] = field(default_factory=dict)  # s per IMU sample (realism)
+    dynamics: Dynamics | None = None
+    glass_panes: int = 0
     points: Counter = field(default_factory=Counter)  # valid returns per lidar key
 
 
@@ -95,18 +105,47 @@ def output_paths(config: SimConfig, out_dir: Path) -> dict[str, Path]:
 
 def rebuild(config: SimConfig) -> tuple[Scene, Motion, dict[str, Mount]]:
     """The scene, platform motion and sensor mounts of a run, exactly as `simulate` used them (e.g. from
-    the config in its .sim.json): the truth at any time, with velocities and rates."""
-    scene = build_scene(config.scene)
-    motion = Motion(scene, config.motion, config.duration_s, _rng(config.seed, "motion"))
+    the config in its .sim.json): the truth at any time, with velocities and rates (vibration included)."""
+    return _rebuild(config)[:3]
+
+
+def _rebuild(config: SimConfig) -> tuple[Scene, Motion, dict[str, Mount], int]:
+    scene, panes = _static_scene(config)
+    motion = Motion(scene, config.motion, config.duration_s, _rng(config.seed, "motion"), _vibration(config))
     used = mounts(load_manifest(), config, lambda key: _rng(config.seed, "extrinsics", LIDAR_KEYS.index(key)))
-    return scene, motion, used
+    return scene, motion, used, panes
+
+
+def _static_scene(config: SimConfig) -> tuple[Scene, int]:
+    scene = build_scene(config.scene)
+    if not config.effect("glass"):
+        return scene, 0
+    return with_glass_panes(scene, config.effects.glass_panes, _rng(config.seed, "panes"))
+
+
+def _vibration(config: SimConfig) -> Vibration | None:
+    if not config.effect("vibration"):
+        return None
+    e = config.effects
+    return Vibration.draw(e.still_vibration_mm / 1000, np.radians(e.still_vibration_deg),
+                          e.moving_vibration_mm / 1000, np.radians(e.moving_vibration_deg),
+                          _rng(config.seed, "vibration"))  # fmt: skip
+
+
+def _bias_walk(config: SimConfig, key: str) -> BiasWalk | None:
+    if not config.effect("imu_bias_walk"):
+        return None
+    kind = KIND[key]
+    rng = _rng(config.seed, "imu_walk", LIDAR_KEYS.index(key))
+    return BiasWalk(config.effects.gyro_walk.get(kind, 0.0), config.effects.accel_walk.get(kind, 0.0), rng)
 
 
 def _prepare(config: SimConfig, timer: _Timer) -> _Run:
     start = time.perf_counter()
     manifest = load_manifest()
-    scene, motion, used = rebuild(config)
-    specs = {k: lidar_spec(manifest, k, config.noise) for k in config.sensors}
+    scene, motion, used, panes = _rebuild(config)
+    specs = {k: lidar_spec(manifest, k, config.noise, config.effect("ouster_beams"), config.effect("livox_patterns"))
+             for k in config.sensors}  # fmt: skip
     timer.add("scene+motion", start)
     start = time.perf_counter()
     caster = Caster(scene)
@@ -119,10 +158,32 @@ def _prepare(config: SimConfig, timer: _Timer) -> _Run:
             start = time.perf_counter()
             imus[key] = synthesize_imu(
                 motion, used[key].matrix, IMU_RATE_HZ[key], config.duration_s, imu_phase, config.noise,
-                _rng(config.seed, "imu", LIDAR_KEYS.index(key)),
+                _rng(config.seed, "imu", LIDAR_KEYS.index(key)), _bias_walk(config, key),
             )  # fmt: skip
             timer.add("imu", start)
-    return _Run(config, scene, motion, used, specs, caster, phase, clock, imus)
+    run = _Run(config, scene, motion, used, specs, caster, phase, clock, imus)
+    if config.effect("clock"):
+        _draw_clocks(run)
+    if config.effect("dynamics"):
+        e = config.effects
+        run.dynamics = build_dynamics(scene, e.people, e.people_speed_mps, e.sway_items, e.sway_deg,
+                                      _rng(config.seed, "dynamics"))  # fmt: skip
+    run.glass_panes = panes
+    return run
+
+
+def _draw_clocks(run: _Run) -> None:
+    """A constant offset per sensor clock (a lidar and its built-in IMU share one), uniform within the paper's
+    bound; Gaussian jitter per IMU sample here, per lidar frame as the frames are written."""
+    e = run.config.effects
+    for key in LIDAR_KEYS:  # every key, so a sensor subset keeps the others' offsets
+        rng = _rng(run.config.seed, "clock", LIDAR_KEYS.index(key))
+        offset = rng.uniform(-e.clock_offset_max_ms, e.clock_offset_max_ms) / 1000
+        if key in run.specs:
+            run.clock_offset[key] = offset
+        if key in run.imus:
+            jitter = _rng(run.config.seed, "jitter", 10 + LIDAR_KEYS.index(key))
+            run.imu_jitter[key] = jitter.normal(0, e.stamp_jitter_ms / 1000, len(run.imus[key].t))
 
 
 def _frame_stamps(run: _Run, key: str) -> np.ndarray:
@@ -145,21 +206,47 @@ class _Msg:
         getattr(writer, self.method)(*self.args, **self.kwargs)
 
 
+@dataclass(frozen=True)
+class _SensorStreams:
+    """A lidar's random streams: range noise, ambient, and (realistic preset) glass returns and stamp jitter."""
+
+    lidar: np.random.Generator
+    ambient: np.random.Generator
+    glass: GlassModel | None = None
+    jitter: np.random.Generator | None = None
+
+
+def _sensor_streams(config: SimConfig, key: str) -> _SensorStreams:
+    i = LIDAR_KEYS.index(key)
+    glass = None
+    if config.effect("glass"):
+        e = config.effects
+        glass = GlassModel(e.glass_through, e.glass_mirror, e.glass_dropout, _rng(config.seed, "glass", i))
+    jitter = _rng(config.seed, "jitter", i) if config.effect("clock") else None
+    return _SensorStreams(_rng(config.seed, "lidar", i), _rng(config.seed, "ambient", i), glass, jitter)
+
+
 def _lidar_messages(
-    run: _Run, writer: BagWriter, key: str, stamp: float, timer: _Timer, rngs: tuple[np.random.Generator, ...],
-    counts: Counter,
+    run: _Run, writer: BagWriter, key: str, stamp: float, timer: _Timer, rngs: _SensorStreams, counts: Counter,
 ) -> list[_Msg]:  # fmt: skip
     spec, mount, cfg = run.specs[key], run.mounts[key], run.config
     t0 = time.perf_counter()
     rays = spec.rays(run.sensor_clock[key] + stamp, cfg.columns)
-    s = scan(spec, rays, stamp, run.motion, mount.matrix, run.caster, rngs[0])
+    dynamic = None
+    if run.dynamics is not None:
+        dynamic = Caster.from_mesh(*run.dynamics.mesh_at(stamp + spec.period_s / 2))
+    s = scan(spec, rays, stamp, run.motion, mount.matrix, run.caster, rngs.lidar, rngs.glass, dynamic)
+    if dynamic is not None:
+        run.caster.rays_cast += dynamic.rays_cast
     timer.add("raycast", t0)
     t0 = time.perf_counter()
     ros_t = cfg.start_time + stamp
+    if rngs.jitter is not None:  # the sensor's clock: its offset plus this message's stamping jitter
+        ros_t += run.clock_offset[key] + rngs.jitter.normal(0, cfg.effects.stamp_jitter_ms / 1000)
     counts[key] += int(s.valid.sum())
     out: list[_Msg] = []
     if spec.kind == "ouster":
-        cloud = ouster_cloud(s, cfg.environment != "indoor", rngs[1])
+        cloud = ouster_cloud(s, cfg.environment != "indoor", rngs.ambient)
         rows = rays.shape[0] if rays.shape else 1
         args = (key, ros_t, cloud, mount.frame_id)
         out.append(_Msg(stamp, 0, (key, "points"), "pointcloud2", args, {"height": rows}))
@@ -194,9 +281,13 @@ def _imu_messages(run: _Run, lo: float, hi: float) -> list[_Msg]:
         sel = np.nonzero((series.t >= lo) & (series.t < hi))[0]
         scale = 1.0 / -GRAVITY[2] if (cfg.livox_imu_in_g and run.specs[key].kind == "livox") else 1.0
         frame = run.mounts[key].frame_id
+        offset, jitter = run.clock_offset.get(key, 0.0), run.imu_jitter.get(key)
         for i in sel:
             stamp = float(series.t[i])
-            args = (key, cfg.start_time + stamp, series.gyro[i], series.accel[i] * scale, None, frame)
+            ros_t = cfg.start_time + stamp
+            if jitter is not None:
+                ros_t += offset + float(jitter[i])
+            args = (key, ros_t, series.gyro[i], series.accel[i] * scale, None, frame)
             out.append(_Msg(stamp, 2, (key, "imu"), "imu", args))
     return out
 
@@ -294,8 +385,7 @@ def _simulate_into(
     progress.update("scene", 0.0, config.scene.name)
     run = _prepare(config, timer)
     stamps = {k: _frame_stamps(run, k) for k in config.sensors}
-    rngs = {k: (_rng(config.seed, "lidar", LIDAR_KEYS.index(k)), _rng(config.seed, "ambient", LIDAR_KEYS.index(k)))
-            for k in config.sensors}  # fmt: skip
+    rngs = {k: _sensor_streams(config, k) for k in config.sensors}
     mocap_rng, gnss_rng = _rng(config.seed, "mocap"), _rng(config.seed, "gnss")
     counts = run.points
     sources: Counter = Counter()
@@ -371,7 +461,32 @@ def _write_truth(run: _Run, result: SimResult) -> None:
         },  # fmt: skip
         "range_image_mm_per_count": RANGE_IMAGE_MM_PER_COUNT,
         "ouster_columns": cfg.columns,
+        "realism": _realism_record(run),
     }
     summary = {"messages": result.messages, "points": result.points, "rays": result.rays}
     doc = {"config": cfg.to_dict(), "derived": derived, "result": summary}
     paths["config"].write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+
+
+def _realism_record(run: _Run) -> dict[str, object]:
+    """What the realistic effects did in this run (their parameters are in the config): which were on, the clock
+    offsets, the Ouster tables used, the glass panes added and what moved."""
+    cfg = run.config
+    out: dict[str, object] = {"preset": cfg.realism, "effects": {name: cfg.effect(name) for name in EFFECTS}}
+    if run.clock_offset:
+        out["clock_offset_s"] = dict(run.clock_offset)
+        out["stamp_jitter_s"] = cfg.effects.stamp_jitter_ms / 1000
+    beams = {k: {"beam_altitudes_deg": ouster_altitudes(k, int(sp.channels or 0), float(sp.fov_v_deg or 0)).tolist(),
+                 "lidar_origin_to_beam_origin_m": OUSTER_BEAM_ORIGIN_M[k]}
+             for k, sp in run.specs.items() if sp.real_beams}  # fmt: skip
+    if beams:
+        out["ouster_beams"] = beams
+    if cfg.effect("glass"):
+        out["glass_panes_added"] = run.glass_panes
+    if run.dynamics is not None:
+        out["dynamics"] = run.dynamics.describe(cfg.duration_s)
+    walks = {k: {"gyro_walk_end": s.gyro_walk[-1].tolist(), "accel_walk_end": s.accel_walk[-1].tolist()}
+             for k, s in run.imus.items() if s.gyro_walk is not None and s.accel_walk is not None}  # fmt: skip
+    if walks:
+        out["imu_bias_walk"] = walks
+    return out
