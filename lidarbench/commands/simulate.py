@@ -10,6 +10,7 @@ from lidarbench.commands._common import given, print_json
 SCENES = ("indoor_lab", "corridor", "hall", "forest", "road")
 SENSORS = ("OS0", "OS1", "Velo", "Avia", "Hori")
 RESOLUTIONS = ("2048x10", "1024x10", "512x10")
+EFFECTS = ("clock", "imu_bias_walk", "vibration", "ouster_beams", "livox_patterns", "dynamics", "glass")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -34,6 +35,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-imu", action="store_const", const=False, dest="imus", help="leave out the lidars' IMUs")
     p.add_argument("--no-images", action="store_const", const=False, dest="ouster_images",
                    help="leave out the Ouster range/reflectivity/near-IR images")
+    p.add_argument("--realism", choices=("ideal", "real"),
+                   help="ideal platform, or every realistic effect on (default: SimConfig.realism)")
+    p.add_argument("--with", dest="with_effects", metavar="EFFECTS",
+                   help=f"comma-separated effects to switch on whatever the preset: {','.join(EFFECTS)}")
+    p.add_argument("--without", dest="without_effects", metavar="EFFECTS",
+                   help="comma-separated effects to switch off whatever the preset")
     p.add_argument("--scale", type=float, help="scene size factor (default: SimConfig scene.size_scale)")
     p.add_argument("--clutter", type=float, help="factor on furniture/trunks/undergrowth counts (scene.clutter)")
     p.add_argument("--force", action="store_true", help="overwrite an existing bag of the same name")
@@ -44,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 SIM_FLAGS = {"scene": "scene.name", "duration": "duration_s", "seed": "seed", "resolution": "resolution",
              "fmt": "fmt", "extrinsics": "extrinsics", "imus": "imus", "ouster_images": "ouster_images",
-             "scale": "scene.size_scale", "clutter": "scene.clutter"}
+             "scale": "scene.size_scale", "clutter": "scene.clutter", "realism": "realism"}
 
 
 def sim_overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -53,7 +60,21 @@ def sim_overrides(args: argparse.Namespace) -> dict[str, object]:
         overrides["scene.seed"] = args.seed  # one --seed drives the layout as well as the motion and noise
     if args.sensors is not None:
         overrides["sensors"] = list(_sensors(args.sensors))
+    for flag, on in (("with_effects", True), ("without_effects", False)):
+        for name in _effects(getattr(args, flag, None), flag):
+            overrides[f"effects.{name}"] = on
     return overrides
+
+
+def _effects(text: str | None, flag: str) -> list[str]:
+    from lidarbench.pipeline.errors import ConfigError
+
+    names = [t.strip() for t in (text or "").split(",") if t.strip()]
+    unknown = [n for n in names if n not in EFFECTS]
+    if unknown:
+        option = "--" + flag.split("_")[0]
+        raise ConfigError(f"unknown effect(s) {', '.join(unknown)} in {option}; choose from {','.join(EFFECTS)}")
+    return names
 
 
 def _sensors(text: str) -> tuple[str, ...]:

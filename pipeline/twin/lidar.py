@@ -119,6 +119,9 @@ def _rotate(r: np.ndarray, d: np.ndarray) -> np.ndarray:
     return out
 
 
+GLASS_LAYERS = 4  # glass faces a bounced beam may cross before its return
+
+
 @dataclass(frozen=True)
 class GlassModel:
     """What a beam does at a GLASS-albedo triangle (shares of beams; the rest return from the pane itself).
@@ -174,9 +177,17 @@ def _glass_returns(caster: Caster, hits: _Hits, idx: np.ndarray, origins: np.nda
     d2 = np.where(mirror[bounce][:, None], reflected, d).astype(np.float32)
     eps = np.float32(1e-3)
     o2 = origins[i] + d * hits.t[i][:, None] + d2 * eps
-    t2, prim2, cos2 = caster.cast(o2, d2)
-    tri2 = np.where(np.isfinite(t2), prim2, 0)
-    hits.t[i] = hits.t[i] + eps + t2
+    travelled = hits.t[i] + eps
+    for _ in range(GLASS_LAYERS):  # a pane has two faces (and a ray may cross more panes): go on through glass
+        t2, prim2, cos2 = caster.cast(o2, d2)
+        tri2 = np.where(np.isfinite(t2), prim2, 0)
+        again = np.isfinite(t2) & caster.glass[tri2]
+        if not again.any():
+            break
+        step = np.where(again, t2 + eps, 0).astype(np.float32)
+        o2 = o2 + d2 * step[:, None]
+        travelled = travelled + step
+    hits.t[i] = travelled + t2
     hits.albedo[i], hits.cos[i], hits.reach[i] = caster.albedo[tri2], cos2, caster.reach(max_range_m)[tri2]
 
 
