@@ -9,6 +9,8 @@ noise, encoding, serialisation). Medians over --runs; CPU time is printed becaus
 
     .venv/bin/python bench/simulate.py                       # 20 s, all lidars at 2048x10, IMUs, MOCAP
     .venv/bin/python bench/simulate.py --duration 5 --resolution 1024x10 --runs 3
+    .venv/bin/python bench/simulate.py --duration 2 --resolution 512x10 --sensors OS0,Avia --realism ideal,real
+      (each preset's figures, then the realistic preset's wall and CPU time as a ratio to the ideal one's)
 """
 
 from __future__ import annotations
@@ -71,11 +73,24 @@ def main() -> int:
     ap.add_argument("--sensors", default=",".join(LIDAR_KEYS))
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--dir", type=Path, default=None, help="scratch directory (default: system temp)")
+    ap.add_argument("--realism", default="ideal", help="preset(s), comma-separated: ideal, real or ideal,real")
     args = ap.parse_args()
-    config = SimConfig(
-        scene=SceneConfig(args.scene), duration_s=args.duration, resolution=args.resolution,
-        sensors=tuple(args.sensors.split(",")),
-    )  # fmt: skip
+    medians = {}
+    for realism in args.realism.split(","):
+        config = SimConfig(
+            scene=SceneConfig(args.scene), duration_s=args.duration, resolution=args.resolution,
+            sensors=tuple(args.sensors.split(",")), realism=realism,
+        )  # fmt: skip
+        print(f"--- realism {realism}")
+        medians[realism] = bench(config, args)
+    if len(medians) == 2:
+        (a, (wa, ca)), (b, (wb, cb)) = medians.items()
+        print(f"\nratio {b} / {a}: wall {wb / wa:.2f}x, CPU {cb / ca:.2f}x (medians of {args.runs})")
+    return 0
+
+
+def bench(config: SimConfig, args: argparse.Namespace) -> tuple[float, float]:
+    """Run the twin args.runs times beside the raycast reference; print the figures; (median wall, median CPU)."""
     walls, cpus, results, bounds = [], [], [], []
     for i in range(args.runs):
         bounds.append(raycast_bound(config))  # measured beside each run: the machine's load drifts
@@ -111,7 +126,7 @@ def main() -> int:
     if args.duration == 20 and args.resolution == "2048x10":
         verdict = "met" if wall <= 120 else "NOT met"
         print(f"target: 20 s, all five lidars at full resolution, in <= 120 s wall -> {verdict}")
-    return 0
+    return wall, cpu
 
 
 if __name__ == "__main__":

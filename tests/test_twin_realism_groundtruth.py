@@ -1,0 +1,44 @@
+"""One short realistic-preset twin (realism="real": every effect on) through `lidarbench groundtruth`, end to end.
+
+Bounds, from the 8 s indoor_lab OS0 + Avia 512x10 run this test makes (seed 0, measured 2026-12-15 on the loaded
+2-core machine), beside the same run with realism="ideal":
+  * trajectory RMSE vs the twin truth: real 3.5 mm, ideal 3.6 mm -> bound 1 cm (the issue's target);
+  * rotation RMSE: real 0.39 deg, ideal 0.57 deg. The issue's 0.2 deg is not met on this short twin by either
+    preset (the pipeline's own error on 8 s, not a realism effect) -> bound 1 deg, about twice the ideal figure;
+  * map vs the static true surface: median real 1.8 mm (ideal ~2 mm) -> bound 5 mm. The mean (real 35 mm, ideal
+    3.5 mm) is not bounded here: the realistic map holds the people and the mirrored glass ghosts, which the static
+    mesh does not, and removing them is the ground-truth pipeline's work (issue 16), not the twin's;
+  * both still periods found (the twin's still intervals: 0-2 s and ~6-8.5 s, with the cart's sub-mm jitter)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig, simulate
+
+
+@pytest.mark.slow
+def test_realistic_twin_through_lidarbench_groundtruth(tmp_path):
+    config = SimConfig(
+        scene=SceneConfig("indoor_lab", seed=0), duration_s=8.0, seed=0, sensors=("OS0", "Avia"),
+        resolution="512x10", ouster_images=False, realism="real",
+        motion=MotionConfig(initial_still_s=2.5, stop_every_s=3.0, stop_duration_s=(2.5, 2.5), ramp_s=1.0,
+                            speed_mps=0.5),
+    )  # fmt: skip
+    twin = simulate(config, tmp_path / "twin")
+    out = subprocess.run(
+        [sys.executable, "-m", "lidarbench", "groundtruth", str(twin.bag), "--out", str(tmp_path / "gt"), "--json"],
+        capture_output=True, text=True, timeout=1200,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    report = json.loads(out.stdout)["report"]
+    truth = report["truth"]
+    print(json.dumps({k: truth[k] for k in ("translation_rmse_m", "rotation_rmse_deg", "map_surface")}, indent=1))
+    assert len(report["still_periods"]) >= 2
+    assert truth["translation_rmse_m"] <= 0.01
+    assert truth["rotation_rmse_deg"] <= 1.0
+    assert truth["map_surface"]["median_m"] <= 0.005
+    assert truth["coverage"] >= 0.9
