@@ -83,6 +83,18 @@ class Dynamics:
             plant.add_to(b, t)
         return b.arrays()
 
+    def spheres_at(self, t: float) -> np.ndarray:
+        """(K, 4) bounding spheres (centre, radius) of the objects at time t, so a frame casts only the rays that
+        can meet one (a cheap pre-test: most rays miss every person)."""
+        out = []
+        for p in self.people:
+            xy = p.pose(t)[0]
+            ground = float(self.ground(xy[None])[0])  # type: ignore[operator]
+            out.append([*xy, ground + p.height_m / 2, p.height_m / 2 + 0.1])
+        for plant in self.plants:  # the hinge swings the panel within a sphere about its base of its diagonal
+            out.append([*plant.base, float(np.linalg.norm(plant.size))])
+        return np.array(out, dtype=np.float64).reshape(-1, 4)
+
     def describe(self, duration: float, rate_hz: float = 10.0) -> dict[str, object]:
         """What moved, for the .sim.json: each person's track (t, x, y, heading) and each plant's swing."""
         times = np.arange(0.0, duration + 1e-9, 1.0 / rate_hz)

@@ -191,14 +191,30 @@ def _glass_returns(caster: Caster, hits: _Hits, idx: np.ndarray, origins: np.nda
     hits.albedo[i], hits.cos[i], hits.reach[i] = caster.albedo[tri2], cos2, caster.reach(max_range_m)[tri2]
 
 
-def _dynamic_hits(hits: _Hits, dynamic: Caster, origins: np.ndarray, dirs: np.ndarray, max_range_m: float) -> None:
-    """Keep the nearer of the static and the dynamic return, per ray."""
-    t, prim, cos = dynamic.cast(origins, dirs)
-    nearer = np.nonzero(t < hits.t)[0]
-    if len(nearer):
-        tri = prim[nearer]
-        hits.t[nearer], hits.cos[nearer] = t[nearer], cos[nearer]
-        hits.albedo[nearer], hits.reach[nearer] = dynamic.albedo[tri], dynamic.reach(max_range_m)[tri]
+@dataclass(frozen=True)
+class DynamicGeometry:
+    """One frame's moving objects: a caster over their mesh and their bounding spheres (K, 4)."""
+
+    caster: Caster
+    spheres: np.ndarray
+
+
+def _dynamic_hits(hits: _Hits, dynamic: DynamicGeometry, origins: np.ndarray, dirs: np.ndarray,
+                  max_range_m: float) -> None:  # fmt: skip
+    """Keep the nearer of the static and the dynamic return, per ray; only rays meeting a bounding sphere are cast."""
+    candidate = np.zeros(len(dirs), dtype=bool)
+    for cx, cy, cz, r in dynamic.spheres:
+        oc = np.array([cx, cy, cz], dtype=np.float32) - origins
+        along = (oc * dirs).sum(1)
+        candidate |= (along > -r) & ((oc * oc).sum(1) - along * along <= r * r)
+    sel = np.nonzero(candidate)[0]
+    if not len(sel):
+        return
+    t, prim, cos = dynamic.caster.cast(origins[sel], dirs[sel])
+    closer = t < hits.t[sel]
+    nearer, tri = sel[closer], prim[closer]
+    hits.t[nearer], hits.cos[nearer] = t[closer], cos[closer]
+    hits.albedo[nearer], hits.reach[nearer] = dynamic.caster.albedo[tri], dynamic.caster.reach(max_range_m)[tri]
 
 
 def scan(
@@ -210,7 +226,7 @@ def scan(
     caster: Caster,
     rng: np.random.Generator,
     glass: GlassModel | None = None,
-    dynamic: Caster | None = None,
+    dynamic: DynamicGeometry | None = None,
 ) -> Scan:
     """One frame. `glass` (realistic preset) changes returns at GLASS triangles; `dynamic` is the frame's moving
     geometry (people, swaying plants), cast apart from the static scene with the nearer hit kept."""

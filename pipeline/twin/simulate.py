@@ -27,7 +27,7 @@ from lidarbench.pipeline.twin.encode import (
 )
 from lidarbench.pipeline.twin.glass import with_glass_panes
 from lidarbench.pipeline.twin.imu import BiasWalk, ImuSeries, synthesize_imu
-from lidarbench.pipeline.twin.lidar import Caster, GlassModel, scan
+from lidarbench.pipeline.twin.lidar import Caster, DynamicGeometry, GlassModel, scan
 from lidarbench.pipeline.twin.meshkit import write_ply
 from lidarbench.pipeline.twin.motion import GRAVITY, Motion, Vibration
 from lidarbench.pipeline.twin.patterns import OUSTER_BEAM_ORIGIN_M, ouster_altitudes
@@ -234,10 +234,11 @@ def _lidar_messages(
     rays = spec.rays(run.sensor_clock[key] + stamp, cfg.columns)
     dynamic = None
     if run.dynamics is not None:
-        dynamic = Caster.from_mesh(*run.dynamics.mesh_at(stamp + spec.period_s / 2))
+        mid = stamp + spec.period_s / 2
+        dynamic = DynamicGeometry(Caster.from_mesh(*run.dynamics.mesh_at(mid)), run.dynamics.spheres_at(mid))
     s = scan(spec, rays, stamp, run.motion, mount.matrix, run.caster, rngs.lidar, rngs.glass, dynamic)
     if dynamic is not None:
-        run.caster.rays_cast += dynamic.rays_cast
+        run.caster.rays_cast += dynamic.caster.rays_cast
     timer.add("raycast", t0)
     t0 = time.perf_counter()
     ros_t = cfg.start_time + stamp
