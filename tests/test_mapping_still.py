@@ -20,8 +20,7 @@ def test_still_periods_match_the_motion_profile():
     duration = 9.0
     imu = imu_of(TWO_MOVES, duration, accel_sigma=0.02)
     odo = truth_odometry(TWO_MOVES, duration, jitter=0.005)
-    lin, ang = odo.velocities(0.6)
-    periods = detect_still(imu, odo.stamps, lin, ang, StillConfig())
+    periods = detect_still(imu, odo, StillConfig())
     truth = [(0.0, 2.0), (3.5, 5.5), (7.0, 9.0)]
     assert len(periods) == 3
     for p, (a, b) in zip(periods, truth, strict=True):
@@ -33,7 +32,7 @@ def test_a_rotation_in_place_is_not_still():
     motion = [(2.0, 3.5, np.zeros(3), np.deg2rad(20.0))]
     imu = imu_of(motion, 6.0)
     odo = truth_odometry(motion, 6.0)
-    periods = detect_still(imu, odo.stamps, *odo.velocities(0.6), StillConfig())
+    periods = detect_still(imu, odo, StillConfig())
     for p in periods:
         assert p.stop < 2.0 + 0.01 or p.start > 3.5 - 0.01
 
@@ -48,10 +47,30 @@ def test_imu_thresholds_are_settings():
 
 def test_odometry_motion_vetoes_a_quiet_imu():
     imu = imu_of([], 6.0)
-    odo = truth_odometry([(2.0, 4.0, np.array([1.0, 0.0, 0.0]), 0.0)], 6.0)
-    periods = detect_still(imu, odo.stamps, *odo.velocities(0.6), StillConfig())
+    motion = [(2.0, 4.0, np.array([1.0, 0.0, 0.0]), 0.0)]
+    odo = truth_odometry(motion, 6.0)
+    periods = detect_still(imu, odo, StillConfig())
     assert len(periods) == 2
-    assert periods[0].stop < 2.2 and periods[1].start > 3.8
+    # worst case: this IMU sees nothing of the glide, so only the odometry (median of 5 frames, speed over
+    # 1 s, robust to a corridor's scan-matching jitter) ends the periods; they may reach a few cm into the
+    # smooth start and end of the glide, where a real IMU already sees the acceleration
+    moved = [np.linalg.norm(pose_at(t, motion)[:3, 3] - pose_at(2.0 if t < 3 else 4.0, motion)[:3, 3])
+             for t in (periods[0].stop, periods[1].start)]
+    assert max(moved) < 0.05
+
+
+def test_scan_matching_jitter_of_a_still_platform_does_not_veto():
+    imu = imu_of([], 6.0)
+    odo = truth_odometry([], 6.0, jitter=0.03)  # a corridor's along-track odometry noise while standing
+    periods = detect_still(imu, odo, StillConfig())
+    assert len(periods) == 1 and periods[0].duration > 5.5
+
+
+def test_robust_speed_of_constant_motion():
+    stamps = np.arange(0.0, 5.0, 0.1)
+    poses = np.tile(np.eye(4), (len(stamps), 1, 1))
+    poses[:, 0, 3] = 0.7 * stamps
+    assert Odometry(stamps, poses).robust_speed(1.0, 5)[5:-5] == pytest.approx(0.7, abs=1e-9)
 
 
 def test_velocities_of_constant_motion():

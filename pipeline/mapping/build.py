@@ -105,8 +105,7 @@ def build_map(
         still_progress = _stage(progress, "still detection")
         still_progress.update("still detection", 0.0, "reading IMU")
         imu = read_imu(bag, config.imu)
-        lin, ang = odometry.velocities(config.still.velocity_span_s)
-        periods = detect_still(imu, odometry.stamps, lin, ang, config.still)
+        periods = detect_still(imu, odometry, config.still)
         still_progress.update("still detection", 1.0, f"{len(periods)} still periods")
         timings["still detection"] = time.perf_counter() - t
         if not periods:

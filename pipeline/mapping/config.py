@@ -36,13 +36,17 @@ class StillConfig:
 
     gyro_threshold: float = 0.03  # rad/s, max |w| (smoothed) over the window; MEMS biases reach 0.01
     accel_threshold: float = 0.04  # m/s^2, max deviation of smoothed acceleration from the window mean
-    velocity_threshold: float = 0.1  # m/s, odometry speed over velocity_span_s (the IMU is the finer test)
-    angular_velocity_threshold: float = 0.05  # rad/s, odometry angular speed over velocity_span_s
-    velocity_span_s: float = 0.6
+    # m/s, odometry speed over velocity_span_s from median-filtered positions: a still platform's scan-matching
+    # jitter stays under 0.2 m/s by that measure on corridor twins, a moving cart's 5th percentile is 0.55 m/s
+    velocity_threshold: float = 0.3
+    velocity_span_s: float = 1.0
+    velocity_median_frames: int = 5
     smooth_s: float = 0.05
     window_s: float = 0.3
     min_duration_s: float = 1.0
-    margin_s: float = 0.1  # trimmed from both ends of each period
+    # trimmed from both ends of each period; the window already ends a period ~0.15 s before the IMU sees
+    # motion, and 0.1 s more cut a 2.3 s still interval of a corridor twin to 85 %
+    margin_s: float = 0.0
 
 
 @dataclass

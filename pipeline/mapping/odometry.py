@@ -10,6 +10,7 @@ import numpy as np
 from lidarbench.pipeline.geometry import invert
 from lidarbench.pipeline.mapping.config import OdometryConfig
 from lidarbench.pipeline.progress import Progress, silent
+from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation
 
 
@@ -42,6 +43,20 @@ class Odometry:
         rel = np.einsum("nji,njk->nik", self.poses[a, :3, :3], self.poses[b, :3, :3])
         ang = np.linalg.norm(Rotation.from_matrix(rel).as_rotvec(), axis=1) / dt
         return lin, ang
+
+    def robust_speed(self, span_s: float = 1.0, median_frames: int = 5) -> np.ndarray:
+        """Translational speed (m/s) per frame from positions median-filtered over `median_frames`: scan-to-map
+        odometry of a still platform jumps by several cm from frame to frame along a corridor (up to 0.28 m/s
+        over 0.6 s on a 25 s corridor twin, seed 7), while a pushed cart moves at >= 0.5 m/s."""
+        n = len(self.stamps)
+        if n < 2:
+            return np.zeros(n)
+        positions = median_filter(self.poses[:, :3, 3], size=(min(median_frames, n), 1), mode="nearest")
+        a = np.clip(np.searchsorted(self.stamps, self.stamps - span_s / 2), 0, n - 1)
+        b = np.clip(np.searchsorted(self.stamps, self.stamps + span_s / 2, side="right") - 1, 0, n - 1)
+        b = np.where(b == a, np.minimum(a + 1, n - 1), b)
+        a = np.where(b == a, np.maximum(b - 1, 0), a)
+        return np.linalg.norm(positions[b] - positions[a], axis=1) / np.maximum(self.stamps[b] - self.stamps[a], 1e-9)
 
     def interpolate(self, t: float) -> np.ndarray:
         """The pose at time t (linear in translation, slerp in rotation; clamped at the ends)."""

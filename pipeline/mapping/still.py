@@ -1,4 +1,4 @@
-"""Still periods of the platform: quiet IMU and a non-moving odometry (Algorithm 1's condition)."""
+"""Still periods of the platform: a quiet IMU (Algorithm 1's condition), vetoed where the odometry translates."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from lidarbench.pipeline.mapping.config import StillConfig
+from lidarbench.pipeline.mapping.odometry import Odometry
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
 
@@ -48,20 +49,18 @@ def imu_quiet(imu: ImuSeries, config: StillConfig) -> np.ndarray:
     return (gyro_peak < config.gyro_threshold) & (accel_peak < config.accel_threshold)
 
 
-def detect_still(
-    imu: ImuSeries,
-    odometry_stamps: np.ndarray,
-    linear_speed: np.ndarray,
-    angular_speed: np.ndarray,
-    config: StillConfig,
-) -> list[StillPeriod]:
-    """Periods (trimmed by the margin) at least `min_duration_s` long where the platform is still."""
+def detect_still(imu: ImuSeries, odometry: Odometry | None, config: StillConfig) -> list[StillPeriod]:
+    """Periods at least `min_duration_s` long where the IMU is quiet and the odometry does not translate.
+
+    The IMU decides (the paper's test); the odometry only vetoes what an IMU cannot see, a constant-velocity
+    glide. Its rotation is not used: the gyro measures rotation far better than scan matching, whose yaw of a
+    still platform in a corridor wanders by up to 0.15 rad/s."""
     quiet = imu_quiet(imu, config)
-    if len(odometry_stamps):
-        lin = np.interp(imu.stamps, odometry_stamps, linear_speed)
-        ang = np.interp(imu.stamps, odometry_stamps, angular_speed)
-        inside = (imu.stamps >= odometry_stamps[0]) & (imu.stamps <= odometry_stamps[-1])
-        quiet &= inside & (lin < config.velocity_threshold) & (ang < config.angular_velocity_threshold)
+    if odometry is not None and len(odometry.stamps):
+        speed = np.interp(imu.stamps, odometry.stamps, odometry.robust_speed(config.velocity_span_s,
+                                                                              config.velocity_median_frames))
+        inside = (imu.stamps >= odometry.stamps[0]) & (imu.stamps <= odometry.stamps[-1])
+        quiet &= inside & (speed < config.velocity_threshold)
     return _runs(imu.stamps, quiet, config)
 
 
