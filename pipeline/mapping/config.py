@@ -23,7 +23,9 @@ class OdometryConfig:
     # point-to-point ICP slow and biased indoors; a fixed correspondence threshold suits slow platforms.
     fixed_threshold: float | None = 0.3
     initial_threshold: float = 1.0
-    num_threads: int = 2
+    # one thread: KISS-ICP's parallel reduction sums in a run-dependent order (poses differ by ~6e-11 m after
+    # 60 frames and the map by mm after a full run), and a second thread saved no CPU time on a 1024x10 OS0
+    num_threads: int = 1
 
 
 @dataclass
@@ -68,7 +70,7 @@ class MergeConfig:
     fine_max_distance: float = 0.25
     max_iterations: int = 50
     fitness_distance: float = 0.05
-    num_threads: int = 2
+    num_threads: int = 1  # small_gicp's multi-threaded downsampling and reductions are not bit-reproducible
     min_fitness: float = 0.3  # a submap below this is reported as poorly matched
 
 
