@@ -29,11 +29,16 @@ def twin(tmp_path_factory):
     return short_twin(tmp_path_factory.mktemp("twin"))
 
 
-@pytest.mark.slow
-def test_groundtruth_on_a_short_twin_meets_the_targets(twin, tmp_path):
+@pytest.fixture(scope="module")
+def first_run(twin, tmp_path_factory):
     stages: list[str] = []
     progress = Progress(report=lambda stage, fraction, message: stages.append(stage))
-    result = generate_ground_truth(twin.bag, tmp_path / "gt", GroundTruthConfig(), progress)
+    return generate_ground_truth(twin.bag, tmp_path_factory.mktemp("gt"), GroundTruthConfig(), progress), stages
+
+
+@pytest.mark.slow
+def test_groundtruth_on_a_short_twin_meets_the_targets(first_run):
+    result, stages = first_run
 
     for name in ("odometry", "still detection", "submaps", "merge", "denoise", "localize"):
         assert any(name in s for s in stages), name
@@ -53,6 +58,20 @@ def test_groundtruth_on_a_short_twin_meets_the_targets(twin, tmp_path):
         assert max(period["std"]) < 0.01
     assert report["reference"]["kind"] == "MOCAP"  # the twin's indoor scenes carry MOCAP
     assert report["reference"]["translation_rmse_m"] <= 0.01
+    still = truth["still_intervals"]  # against the twin's own intervals (its *.sim.json)
+    assert still["of"] >= 2 and still["found"] == still["of"], still
+    assert 0.0 < truth["map_completeness"]["completeness"] <= 1.0
+
+
+@pytest.mark.slow
+def test_the_same_bag_gives_bit_identical_ground_truth(twin, first_run, tmp_path):
+    again = generate_ground_truth(twin.bag, tmp_path / "again", GroundTruthConfig())
+    first = first_run[0]
+    assert again.files["groundtruth_tum"].read_bytes() == first.files["groundtruth_tum"].read_bytes()
+    for key in ("pcd", "submaps_tum"):
+        assert again.map.files[key].read_bytes() == first.map.files[key].read_bytes(), key
+    timing_free = [line.rsplit(",", 1)[0] for line in first.files["ndt_fitness_csv"].read_text().splitlines()]
+    assert [line.rsplit(",", 1)[0] for line in again.files["ndt_fitness_csv"].read_text().splitlines()] == timing_free
 
 
 @pytest.mark.slow

@@ -174,7 +174,22 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         to_world = map_to_world(truth, traj)
         report["truth"]["map_to_world"] = to_world.tolist()
         report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1])
+        report["truth"].update(twin_only_checks(bag_path, gt, truth, to_world, truth_paths[1]))
     return report, series
+
+
+def twin_only_checks(bag_path: Path, gt: GroundTruthResult, truth: Trajectory, to_world: np.ndarray,
+                     mesh_path: Path) -> dict[str, Any]:
+    """Still intervals found against the twin's own, and the map's completeness on the visible true surface."""
+    from lidarbench.pipeline.mapping.twin_checks import map_completeness, sim_still_intervals, still_interval_coverage
+
+    out: dict[str, Any] = {}
+    intervals = sim_still_intervals(bag_path)
+    if intervals is not None:
+        out["still_intervals"] = still_interval_coverage(intervals, gt.map.periods)
+    world = gt.map.points @ to_world[:3, :3].T + to_world[:3, 3]
+    out["map_completeness"] = map_completeness(world, mesh_path, truth.positions, truth.stamps)
+    return out
 
 
 def plot_report(series: dict[str, Any], path: Path) -> Path:
