@@ -21,6 +21,9 @@ class GicpStage:
     iterations: int = 30
 
 
+# an eigenvalue of the range-scaled system below this fraction of the largest marks an unconstrained direction
+WEAK_RATIO = 1e-3
+
 DEFAULT_STAGES = (GicpStage(0.15, 0.6), GicpStage(0.08, 0.25), GicpStage(0.04, 0.1), GicpStage(0.02, 0.05))
 
 
@@ -84,6 +87,33 @@ def _normal_equations(
     return h, g, cost, int(ok.sum())
 
 
+@dataclass(frozen=True)
+class WeakDirection:
+    """A direction of the extrinsic that the moments barely constrain, in base_link.
+
+    `kind` is "translation" (unit vector, metres) or "rotation" (unit axis, radians); `sigma` is the
+    standard deviation along it implied by the summed GICP information (m or deg), against `sigma_best`
+    along the best-constrained direction of the same kind."""
+
+    kind: str
+    vector: tuple[float, float, float]
+    sigma: float
+    sigma_best: float
+
+    def describe(self) -> str:
+        unit = "cm" if self.kind == "translation" else "deg"
+        scale = 100.0 if self.kind == "translation" else 1.0
+        v = ", ".join(f"{c:+.2f}" for c in self.vector)
+        return (f"{self.kind} along ({v}) in base_link is unconstrained by these moments: sigma "
+                f"{scale * self.sigma:.2f} {unit} vs {scale * self.sigma_best:.3f} {unit} along the best direction")
+
+
+@dataclass(frozen=True)
+class GicpSolution:
+    extrinsic: np.ndarray
+    weak: tuple[WeakDirection, ...]  # held at the initial guess instead of being estimated
+
+
 def joint_gicp(
     targets: list[np.ndarray],
     sources: list[np.ndarray],
@@ -92,10 +122,27 @@ def joint_gicp(
     threads: int = 2,
 ) -> np.ndarray:
     """The E minimising the summed GICP cost of E @ sources[k] against targets[k], coarse to fine."""
+    return solve_joint_gicp(targets, sources, initial, stages, threads).extrinsic
+
+
+def solve_joint_gicp(
+    targets: list[np.ndarray],
+    sources: list[np.ndarray],
+    initial: np.ndarray,
+    stages: tuple[GicpStage, ...] = DEFAULT_STAGES,
+    threads: int = 2,
+    weak_ratio: float = WEAK_RATIO,
+) -> GicpSolution:
+    """joint_gicp that detects directions the moments do not constrain (the eigenvalues of the summed
+    Gauss-Newton system, rotation scaled by the clouds' median range) and keeps the initial guess along them
+    (solution remapping, Zhang et al. 2016): a corridor seen through a narrow field of view lets the
+    translation along the corridor drift by centimetres while the residuals stay small."""
     e = initial.copy()
+    weak: tuple[WeakDirection, ...] = ()
     for stage in stages:
         pairs = [(prepare(t, stage.voxel, threads=threads), prepare(s, stage.voxel, threads=threads))
                  for t, s in zip(targets, sources, strict=True)]
+        length = _median_range(pairs, e)
         for _ in range(stage.iterations):
             h, g = np.zeros((6, 6)), np.zeros(6)
             for target, source in pairs:
@@ -104,8 +151,47 @@ def joint_gicp(
                 g += gk
             if not h.any():
                 break
-            delta = -np.linalg.solve(h + 1e-9 * np.eye(6), g)
+            delta, keep = _remapped_step(h, g, length, weak_ratio)
+            weak = _weak_directions(h, keep, length)
             e = _exp_se3(delta) @ e
             if np.linalg.norm(delta[:3]) < 1e-7 and np.linalg.norm(delta[3:]) < 1e-6:
                 break
-    return e
+    return GicpSolution(e, weak)
+
+
+def _median_range(pairs: list[tuple[Prepared, Prepared]], e: np.ndarray) -> float:
+    """A lever arm that puts rotation (rad) and translation (m) on one scale: the sources' median range."""
+    ranges = [np.linalg.norm(s.points @ e[:3, :3].T, axis=1) for _, s in pairs if len(s.points)]
+    return float(np.median(np.concatenate(ranges))) if ranges else 1.0
+
+
+def _remapped_step(h: np.ndarray, g: np.ndarray, length: float, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """The Gauss-Newton step restricted to the well-constrained eigen-directions of the scaled system;
+    `keep` flags those directions (columns of the eigenvector matrix of the scaled system)."""
+    scale = np.diag([length] * 3 + [1.0] * 3)  # rotation in rad * length ~ metres at the clouds' range
+    hs = np.linalg.inv(scale) @ h @ np.linalg.inv(scale)
+    gs = np.linalg.inv(scale) @ g
+    values, vectors = np.linalg.eigh(hs)
+    keep = values > ratio * max(values.max(), 1e-300)
+    coeffs = np.where(keep, -(vectors.T @ gs) / np.where(keep, values, 1.0), 0.0)
+    return np.linalg.inv(scale) @ (vectors @ coeffs), keep
+
+
+def _weak_directions(h: np.ndarray, keep: np.ndarray, length: float) -> tuple[WeakDirection, ...]:
+    scale = np.diag([length] * 3 + [1.0] * 3)
+    hs = np.linalg.inv(scale) @ h @ np.linalg.inv(scale)
+    values, vectors = np.linalg.eigh(hs)
+    best = float(values.max())
+    out = []
+    for value, vector, ok in zip(values, vectors.T, keep, strict=True):
+        if ok:
+            continue
+        rot, trans = vector[:3] / length, vector[3:]
+        kind, v = ("translation", trans) if np.linalg.norm(trans) >= np.linalg.norm(rot) * length else ("rotation", rot)
+        v = v / max(np.linalg.norm(v), 1e-300)
+        sigma = 1.0 / np.sqrt(max(value, 1e-300))
+        sigma_best = 1.0 / np.sqrt(best)
+        if kind == "rotation":
+            sigma, sigma_best = np.degrees(sigma / length), np.degrees(sigma_best / length)
+        out.append(WeakDirection(kind, (float(v[0]), float(v[1]), float(v[2])), float(sigma), float(sigma_best)))
+    return tuple(out)

@@ -34,6 +34,7 @@ class SensorCalibration:
     residuals_initial: Residuals
     vs_published: Difference
     moments: list[float]
+    weak: list[str] = field(default_factory=list)  # directions the moments did not constrain (held at the guess)
 
     def to_dict(self) -> dict:
         q = Rotation.from_matrix(self.extrinsic[:3, :3]).as_quat()
@@ -42,7 +43,7 @@ class SensorCalibration:
             "translation": self.extrinsic[:3, 3].tolist(), "quaternion_xyzw": q.tolist(),
             "matrix": self.extrinsic.tolist(), "initial_matrix": self.initial.tolist(),
             "residuals": asdict(self.residuals), "residuals_initial": asdict(self.residuals_initial),
-            "vs_published": asdict(self.vs_published), "moments": self.moments,
+            "vs_published": asdict(self.vs_published), "moments": self.moments, "unconstrained": self.weak,
         }
 
 

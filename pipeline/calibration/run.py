@@ -8,7 +8,7 @@ import numpy as np
 from lidarbench.pipeline.bags.reader import open_bag
 from lidarbench.pipeline.calibration.config import REFERENCE, CalibrationConfig
 from lidarbench.pipeline.calibration.extrinsics import load_extrinsics, manifest_extrinsics
-from lidarbench.pipeline.calibration.gicp import joint_gicp
+from lidarbench.pipeline.calibration.gicp import solve_joint_gicp
 from lidarbench.pipeline.calibration.moments import Moment, gather, still_times
 from lidarbench.pipeline.calibration.residuals import residuals
 from lidarbench.pipeline.calibration.result import CalibrationResult, SensorCalibration, difference
@@ -50,7 +50,7 @@ def calibrate_bag(
             _calibrate_one(sensor, frame_id, moments, targets, initial[sensor], published[sensor], config)
         )
     progress.update("done", 1.0)
-    return result, warnings
+    return result, warnings + weak_warnings(result)
 
 
 def _calibrate_one(
@@ -58,12 +58,21 @@ def _calibrate_one(
     initial: np.ndarray, published: np.ndarray, config: CalibrationConfig,
 ) -> SensorCalibration:
     sources = [m.clouds[sensor] for m in moments]
-    estimate = joint_gicp(targets, sources, initial, config.stages, config.threads)
+    solution = solve_joint_gicp(targets, sources, initial, config.stages, config.threads)
+    estimate = solution.extrinsic
     return SensorCalibration(
         sensor=sensor, frame_id=frame_id, extrinsic=estimate, initial=initial,
         residuals=residuals(targets, sources, estimate), residuals_initial=residuals(targets, sources, initial),
         vs_published=difference(estimate, published), moments=[m.stamp for m in moments],
+        weak=[w.describe() for w in solution.weak],
     )
+
+
+def weak_warnings(result: CalibrationResult) -> list[str]:
+    """What to tell the user about directions the moments could not constrain."""
+    return [f"{s.sensor}: {w}; kept at the initial guess along it. Add still moments where the {s.sensor} sees "
+            "surfaces across that direction (a corridor's end, a junction, a room), or calibrate on such a bag"
+            for s in result.sensors for w in s.weak]
 
 
 def _transform(points: np.ndarray, m: np.ndarray) -> np.ndarray:

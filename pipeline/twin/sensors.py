@@ -84,9 +84,13 @@ def lidar_spec(manifest: Manifest, key: str, noise: NoiseConfig) -> LidarSpec:
     )
 
 
+REFERENCE_LIDAR = "OS0"
+
+
 def mounts(manifest: Manifest, config: SimConfig, rng_for: Callable[[str], np.random.Generator]) -> dict[str, Mount]:
     """The extrinsics used for the run: published (calibration tool), nominal (hand-measured URDF), or
-    published with a seeded perturbation (to test calibration methods against known errors)."""
+    published with a seeded perturbation of every lidar but the reference OS0 (to test calibration methods
+    against known errors)."""
     kind: ExtrinsicsKind = config.extrinsics
     source_kind = "nominal" if kind == "nominal" else "published"
     out = {}
@@ -94,7 +98,9 @@ def mounts(manifest: Manifest, config: SimConfig, rng_for: Callable[[str], np.ra
         e = manifest.extrinsic(key, source_kind)
         m = e.matrix()
         source = e.source
-        if kind == "perturbed":
+        if kind == "perturbed" and key != REFERENCE_LIDAR:
+            # base_link is defined as the OS0 frame turned 45 degrees, so the OS0's extrinsic is exact by
+            # definition: moving it would give "truth" two meanings (the mount and the definition)
             m = _perturb(m, config.noise, rng_for(key))
             source = f"{e.source}, perturbed by the twin (seeded)"
         out[key] = Mount(key, e.sensor, e.frame_id, m, source)
