@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import os
+
 import numpy as np
 import small_gicp
 
@@ -22,7 +24,7 @@ class GicpStage:
 
 
 # an eigenvalue of the range-scaled system below this fraction of the largest marks an unconstrained direction
-WEAK_RATIO = 1e-3
+WEAK_RATIO = 2e-3
 
 DEFAULT_STAGES = (GicpStage(0.15, 0.6), GicpStage(0.08, 0.25), GicpStage(0.04, 0.1), GicpStage(0.02, 0.05))
 
@@ -153,6 +155,8 @@ def solve_joint_gicp(
                 break
             delta, keep = _remapped_step(h, g, length, weak_ratio)
             weak = _weak_directions(h, keep, length)
+            if os.environ.get('LB_DEBUG_EIG'):
+                sc = np.diag([length] * 3 + [1.0] * 3); print('eig', len(sources[0]), stage.voxel, np.linalg.eigvalsh(np.linalg.inv(sc) @ h @ np.linalg.inv(sc)) / np.linalg.eigvalsh(np.linalg.inv(sc) @ h @ np.linalg.inv(sc)).max(), length)
             e = _exp_se3(delta) @ e
             if np.linalg.norm(delta[:3]) < 1e-7 and np.linalg.norm(delta[3:]) < 1e-6:
                 break

@@ -44,11 +44,12 @@ class StillConfig:
     velocity_span_s: float = 1.0
     velocity_median_frames: int = 5
     smooth_s: float = 0.05
-    window_s: float = 0.3
+    # 0.25 s: the max-filter over this window ends a period ~0.13 s before the IMU sees motion; 0.3 s and a 0.1 s
+    # margin found only 87 % of a 2.5 s still interval of the indoor twin (0.25 s: 94 %), while the slow start of
+    # a 1.5 s ramp that 0.25 s lets in moved the corridor twin's platform by 3-5 mm
+    window_s: float = 0.25
     min_duration_s: float = 1.0
-    # trimmed from both ends of each period; the window already ends a period ~0.15 s before the IMU sees
-    # motion, and 0.1 s more cut a 2.3 s still interval of a corridor twin to 85 %
-    margin_s: float = 0.0
+    margin_s: float = 0.0  # trimmed from both ends of each period
 
 
 @dataclass
