@@ -18,6 +18,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m lidarbench.pipeline.ndt.warm  # numba kernels compiled once here, not in a user's first localize
 	touch $(STAMP)
 
 demo: setup
