@@ -1,0 +1,111 @@
+"""The ground-truth pipeline on twin runs the tests never see: every scene x several seeds, each simulated
+(OS0 + Avia, 1024x10, the realistic preset when the simulator has it) and run through `lidarbench
+groundtruth`. Prints per run and as medians / worst: trajectory and rotation RMSE against the twin's exact
+truth, map mean and p95 distance to the true surface, map completeness, still intervals found, NDT
+poor-match share, stage times and the wall time as a multiple of the recording's duration, with the
+issue's targets beside them.
+
+    .venv/bin/python bench/groundtruth.py [--scenes indoor_lab,corridor] [--seeds 101,102,103]
+        [--duration 25] [--resolution 1024x10] [--realism real] [--out bench/out/groundtruth]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SCENES = ("indoor_lab", "corridor", "hall", "forest", "road")
+TARGETS = {"trajectory_mm": 10.0, "rotation_deg": 0.2, "map_mean_mm": 10.0, "completeness": 0.9,
+           "poor_share": 0.01, "x_duration": 3.0}
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "lidarbench", *args]
+
+
+def _simulate(scene: str, seed: int, args: argparse.Namespace) -> Path:
+    out = args.out / f"{scene}_{seed}"
+    cmd = _cli("simulate", "--scene", scene, "--seed", str(seed), "--duration", str(args.duration),
+               "--sensors", "OS0,Avia", "--resolution", args.resolution, "--no-images", "--out", str(out), "--reuse")
+    if args.realism:
+        cmd += ["--realism", args.realism]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return next(p for p in out.iterdir() if p.suffix == ".bag")
+
+
+def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
+    bag = _simulate(scene, seed, args)
+    gt_dir = args.out / f"{scene}_{seed}_gt"
+    start = time.perf_counter()
+    proc = subprocess.run(_cli("groundtruth", str(bag), "--out", str(gt_dir), "--json"), capture_output=True,
+                          text=True)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        return {"run": f"{scene}/{seed}", "error": proc.stderr.strip().splitlines()[-1:]}
+    report = json.loads((gt_dir / "report.json").read_text())
+    truth = report["truth"]
+    still = truth.get("still_intervals", {"found": 0, "of": 0})
+    return {
+        "run": f"{scene}/{seed}",
+        "trajectory_mm": 1000 * truth["translation_rmse_m"],
+        "rotation_deg": truth["rotation_rmse_deg"],
+        "map_mean_mm": 1000 * truth["map_surface"]["mean_m"],
+        "map_p95_mm": 1000 * truth["map_surface"]["p95_m"],
+        "completeness": truth["map_completeness"]["completeness"],
+        "still": f"{still['found']}/{still['of']}",
+        "still_ok": still["found"] == still["of"],
+        "poor_share": report["ndt_poor_matches"] / max(report["poses"], 1),
+        "x_duration": wall / args.duration,
+        "stages_s": {k: round(v, 1) for k, v in report["timings_s"].items()},
+    }
+
+
+def _table(rows: list[dict[str, object]]) -> None:
+    cols = ("trajectory_mm", "rotation_deg", "map_mean_mm", "map_p95_mm", "completeness", "poor_share",
+            "x_duration")
+    print("| run | " + " | ".join(cols) + " | still | stages (s) |")
+    print("|---" * (len(cols) + 3) + "|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['run']} | failed: {r['error']} |")
+            continue
+        print(f"| {r['run']} | " + " | ".join(f"{r[c]:.3g}" for c in cols) + f" | {r['still']} | {r['stages_s']} |")
+    good = [r for r in rows if "error" not in r]
+    if not good:
+        return
+    worst = {c: (min if c == "completeness" else max)(float(r[c]) for r in good) for c in cols}  # type: ignore[arg-type]
+    median = {c: statistics.median(float(r[c]) for r in good) for c in cols}  # type: ignore[arg-type]
+    print("| median | " + " | ".join(f"{median[c]:.3g}" for c in cols) + " | | |")
+    print("| worst | " + " | ".join(f"{worst[c]:.3g}" for c in cols) + " | | |")
+    for c, target in TARGETS.items():
+        ok = worst[c] >= target if c == "completeness" else worst[c] <= target
+        print(f"target {c} {'>=' if c == 'completeness' else '<='} {target}: worst {worst[c]:.3g} "
+              f"{'met' if ok else 'MISSED'}")
+    print(f"every still interval found: {all(r['still_ok'] for r in good)}; failed runs: {len(rows) - len(good)}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", default=",".join(SCENES))
+    parser.add_argument("--seeds", default="101,102,103")
+    parser.add_argument("--duration", type=float, default=25.0)
+    parser.add_argument("--resolution", default="1024x10")
+    parser.add_argument("--realism", default="real", help="twin preset ('' for a simulator without presets)")
+    parser.add_argument("--out", type=Path, default=Path("bench/out/groundtruth"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for scene in args.scenes.split(","):
+        for seed in (int(s) for s in args.seeds.split(",")):
+            rows.append(_run(scene, seed, args))
+            print(json.dumps(rows[-1]), flush=True)
+    _table(rows)
+
+
+if __name__ == "__main__":
+    main()
