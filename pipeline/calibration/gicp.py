@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import os
-
 import numpy as np
 import small_gicp
 
@@ -155,8 +153,6 @@ def solve_joint_gicp(
                 break
             delta, keep = _remapped_step(h, g, length, weak_ratio)
             weak = _weak_directions(h, keep, length)
-            if os.environ.get('LB_DEBUG_EIG'):
-                sc = np.diag([length] * 3 + [1.0] * 3); print('eig', len(sources[0]), stage.voxel, np.linalg.eigvalsh(np.linalg.inv(sc) @ h @ np.linalg.inv(sc)) / np.linalg.eigvalsh(np.linalg.inv(sc) @ h @ np.linalg.inv(sc)).max(), length)
             e = _exp_se3(delta) @ e
             if np.linalg.norm(delta[:3]) < 1e-7 and np.linalg.norm(delta[3:]) < 1e-6:
                 break

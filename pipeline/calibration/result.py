@@ -35,6 +35,7 @@ class SensorCalibration:
     vs_published: Difference
     moments: list[float]
     weak: list[str] = field(default_factory=list)  # directions the moments did not constrain (held at the guess)
+    weak_directions: list[dict] = field(default_factory=list)  # the same as kind, vector, sigma, sigma_best
 
     def to_dict(self) -> dict:
         q = Rotation.from_matrix(self.extrinsic[:3, :3]).as_quat()
@@ -44,6 +45,7 @@ class SensorCalibration:
             "matrix": self.extrinsic.tolist(), "initial_matrix": self.initial.tolist(),
             "residuals": asdict(self.residuals), "residuals_initial": asdict(self.residuals_initial),
             "vs_published": asdict(self.vs_published), "moments": self.moments, "unconstrained": self.weak,
+            "unconstrained_directions": self.weak_directions,
         }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +65,7 @@ def _calibrate_one(
         sensor=sensor, frame_id=frame_id, extrinsic=estimate, initial=initial,
         residuals=residuals(targets, sources, estimate), residuals_initial=residuals(targets, sources, initial),
         vs_published=difference(estimate, published), moments=[m.stamp for m in moments],
-        weak=[w.describe() for w in solution.weak],
+        weak=[w.describe() for w in solution.weak], weak_directions=[asdict(w) for w in solution.weak],
     )
 
 
