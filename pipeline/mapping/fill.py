@@ -54,16 +54,21 @@ def consensus(chunks: list[np.ndarray], voxel: float, min_views: int) -> np.ndar
     points = np.concatenate(chunks)
     if min_views <= 1 or len(points) == 0:
         return points
-    keys = [np.unique(np.floor(c / voxel).astype(np.int64), axis=0) for c in chunks]
-    cells, views = np.unique(np.concatenate(keys), axis=0, return_counts=True)
-    good = cells[views >= min_views]
+    import pandas as pd
+
+    # one packed int64 key per voxel and pandas' hash tables: row-wise np.unique(axis=0) and np.isin over
+    # structured views took 27 s of a 10 s twin's 240 s map build
+    cells = np.floor(points / voxel).astype(np.int64)
+    low = cells.min(axis=0)
+    span = cells.max(axis=0) - low + 1
+    own = ((cells[:, 0] - low[0]) * span[1] + (cells[:, 1] - low[1])) * span[2] + (cells[:, 2] - low[2])
+    bounds = np.cumsum([0] + [len(c) for c in chunks])
+    per_chunk = np.concatenate([pd.unique(own[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
+    views = pd.Series(per_chunk).value_counts()
+    good = views.index[views.to_numpy() >= min_views]
     if len(good) == 0:
         return np.empty((0, 3))
-    own = np.floor(points / voxel).astype(np.int64)
-    # row-wise membership through a structured view (one comparison per point, no Python loop)
-    dtype = np.dtype([("x", np.int64), ("y", np.int64), ("z", np.int64)])
-    keep = np.isin(np.ascontiguousarray(own).view(dtype).ravel(), np.ascontiguousarray(good).view(dtype).ravel())
-    return points[keep]
+    return points[pd.Index(good).get_indexer(own) >= 0]
 
 
 def _deskewed_base(frame: CloudFrame, odometry: Odometry, k: int, extrinsic: np.ndarray) -> np.ndarray:
