@@ -136,9 +136,36 @@ def solve_joint_gicp(
     """joint_gicp that detects directions the moments do not constrain (the eigenvalues of the summed
     Gauss-Newton system, rotation scaled by the clouds' median range) and keeps the initial guess along them
     (solution remapping, Zhang et al. 2016): a corridor seen through a narrow field of view lets the
-    translation along the corridor drift by centimetres while the residuals stay small."""
+    translation along the corridor drift by centimetres while the residuals stay small. When the first pass
+    finds such directions, a second pass starts again from the guess with them held from the first stage on:
+    the coarse stages had already moved the estimate along a direction only the fine ones revealed as weak
+    (3.4 cm on an 8 s corridor twin)."""
+    first = _solve(targets, sources, initial, stages, threads, weak_ratio, None)
+    if not first.weak:
+        return GicpSolution(first.extrinsic, ())
+    held = _solve(targets, sources, initial, stages, threads, weak_ratio, first.held)
+    return GicpSolution(held.extrinsic, first.weak)
+
+
+@dataclass(frozen=True)
+class _Held:
+    """Directions (columns) of the 6-vector (rotation, translation) increment, in unscaled units."""
+
+    basis: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Pass:
+    extrinsic: np.ndarray
+    weak: tuple[WeakDirection, ...]
+    held: _Held
+
+
+def _solve(targets: list[np.ndarray], sources: list[np.ndarray], initial: np.ndarray,
+           stages: tuple[GicpStage, ...], threads: int, ratio: float, held: _Held | None) -> _Pass:
     e = initial.copy()
     weak: tuple[WeakDirection, ...] = ()
+    weak_basis = np.zeros((6, 0))
     for stage in stages:
         pairs = [(prepare(t, stage.voxel, threads=threads), prepare(s, stage.voxel, threads=threads))
                  for t, s in zip(targets, sources, strict=True)]
@@ -151,12 +178,12 @@ def solve_joint_gicp(
                 g += gk
             if not h.any():
                 break
-            delta, keep = _remapped_step(h, g, length, weak_ratio)
-            weak = _weak_directions(h, keep, length)
+            delta = _constrained_step(h, g, length, ratio, held)
+            weak, weak_basis = _weak_directions(h, length, ratio)
             e = _exp_se3(delta) @ e
             if np.linalg.norm(delta[:3]) < 1e-7 and np.linalg.norm(delta[3:]) < 1e-6:
                 break
-    return GicpSolution(e, weak)
+    return _Pass(e, weak, _Held(weak_basis))
 
 
 def _median_range(pairs: list[tuple[Prepared, Prepared]], e: np.ndarray) -> float:
@@ -165,27 +192,38 @@ def _median_range(pairs: list[tuple[Prepared, Prepared]], e: np.ndarray) -> floa
     return float(np.median(np.concatenate(ranges))) if ranges else 1.0
 
 
-def _remapped_step(h: np.ndarray, g: np.ndarray, length: float, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """The Gauss-Newton step restricted to the well-constrained eigen-directions of the scaled system;
-    `keep` flags those directions (columns of the eigenvector matrix of the scaled system)."""
-    scale = np.diag([length] * 3 + [1.0] * 3)  # rotation in rad * length ~ metres at the clouds' range
-    hs = np.linalg.inv(scale) @ h @ np.linalg.inv(scale)
-    gs = np.linalg.inv(scale) @ g
-    values, vectors = np.linalg.eigh(hs)
-    keep = values > ratio * max(values.max(), 1e-300)
-    coeffs = np.where(keep, -(vectors.T @ gs) / np.where(keep, values, 1.0), 0.0)
-    return np.linalg.inv(scale) @ (vectors @ coeffs), keep
-
-
-def _weak_directions(h: np.ndarray, keep: np.ndarray, length: float) -> tuple[WeakDirection, ...]:
+def _scaled(h: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
+    """The system with rotation in rad * length (~ metres at the clouds' range), and the scaling matrix."""
     scale = np.diag([length] * 3 + [1.0] * 3)
-    hs = np.linalg.inv(scale) @ h @ np.linalg.inv(scale)
+    inv = np.linalg.inv(scale)
+    return inv @ h @ inv, scale
+
+
+def _constrained_step(h: np.ndarray, g: np.ndarray, length: float, ratio: float, held: _Held | None) -> np.ndarray:
+    """The Gauss-Newton step in the span of the well-constrained eigen-directions of the scaled system, and
+    orthogonal to the `held` directions when given."""
+    hs, scale = _scaled(h, length)
+    gs = np.linalg.inv(scale) @ g
+    basis = np.eye(6)
+    if held is not None and held.basis.shape[1]:
+        w = np.linalg.qr(scale @ held.basis)[0]
+        basis = np.linalg.svd(np.eye(6) - w @ w.T)[0][:, : 6 - w.shape[1]]
+    values, vectors = np.linalg.eigh(basis.T @ hs @ basis)
+    keep = values > ratio * max(float(np.linalg.eigvalsh(hs).max()), 1e-300)
+    coeffs = np.where(keep, -(vectors.T @ (basis.T @ gs)) / np.where(keep, values, 1.0), 0.0)
+    return np.linalg.inv(scale) @ (basis @ (vectors @ coeffs))
+
+
+def _weak_directions(h: np.ndarray, length: float, ratio: float) -> tuple[tuple[WeakDirection, ...], np.ndarray]:
+    """The weak directions, described, and as columns of unscaled (rotation, translation) increments."""
+    hs, scale = _scaled(h, length)
     values, vectors = np.linalg.eigh(hs)
     best = float(values.max())
-    out = []
-    for value, vector, ok in zip(values, vectors.T, keep, strict=True):
-        if ok:
+    out, columns = [], []
+    for value, vector in zip(values, vectors.T, strict=True):
+        if value > ratio * max(best, 1e-300):
             continue
+        columns.append(np.linalg.inv(scale) @ vector)
         rot, trans = vector[:3] / length, vector[3:]
         kind, v = ("translation", trans) if np.linalg.norm(trans) >= np.linalg.norm(rot) * length else ("rotation", rot)
         v = v / max(np.linalg.norm(v), 1e-300)
@@ -194,4 +232,4 @@ def _weak_directions(h: np.ndarray, keep: np.ndarray, length: float) -> tuple[We
         if kind == "rotation":
             sigma, sigma_best = np.degrees(sigma / length), np.degrees(sigma_best / length)
         out.append(WeakDirection(kind, (float(v[0]), float(v[1]), float(v[2])), float(sigma), float(sigma_best)))
-    return tuple(out)
+    return tuple(out), (np.array(columns).T if columns else np.zeros((6, 0)))
