@@ -37,4 +37,5 @@ def test_a_corridor_reports_what_it_cannot_constrain(corridor) -> None:
           f"along them {100 * np.linalg.norm(along):.2f} cm; moved along them "
           f"{100 * np.linalg.norm(basis.T @ moved):.2f} cm")
     assert np.linalg.norm(across) <= 0.01  # what the corridor constrains is estimated
-    assert np.linalg.norm(basis.T @ moved) <= 0.002  # what it does not stays at the guess, no silent drift
+    # what it does not constrain stays at the guess (rotation increments move the translation a little: w x t)
+    assert np.linalg.norm(basis.T @ moved) <= 0.005

@@ -223,10 +223,12 @@ def _weak_directions(h: np.ndarray, length: float, ratio: float) -> tuple[tuple[
     for value, vector in zip(values, vectors.T, strict=True):
         if value > ratio * max(best, 1e-300):
             continue
-        columns.append(np.linalg.inv(scale) @ vector)
         rot, trans = vector[:3] / length, vector[3:]
         kind, v = ("translation", trans) if np.linalg.norm(trans) >= np.linalg.norm(rot) * length else ("rotation", rot)
         v = v / max(np.linalg.norm(v), 1e-300)
+        # held as the pure translation (or rotation) it mostly is: holding the coupled eigenvector let the
+        # second pass move a corridor twin's Horizon 4 cm along z through a compensating rotation
+        columns.append(np.concatenate([np.zeros(3), v]) if kind == "translation" else np.concatenate([v, np.zeros(3)]))
         sigma = 1.0 / np.sqrt(max(value, 1e-300))
         sigma_best = 1.0 / np.sqrt(best)
         if kind == "rotation":
