@@ -17,6 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--db", help="SQLAlchemy URL (default sqlite:///<data>/lidarbench.db, WAL mode)")
     parser.add_argument("--viewer-url", help="base URL of the viser viewer, for the 3D comparison links")
     parser.add_argument("--daily-limit", type=int, help="submissions per user per UTC day (0: no limit)")
+    parser.add_argument("--admin-daily-limit", type=int,
+                        help="submissions per admin per UTC day (default 100; 0: no limit)")
     parser.add_argument("--workers", type=int, help="job worker processes at once (default 1)")
     parser.add_argument("--max-upload-mb", type=float, help="largest accepted trajectory file (default 20)")
     parser.add_argument("--seed-demo", action="store_true", help="create a demo user and scored submissions")
@@ -29,15 +31,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lidarbench.commands._common import fail
     from lidarbench.server.settings import Settings
 
-    try:
-        settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
-                                     viewer_url=args.viewer_url, daily_limit=args.daily_limit,
-                                     workers=args.workers, max_upload_mb=args.max_upload_mb)
-    except ValueError as e:
-        return fail(str(e))
+    settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
+                                 viewer_url=args.viewer_url, daily_limit=args.daily_limit,
+                                     admin_daily_limit=args.admin_daily_limit,
+                                 workers=args.workers, max_upload_mb=args.max_upload_mb)
     if args.seed_demo:
         from lidarbench.server.seed import seed_demo
 
@@ -53,6 +52,7 @@ def serve(settings: Settings, viewer_port: int | None = 8080) -> int:
     import uvicorn
 
     from lidarbench.server.app import create_app
+    from lidarbench.server.connections import MAX_HEADER_BYTES, protocol_class
 
     viewer = None
     if viewer_port is not None and settings.viewer_url is None:
@@ -70,7 +70,10 @@ def serve(settings: Settings, viewer_port: int | None = 8080) -> int:
     if settings.viewer_url:
         print(f"lidarbench: 3D viewer          {settings.viewer_url}", flush=True)
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning",
+                    http=protocol_class(settings.header_timeout_s, settings.body_timeout_s),
+                    timeout_keep_alive=settings.keep_alive_s, limit_concurrency=settings.max_connections,
+                    h11_max_incomplete_event_size=MAX_HEADER_BYTES)
     finally:
         if viewer is not None:
             viewer.stop()
