@@ -38,13 +38,16 @@ class SensorCalibration:
     residuals_initial: Residuals
     vs_published: Difference
     moments: list[float]
+    weak: list[str] = field(default_factory=list)  # directions the moments did not constrain (held at the guess)
+    weak_directions: list[dict] = field(default_factory=list)  # the same as kind, vector, sigma, sigma_best
 
     def to_dict(self, manifest: Manifest | None = None) -> dict:
         sensor = (manifest or load_manifest()).sensor(self.sensor)
         return extrinsic_entry(
             sensor, self.extrinsic, self.frame_id, initial_matrix=self.initial.tolist(),
             residuals=asdict(self.residuals), residuals_initial=asdict(self.residuals_initial),
-            vs_published=asdict(self.vs_published), moments=self.moments,
+            vs_published=asdict(self.vs_published), moments=self.moments, unconstrained=self.weak,
+            unconstrained_directions=self.weak_directions,
         )
 
 

@@ -25,7 +25,9 @@ class OdometryConfig:
     # point-to-point ICP slow and biased indoors; a fixed correspondence threshold suits slow platforms.
     fixed_threshold: float | None = 0.3
     initial_threshold: float = 1.0
-    num_threads: int = 2
+    # one thread: KISS-ICP's parallel reduction sums in a run-dependent order (poses differ by ~6e-11 m after
+    # 60 frames and the map by mm after a full run), and a second thread saved no CPU time on a 1024x10 OS0
+    num_threads: int = 1
 
 
 @dataclass
@@ -38,13 +40,18 @@ class StillConfig:
 
     gyro_threshold: float = 0.03  # rad/s, max |w| (smoothed) over the window; MEMS biases reach 0.01
     accel_threshold: float = 0.04  # m/s^2, max deviation of smoothed acceleration from the window mean
-    velocity_threshold: float = 0.1  # m/s, odometry speed over velocity_span_s (the IMU is the finer test)
-    angular_velocity_threshold: float = 0.05  # rad/s, odometry angular speed over velocity_span_s
-    velocity_span_s: float = 0.6
+    # m/s, odometry speed over velocity_span_s from median-filtered positions: a still platform's scan-matching
+    # jitter stays under 0.2 m/s by that measure on corridor twins, a moving cart's 5th percentile is 0.55 m/s
+    velocity_threshold: float = 0.3
+    velocity_span_s: float = 1.0
+    velocity_median_frames: int = 5
     smooth_s: float = 0.05
-    window_s: float = 0.3
+    # 0.25 s: the max-filter over this window ends a period ~0.13 s before the IMU sees motion; 0.3 s and a 0.1 s
+    # margin found only 87 % of a 2.5 s still interval of the indoor twin (0.25 s: 94 %), while the slow start of
+    # a 1.5 s ramp that 0.25 s lets in moved the corridor twin's platform by 3-5 mm
+    window_s: float = 0.25
     min_duration_s: float = 1.0
-    margin_s: float = 0.1  # trimmed from both ends of each period
+    margin_s: float = 0.0  # trimmed from both ends of each period
 
 
 @dataclass
@@ -66,7 +73,7 @@ class MergeConfig:
     fine_max_distance: float = 0.25
     max_iterations: int = 50
     fitness_distance: float = 0.05
-    num_threads: int = 2
+    num_threads: int = 1  # small_gicp's multi-threaded downsampling and reductions are not bit-reproducible
     min_fitness: float = 0.3  # a submap below this is reported as poorly matched
 
 
