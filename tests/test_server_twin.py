@@ -51,11 +51,11 @@ def setup(tmp_path_factory, place_twin):
     server = LiveServer(data, env={"LIDARBENCH_DAILY_LIMIT": "0"}).start()
     tokens = {"owner": server.add_user("owner"), "admin": server.add_user("boss", admin=True)}
     truth = read_trajectory(sim.trajectory).trajectory
-    extrinsic = load_extrinsics(sim.extrinsics, manifest)["OS0"]
+    extrinsic = load_extrinsics(sim.extrinsics, manifest)["Avia"]  # perturbed (the reference OS0 stays exact)
     text = twin_estimate(truth, extrinsic, seed=1)
     real = demo_trajectory(manifest, DemoRun(SHADOW, "TwinSLAM", "OS0", 0.004, 0.0004, 0.01, 0.004, 1, 1, 10))
     with server.client(tokens["owner"]) as owner:
-        sub = upload(owner, text, sequence=TWIN, method="TwinSLAM", sensor="OS0", frame="sensor")
+        sub = upload(owner, text, sequence=TWIN, method="TwinSLAM", sensor="Avia", frame="sensor")
         assert sub.status_code == 201, sub.text
         real_sub = upload(owner, real, sequence=SHADOW, method="TwinSLAM", sensor="OS0")
         assert real_sub.status_code == 201, real_sub.text
@@ -101,7 +101,7 @@ def test_upload_is_scored_with_the_twin_truth_and_extrinsic(setup):
     est = parse_trajectory(setup["text"].encode(), "est.tum").trajectory
     expected = evaluate_ape(setup["truth"], est, ApeConfig(align="se3", extrinsic=setup["extrinsic"]))
     published = evaluate_ape(setup["truth"], est, ApeConfig(align="se3",
-                                                            extrinsic=manifest.extrinsic("OS0").matrix()))
+                                                            extrinsic=manifest.extrinsic("Avia").matrix()))
     assert sub["status"] == "scored" and not sub["diverged"]
     assert sub["gt_file"] == f"sequences/{TWIN}/{setup['sim'].trajectory.name}"
     assert sub["matched"] == expected.matched > 30
@@ -184,7 +184,7 @@ def markers(setup, text: str) -> set[str]:
 
 
 def _sensor_poses(truth, extrinsic: np.ndarray, index: np.ndarray) -> str:
-    """The twin's exact OS0 poses (T_world_sensor = T_world_base @ E) at the given truth rows, as TUM."""
+    """The twin's exact sensor poses (T_world_sensor = T_world_base @ E) at the given truth rows, as TUM."""
     positions, quats = matrices_to_pose(pose_matrices(truth.positions[index], truth.quaternions[index]) @ extrinsic)
     return "\n".join(" ".join(f"{v:.9f}" for v in (t, *p, *q))
                      for t, p, q in zip(truth.stamps[index], positions, quats, strict=True)) + "\n"
@@ -202,7 +202,7 @@ def test_compare_view_shows_the_leaderboards_score(setup):
     perfect = _sensor_poses(truth, setup["extrinsic"], every)
     lost = twin_estimate(truth, setup["extrinsic"], seed=5, noise=8.0)  # RMSE above 5 m: diverged, N/A
     with server.client(setup["tokens"]["owner"]) as owner:
-        sent = [upload(owner, text, sequence=TWIN, method=method, sensor="OS0", frame="sensor")
+        sent = [upload(owner, text, sequence=TWIN, method=method, sensor="Avia", frame="sensor")
                 for method, text in (("Perfect", perfect), ("Lost", lost))]
     assert all(r.status_code == 201 for r in sent), [r.text for r in sent]
     ids = [r.json()["id"] for r in sent]
@@ -230,7 +230,7 @@ def test_compare_view_shows_the_leaderboards_score(setup):
                                     settings.database_url), candidates[ids[0]], (0, 0, 0), np.zeros(3), "se3")
     assert perfect_shown.score.ape_rmse < 1e-6
     with_published = evaluate_ape(reference, parse_trajectory(perfect.encode(), "p.tum").trajectory,
-                                  ApeConfig(align="se3", extrinsic=manifest.extrinsic("OS0").matrix()))
+                                  ApeConfig(align="se3", extrinsic=manifest.extrinsic("Avia").matrix()))
     assert with_published.stats["rmse"] > 1e-4  # the test fails if the viewer used the published extrinsic
     assert served[ids[1]]["diverged"] and served[ids[1]]["ape_mean"] is None
     lost_shown = compute_overlay(files.benchmark, manifest, reference, load_candidate(candidates[ids[1]],
