@@ -46,6 +46,7 @@ class Row:
     sensor: str
     modality: str
     source: str  # "published" | "submission"
+    origin: str = "user"  # "published" | "measured" | "user" (the label every page and the API show)
     user: str | None = None
     sequences: int = 0
     diverged: int = 0
@@ -86,7 +87,7 @@ def published_rows(manifest: Manifest, sequence: str, platform: str) -> list[Row
         mean = _num(r["ape_mean_m"])
         rows.append(Row(
             method=METHOD_NAMES.get(r["method"], r["method"]), sensor=r["sensor"],
-            modality=modality(manifest, r["sensor"]), source="published", sequences=1,
+            modality=modality(manifest, r["sensor"]), source="published", origin="published", sequences=1,
             diverged=int(mean is None), ape_mean=mean, ape_std=_num(r["ape_std_m"]),
             cpu_percent=_num(res.get("cpu_percent")), ram_mb=_num(res.get("ram_mb")),
             pose_rate_hz=_num(res.get("pose_rate_hz")), platform=platform if res else None, sequence=r["sequence"],
@@ -99,12 +100,13 @@ def submission_rows(session: Session, catalog: Catalog, sequence: str) -> list[R
     subs = session.scalars(select(Submission).where(
         Submission.deleted_at.is_(None), Submission.status == "scored",
         Submission.sequence == catalog.sequence(sequence).name).order_by(Submission.id)).all()
-    latest: dict[tuple[int, str, str], Submission] = {}
-    for s in subs:  # ordered by id: the newest submission of a (user, method, sensor) wins
-        latest[(s.user_id, s.method.lower(), s.sensor)] = s
+    latest: dict[tuple[int, str, str, str], Submission] = {}
+    for s in subs:  # ordered by id: the newest submission of a (user, origin, method, sensor) wins
+        latest[(s.user_id, s.origin or "user", s.method.lower(), s.sensor)] = s
     return [Row(
         method=s.method, sensor=s.sensor, modality=modality(manifest, s.sensor), source="submission",
-        user=s.user.name, sequences=1, diverged=int(s.diverged), ape_mean=s.ape_mean, ape_std=s.ape_std,
+        origin=s.origin or "user", user=s.user.name, sequences=1, diverged=int(s.diverged), ape_mean=s.ape_mean,
+        ape_std=s.ape_std,
         ape_rmse=s.ape_rmse, coverage=s.coverage, cpu_percent=s.cpu_percent, ram_mb=s.ram_mb,
         pose_rate_hz=s.pose_rate_hz, platform=s.platform, submission_id=s.id, sequence=s.sequence,
     ) for s in latest.values()]
@@ -136,7 +138,7 @@ def build(session: Session, catalog: Catalog, query: Query) -> tuple[list[str], 
 def _combine(rows: list[Row]) -> list[Row]:
     groups: dict[tuple[str, str, str | None], list[Row]] = defaultdict(list)
     for r in rows:
-        groups[(r.source + ":" + r.method.lower(), r.sensor, r.user)].append(r)
+        groups[(r.origin + ":" + r.method.lower(), r.sensor, r.user)].append(r)
     out = []
     for group in groups.values():
         ok = [r for r in group if not r.na]

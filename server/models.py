@@ -49,6 +49,11 @@ class Submission(Base):
     ram_mb: Mapped[float | None] = mapped_column(Float, nullable=True)
     pose_rate_hz: Mapped[float | None] = mapped_column(Float, nullable=True)
     platform: Mapped[str | None] = mapped_column(String(80), nullable=True)
+    # "user": uploaded, resources self-reported; "measured": produced by a baseline job here (resources measured,
+    # the pipeline run in run_json); the paper's "published" figures are rows of the leaderboard, not stored here.
+    origin: Mapped[str] = mapped_column(String(16), default="user", server_default="user", index=True)
+    job_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    run_json: Mapped[str | None] = mapped_column(Text, nullable=True)
     status: Mapped[str] = mapped_column(String(16), default="scored")
     gt_file: Mapped[str | None] = mapped_column(String(255), nullable=True)
     ape_mean: Mapped[float | None] = mapped_column(Float, nullable=True)
@@ -74,6 +79,11 @@ class Submission(Base):
     @property
     def warnings(self) -> list[str]:
         return list(json.loads(self.warnings_json or "[]"))
+
+    @property
+    def run(self) -> dict[str, Any] | None:
+        """The pipeline run of a measured row: pipeline, version, params, sensor, resources, platform, job."""
+        return json.loads(self.run_json) if self.run_json else None
 
 
 class Job(Base):

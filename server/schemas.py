@@ -96,6 +96,11 @@ class SubmissionOut(BaseModel):
     ram_mb: float | None
     pose_rate_hz: float | None
     platform: str | None
+    origin: str = Field("user", description="'user' (uploaded; resources self-reported) or 'measured' (a baseline "
+                        "job ran the pipeline here; resources measured)")
+    run: dict[str, Any] | None = Field(None, description="measured rows: the pipeline, version, parameters, "
+                                       "sensor, measured resources, platform and job that produced it")
+    job_url: str | None = None
     warnings: list[str]
     created_at: datetime
     page_url: str
@@ -195,6 +200,8 @@ class LeaderboardRowOut(BaseModel):
     sensor: str
     modality: str
     source: str = Field(description="'published' (the paper's Table III/IV) or 'submission'")
+    origin: str = Field(description="'published' (the paper's figures), 'measured' (run here by a baseline job; "
+                        "resources measured on this server's platform) or 'user' (uploaded; resources self-reported)")
     user: str | None
     sequences: int
     diverged: int

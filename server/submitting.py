@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
+from pathlib import Path
 from typing import Any
 
 from lidarbench.pipeline.diagnostics import InputError
@@ -112,6 +114,41 @@ def create_submission(session: Session, settings: Settings, manifest: Manifest, 
     session.add(sub)
     session.commit()
     return sub
+
+
+def create_measured_submission(session: Session, data_dir: Path, manifest: Manifest, user_id: int,
+                               sequence: str, data: bytes, run: dict[str, Any], job_id: int | None) -> Submission:
+    """A row the system produced itself: the trajectory of a baseline job, scored like an upload (so its APE is
+    the leaderboard's), with the resources measured in that run and the run (pipeline, version, parameters,
+    platform, job) recorded. Raises like create_submission when the trajectory cannot be scored."""
+    from lidarbench.pipeline.baselines.resources import platform_label
+
+    catalog = Catalog.load(manifest, data_dir)
+    meta = check_meta(catalog, SubmissionMeta(sequence=sequence, method=measured_method(run), sensor=run["sensor"],
+                                              frame="sensor"))
+    upload = Upload(data, f"{run['pipeline']}_{meta.sensor}.tum", "tum", meta.sensor, "sensor")
+    score = score_upload(catalog, meta.sequence, upload)
+    sub = Submission(
+        user_id=user_id, sequence=meta.sequence, method=meta.method, sensor=meta.sensor, frame="sensor",
+        filename=upload.filename, format=score.format, raw=data, raw_sha256=sha256(data), code_url=run.get("url"),
+        cpu_percent=run.get("cpu_percent"), ram_mb=run.get("rss_peak_mb"), pose_rate_hz=run.get("pose_rate_hz"),
+        platform=platform_label(run.get("platform") or {}), warnings_json="[]", origin="measured", job_id=job_id,
+        run_json=json.dumps({k: run.get(k) for k in MEASURED_KEYS} | {"job_id": job_id}, default=str),
+    )
+    score.apply_to(sub)
+    session.add(sub)
+    session.commit()
+    return sub
+
+
+# What a measured row keeps of its run: enough to rerun it exactly and to read its resources.
+MEASURED_KEYS = ("pipeline", "version", "source", "url", "params", "sensor", "imu", "frames", "poses", "data_s",
+                 "wall_s", "pipeline_s", "cpu_percent", "rss_peak_mb", "rss_mean_mb", "pose_rate_hz", "frames_per_s",
+                 "realtime_factor", "platform", "bag")
+
+
+def measured_method(run: dict[str, Any]) -> str:
+    return f"{run['pipeline']} {run['version']}"[:80]
 
 
 def file_errors(error: InputError, data: bytes) -> FieldErrors:

@@ -18,7 +18,8 @@ def submission_out(sub: Submission, settings: Settings) -> SubmissionOut:
         ape_mean=sub.ape_mean, ape_std=sub.ape_std, ape_rmse=sub.ape_rmse, coverage=sub.coverage,
         matched=sub.matched, diverged=sub.diverged, diverged_reason=sub.diverged_reason, paper_url=sub.paper_url,
         code_url=sub.code_url, cpu_percent=sub.cpu_percent, ram_mb=sub.ram_mb, pose_rate_hz=sub.pose_rate_hz,
-        platform=sub.platform, warnings=sub.warnings, created_at=sub.created_at,
+        platform=sub.platform, origin=sub.origin or "user", run=sub.run,
+        job_url=f"/api/jobs/{sub.job_id}" if sub.job_id else None, warnings=sub.warnings, created_at=sub.created_at,
         page_url=f"/submissions/{sub.id}", viewer_url=settings.viewer_link(sub.sequence, sub.id),
     )
 

@@ -43,6 +43,9 @@ BUILTIN = (
             "build the map, then localise: a regenerated ground-truth trajectory"),
     JobKind("calibrate", "lidarbench.server.jobs.runners:calibrate", True, "lidarbench.pipeline.calibration.run",
             "estimate the lidar extrinsics of a sequence's bag against OS0"),
+    JobKind("baseline", "lidarbench.server.jobs.runners:baseline", True, "evalio",
+            "run a SLAM pipeline (params.pipeline, sensor, parameters) on the sequence's bag; its trajectory "
+            "becomes a measured submission"),
 )
 
 

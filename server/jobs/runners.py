@@ -155,3 +155,73 @@ def calibrate(ctx: JobContext) -> dict[str, Any]:
     for w in warnings:
         ctx.progress.log(f"warning: {w}")
     return {**result.to_dict(), "warnings": warnings, "files": {"json": str(json_path), "urdf": str(urdf_path)}}
+
+
+# --- baselines (issue 12): a SLAM pipeline run here, its trajectory a measured submission ------------------------
+
+BASELINE_PARAMS = ("pipeline", "sensor", "parameters", "bag", "imu", "start", "duration", "timeout_s")
+
+
+def baseline_request(ctx: JobContext) -> Any:
+    """The RunRequest of a baseline job: params pipeline, sensor, parameters (overrides of the pipeline's
+    defaults), and optionally bag, imu, start, duration (s), timeout_s."""
+    from lidarbench.pipeline.baselines.run import RunRequest
+    from lidarbench.pipeline.errors import BaselineError
+
+    unknown = sorted(set(ctx.params) - set(BASELINE_PARAMS))
+    if unknown:
+        raise BaselineError(f"unknown baseline job parameter(s) {', '.join(unknown)}; accepted: "
+                            f"{', '.join(BASELINE_PARAMS)}")
+    for key in ("pipeline", "sensor"):
+        if not isinstance(ctx.params.get(key), str) or not ctx.params[key]:
+            raise BaselineError(f"params.{key} is required (a string)")
+    parameters = ctx.params.get("parameters") or {}
+    if not isinstance(parameters, dict):
+        raise BaselineError("params.parameters must be an object of the pipeline's parameters")
+
+    def number(key: str) -> float | None:
+        value = ctx.params.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise BaselineError(f"params.{key} must be a number of seconds, not {value!r}")
+        return None if value is None else float(value)
+
+    return RunRequest(str(ctx.params["pipeline"]), _bag(ctx), str(ctx.params["sensor"]),
+                      ctx.artifacts / "trajectory.tum", "sensor", parameters, ctx.params.get("imu"),
+                      number("start"), number("duration"), timeout_s=number("timeout_s"),
+                      manifest=ctx.manifest_path)
+
+
+def baseline(ctx: JobContext) -> dict[str, Any]:
+    """Run a pipeline over one lidar of the sequence's bag in a child process (progress and cancel pass through),
+    then submit its trajectory as a *measured* row: scored like an upload, with the measured resources and the
+    run (pipeline, version, parameters, platform). A failed run fails the job with the pipeline's message and
+    submits nothing."""
+    from lidarbench.pipeline.baselines.run import run_baseline
+    from lidarbench.pipeline.errors import BaselineError
+    from lidarbench.server.models import Job
+    from lidarbench.server.submitting import FieldErrors, create_measured_submission
+
+    request = baseline_request(ctx)
+    result = run_baseline(request, ctx.progress)
+    (ctx.artifacts / "run.json").write_text(json.dumps(result.summary, indent=2, default=str), encoding="utf-8")
+    if not result.ok:
+        raise BaselineError(f"{result.summary['pipeline']} on {result.summary['sensor']} {result.status}: "
+                            f"{result.error}")
+    ctx.progress.update("submit", 1.0, "scoring the trajectory")
+    manifest = load_manifest(ctx.manifest_path)
+    with ctx.sessions() as session:
+        job = session.get(Job, ctx.job_id)
+        user_id = job.user_id if job is not None else None
+        if user_id is None:
+            raise BaselineError("the job has no user to submit the measured row as")
+        try:
+            sub = create_measured_submission(session, ctx.data_dir, manifest, user_id, str(ctx.sequence),
+                                             result.trajectory.read_bytes(), result.summary, ctx.job_id)
+        except (FieldErrors, InputError, ValueError) as exc:
+            raise BaselineError(f"the trajectory could not be submitted: {exc}") from None
+        ctx.progress.log(f"submission {sub.id}: {sub.method} on {sub.sensor}, APE mean {sub.ape_mean} m")
+        return {**{k: result.summary.get(k) for k in ("pipeline", "version", "sensor", "frames", "poses", "wall_s",
+                                                       "cpu_percent", "rss_peak_mb", "pose_rate_hz",
+                                                       "realtime_factor", "ape")},
+                "submission_id": sub.id, "files": {"trajectory_tum": str(result.trajectory),
+                                                   "run_json": str(ctx.artifacts / "run.json")}}

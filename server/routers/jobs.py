@@ -64,6 +64,8 @@ def start_job(body: JobCreate, request: Request, admin: AdminUser, session: Sess
         raise HTTPException(422, f"job kind {kind.name!r} needs a sequence (field 'sequence')")
     if kind.name == "score":
         _check_score_params(session, body.params, sequence)
+    if kind.name == "baseline":
+        _check_baseline_params(body.params, catalog)
     job = create_job(session, kind.name, sequence, body.params, admin.id)
     _wake(request)
     return job_out(job)
@@ -76,6 +78,39 @@ def _check_score_params(session: SessionDep, params: dict[str, Any], sequence: s
     if sub_id is not None and (not isinstance(sub_id, int) or not 0 < sub_id <= MAX_ID
                                or session.get(Submission, sub_id) is None):
         raise HTTPException(422, f"params.submission_id {sub_id!r} is not an existing submission id")
+
+
+def _check_baseline_params(params: dict[str, Any], catalog: CatalogDep) -> None:
+    """A baseline job's pipeline, sensor and parameters, checked before it is queued (422 naming the problem);
+    the bag's own checks (has that lidar, an IMU) happen in the job."""
+    from lidarbench.pipeline.baselines.base import merge_params
+    from lidarbench.pipeline.baselines.registry import registry
+    from lidarbench.pipeline.errors import BaselineError
+    from lidarbench.server.jobs.runners import BASELINE_PARAMS
+
+    unknown = sorted(set(params) - set(BASELINE_PARAMS))
+    try:
+        if unknown:
+            raise BaselineError(f"unknown baseline job parameter(s) {', '.join(unknown)}; accepted: "
+                                f"{', '.join(BASELINE_PARAMS)}")
+        if not isinstance(params.get("pipeline"), str) or not isinstance(params.get("sensor"), str):
+            raise BaselineError("a baseline job needs params.pipeline and params.sensor (strings); list the "
+                                "pipelines with `lidarbench pipelines`")
+        info = registry().info(params["pipeline"])
+        try:
+            sensor = catalog.manifest.sensor(params["sensor"])
+        except KeyError:
+            raise BaselineError(f"unknown sensor {params['sensor']!r}; lidars: "
+                                f"{', '.join(s.key for s in catalog.manifest.sensors if s.is_lidar)}") from None
+        refusal = info.refusal(sensor.key)
+        if refusal:
+            raise BaselineError(f"{info.name} cannot take the {sensor.name} ({sensor.key}): {refusal}")
+        overrides = params.get("parameters") or {}
+        if not isinstance(overrides, dict):
+            raise BaselineError("params.parameters must be an object of the pipeline's parameters")
+        merge_params(info, overrides)
+    except BaselineError as exc:
+        raise HTTPException(422, str(exc)) from None
 
 
 @router.get("/{job_id}", response_model=JobOut, responses=ERRORS)

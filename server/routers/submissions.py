@@ -13,6 +13,8 @@ from lidarbench.server.schemas import ErrorOut, SubmissionOut, SubmissionPatch
 from lidarbench.server.submitting import FieldErrors, check_owner, create_submission, list_for, soft_delete
 from lidarbench.server.views import submission_or_404, submission_out
 
+# A measured row's resources and name come from its run; editing them would make the label a lie.
+MEASURED_FIELDS = ("method", "cpu_percent", "ram_mb", "pose_rate_hz", "platform")
 router = APIRouter(prefix="/api/submissions", tags=["submissions"])
 
 ERRORS: dict[int | str, dict[str, Any]] = {
@@ -83,6 +85,10 @@ def edit_submission(submission_id: IdPath, patch: SubmissionPatch, user: Current
     changes = patch.model_dump(exclude_unset=True)
     if "method" in changes and not changes["method"]:
         raise FieldErrors({"method": "a submission needs a method name"})
+    measured = sorted(set(changes) & set(MEASURED_FIELDS)) if sub.origin == "measured" else []
+    if measured:
+        raise FieldErrors({k: "measured by the baseline job that produced this row; it cannot be edited"
+                           for k in measured})
     for name, value in changes.items():
         setattr(sub, name, value)
     session.commit()
