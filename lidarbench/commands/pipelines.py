@@ -19,11 +19,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lidarbench.commands._common import fail, print_json
-    from lidarbench.pipeline.baselines.registry import registry
+    from lidarbench.pipeline.baselines.registry import load_registry
     from lidarbench.pipeline.errors import BaselineError
 
     try:
-        listing = registry().listing()
+        listing = load_registry().listing()
     except BaselineError as exc:
         return fail(str(exc))
     if args.json:

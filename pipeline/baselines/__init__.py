@@ -17,7 +17,7 @@ _EXPORTS = {
     "RunResult": "lidarbench.pipeline.baselines.run",
     "run_baseline": "lidarbench.pipeline.baselines.run",
     "plan": "lidarbench.pipeline.baselines.run",
-    "registry": "lidarbench.pipeline.baselines.registry",
+    "load_registry": "lidarbench.pipeline.baselines.registry",
     "Registry": "lidarbench.pipeline.baselines.registry",
     "PipelineInfo": "lidarbench.pipeline.baselines.base",
     "LidarSetup": "lidarbench.pipeline.baselines.base",

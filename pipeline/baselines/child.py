@@ -46,12 +46,12 @@ def _run(spec: dict[str, Any], send: Any) -> None:
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.baselines import rig
     from lidarbench.pipeline.baselines.grid import lidar_setup, to_grid
-    from lidarbench.pipeline.baselines.registry import registry
+    from lidarbench.pipeline.baselines.registry import load_registry
     from lidarbench.pipeline.manifest import load_manifest
     from lidarbench.pipeline.mapping.sources import read_imu
 
     manifest = load_manifest(spec.get("manifest"))
-    pipeline = registry().load(spec["pipeline"])
+    pipeline = load_registry().load(spec["pipeline"])
     info = pipeline.info()
     bag_path = Path(spec["bag"])
     sensor, start, stop = spec["sensor"], spec.get("start"), spec.get("stop")

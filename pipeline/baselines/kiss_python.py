@@ -11,9 +11,11 @@ from lidarbench.pipeline.baselines.base import TIERS_LIDARS, ImuSetup, LidarSetu
 
 NAME = "kiss-icp-py"
 # OdometryConfig's defaults, made explicit because a parameter must have a type: voxel_size 0 means KISS-ICP's
-# rule (max_range / 100) and fixed_threshold 0 its adaptive threshold.
+# rule (max_range / 100) and fixed_threshold 0 its adaptive threshold. Deskew is off: on the 8 s corridor twin
+# (OS0 512x10) the mapping odometry's deskew raised the APE from 3.3 cm to 35 cm (1.2 m with the adaptive
+# threshold), while evalio's own deskew changes KISS-ICP by about a centimetre.
 DEFAULTS: dict[str, ParamValue] = {
-    "min_range": 0.5, "max_range": 100.0, "voxel_size": 0.0, "deskew": True, "max_points_per_voxel": 20,
+    "min_range": 0.5, "max_range": 100.0, "voxel_size": 0.0, "deskew": False, "max_points_per_voxel": 20,
     "fixed_threshold": 0.3, "initial_threshold": 1.0, "num_threads": 2,
 }
 

@@ -45,7 +45,8 @@ class Registry:
     def target(self, name: str) -> str:
         if name in self.targets:
             return self.targets[name]
-        if ":" in name and "." in name.split(":")[0]:
+        module, sep, attr = name.partition(":")
+        if sep and all(part.isidentifier() for part in module.split(".")) and attr.isidentifier():
             return name
         raise BaselineError(f"unknown pipeline {name!r}; known: {', '.join(self.targets)} "
                             "(or give module:attr of your own)")
@@ -72,7 +73,7 @@ class Registry:
         return out
 
 
-def registry(extra: str | None = None) -> Registry:
+def load_registry(extra: str | None = None) -> Registry:
     """Built-ins, then entry points, then LIDARBENCH_PIPELINES, then `extra` (same syntax); later wins."""
     targets = dict(BUILTIN)
     for ep in entry_points(group=ENTRY_POINT_GROUP):

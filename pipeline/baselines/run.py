@@ -103,7 +103,7 @@ def plan(request: RunRequest) -> _Plan:
     """Validate a request without running it (BaselineError naming what is wrong)."""
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.baselines.base import merge_params
-    from lidarbench.pipeline.baselines.registry import registry
+    from lidarbench.pipeline.baselines.registry import load_registry
     from lidarbench.pipeline.baselines.rig import imu_sensor
     from lidarbench.pipeline.diagnostics import InputError
     from lidarbench.pipeline.manifest import load_manifest
@@ -111,7 +111,7 @@ def plan(request: RunRequest) -> _Plan:
     if request.frame not in FRAMES:
         raise BaselineError(f"frame must be one of {', '.join(FRAMES)}, not {request.frame!r}")
     manifest = load_manifest(request.manifest)
-    info = registry().info(request.pipeline)
+    info = load_registry().info(request.pipeline)
     try:
         sensor = manifest.sensor(request.sensor)
     except KeyError:
@@ -129,7 +129,8 @@ def plan(request: RunRequest) -> _Plan:
         raise BaselineError(str(exc)) from None
     with bag:
         if not bag.has(sensor.key, "points"):
-            have = ", ".join(k for k, infos in bag.sensors.items() if any(i.role == "points" for i in infos))
+            have = ", ".join(manifest.sensor(k).key for k, infos in bag.sensors.items()
+                             if k in {m.name for m in manifest.sensors} and any(i.role == "points" for i in infos))
             raise BaselineError(f"{Path(request.bag).name} has no {sensor.name} ({sensor.key}) scans; its lidars: "
                                 f"{have or 'none'}")
         imu = imu_sensor(manifest, sensor.key, request.imu, lambda k: bag.has(k, "imu")) if info.needs_imu else None

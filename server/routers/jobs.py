@@ -84,7 +84,7 @@ def _check_baseline_params(params: dict[str, Any], catalog: CatalogDep) -> None:
     """A baseline job's pipeline, sensor and parameters, checked before it is queued (422 naming the problem);
     the bag's own checks (has that lidar, an IMU) happen in the job."""
     from lidarbench.pipeline.baselines.base import merge_params
-    from lidarbench.pipeline.baselines.registry import registry
+    from lidarbench.pipeline.baselines.registry import load_registry
     from lidarbench.pipeline.errors import BaselineError
     from lidarbench.server.jobs.runners import BASELINE_PARAMS
 
@@ -96,7 +96,7 @@ def _check_baseline_params(params: dict[str, Any], catalog: CatalogDep) -> None:
         if not isinstance(params.get("pipeline"), str) or not isinstance(params.get("sensor"), str):
             raise BaselineError("a baseline job needs params.pipeline and params.sensor (strings); list the "
                                 "pipelines with `lidarbench pipelines`")
-        info = registry().info(params["pipeline"])
+        info = load_registry().info(params["pipeline"])
         try:
             sensor = catalog.manifest.sensor(params["sensor"])
         except KeyError:
