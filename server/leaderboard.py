@@ -112,6 +112,20 @@ def submission_rows(session: Session, catalog: Catalog, sequence: str) -> list[R
     ) for s in latest.values()]
 
 
+def measured_tables(data_dir: Path) -> list[tuple[str, list[str], list[dict[str, str]]]]:
+    """The Table III / Table IV reproductions written under <data>/tables/ (scripts/twin_tables.py, `lidarbench
+    benchmark`), as (title, header, rows); empty when none were written."""
+    from lidarbench.pipeline.baselines.tables import TABLE3, TABLE4, read_table
+
+    out = []
+    for name, title in ((TABLE3, "Table III measured here: APE mean / std (m) per sequence and method"),
+                        (TABLE4, "Table IV measured here: resources per method on this server's platform")):
+        table = read_table(Path(data_dir) / "tables" / f"{name}.csv")
+        if table is not None and table[1]:
+            out.append((title, *table))
+    return out
+
+
 def sequence_names(manifest: Manifest, environment: str | None) -> list[str]:
     """The sequences of the overall ranking: the manifest's with ground truth (never a digital twin)."""
     return [s.name for s in manifest.sequences

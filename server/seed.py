@@ -127,3 +127,55 @@ def seed_demo(settings: Settings, runs: tuple[DemoRun, ...] = DEMO_RUNS, quiet: 
     if not quiet:
         print(f"lidarbench demo user '{DEMO_USER}', API token: {token} (also in {token_file})", flush=True)
     return DemoSeed(DEMO_USER, token, ids, token_file)
+
+
+# Measured demo rows: one lidar-only and one lidar-inertial pipeline on the demo twin's OS0 (about 10 s and 30 s
+# on 2 cores at 1024x10), run once and cached beside the bag like the twin itself.
+DEMO_BASELINES = (("kiss-icp", "OS0"), ("lio-sam", "OS0"))
+
+
+def seed_measured(settings: Settings, sequence: str, bag: Path,
+                  runs: tuple[tuple[str, str], ...] = DEMO_BASELINES) -> list[int]:
+    """Idempotent: each (pipeline, sensor) runs once (cached in <bag folder>/baselines/) and becomes one measured
+    submission of the demo user. A pipeline that cannot run here is reported and skipped."""
+    from lidarbench.pipeline.baselines.cache import cached_run
+    from lidarbench.pipeline.baselines.run import RunRequest
+    from lidarbench.pipeline.errors import LidarbenchError
+    from lidarbench.pipeline.progress import TqdmProgress
+    from lidarbench.server.submitting import create_measured_submission, measured_method
+
+    manifest = load_manifest(settings.manifest_path)
+    engine, sessions = prepare(settings.database_url)
+    ids = []
+    try:
+        with sessions() as session:
+            user = session.scalar(select(User).where(User.name == DEMO_USER))
+            if user is None:
+                return []
+            for pipeline, sensor in runs:
+                bar = TqdmProgress(desc=f"demo baseline {pipeline}")
+                try:
+                    result, reused = cached_run(RunRequest(pipeline, bag, sensor,
+                                                           bag.parent / "baselines" / f"{pipeline}_{sensor}.tum"),
+                                                bar.as_progress())
+                except LidarbenchError as exc:
+                    print(f"demo baseline {pipeline} on {sensor} skipped: {exc}", flush=True)
+                    continue
+                finally:
+                    bar.close()
+                if not result.ok or result.trajectory is None:
+                    print(f"demo baseline {pipeline} on {sensor} failed: {result.error}", flush=True)
+                    continue
+                existing = session.scalar(select(Submission.id).where(
+                    Submission.user_id == user.id, Submission.sequence == sequence, Submission.origin == "measured",
+                    Submission.method == measured_method(result.summary), Submission.sensor == sensor,
+                    Submission.deleted_at.is_(None)))
+                if existing is None:
+                    existing = create_measured_submission(session, settings.data_dir, manifest, user.id, sequence,
+                                                          result.trajectory.read_bytes(), result.summary, None).id
+                print(f"demo baseline {pipeline} on {sensor}: measured row {existing}"
+                      f"{' (cached run)' if reused else ''}", flush=True)
+                ids.append(existing)
+    finally:
+        engine.dispose()
+    return ids

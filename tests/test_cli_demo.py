@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import signal
@@ -72,6 +73,10 @@ def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path) 
         subs = httpx.get(f"http://127.0.0.1:{port}/api/leaderboard", params={"sequence": "Indoor06"}).json()
         assert subs, "demo submissions are scored and ranked"
         assert "API token: lb_" in out
+        twin = httpx.get(f"http://127.0.0.1:{port}/api/leaderboard", params={"sequence": "Twin-IndoorLab"}).json()
+        if importlib.util.find_spec("evalio") is not None:  # the [baselines] extra seeds measured rows
+            measured = {r["method"].split()[0] for r in twin["rows"] if r["origin"] == "measured"}
+            assert measured == {"kiss-icp", "lio-sam"}, twin["rows"]
     finally:
         _stop(proc)
     assert list((data / "sequences" / "Twin-IndoorLab").glob("*.bag"))
@@ -79,5 +84,8 @@ def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path) 
     try:
         _wait_for(f"http://127.0.0.1:{port}/leaderboard", proc, log)
         assert "demo sequence: reusing" in log.read_text()
+        if importlib.util.find_spec("evalio") is not None:
+            assert "demo baseline kiss-icp on OS0: measured row" in log.read_text()
+            assert "(cached run)" in log.read_text()
     finally:
         _stop(proc)

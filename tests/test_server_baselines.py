@@ -100,7 +100,7 @@ def test_a_running_baseline_job_can_be_cancelled(server):
     live, token = server
     with live.client(token) as c:
         before = len(c.get("/api/submissions").json())
-        job = start(c, pipeline="mad-icp", sensor="OS0").json()
+        job = start(c, pipeline="ct-icp", sensor="OS0").json()  # about 10 s of work
         deadline_job = wait_job(c, job["id"], ("running",) + DONE, timeout=120)
         while deadline_job["status"] == "running" and deadline_job["progress"] <= 0:
             deadline_job = c.get(f"/api/jobs/{job['id']}").json()
@@ -108,4 +108,4 @@ def test_a_running_baseline_job_can_be_cancelled(server):
         assert c.post(f"/api/jobs/{job['id']}/cancel").status_code == 200
         done = finish(c, job["id"], timeout=60)
         after = len(c.get("/api/submissions").json())
-    assert done["status"] == "cancelled" and after == before
+    assert done["status"] == "cancelled" and after == before, (done["error"], done["log_tail"][-1500:])

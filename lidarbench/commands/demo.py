@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", default="1024x10", choices=("2048x10", "1024x10", "512x10"),
                    help="Ouster mode of the twin sequence (default 1024x10)")
     p.add_argument("--prepare-only", action="store_true", help="build the demo data and exit without serving")
+    p.add_argument("--no-baselines", action="store_true",
+                   help="do not run the measured demo rows (KISS-ICP and LIO-SAM on the twin's OS0; cached)")
     p.set_defaults(func=run)
 
 
@@ -49,6 +51,18 @@ def prepare_demo(data: Path, duration: float, resolution: str) -> Path:
     return result.bag
 
 
+def _seed_baselines(settings: object, bag: Path) -> None:
+    """Measured rows on the demo twin, when the [baselines] extra (evalio) is installed."""
+    import importlib.util
+
+    if importlib.util.find_spec("evalio") is None:
+        print("demo: no measured rows (install lidarbench[baselines] for evalio's pipelines)", flush=True)
+        return
+    from lidarbench.server.seed import seed_measured
+
+    seed_measured(settings, DEMO_SEQUENCE, bag)  # type: ignore[arg-type]
+
+
 def run(args: argparse.Namespace) -> int:
     from lidarbench.commands._common import fail
     from lidarbench.commands.serve import serve
@@ -59,8 +73,10 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings.from_env(host=args.host, port=args.port, data_dir=str(args.data))
     except ValueError as exc:
         return fail(str(exc))
-    prepare_demo(settings.data_dir, args.duration, args.resolution)
+    bag = prepare_demo(settings.data_dir, args.duration, args.resolution)
     seed_demo(settings)
+    if not args.no_baselines:
+        _seed_baselines(settings, bag)
     if args.prepare_only:
         return 0
     return serve(settings, viewer_port=args.viewer_port)

@@ -1,6 +1,11 @@
 """CPU and memory of the process doing the work, sampled from outside with psutil (the paper's ROS resource
 monitor reports a node the same way: CPU in percent of one core, so 2 busy threads read 200), and the platform
-the figures were measured on."""
+the figures were measured on.
+
+Memory is the resident set without file-backed pages (RSS - shared): the bag reader memory-maps the bag, and
+every scan read leaves its pages resident, so plain RSS grew with the bag (1.35 GB for any pipeline on a
+1.25 GB OS0 1024x10 bag) where a ROS node receives its messages over a socket. The plain RSS peak is kept as
+rss_total_peak_mb."""
 
 from __future__ import annotations
 
@@ -22,6 +27,7 @@ class ResourceSampler:
     _t_last: float | None = None
     _cpu_last: float | None = None
     _rss: list[float] = field(default_factory=list)
+    _total_peak: float = 0.0
 
     def __post_init__(self) -> None:
         import psutil
@@ -38,13 +44,15 @@ class ResourceSampler:
 
         try:
             now, cpu = self._read()
-            rss = float(self._proc.memory_info().rss) / 2**20
+            mem = self._proc.memory_info()
+            rss = float(mem.rss - getattr(mem, "shared", 0)) / 2**20
         except (psutil.NoSuchProcess, psutil.ZombieProcess, psutil.AccessDenied):
             return  # it just ended: the last sample stands
         if self._t0 is None:
             return
         self._t_last, self._cpu_last = now, cpu
         self._rss.append(rss)
+        self._total_peak = max(self._total_peak, float(mem.rss) / 2**20)
 
     def _read(self) -> tuple[float, float]:
         times = self._proc.cpu_times()
@@ -57,7 +65,8 @@ class ResourceSampler:
             cpu = round(100.0 * (float(self._cpu_last or 0) - float(self._cpu0 or 0)) / (self._t_last - self._t0), 1)
         rss = self._rss
         return {"cpu_percent": cpu, "rss_peak_mb": round(max(rss), 1) if rss else None,
-                "rss_mean_mb": round(sum(rss) / len(rss), 1) if rss else None, "samples": len(rss)}
+                "rss_mean_mb": round(sum(rss) / len(rss), 1) if rss else None,
+                "rss_total_peak_mb": round(self._total_peak, 1) if rss else None, "samples": len(rss)}
 
 
 def platform_info() -> dict[str, Any]:

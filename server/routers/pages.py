@@ -74,7 +74,8 @@ def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDe
     return render(request, "leaderboard.html", q=q, rows=[(r, row_out(r, settings)) for r in rows], names=names,
                   choices=choices, environments=ENVIRONMENTS, modalities=MODALITIES, platforms=lb.PLATFORMS,
                   sort_link=sort_link, user=page_user(request, session),
-                  viewer=bool(settings.viewer_url), is_seq=q.sequence != lb.OVERALL)
+                  viewer=bool(settings.viewer_url), is_seq=q.sequence != lb.OVERALL,
+                  measured_tables=lb.measured_tables(settings.data_dir))
 
 
 @router.get("/submissions/{submission_id}", response_class=HTMLResponse)
