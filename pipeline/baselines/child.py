@@ -43,12 +43,12 @@ def _watch_parent(parent: int) -> None:
 
 
 def _run(spec: dict[str, Any], send: Any) -> None:
+    from lidarbench.pipeline.bags.imu import read_imu
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.baselines import rig
     from lidarbench.pipeline.baselines.grid import lidar_setup, to_grid
     from lidarbench.pipeline.baselines.registry import load_registry
     from lidarbench.pipeline.manifest import load_manifest
-    from lidarbench.pipeline.mapping.sources import read_imu
 
     manifest = load_manifest(spec.get("manifest"))
     pipeline = load_registry().load(spec["pipeline"])

@@ -40,7 +40,7 @@ FALLBACK_IMU = "OS0"
 
 @dataclass(frozen=True)
 class Twin:
-    """A digital twin's truth files beside its bag (None where missing)."""
+    """A digital twin's truth files beside its bag (None where missing), by the twin layer's naming rule."""
 
     extrinsics: Path | None
     sim: Path | None
@@ -48,30 +48,37 @@ class Twin:
 
 
 def twin_files(bag: Path) -> Twin:
-    stem = bag.name[: -len(".bag")] if bag.name.endswith(".bag") else bag.name
-    found = [bag.parent / f"{stem}{suffix}" for suffix in (".extrinsics.json", ".sim.json", ".base_link.tum")]
-    extrinsics, sim, truth = (p if p.exists() else None for p in found)
+    from lidarbench.pipeline.twin.config import files_beside
+
+    found = files_beside(Path(bag))
+    extrinsics, sim, truth = (p if p.exists() else None for p in (found["extrinsics"], found["config"],
+                                                                  found["trajectory"]))
     return Twin(extrinsics, sim, truth)
 
 
-def extrinsics(bag: Path, manifest: Manifest, source: str | Path | None = None) -> tuple[dict[str, np.ndarray], str]:
-    """sensor name -> 4x4 sensor -> base_link, and where they come from: `source` (published, nominal, a
-    calibration.json) when given, else the twin's own beside the bag, else the manifest's published set."""
-    from lidarbench.pipeline.calibration import load_extrinsics
+def extrinsics(bag: Path, manifest: Manifest, source: str | Path | None = None) -> tuple[Any, str]:
+    """The ExtrinsicSet (sensor key -> 4x4 sensor -> base_link) the bag's clouds are processed with, through the
+    one extrinsics reader: `source` (published, nominal, a calibration or extrinsics JSON) when given, else the
+    twin's own beside a twin bag, else the published set; and where it comes from."""
+    from lidarbench.pipeline.calibration.extrinsics import ExtrinsicsError, bag_extrinsics, load_extrinsics
 
-    twin = twin_files(bag)
-    chosen = source if source is not None else (twin.extrinsics or "published")
     try:
-        return load_extrinsics(chosen, manifest), str(chosen)
-    except ValueError as exc:
+        if source is not None and str(source) in ("published", "nominal"):
+            table = load_extrinsics(str(source), manifest)
+        else:
+            table = bag_extrinsics(bag, manifest, source)
+    except ExtrinsicsError as exc:
         raise BaselineError(str(exc)) from None
+    return table, str(table.source)
 
 
-def extrinsic(table: dict[str, np.ndarray], manifest: Manifest, sensor: str) -> np.ndarray:
-    name = manifest.sensor(sensor).name
-    if name not in table:
-        raise BaselineError(f"no extrinsic for {sensor} (the extrinsics have {', '.join(sorted(table))})")
-    return table[name]
+def extrinsic(table: Any, manifest: Manifest, sensor: str) -> np.ndarray:
+    from lidarbench.pipeline.calibration.extrinsics import ExtrinsicsError
+
+    try:
+        return np.asarray(table.matrix(manifest, sensor), dtype=np.float64)
+    except ExtrinsicsError as exc:
+        raise BaselineError(str(exc)) from None
 
 
 def imu_sensor(manifest: Manifest, lidar: str, wanted: str | None, has_imu: Any) -> str:
@@ -90,9 +97,9 @@ def imu_sensor(manifest: Manifest, lidar: str, wanted: str | None, has_imu: Any)
                         f" and there is no {FALLBACK_IMU} IMU stream); pick a lidar-only pipeline")
 
 
-def imu_setup(bag: Path, manifest: Manifest, lidar: str, imu: str, table: dict[str, np.ndarray],
-              rate_hz: float) -> ImuSetup:
-    """imu_T_lidar through base_link (p_imu = inv(E_imu_host) E_lidar sensor_T_imu...), noise as densities."""
+def imu_setup(bag: Path, manifest: Manifest, lidar: str, imu: str, table: Any, rate_hz: float) -> ImuSetup:
+    """The IMU of sensor `imu` for `lidar`: imu_T_lidar = inv(E_host @ host_T_imu) @ E_lidar through base_link
+    (E: sensor -> base_link), and the noise as continuous-time densities."""
     twin = twin_files(bag)
     host_t_imu = np.eye(4)
     if twin.sim is None:

@@ -49,7 +49,8 @@ class RunRequest:
     lidar's IMU (default: the lidar's own, the OS0's for the VLP-16); `start`/`duration` (s from the bag's start)
     cut the span; `extrinsics` is published, nominal or a calibration/extrinsics JSON (default: the twin's own
     beside a twin bag, else published); `ground_truth` a base_link trajectory file to score against (default: the
-    twin truth beside the bag, else its MOCAP, else its GNSS)."""
+    twin truth beside the bag, else its MOCAP, else its GNSS). With `sequence` (and `data_dir`) the run is scored
+    by the benchmark policy of that sequence, exactly as the leaderboard scores it."""
 
     pipeline: str
     bag: Path
@@ -65,6 +66,8 @@ class RunRequest:
     timeout_s: float | None = None
     manifest: Path | None = None
     score: bool = True
+    sequence: str | None = None  # score as this sequence of `data_dir` (a manifest or twin sequence)
+    data_dir: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -322,22 +325,49 @@ def _write(out: Path, trajectory: Any) -> Path:
 
 
 def score(p: _Plan, trajectory: Any, extrinsic: np.ndarray) -> dict[str, Any] | None:
-    """APE as the leaderboard computes it: translation, SE(3) Umeyama, base_link (the sensor's extrinsic applied
-    to a sensor-frame estimate), N/A (mean None) when the diverged rule fires. None without a reference."""
+    """APE as the leaderboard computes it, through the benchmark policy (its ground truth, extrinsic, SE(3)
+    alignment and diverged rule) for a named sequence or a twin bag; against an explicit ground-truth file or the
+    bag's MOCAP/GNSS with the same alignment and rule otherwise. None without a reference."""
+    from lidarbench.pipeline.benchmark.policy import benchmark, benchmark_in
+    from lidarbench.pipeline.evaluation import EvaluationError
+    from lidarbench.pipeline.manifest import load_manifest
+    from lidarbench.pipeline.sequence import SequenceDir, TwinSequence, twin_run_beside
+
+    manifest = load_manifest(p.request.manifest)
+    frame = p.request.frame
+    bag = Path(p.request.bag)
+    policy = None
+    if p.request.sequence:
+        policy = benchmark_in(manifest, p.request.data_dir or bag.parent.parent.parent, p.request.sequence)
+    elif p.request.ground_truth is None and (run := twin_run_beside(bag)) is not None:
+        policy = benchmark(manifest, bag.parent.name, TwinSequence(bag.parent.name, SequenceDir(bag.parent), run))
+    try:
+        if policy is not None:
+            reference, source = policy.ground_truth.load(), policy.ground_truth.label
+            result = policy.score(manifest, reference, trajectory, p.sensor, frame)
+            return _ape_dict(source, result.result, result.diverged, result.diverged_reason)
+        return _fallback_score(p, trajectory, extrinsic)
+    except EvaluationError as exc:
+        return {"ground_truth": policy.ground_truth.label if policy else None, "error": str(exc), "diverged": True,
+                "diverged_reason": str(exc), "mean": None, "std": None, "rmse": None}
+
+
+def _fallback_score(p: _Plan, trajectory: Any, extrinsic: np.ndarray) -> dict[str, Any] | None:
     from lidarbench.pipeline.baselines.rig import reference
-    from lidarbench.pipeline.evaluation import ApeConfig, EvaluationError, evaluate_ape
+    from lidarbench.pipeline.benchmark.policy import LEADERBOARD_ALIGN
+    from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
 
     ref = reference(Path(p.request.bag), p.request.ground_truth)
     if ref is None:
         return None
     truth, source = ref
-    config = ApeConfig(align="se3", extrinsic=extrinsic if p.request.frame == "sensor" else None)
-    try:
-        result = evaluate_ape(truth, trajectory, config)
-    except EvaluationError as exc:
-        return {"ground_truth": source, "error": str(exc), "diverged": True, "diverged_reason": str(exc),
-                "mean": None, "std": None, "rmse": None}
-    stats, diverged = result.stats, bool(result.diverged)
+    config = ApeConfig(align=LEADERBOARD_ALIGN, extrinsic=extrinsic if p.request.frame == "sensor" else None)
+    result = evaluate_ape(truth, trajectory, config)
+    return _ape_dict(source, result, bool(result.diverged), result.diverged_reason)
+
+
+def _ape_dict(source: str, result: Any, diverged: bool, reason: str | None) -> dict[str, Any]:
+    stats = result.stats
 
     def num(key: str) -> float | None:
         value = stats.get(key)
@@ -346,7 +376,7 @@ def score(p: _Plan, trajectory: Any, extrinsic: np.ndarray) -> dict[str, Any] | 
     return {"ground_truth": source, "align": "se3", "metric": "translation (m)", "mean": num("mean"),
             "std": num("std"), "rmse": num("rmse"), "median": num("median"), "max": num("max"),
             "matched": int(result.matched), "coverage": float(result.coverage), "diverged": diverged,
-            "diverged_reason": result.diverged_reason}
+            "diverged_reason": reason}
 
 
 def _summary(p: _Plan, o: _Outcome) -> dict[str, Any]:

@@ -187,7 +187,7 @@ def baseline_request(ctx: JobContext) -> Any:
     return RunRequest(str(ctx.params["pipeline"]), _bag(ctx), str(ctx.params["sensor"]),
                       ctx.artifacts / "trajectory.tum", "sensor", parameters, ctx.params.get("imu"),
                       number("start"), number("duration"), timeout_s=number("timeout_s"),
-                      manifest=ctx.manifest_path)
+                      manifest=ctx.manifest_path, sequence=ctx.sequence, data_dir=ctx.data_dir)
 
 
 def baseline(ctx: JobContext) -> dict[str, Any]:
