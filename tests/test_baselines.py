@@ -124,3 +124,23 @@ def test_timeout_stops_the_run(twin_bag, tmp_path):
     result = run_baseline(RunRequest("mad-icp", twin_bag, "OS0", tmp_path / "x.tum", timeout_s=1.0))
     assert result.status == "timeout" and "1 s timeout" in result.error
     assert not (tmp_path / "x.tum").exists()
+
+
+def test_tables_mark_diverged_runs_na_and_average_resources(tmp_path):
+    from lidarbench.pipeline.baselines.tables import Cell, write_tables
+
+    def summary(pipeline, mean, diverged=False, status="succeeded", cpu=90.0):
+        return {"pipeline": pipeline, "sensor": "OS0", "status": status, "cpu_percent": cpu, "rss_peak_mb": 100.0,
+                "pose_rate_hz": 10.0, "realtime_factor": 2.0,
+                "ape": {"mean": mean, "std": 0.01, "diverged": diverged}}
+
+    cells = [Cell("Twin-Hall", summary("kiss-icp", 0.031)), Cell("Twin-Road", summary("kiss-icp", None, True)),
+             Cell("Twin-Hall", summary("lio-sam", 0.05, cpu=150.0)),
+             Cell("Twin-Road", summary("lio-sam", None, status="failed"))]
+    files = write_tables(cells, tmp_path, "test machine")
+    md = files["table3_ape_md"].read_text()
+    assert "| Twin-Hall | 0.031 / 0.010 | 0.050 / 0.010 |" in md and "| Twin-Road | N/A | N/A |" in md
+    resources = files["table4_resources_csv"].read_text().splitlines()
+    assert resources[0] == "method,runs,cpu_percent,rss_peak_mb,pose_rate_hz,realtime_factor,platform"
+    assert "kiss-icp (OS0),2,90.0,100.0,10.0,2.0,test machine" in resources
+    assert "lio-sam (OS0),1,150.0" in files["table4_resources_csv"].read_text()

@@ -96,6 +96,19 @@ def test_failed_runs_fail_the_job_and_submit_nothing(server):
     assert after == before
 
 
+def test_leaderboard_shows_the_measured_tables(server):
+    from lidarbench.pipeline.baselines.tables import Cell, write_tables
+
+    live, token = server
+    summary = {"pipeline": "kiss-icp", "sensor": "OS0", "status": "succeeded", "cpu_percent": 91.0,
+               "rss_peak_mb": 120.0, "pose_rate_hz": 12.0, "realtime_factor": 1.2,
+               "ape": {"mean": 0.0298, "std": 0.0214, "diverged": False}}
+    write_tables([Cell(SEQ, summary)], live.data / "tables", "test machine")
+    with live.client(token) as c:
+        page = c.get("/leaderboard").text
+    assert "Table III measured here" in page and "0.030 / 0.021" in page and "Table IV measured here" in page
+
+
 def test_a_running_baseline_job_can_be_cancelled(server):
     live, token = server
     with live.client(token) as c:
