@@ -144,3 +144,30 @@ def test_tables_mark_diverged_runs_na_and_average_resources(tmp_path):
     assert resources[0] == "method,runs,cpu_percent,rss_peak_mb,pose_rate_hz,realtime_factor,platform"
     assert "kiss-icp (OS0),2,90.0,100.0,10.0,2.0,test machine" in resources
     assert "lio-sam (OS0),1,150.0" in files["table4_resources_csv"].read_text()
+
+
+def test_livox_grid_is_checked_before_evalio_sees_it(twin_bag):
+    from dataclasses import replace
+
+    import numpy as np
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.baselines.grid import lidar_setup, to_grid
+    from lidarbench.pipeline.manifest import load_manifest
+
+    with open_bag(twin_bag) as bag:
+        frame = bag.frame("Avia", 10)
+    setup = lidar_setup(load_manifest(), "Avia", frame)
+    assert setup.kind == "livox" and setup.rows == 6 and setup.columns == 5000  # 24000 points / 6 lines x 1.25
+    grid = to_grid(frame, setup)
+    assert grid.shape == (6 * 5000,) and np.count_nonzero(grid["x"]) == np.count_nonzero(frame.points["x"])
+    row = grid["ring"].reshape(6, 5000)
+    assert (row == np.arange(6)[:, None]).all()  # row-major: row r holds line r, in emission order
+    line0 = frame.points[frame.points["ring"] == 0]
+    assert np.array_equal(grid["x"][: len(line0)], line0["x"])
+    crowded = replace(frame, points=np.concatenate([frame.points] * 2))  # twice the points: overflows a line
+    with pytest.raises(BaselineError, match="more than the 5000 columns"):
+        to_grid(crowded, setup)
+    bad_line = frame.points.copy()
+    bad_line["ring"][0] = 7
+    with pytest.raises(BaselineError, match="ring/line 7 is outside the 6 rows"):
+        to_grid(replace(frame, points=bad_line), setup)
