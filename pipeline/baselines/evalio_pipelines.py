@@ -13,7 +13,10 @@ it from our bag reader (15-20 s corridor twin runs, OS0-128 1024x10):
   (the runner's grid); the Livox rosette has no scanlines, so they refuse Livox lidars, as LIO-SAM does (its
   range-image projection assumes a spinning head);
 * CT-ICP needs per-point time (every TIERS lidar driver publishes it; a bag without it is refused at the
-  first scan)."""
+  first scan);
+* MAD-ICP 0.0.10 dies with SIGSEGV in its second scan when a scan has more than 65536 points (the OS0-128 at
+  1024x10: 131072; the same bag cut to its first 64 rows runs, 96 rows crash), so larger grids are refused
+  with that message instead (512x10 runs: 1.5 cm on the corridor twin)."""
 
 from __future__ import annotations
 
@@ -47,12 +50,13 @@ class _Entry:
     refuse_livox: str | None = None
     needs_point_time: bool = False
     gravity_up: bool = True  # ImuParams gravity +9.81 z (LIO-SAM needs this sign; the others ignore it)
+    max_points: int | None = None  # largest scan grid it survives
 
 
 ENTRIES: tuple[_Entry, ...] = (
     _Entry("kiss-icp", "kiss", False),
     _Entry("genz-icp", "genz", False),
-    _Entry("mad-icp", "mad", False),
+    _Entry("mad-icp", "mad", False, max_points=65536),
     _Entry("ct-icp", "ct", False, needs_point_time=True),
     _Entry("loam", "loam", False, refuse_livox=SPINNING_ONLY),
     _Entry("form", "form", False, refuse_livox=SPINNING_ONLY),
@@ -105,6 +109,12 @@ class EvalioPipeline:
         if self._entry.needs_point_time and not lidar.has_time:
             raise BaselineError(f"{self._entry.name} needs per-point time, and the {lidar.sensor} scans of this "
                                 "bag carry none")
+        limit = self._entry.max_points
+        if limit is not None and lidar.rows * lidar.columns > limit:
+            raise BaselineError(
+                f"{self._entry.name} crashes on scans of more than {limit} points, and the {lidar.model} grid of "
+                f"this bag is {lidar.rows} x {lidar.columns} = {lidar.rows * lidar.columns}; use a bag recorded at "
+                "fewer columns (e.g. 512x10)")
         return EvalioOdometry(_evalio_class(self._entry), params, lidar, imu, self._entry.gravity_up)
 
 
