@@ -13,6 +13,7 @@ import psutil
 import pytest
 from lidarbench.pipeline.baselines import RunRequest, run_baseline
 from lidarbench.pipeline.errors import BaselineError
+from lidarbench.pipeline.twin import SceneConfig, SimConfig
 from repo import REPO_ROOT
 
 pytest.importorskip("evalio")
@@ -20,15 +21,15 @@ pytestmark = pytest.mark.slow
 TESTS = Path(__file__).resolve().parent
 
 
-@pytest.fixture(scope="module")
-def twin_bag(tmp_path_factory):
-    """7 s of the corridor twin, OS0 (512x10) and Avia: 1.75 s still, then about 4 m of driving."""
-    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
+# 7 s of the corridor twin, OS0 (512x10) and Avia: 1.75 s still, then about 4 m of driving (shared with the
+# server's baseline-job tests through the session's twin cache).
+BASELINE_TWIN = SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=7.0, seed=1, sensors=("OS0", "Avia"),
+                          resolution="512x10", ouster_images=False)
 
-    out = tmp_path_factory.mktemp("baselines")
-    config = SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=7.0, seed=1, sensors=("OS0", "Avia"),
-                       resolution="512x10", ouster_images=False)
-    return simulate(config, out).bag
+
+@pytest.fixture(scope="module")
+def twin_bag(twin_factory):
+    return twin_factory(BASELINE_TWIN).bag
 
 
 def cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:

@@ -17,13 +17,11 @@ DONE = ("succeeded", "failed", "cancelled")
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
+def server(tmp_path_factory, place_twin):
+    from test_baselines import BASELINE_TWIN
 
     data = tmp_path_factory.mktemp("baseline-jobs") / "data"
-    config = SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=7.0, seed=1, sensors=("OS0", "Avia"),
-                       resolution="512x10", ouster_images=False)
-    simulate(config, data / "sequences" / SEQ)
+    place_twin(BASELINE_TWIN, data / "sequences" / SEQ)
     tests = str(Path(__file__).resolve().parent)
     live = LiveServer(data, env={"PYTHONPATH": os.pathsep.join(filter(None, [tests, os.environ.get("PYTHONPATH")]))})
     live.start()
