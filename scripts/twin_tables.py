@@ -1,6 +1,6 @@
 """Table III and Table IV of the paper, reproduced on the digital twin by a plain local loop.
 
-Simulates the five twin scenes (cached under DATA/sequences/Twin-<Scene>/, so the server lists them as twin
+Simulates the five twin scenes (cached under DATA/sequences/TableIII-<Scene>/, so the server lists them as twin
 sequences), runs each pipeline on each spinning lidar (cached beside the bag in baselines/), and writes
 DATA/tables/table3_ape.{csv,md} (APE mean / std per sequence and method, N/A when diverged by the leaderboard's
 rule) and table4_resources.{csv,md} (CPU %, peak RSS, pose rate, realtime factor on this machine), which the
@@ -20,7 +20,8 @@ SPINNING = ("OS0", "OS1", "Velo")
 def twin_bag(data: Path, scene: str, duration: float, resolution: str) -> tuple[str, Path]:
     from lidarbench.pipeline.twin import SceneConfig, SimConfig, cached, simulate
 
-    name = "Twin-" + "".join(part.capitalize() for part in scene.split("_"))
+    # Not Twin-<Scene>: the demo's sequence is Twin-IndoorLab, with another config
+    name = "TableIII-" + "".join(part.capitalize() for part in scene.split("_"))
     config = SimConfig(scene=SceneConfig(scene, seed=1), duration_s=duration, seed=1, sensors=SPINNING,
                        resolution=resolution, ouster_images=False)
     out = data / "sequences" / name
