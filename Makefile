@@ -17,7 +17,7 @@ os-deps:
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,baselines]'
 	$(PY) -m lidarbench.pipeline.ndt.warm  # numba kernels compiled once here, not in a user's first localize
 	touch $(STAMP)
 

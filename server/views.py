@@ -32,7 +32,8 @@ def submission_out(sub: Submission, settings: Settings, *, redact: bool) -> Subm
         ape_rmse=_finite(sub.ape_rmse), coverage=_finite(sub.coverage), matched=None if redact else sub.matched,
         diverged=sub.diverged, diverged_reason=HIDDEN_DIVERGED if redact and sub.diverged else sub.diverged_reason,
         paper_url=sub.paper_url, code_url=sub.code_url, cpu_percent=sub.cpu_percent, ram_mb=sub.ram_mb,
-        pose_rate_hz=sub.pose_rate_hz, platform=sub.platform, warnings=warnings, created_at=sub.created_at,
+        pose_rate_hz=sub.pose_rate_hz, platform=sub.platform, origin=sub.origin or "user", run=sub.run,
+        job_url=f"/api/jobs/{sub.job_id}" if sub.job_id else None, warnings=warnings, created_at=sub.created_at,
         page_url=f"/submissions/{sub.id}", viewer_url=settings.viewer_link(sub.sequence, sub.id),
     )
 
