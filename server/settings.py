@@ -10,6 +10,7 @@ Environment variables (all optional):
   LIDARBENCH_CANCEL_GRACE_S  seconds a cancelled job may keep running before it is terminated (default 10)
   LIDARBENCH_MANIFEST        path of data_manifest.json (default: the repository's)
   LIDARBENCH_EXTRA_JOB_KINDS extra job kinds as "name=module:function,..." (site-specific pipelines)
+  LIDARBENCH_SCHEDULER       Dask scheduler address (tcp://HOST:PORT): jobs run on that cluster, not locally
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ _ENV = {
     "cancel_grace_s": "LIDARBENCH_CANCEL_GRACE_S",
     "manifest_path": "LIDARBENCH_MANIFEST",
     "extra_job_kinds": "LIDARBENCH_EXTRA_JOB_KINDS",
+    "scheduler": "LIDARBENCH_SCHEDULER",
 }
 
 
@@ -45,6 +47,7 @@ class Settings:
     cancel_grace_s: float = 10.0
     manifest_path: Path | None = None
     extra_job_kinds: str = ""
+    scheduler: str | None = None  # a Dask scheduler address; None: local worker processes
     job_poll_s: float = field(default=0.3, repr=False)
 
     @property

@@ -18,6 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--viewer-url", help="base URL of the viser viewer, for the 3D comparison links")
     parser.add_argument("--daily-limit", type=int, help="submissions per user per UTC day (0: no limit)")
     parser.add_argument("--workers", type=int, help="job worker processes at once (default 1)")
+    parser.add_argument("--scheduler", help="run jobs on the Dask cluster of this scheduler (tcp://HOST:PORT) "
+                        "instead of local worker processes; its workers must reach the database and data directory")
     parser.add_argument("--max-upload-mb", type=float, help="largest accepted trajectory file (default 20)")
     parser.add_argument("--seed-demo", action="store_true", help="create a demo user and scored submissions")
     parser.add_argument("--viewer-port", type=int, default=8080,
@@ -35,14 +37,30 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = Settings.from_env(host=args.host, port=args.port, data_dir=args.data, db_url=args.db,
                                      viewer_url=args.viewer_url, daily_limit=args.daily_limit,
-                                     workers=args.workers, max_upload_mb=args.max_upload_mb)
+                                     workers=args.workers, max_upload_mb=args.max_upload_mb,
+                                     scheduler=args.scheduler)
     except ValueError as e:
         return fail(str(e))
+    if settings.scheduler:
+        problem = _reach(settings.scheduler)
+        if problem:
+            return fail(problem)
     if args.seed_demo:
         from lidarbench.server.seed import seed_demo
 
         seed_demo(settings)
     return serve(settings, viewer_port=None if args.no_viewer else args.viewer_port)
+
+
+def _reach(address: str) -> str | None:
+    """None when a Dask scheduler answers at `address`, else why not (checked before the server starts)."""
+    from distributed import Client
+
+    try:
+        Client(address, timeout="10s", set_as_default=False).close()
+    except (OSError, TimeoutError, ValueError) as exc:
+        return f"cannot reach the Dask scheduler at {address}: {exc}"
+    return None
 
 
 def serve(settings: Settings, viewer_port: int | None = 8080) -> int:

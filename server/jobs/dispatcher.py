@@ -1,41 +1,41 @@
-"""Starts queued jobs in worker processes (one process per job, at most `workers` at once), reaps them,
-and terminates cancelled jobs that do not stop by themselves within the grace period."""
+"""Starts queued jobs on an executor (local worker processes, or a Dask cluster with `serve --scheduler`),
+reaps them, and terminates cancelled jobs that do not stop by themselves within the grace period."""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import threading
 import time
 from dataclasses import dataclass, field
-from multiprocessing.process import BaseProcess
 from pathlib import Path
 
+from lidarbench.pipeline.benchmark.matrix import bag_resource
+from lidarbench.server.jobs.executors import DaskExecutor, Executor, LocalExecutor
 from lidarbench.server.jobs.kinds import job_kinds
 from lidarbench.server.jobs.store import artifacts_dir
-from lidarbench.server.jobs.worker import WorkerArgs, run_job
+from lidarbench.server.jobs.worker import WorkerArgs
 from lidarbench.server.models import Job, utcnow
 from lidarbench.server.settings import Settings
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 
-@dataclass
-class _Running:
-    process: BaseProcess
-    cancel_seen_at: float | None = None
+def make_executor(settings: Settings) -> Executor:
+    return DaskExecutor(settings.scheduler) if settings.scheduler else LocalExecutor(settings.workers)
 
 
 @dataclass
 class Dispatcher:
     settings: Settings
     sessions: sessionmaker[Session]
-    _running: dict[int, _Running] = field(default_factory=dict)
+    executor: Executor | None = None
+    _cancel_seen: dict[int, float] = field(default_factory=dict)
     _wake: threading.Event = field(default_factory=threading.Event)
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
 
     def start(self) -> None:
+        self.executor = self.executor or make_executor(self.settings)
         self._thread = threading.Thread(target=self._loop, name="job-dispatcher", daemon=True)
         self._thread.start()
 
@@ -48,11 +48,12 @@ class Dispatcher:
         self._wake.set()
         if self._thread:
             self._thread.join(timeout=10)
-        for job_id, run in list(self._running.items()):
-            run.process.terminate()
-            run.process.join(timeout=5)
+        if self.executor is None:
+            return
+        for job_id in self.executor.active():
+            self.executor.terminate(job_id)
             self._finish(job_id, "interrupted", "the server was stopped while this job ran; re-run it")
-        self._running.clear()
+        self.executor.close()
 
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -65,8 +66,14 @@ class Dispatcher:
             self._wake.wait(self.settings.job_poll_s)
             self._wake.clear()
 
+    @property
+    def _executor(self) -> Executor:
+        if self.executor is None:
+            raise RuntimeError("the dispatcher has not been started")
+        return self.executor
+
     def _launch(self) -> None:
-        free = self.settings.workers - len(self._running)
+        free = self._executor.free_slots()
         if free <= 0:
             return
         kinds = job_kinds(self.settings.extra_job_kinds)
@@ -85,6 +92,8 @@ class Dispatcher:
                 self._spawn(session, job, kind.target)
 
     def _spawn(self, session: Session, job: Job, target: str) -> None:
+        """Hand the job to the executor; on a Dask cluster whose workers name the bags they hold
+        (`--resources bag-<Sequence>=N`), it goes to a worker holding its sequence."""
         out = artifacts_dir(self.settings.data_dir, job).resolve()
         session.execute(update(Job).where(Job.id == job.id).values(artifacts_dir=str(out)))
         session.commit()
@@ -92,34 +101,32 @@ class Dispatcher:
         args = WorkerArgs(self.settings.database_url, job.id, job.kind, target, job.sequence, job.params,
                           str(Path(self.settings.data_dir).resolve()), str(out),
                           str(manifest) if manifest else None, os.getpid())
-        process = multiprocessing.get_context("spawn").Process(target=run_job, args=(args,),
-                                                               name=f"lidarbench-job-{job.id}")
-        process.start()
-        self._running[job.id] = _Running(process)
+        self._executor.start(args, self._resources(job.sequence))
+
+    def _resources(self, sequence: str | None) -> dict[str, float] | None:
+        if not sequence or not isinstance(self._executor, DaskExecutor):
+            return None
+        wanted = bag_resource(sequence)
+        return {wanted: 1} if wanted in self._executor.advertised() else None
 
     def _reap(self) -> None:
-        for job_id, run in list(self._running.items()):
-            if run.process.is_alive():
-                continue
-            run.process.join()
-            del self._running[job_id]
-            self._finish(job_id, "failed", f"the worker process exited with code {run.process.exitcode} "
-                                           "before finishing (out of memory or killed?)")
+        for job_id, reason in self._executor.ended().items():
+            self._cancel_seen.pop(job_id, None)
+            self._finish(job_id, "failed", reason)
 
     def _enforce_cancels(self) -> None:
-        if not self._running:
+        active = self._executor.active()
+        if not active:
             return
         with self.sessions() as session:
             cancelled = set(session.scalars(select(Job.id).where(
-                Job.id.in_(list(self._running)), Job.cancel_requested.is_(True))))
+                Job.id.in_(active), Job.cancel_requested.is_(True))))
         now = time.monotonic()
         for job_id in cancelled:
-            run = self._running[job_id]
-            run.cancel_seen_at = run.cancel_seen_at or now
-            if now - run.cancel_seen_at >= self.settings.cancel_grace_s:
-                run.process.terminate()
-                run.process.join(timeout=5)
-                del self._running[job_id]
+            seen = self._cancel_seen.setdefault(job_id, now)
+            if now - seen >= self.settings.cancel_grace_s:
+                self._executor.terminate(job_id)
+                del self._cancel_seen[job_id]
                 self._finish(job_id, "cancelled", "cancelled; the job did not stop by itself and was terminated")
 
     def _finish(self, job_id: int, status: str, error: str) -> None:

@@ -1,4 +1,5 @@
-"""The entry point of a job's worker process (started with the multiprocessing "spawn" method)."""
+"""The entry point of a job's worker process: started with the multiprocessing "spawn" method by the local
+executor, or as `python -m lidarbench.server.jobs.worker ARGS_JSON` by a Dask task (server.jobs.executors)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ class WorkerArgs:
     artifacts: str
     manifest_path: str | None
     parent_pid: int
+    node: str | None = None  # the Dask worker running the job (None: a local worker process)
 
 
 def run_job(args: WorkerArgs) -> None:
@@ -51,6 +53,8 @@ def run_job(args: WorkerArgs) -> None:
     threading.Thread(target=_watch_parent, args=(args.parent_pid, reporter), daemon=True).start()
     ctx = JobContext(args.job_id, args.kind, args.sequence, args.params, Path(args.data_dir), artifacts,
                      Path(args.manifest_path) if args.manifest_path else None, reporter.progress(), sessions)
+    if args.node:
+        reporter.log(f"running on Dask worker {args.node}")
     status, result, error = _call(args.target, ctx, reporter)
     reporter.flush()
     values: dict[str, Any] = dict(status=status, error=error, finished_at=utcnow(), log_tail=reporter.log_tail())
@@ -91,3 +95,16 @@ def _watch_parent(parent_pid: int, reporter: JobReporter) -> None:
         except Exception:  # a busy database only delays the next progress write
             pass
         time.sleep(0.5)
+
+
+def main(argv: list[str]) -> int:
+    import json
+
+    run_job(WorkerArgs(**json.loads(argv[0])))
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))
