@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     import os
 
     from lidarbench.commands._common import fail, print_json
-    from lidarbench.pipeline.benchmark.cell import PIPELINES
+    from lidarbench.pipeline.baselines.registry import registry
     from lidarbench.pipeline.benchmark.cluster import advertised_resources, dask_client, run_matrix
     from lidarbench.pipeline.benchmark.matrix import BenchmarkConfig, Located, expand
     from lidarbench.pipeline.benchmark.results import ResultsDir
@@ -46,15 +46,16 @@ def run(args: argparse.Namespace) -> int:
     data = args.data or Path(os.environ.get("LIDARBENCH_DATA") or "var")
     try:
         config = BenchmarkConfig.load(args.config)
+        pipelines = registry().info
         located = Located(tuple(s.key for s in load_manifest().sensors if s.is_lidar), data)
         out = ResultsDir(args.out)
-        cells = expand(config, located, PIPELINES) if config.locality == "shared" else []  # before any cluster
+        cells = expand(config, located, pipelines) if config.locality == "shared" else []  # before any cluster
         if cells and not args.force and len(out.done(cells)) == len(cells):
             report = run_matrix(None, config, cells, out)  # all done: no cluster to start
         else:
             with dask_client(args.scheduler, args.workers, allowed_failures=config.retries) as client:
                 if config.locality == "resources":
-                    cells = expand(config, located, PIPELINES, advertised_resources(client))
+                    cells = expand(config, located, pipelines, advertised_resources(client))
                 pending = len(cells) - (0 if args.force else len(out.done(cells)))
                 bar, submit = _bar(pending), _submitter(args)
                 report = run_matrix(client, config, cells, out, on_row=lambda row: (bar(row), submit(row)),

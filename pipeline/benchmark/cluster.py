@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from lidarbench.pipeline.benchmark.cell import CellOutcome, CellRunner, SubprocessRunner
+from lidarbench.pipeline.benchmark.cell import BaselineRunner, CellOutcome, CellRunner
 from lidarbench.pipeline.benchmark.matrix import BenchmarkConfig, Cell
 from lidarbench.pipeline.benchmark.results import ResultsDir
 from lidarbench.pipeline.errors import BenchmarkError
@@ -105,7 +105,7 @@ def run_matrix(client: Client | None, config: BenchmarkConfig, cells: list[Cell]
     cells that did not finish have no row, and a rerun runs them."""
     from distributed import Event, as_completed
 
-    runner = runner or SubprocessRunner()
+    runner = runner or BaselineRunner()
     done = set() if force else out.done(cells)
     todo = [c for c in cells if c.key not in done]
     report = MatrixReport(total=len(cells), skipped=len(cells) - len(todo))

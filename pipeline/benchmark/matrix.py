@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
-from lidarbench.pipeline.errors import BenchmarkError
+from lidarbench.pipeline.errors import BenchmarkError, LidarbenchError
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 TOP_KEYS = ("sequences", "sensors", "pipelines", "retries", "timeout_s", "locality")
@@ -32,14 +32,19 @@ ENTRY_KEYS = ("name", "label", "params", "sweep")
 
 
 class PipelineInfo(Protocol):
-    """What the matrix needs to know of a pipeline to check a config before anything runs."""
+    """What the matrix needs to know of a pipeline to check a config before anything runs (the baselines'
+    PipelineInfo fits)."""
 
     name: str
+    default_params: Mapping[str, Any]
 
-    def default_params(self) -> dict[str, Any]: ...
-
-    def rejects(self, sensor: str) -> str | None:
+    def refusal(self, sensor: str) -> str | None:
         """None when the pipeline can run on this lidar, else why not."""
+
+
+class PipelineLookup(Protocol):
+    def __call__(self, name: str) -> PipelineInfo:
+        """The pipeline's info; raises LidarbenchError naming the known pipelines when it is unknown."""
 
 
 @dataclass(frozen=True)
@@ -239,7 +244,7 @@ class _Parser:
                              {str(k): list(v) for k, v in sweep.items()})
 
 
-def expand(config: BenchmarkConfig, located: Located, pipelines: Mapping[str, PipelineInfo],
+def expand(config: BenchmarkConfig, located: Located, pipelines: PipelineLookup,
            advertised: Iterable[str] | None = None) -> list[Cell]:
     """Check every name of the config against what exists, then the cells in config order.
     `advertised`: the worker resources of the cluster (needed when locality is 'resources')."""
@@ -251,10 +256,11 @@ def expand(config: BenchmarkConfig, located: Located, pipelines: Mapping[str, Pi
                                               f"{', '.join(located.sensors)}")
     settings: list[tuple[PipelineEntry, str, dict[str, Any]]] = []
     for i, entry in enumerate(config.pipelines):
-        info = pipelines.get(entry.name)
-        if info is None:
-            raise parser.fail(("pipelines", i), f"unknown pipeline {entry.name!r}; accepted: {', '.join(pipelines)}")
-        defaults = info.default_params()
+        try:
+            info = pipelines(entry.name)
+        except LidarbenchError as exc:
+            raise parser.fail(("pipelines", i), str(exc)) from None
+        defaults = dict(info.default_params)
         for key in [*entry.params, *entry.sweep]:
             if key not in defaults:
                 raise parser.fail(("pipelines", i), f"unknown parameter {key!r} of pipeline {entry.name!r}; "
@@ -265,7 +271,7 @@ def expand(config: BenchmarkConfig, located: Located, pipelines: Mapping[str, Pi
                                                     f"{type(defaults[key]).__name__} (default {defaults[key]!r}), "
                                                     f"not {value!r}")
         for sensor in config.sensors:
-            reason = info.rejects(sensor)
+            reason = info.refusal(sensor)
             if reason:
                 raise parser.fail(("pipelines", i), f"pipeline {entry.name!r} cannot run on {sensor}: {reason}")
         settings += [(entry, label, params) for label, params in entry.settings()]

@@ -29,7 +29,7 @@ class Submitter:
         key = cell_key(row["sequence"], row["sensor"], row["pipeline"], row["params"])
         trajectory = self.out_dir / "runs" / key / "trajectory.tum"
         fields = {"sequence": _sequence_name(row["sequence"]), "method": row["label"], "sensor": row["sensor"],
-                  "frame": "base_link", "format": "tum", "cpu_percent": row["cpu_percent"],
+                  "frame": "sensor", "format": "tum", "cpu_percent": row["cpu_percent"],
                   "ram_mb": row["rss_peak_mb"], "pose_rate_hz": row["pose_rate_hz"],
                   "platform": f"{_platform.node()} ({row['node']})"[:80]}
         response = httpx.post(self.url.rstrip("/") + "/api/submissions", data=fields,
