@@ -51,7 +51,8 @@ def dask_client(scheduler: str | None = None, workers: int = 2, allowed_failures
     # how often a cell may lose its worker before it is reported failed (the scheduler's setting)
     with dask.config.set({"distributed.scheduler.allowed-failures": allowed_failures}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, worker_dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address="127.0.0.1:0", worker_dashboard_address="127.0.0.1:0",
+                               silence_logs=logging.ERROR)  # its HTTP servers too, else they bind 0.0.0.0
     try:
         with Client(cluster) as client:
             yield client
