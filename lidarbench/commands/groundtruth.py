@@ -4,6 +4,7 @@ groundtruth.tum and a report (JSON + PNG as Fig. 5 of the paper)."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from lidarbench.commands._common import fail, print_json, with_progress
 from lidarbench.commands.build_map import add_common
@@ -21,6 +22,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_common(p)
     p.add_argument("--resolution", type=float, help="NDT cell size in metres (default 0.75)")
     p.add_argument("--refine", action="store_true", help="refine each NDT pose by GICP on the dense map")
+    p.add_argument("more", nargs="*", type=Path, metavar="BAG",
+                   help="further bags: the sequences run as a matrix on Dask, each into OUT/<bag name>/")
+    p.add_argument("--scheduler", help="run on the Dask cluster of this scheduler (tcp://HOST:PORT); default with "
+                   "several bags: a local cluster on 127.0.0.1")
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the local cluster (default 2)")
+    p.add_argument("--chunk-scans", type=int, default=0, metavar="N",
+                   help="on a cluster, split the NDT of a sequence longer than N scans into chunks of N scans run "
+                   "on other workers and joined in order (default 0: one piece)")
     p.set_defaults(func=run)
 
 
@@ -43,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
             config.ndt["resolution"] = args.resolution
     except (ValueError, TypeError) as exc:
         return fail(str(exc))
+    if args.more or args.scheduler or args.chunk_scans:
+        return _matrix(args, config)
     result, code = with_progress("groundtruth", lambda p: generate_ground_truth(args.bag, args.out, config, p))
     if result is None:
         return code
@@ -67,3 +78,40 @@ def run(args: argparse.Namespace) -> int:
                     line += f", map mean distance to surface {100 * r['map_surface']['mean_m']:.2f} cm"
                 print(line)
     return 0
+
+
+def _matrix(args: argparse.Namespace, config: object) -> int:
+    """Several sequences (or one, with --scheduler/--chunk-scans) on Dask: one task per sequence."""
+    from tqdm import tqdm
+
+    from lidarbench.pipeline.benchmark.cluster import dask_client
+    from lidarbench.pipeline.benchmark.groundtruth import run_groundtruth_matrix
+    from lidarbench.pipeline.errors import LidarbenchError
+
+    bags = [args.bag, *args.more]
+    missing = [str(b) for b in bags if not b.exists()]
+    if missing:
+        return fail(f"no such bag: {', '.join(missing)}")
+    if args.chunk_scans < 0:
+        return fail(f"--chunk-scans must be >= 0, got {args.chunk_scans}")
+    bar = tqdm(total=len(bags), desc="sequences", unit="seq")
+
+    def done(outcome: object) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"{outcome.bag}: {outcome.status}")  # type: ignore[attr-defined]
+
+    try:
+        with dask_client(args.scheduler, args.workers) as client:
+            outcomes = run_groundtruth_matrix(client, bags, args.out, config, args.chunk_scans, on_done=done)
+    except LidarbenchError as exc:
+        return fail(str(exc))
+    finally:
+        bar.close()
+    if args.json:
+        print_json([o.__dict__ for o in outcomes])
+    for o in outcomes:
+        line = f"{o.bag}: {o.status}"
+        if o.summary:
+            line += f", {o.summary['poses']} poses in {o.summary['ndt_chunks']} NDT chunk(s) -> {o.out}"
+        print(line + (f": {o.error}" if o.error else ""))
+    return 0 if all(o.status == "ok" for o in outcomes) else 1
