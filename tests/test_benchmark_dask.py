@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -146,6 +147,22 @@ def test_a_worker_lost_mid_cell_is_retried_and_gives_one_row(cluster, data, tmp_
     assert not pipeline.is_running()
     cluster.add_worker("w3")
     cluster.wait_workers(2)
+
+
+def test_ctrl_c_cancels_the_running_cells(cluster, data, tmp_path):
+    config = tmp_path / "stop.yaml"
+    config.write_text("sequences: [TwinB]\nsensors: [OS0]\n" + SWEEP % (0.7, 1.3))
+    run = benchmark(cluster, data, config, tmp_path / "out", wait=False)
+    deadline, found = time.monotonic() + 120, None
+    while found is None and time.monotonic() < deadline and run.poll() is None:
+        found = _cell_child(cluster)
+        time.sleep(0.1)
+    assert found, "no cell started"
+    run.send_signal(signal.SIGINT)
+    _, stderr = run.communicate(timeout=60)
+    assert run.returncode == 130 and "rerun the same command" in stderr, stderr
+    assert not _alive_after(found[1].pid, 15)  # the cancel event reached the worker, which killed the pipeline
+    assert all(r["status"] == "ok" for r in rows(tmp_path / "out"))  # finished cells only; the rest run next time
 
 
 def _alive_after(pid: int, timeout: float) -> bool:
