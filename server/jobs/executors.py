@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     from sqlalchemy import Engine
 
 STOP_POLL_S = 0.5
+WORKERS_TTL_S = 2.0
 
 
 class Executor(Protocol):
@@ -96,6 +97,7 @@ class DaskExecutor:
     _client: Client | None = None
     _futures: dict[int, Future] = field(default_factory=dict)
     _stops: dict[int, str] = field(default_factory=dict)
+    _workers: tuple[float, dict[str, Any]] = (0.0, {})  # (monotonic time, scheduler_info workers): a cache
 
     def client(self) -> Client:
         if self._client is None:
@@ -104,14 +106,20 @@ class DaskExecutor:
             self._client = Client(self.address, timeout="10s", set_as_default=False)
         return self._client
 
+    def workers(self) -> dict[str, Any]:
+        """The cluster's workers, asked of the scheduler at most every WORKERS_TTL_S (the dispatcher polls often)."""
+        at, workers = self._workers
+        if time.monotonic() - at > WORKERS_TTL_S:
+            workers = dict(self.client().scheduler_info(n_workers=-1).get("workers", {}))
+            self._workers = (time.monotonic(), workers)
+        return workers
+
     def free_slots(self) -> int:
-        workers = self.client().scheduler_info(n_workers=-1).get("workers", {})
-        return sum(int(w.get("nthreads", 1)) for w in workers.values()) - len(self._futures)
+        return sum(int(w.get("nthreads", 1)) for w in self.workers().values()) - len(self._futures)
 
     def advertised(self) -> set[str]:
         """The resource names the cluster's workers advertise (bag-<Sequence> for the bags they hold)."""
-        workers = self.client().scheduler_info(n_workers=-1).get("workers", {})
-        return {name for info in workers.values() for name in (info.get("resources") or {})}
+        return {name for info in self.workers().values() for name in (info.get("resources") or {})}
 
     def start(self, args: WorkerArgs, resources: dict[str, float] | None) -> None:
         stop = f"lidarbench-job-{args.job_id}-stop-{uuid.uuid4().hex[:6]}"
