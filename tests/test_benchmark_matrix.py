@@ -112,10 +112,12 @@ def test_ndt_chunks_start_from_the_map_pose_and_join_in_scan_order():
         m[0, 3] = 2.0 * t
         return m
 
-    chunks = plan_chunks(times, pose_at, extrinsic, 4)
-    assert [(c.first, c.start, c.stop) for c in chunks] == [(0, 0.0, 4.0), (4, 4.0, 8.0), (8, 8.0, None)]
-    assert np.allclose(chunks[1].initial[:3, 3], [8.0, 0.0, 0.5])
-    parts = [_result(4, 0.0), _result(4, 4.0, poor_at=1), _result(2, 8.0)]
+    chunks = plan_chunks(times, pose_at, extrinsic, 4, warmup=1)
+    assert [(c.first, c.lead, c.start, c.stop) for c in chunks] == [(0, 0, None, 3.5), (4, 3, 2.5, 7.5),
+                                                                     (8, 7, 6.5, None)]
+    assert np.allclose(chunks[1].initial[:3, 3], [6.0, 0.0, 0.5])  # the map's pose at the warm-up scan
+    # each later chunk also localised its warm-up scan, which the join drops
+    parts = [_result(4, 0.0), _result(5, 3.0, poor_at=2), _result(3, 7.0, poor_at=0)]
     joined = join(list(reversed(chunks)), list(reversed(parts)))  # finished in any order
     assert np.array_equal(joined.stamps, times) and np.array_equal(joined.poses[:, 0, 3], times)
     assert joined.warnings == [PoorMatch(5, 5.0, "low fitness")] and joined.poor[5]

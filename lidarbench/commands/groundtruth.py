@@ -109,6 +109,7 @@ def _matrix(args: argparse.Namespace, config: object) -> int:
         bar.close()
     if args.json:
         print_json([o.__dict__ for o in outcomes])
+        return 0 if all(o.status == "ok" for o in outcomes) else 1
     for o in outcomes:
         line = f"{o.bag}: {o.status}"
         if o.summary:

@@ -1,10 +1,9 @@
 """Ground truth at scale: several sequences as a matrix on Dask (one task per sequence), and the NDT stage
 of a long sequence split into chunks of consecutive scans on other workers, joined in scan order.
 
-Each chunk starts from the prior map's own pose at its first scan (the merged odometry, which is what
-the map was built with) instead of from the previous chunk's last NDT pose: the chunks do not wait for one
-another, and NDT converges from there as it does from the motion model (the pose is within the map's
-registration error, far inside the NDT cells' basin). The per-scan NDT is the same as in one piece."""
+Each chunk starts from the prior map's own pose (the odometry the map was built with) a few warm-up scans
+before its first scan, instead of from the previous chunk's last NDT pose, so the chunks do not wait for one
+another; the warm-up scans, localised only to give the motion model its velocity, are dropped in the join."""
 
 from __future__ import annotations
 
@@ -21,27 +20,42 @@ if TYPE_CHECKING:
     from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig
     from lidarbench.pipeline.ndt.sequence import LocalizationResult
 
+# scans a chunk localises before its first kept one, discarded: they give its motion model (deskew and
+# prediction) the velocity the scan before would have had in one piece
+WARMUP_SCANS = 5
 ARRAYS = ("stamps", "poses", "fitness", "rmse", "scores", "iterations", "converged", "poor", "retried", "seconds")
 
 
 @dataclass(frozen=True)
 class Chunk:
     index: int
-    first: int  # scan index of its first scan in the sequence
-    start: float  # record time of its first scan (inclusive)
-    stop: float | None  # record time of the next chunk's first scan (exclusive); None: to the end
-    initial: np.ndarray  # 4x4 sensor pose in the map frame at its first scan
+    first: int  # scan index (in the sequence) of its first kept scan
+    lead: int  # scan index where its NDT starts: `first - lead` warm-up scans settle the motion model
+    start: float | None  # record time between the scan before `lead` and `lead` (None: from the start)
+    stop: float | None  # record time between its last scan and the next chunk's first (None: to the end)
+    initial: np.ndarray  # 4x4 sensor pose in the map frame at scan `lead`
+
+    @property
+    def warmup(self) -> int:
+        return self.first - self.lead
 
 
 def plan_chunks(record_times: np.ndarray, pose_at: Callable[[float], np.ndarray], extrinsic: np.ndarray,
-                chunk_scans: int) -> list[Chunk]:
-    """Consecutive chunks of `chunk_scans` scans; `pose_at(t)` is the map's base_link pose at time t."""
+                chunk_scans: int, warmup: int = WARMUP_SCANS) -> list[Chunk]:
+    """Consecutive chunks of `chunk_scans` scans; `pose_at(t)` is the map's base_link pose at time t. Bounds
+    are midway between scans, so float rounding of the stamps cannot drop or repeat a scan."""
     if chunk_scans < 1:
         raise ValueError(f"chunk size must be at least 1 scan, got {chunk_scans}")
-    firsts = list(range(0, len(record_times), chunk_scans))
-    return [Chunk(i, f, float(record_times[f]),
-                  float(record_times[firsts[i + 1]]) if i + 1 < len(firsts) else None,
-                  pose_at(float(record_times[f])) @ extrinsic) for i, f in enumerate(firsts)]
+    t = np.asarray(record_times, dtype=np.float64)
+    firsts = list(range(0, len(t), chunk_scans))
+    chunks = []
+    for i, first in enumerate(firsts):
+        lead = max(0, first - warmup)
+        end = firsts[i + 1] if i + 1 < len(firsts) else None
+        chunks.append(Chunk(i, first, lead, None if lead == 0 else float((t[lead - 1] + t[lead]) / 2),
+                            None if end is None else float((t[end - 1] + t[end]) / 2),
+                            pose_at(float(t[lead])) @ extrinsic))
+    return chunks
 
 
 def localize_chunk(bag_path: str, sensor: str, points: np.ndarray, ndt: dict[str, Any],
@@ -63,8 +77,9 @@ def join(chunks: list[Chunk], results: list[LocalizationResult]) -> Localization
     from lidarbench.pipeline.ndt.sequence import LocalizationResult
 
     order = sorted(range(len(chunks)), key=lambda i: chunks[i].first)
-    arrays = {name: np.concatenate([getattr(results[i], name) for i in order]) for name in ARRAYS}
-    warnings = [replace(w, index=w.index + chunks[i].first) for i in order for w in results[i].warnings]
+    arrays = {name: np.concatenate([getattr(results[i], name)[chunks[i].warmup:] for i in order]) for name in ARRAYS}
+    warnings = [replace(w, index=w.index - chunks[i].warmup + chunks[i].first) for i in order
+                for w in results[i].warnings if w.index >= chunks[i].warmup]
     return LocalizationResult(**arrays, warnings=warnings)
 
 
