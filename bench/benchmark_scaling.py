@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lidarbench.pipeline.baselines.registry import registry  # noqa: E402
+from lidarbench.pipeline.baselines.registry import load_registry  # noqa: E402
 from lidarbench.pipeline.benchmark.cluster import dask_client, run_matrix  # noqa: E402
 from lidarbench.pipeline.benchmark.matrix import BenchmarkConfig, Located, expand  # noqa: E402
 from lidarbench.pipeline.benchmark.results import ResultsDir  # noqa: E402
@@ -51,7 +51,7 @@ def run_once(data: Path, out: Path, workers: int) -> tuple[float, float, list[di
     """(cluster start-up s, matrix wall s, rows) for one fresh run."""
     config = BenchmarkConfig.parse(CONFIG, "bench.yaml")
     located = Located(tuple(s.key for s in load_manifest().sensors if s.is_lidar), data)
-    cells = expand(config, located, registry().info)
+    cells = expand(config, located, load_registry().info)
     t0 = time.perf_counter()
     with dask_client(None, workers) as client:
         client.wait_for_workers(workers)

@@ -172,13 +172,16 @@ def _alive_after(pid: int, timeout: float) -> bool:
         return False
 
 
-def test_server_jobs_on_the_cluster_with_progress_and_cancel(cluster, tmp_path):
+def test_server_jobs_on_the_cluster_with_progress_and_cancel(cluster, data, tmp_path):
     """The executor is generic: a job kind runs the same on the cluster; the test kind `steps` shows progress
-    and the cancel/terminate path without the minutes a ground-truth job takes."""
+    and the cancel/terminate path without the minutes a ground-truth job takes. Then a matrix row submitted
+    to the same server with --submit."""
     env = {"LIDARBENCH_SCHEDULER": cluster.address, "LIDARBENCH_EXTRA_JOB_KINDS": STEPS_KIND,
            "LIDARBENCH_CANCEL_GRACE_S": "1.5",
            "PYTHONPATH": os.pathsep.join([str(REPO_ROOT / "tests"), os.environ.get("PYTHONPATH", "")])}
     server = LiveServer(tmp_path / "data", env=env)
+    (tmp_path / "data" / "sequences").mkdir(parents=True)
+    (tmp_path / "data" / "sequences" / "TwinA").symlink_to(data / "sequences" / "TwinA")  # a twin sequence
     server.start()
     try:
         admin = server.add_user("root", admin=True)
@@ -206,5 +209,18 @@ def test_server_jobs_on_the_cluster_with_progress_and_cancel(cluster, tmp_path):
             again = c.post(f"/api/jobs/{stubborn_id}/rerun").json()
             c.post(f"/api/jobs/{again['id']}/cancel")
             assert wait_job(c, again["id"], ("cancelled",), timeout=30)["status"] == "cancelled"
+            config = tmp_path / "one.yaml"
+            config.write_text("sequences: [TwinA]\nsensors: [OS0]\npipelines:\n"
+                              "  - {name: kiss-icp-py, label: kiss-submitted, params: {voxel_size: 0.8}}\n")
+            done = subprocess.run([sys.executable, "-m", "lidarbench", "benchmark", str(config), "--out",
+                                   str(tmp_path / "out"), "--data", str(tmp_path / "data"), "--scheduler",
+                                   cluster.address, "--submit", server.url, "--token", admin],
+                                  cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
+            assert done.returncode == 0, done.stderr
+            row = rows(tmp_path / "out")[0]
+            subs = [s for s in c.get("/api/submissions").json() if s["method"] == "kiss-submitted"]
+            assert len(subs) == 1 and subs[0]["sequence"] == "TwinA" and subs[0]["status"] == "scored", subs
+            assert subs[0]["cpu_percent"] == pytest.approx(float(row["cpu_percent"]))
+            assert subs[0]["ape_rmse"] == pytest.approx(float(row["ape_rmse_m"]), abs=0.02)
     finally:
         server.stop()

@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     import os
 
     from lidarbench.commands._common import fail, print_json
-    from lidarbench.pipeline.baselines.registry import registry
+    from lidarbench.pipeline.baselines.registry import load_registry
     from lidarbench.pipeline.benchmark.cluster import advertised_resources, dask_client, run_matrix
     from lidarbench.pipeline.benchmark.matrix import BenchmarkConfig, Located, expand
     from lidarbench.pipeline.benchmark.results import ResultsDir
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     data = args.data or Path(os.environ.get("LIDARBENCH_DATA") or "var")
     try:
         config = BenchmarkConfig.load(args.config)
-        pipelines = registry().info
+        pipelines = load_registry().info
         located = Located(tuple(s.key for s in load_manifest().sensors if s.is_lidar), data)
         out = ResultsDir(args.out)
         cells = expand(config, located, pipelines) if config.locality == "shared" else []  # before any cluster
