@@ -46,8 +46,9 @@ def cluster(tmp_path_factory):
 def benchmark(cluster, data, config: Path, out: Path, wait: bool = True):
     cmd = [sys.executable, "-m", "lidarbench", "benchmark", str(config), "--out", str(out), "--data", str(data),
            "--scheduler", cluster.address]
-    if not wait:
-        return subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if not wait:  # SIGINT as at a terminal, even when the tests run in a background job (which ignores it)
+        return subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     return subprocess.run(cmd, cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
 
 

@@ -135,13 +135,22 @@ def run_matrix(client: Client | None, config: BenchmarkConfig, cells: list[Cell]
             if on_row:
                 on_row(row)
     except (KeyboardInterrupt, Cancelled):
-        cancel.set()
-        client.cancel(futures)
+        _stop(cancel, client, futures)
         report.table = out.write_table()
         raise Cancelled(f"benchmark cancelled after {report.ran} of {len(todo)} cells; "
                         "rerun the same command to run the rest") from None
     report.table = out.write_table()
     return report
+
+
+def _stop(cancel: Any, client: Client, futures: list[Any]) -> None:
+    """Tell running tasks to kill their pipelines and drop the queued ones; best effort, since a second
+    Ctrl-C may already be tearing the client down (a local cluster's close kills its workers anyway)."""
+    try:
+        cancel.set()
+        client.cancel(futures)
+    except (RuntimeError, OSError, KeyboardInterrupt) as exc:
+        logging.getLogger("lidarbench.benchmark").warning("cancelling the cells: %s", exc)
 
 
 def _outcome(future: Any) -> CellOutcome:
