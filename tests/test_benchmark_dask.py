@@ -166,6 +166,23 @@ def test_ctrl_c_cancels_the_running_cells(cluster, data, tmp_path):
     assert all(r["status"] == "ok" for r in rows(tmp_path / "out"))  # finished cells only; the rest run next time
 
 
+def test_cells_go_to_the_worker_holding_their_bag(cluster, data, tmp_path):
+    cluster.add_worker("holder", resources="bag-TwinA=1")
+    cluster.wait_workers(3)
+    holder = cluster.worker_addresses()["holder"]
+    config = tmp_path / "local.yaml"
+    config.write_text("locality: resources\nsequences: [TwinB]\nsensors: [OS0]\npipelines: [kiss-icp-py]\n")
+    refused = benchmark(cluster, data, config, tmp_path / "out")
+    assert refused.returncode == 2 and "no worker holds sequence 'TwinB'" in refused.stderr, refused.stderr
+    assert "bag-TwinA" in refused.stderr
+    config.write_text("locality: resources\nsequences: [TwinA]\nsensors: [OS0]\n"
+                      "pipelines:\n  - {name: kiss-icp-py, params: {voxel_size: 0.9}}\n")
+    done = benchmark(cluster, data, config, tmp_path / "out")
+    assert done.returncode == 0, done.stderr
+    assert [(r["status"], r["node"]) for r in rows(tmp_path / "out")] == [("ok", holder)]
+    cluster.kill_worker("holder")
+
+
 def _alive_after(pid: int, timeout: float) -> bool:
     try:
         return bool(psutil.wait_procs([psutil.Process(pid)], timeout=timeout)[1])
@@ -223,5 +240,9 @@ def test_server_jobs_on_the_cluster_with_progress_and_cancel(cluster, data, tmp_
             assert len(subs) == 1 and subs[0]["sequence"] == "TwinA" and subs[0]["status"] == "scored", subs
             assert subs[0]["cpu_percent"] == pytest.approx(float(row["cpu_percent"]))
             assert subs[0]["ape_rmse"] == pytest.approx(float(row["ape_rmse_m"]), abs=0.02)
+            # a built-in kind on the cluster too: re-score that submission
+            score = c.post("/api/jobs", json={"kind": "score", "params": {"submission_id": subs[0]["id"]}}).json()
+            scored = wait_job(c, score["id"], ("succeeded", "failed"), timeout=60)
+            assert scored["status"] == "succeeded" and scored["result"]["scored"] == [subs[0]["id"]], scored
     finally:
         server.stop()
