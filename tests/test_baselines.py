@@ -13,6 +13,7 @@ import psutil
 import pytest
 from lidarbench.pipeline.baselines import RunRequest, run_baseline
 from lidarbench.pipeline.errors import BaselineError
+from lidarbench.pipeline.twin import SceneConfig, SimConfig
 from repo import REPO_ROOT
 
 pytest.importorskip("evalio")
@@ -20,15 +21,15 @@ pytestmark = pytest.mark.slow
 TESTS = Path(__file__).resolve().parent
 
 
-@pytest.fixture(scope="module")
-def twin_bag(tmp_path_factory):
-    """7 s of the corridor twin, OS0 (512x10) and Avia: 1.75 s still, then about 4 m of driving."""
-    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
+# 7 s of the corridor twin, OS0 (512x10) and Avia: 1.75 s still, then about 4 m of driving (shared with the
+# server's baseline-job tests through the session's twin cache).
+BASELINE_TWIN = SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=7.0, seed=1, sensors=("OS0", "Avia"),
+                          resolution="512x10", ouster_images=False)
 
-    out = tmp_path_factory.mktemp("baselines")
-    config = SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=7.0, seed=1, sensors=("OS0", "Avia"),
-                       resolution="512x10", ouster_images=False)
-    return simulate(config, out).bag
+
+@pytest.fixture(scope="module")
+def twin_bag(twin_factory):
+    return twin_factory(BASELINE_TWIN).bag
 
 
 def cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -124,3 +125,50 @@ def test_timeout_stops_the_run(twin_bag, tmp_path):
     result = run_baseline(RunRequest("mad-icp", twin_bag, "OS0", tmp_path / "x.tum", timeout_s=1.0))
     assert result.status == "timeout" and "1 s timeout" in result.error
     assert not (tmp_path / "x.tum").exists()
+
+
+def test_tables_mark_diverged_runs_na_and_average_resources(tmp_path):
+    from lidarbench.pipeline.baselines.tables import Cell, write_tables
+
+    def summary(pipeline, mean, diverged=False, status="succeeded", cpu=90.0):
+        return {"pipeline": pipeline, "sensor": "OS0", "status": status, "cpu_percent": cpu, "rss_peak_mb": 100.0,
+                "pose_rate_hz": 10.0, "realtime_factor": 2.0,
+                "ape": {"mean": mean, "std": 0.01, "diverged": diverged}}
+
+    cells = [Cell("Twin-Hall", summary("kiss-icp", 0.031)), Cell("Twin-Road", summary("kiss-icp", None, True)),
+             Cell("Twin-Hall", summary("lio-sam", 0.05, cpu=150.0)),
+             Cell("Twin-Road", summary("lio-sam", None, status="failed"))]
+    files = write_tables(cells, tmp_path, "test machine")
+    md = files["table3_ape_md"].read_text()
+    assert "| Twin-Hall | 0.031 / 0.010 | 0.050 / 0.010 |" in md and "| Twin-Road | N/A | N/A |" in md
+    resources = files["table4_resources_csv"].read_text().splitlines()
+    assert resources[0] == "method,runs,cpu_percent,rss_peak_mb,pose_rate_hz,realtime_factor,platform"
+    assert "kiss-icp (OS0),2,90.0,100.0,10.0,2.0,test machine" in resources
+    assert "lio-sam (OS0),1,150.0" in files["table4_resources_csv"].read_text()
+
+
+def test_livox_grid_is_checked_before_evalio_sees_it(twin_bag):
+    from dataclasses import replace
+
+    import numpy as np
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.baselines.grid import lidar_setup, to_grid
+    from lidarbench.pipeline.manifest import load_manifest
+
+    with open_bag(twin_bag) as bag:
+        frame = bag.frame("Avia", 10)
+    setup = lidar_setup(load_manifest(), "Avia", frame)
+    assert setup.kind == "livox" and setup.rows == 6 and setup.columns == 5000  # 24000 points / 6 lines x 1.25
+    grid = to_grid(frame, setup)
+    assert grid.shape == (6 * 5000,) and np.count_nonzero(grid["x"]) == np.count_nonzero(frame.points["x"])
+    row = grid["ring"].reshape(6, 5000)
+    assert (row == np.arange(6)[:, None]).all()  # row-major: row r holds line r, in emission order
+    line0 = frame.points[frame.points["ring"] == 0]
+    assert np.array_equal(grid["x"][: len(line0)], line0["x"])
+    crowded = replace(frame, points=np.concatenate([frame.points] * 2))  # twice the points: overflows a line
+    with pytest.raises(BaselineError, match="more than the 5000 columns"):
+        to_grid(crowded, setup)
+    bad_line = frame.points.copy()
+    bad_line["ring"][0] = 7
+    with pytest.raises(BaselineError, match="ring/line 7 is outside the 6 rows"):
+        to_grid(replace(frame, points=bad_line), setup)

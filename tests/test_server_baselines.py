@@ -17,13 +17,11 @@ DONE = ("succeeded", "failed", "cancelled")
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    from lidarbench.pipeline.twin import SceneConfig, SimConfig, simulate
+def server(tmp_path_factory, place_twin):
+    from test_baselines import BASELINE_TWIN
 
     data = tmp_path_factory.mktemp("baseline-jobs") / "data"
-    config = SimConfig(scene=SceneConfig("corridor", seed=1), duration_s=7.0, seed=1, sensors=("OS0", "Avia"),
-                       resolution="512x10", ouster_images=False)
-    simulate(config, data / "sequences" / SEQ)
+    place_twin(BASELINE_TWIN, data / "sequences" / SEQ)
     tests = str(Path(__file__).resolve().parent)
     live = LiveServer(data, env={"PYTHONPATH": os.pathsep.join(filter(None, [tests, os.environ.get("PYTHONPATH")]))})
     live.start()
@@ -96,11 +94,24 @@ def test_failed_runs_fail_the_job_and_submit_nothing(server):
     assert after == before
 
 
+def test_leaderboard_shows_the_measured_tables(server):
+    from lidarbench.pipeline.baselines.tables import Cell, write_tables
+
+    live, token = server
+    summary = {"pipeline": "kiss-icp", "sensor": "OS0", "status": "succeeded", "cpu_percent": 91.0,
+               "rss_peak_mb": 120.0, "pose_rate_hz": 12.0, "realtime_factor": 1.2,
+               "ape": {"mean": 0.0298, "std": 0.0214, "diverged": False}}
+    write_tables([Cell(SEQ, summary)], live.data / "tables", "test machine")
+    with live.client(token) as c:
+        page = c.get("/leaderboard").text
+    assert "Table III measured here" in page and "0.030 / 0.021" in page and "Table IV measured here" in page
+
+
 def test_a_running_baseline_job_can_be_cancelled(server):
     live, token = server
     with live.client(token) as c:
         before = len(c.get("/api/submissions").json())
-        job = start(c, pipeline="mad-icp", sensor="OS0").json()
+        job = start(c, pipeline="ct-icp", sensor="OS0").json()  # about 10 s of work
         deadline_job = wait_job(c, job["id"], ("running",) + DONE, timeout=120)
         while deadline_job["status"] == "running" and deadline_job["progress"] <= 0:
             deadline_job = c.get(f"/api/jobs/{job['id']}").json()
@@ -108,4 +119,4 @@ def test_a_running_baseline_job_can_be_cancelled(server):
         assert c.post(f"/api/jobs/{job['id']}/cancel").status_code == 200
         done = finish(c, job["id"], timeout=60)
         after = len(c.get("/api/submissions").json())
-    assert done["status"] == "cancelled" and after == before
+    assert done["status"] == "cancelled" and after == before, (done["error"], done["log_tail"][-1500:])
