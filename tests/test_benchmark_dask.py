@@ -16,7 +16,7 @@ import psutil
 import pytest
 from dask_support import LoopbackCluster
 from lidarbench.pipeline.benchmark.results import COLUMNS, row_key
-from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig, simulate
+from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig
 from repo import REPO_ROOT
 from test_server_support import STEPS_KIND, LiveServer, wait_job
 
@@ -25,14 +25,14 @@ SWEEP = "pipelines:\n  - {name: kiss-icp-py, label: kiss, sweep: {voxel_size: [%
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    """Two short corridor twins (2.5 s of OS0 at 512x10) as sequences of a data directory."""
+def data(tmp_path_factory, place_twin):
+    """Two short corridor twins (2.5 s of OS0 at 512x10, from the session's twin cache) as sequences."""
     root = tmp_path_factory.mktemp("bench") / "data"
     for name, seed in (("TwinA", 1), ("TwinB", 2)):
         cfg = SimConfig(scene=SceneConfig("corridor", seed=seed), seed=seed, duration_s=2.5, sensors=("OS0",),
                         resolution="512x10", motion=MotionConfig(initial_still_s=0.5, ramp_s=0.5), imus=False,
                         ouster_images=False, mocap=False)
-        simulate(cfg, root / "sequences" / name)
+        place_twin(cfg, root / "sequences" / name)
     return root
 
 

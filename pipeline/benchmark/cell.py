@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol
 
-from lidarbench.pipeline.benchmark.matrix import Cell, find_bags
+from lidarbench.pipeline.benchmark.matrix import Cell
 from lidarbench.pipeline.progress import Cancelled, Progress
 
 
@@ -44,12 +44,14 @@ class CellRunner(Protocol):
 
 def resolve_bag(path: str) -> Path:
     """The cell's bag; a sequence folder (locality by resources) resolves on the node that holds it."""
+    from lidarbench.pipeline.sequence import SequenceDir
+
     p = Path(path)
     if p.is_dir() and not (p / "metadata.yaml").exists():
-        bags = find_bags(p)
-        if not bags:
+        bag = SequenceDir(p).bag()
+        if bag is None:
             raise FileNotFoundError(f"no bag under {p} on this node")
-        return max(bags, key=lambda b: b.stat().st_mtime)
+        return bag
     if not p.exists():
         raise FileNotFoundError(f"{p} does not exist on this node")
     return p

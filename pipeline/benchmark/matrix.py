@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from lidarbench.pipeline.errors import BenchmarkError, LidarbenchError
+from lidarbench.pipeline.sequence import BAG_SUFFIXES
 
-BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 TOP_KEYS = ("sequences", "sensors", "pipelines", "retries", "timeout_s", "locality")
 ENTRY_KEYS = ("name", "label", "params", "sweep")
 
@@ -55,23 +55,11 @@ class Located:
     data_dir: Path
 
     def sequence_bags(self) -> dict[str, Path]:
-        """Sequence folder name -> its bag (the newest when there are several)."""
-        root = self.data_dir / "sequences"
-        out: dict[str, Path] = {}
-        if not root.is_dir():
-            return out
-        for folder in sorted(p for p in root.iterdir() if p.is_dir()):
-            bags = find_bags(folder)
-            if bags:
-                out[folder.name] = max(bags, key=lambda p: p.stat().st_mtime)
-        return out
+        """Sequence folder name -> its bag (the newest when there are several), by the data directory's rules."""
+        from lidarbench.pipeline.sequence import DataDir
 
-
-def find_bags(folder: Path) -> list[Path]:
-    """ROS1 .bag, ROS2 .db3/.mcap files and ROS2 bag folders (a metadata.yaml) under `folder`."""
-    files = [p for p in folder.rglob("*") if p.is_file() and p.suffix in BAG_SUFFIXES]
-    ros2 = {p.parent for p in folder.rglob("metadata.yaml")}
-    return sorted(p for p in files if p.parent not in ros2) + sorted(ros2)
+        bags = {folder.name: folder.bag() for folder in DataDir(self.data_dir).folders()}
+        return {name: bag for name, bag in bags.items() if bag is not None}
 
 
 @dataclass(frozen=True)
