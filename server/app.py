@@ -15,9 +15,9 @@ from lidarbench.server.db import prepare
 from lidarbench.server.jobs.dispatcher import Dispatcher
 from lidarbench.server.jobs.store import mark_interrupted
 from lidarbench.server.limits import BodySizeLimit
-from lidarbench.server.pages import WEB
 from lidarbench.server.routers import jobs, leaderboard, pages, sequences, submissions, users
 from lidarbench.server.settings import Settings
+from lidarbench.server.templating import WEB
 
 DESCRIPTION = """Scores SLAM trajectories on the TIERS multi-lidar dataset and runs the ground-truth jobs.
 

@@ -9,16 +9,14 @@ from lidarbench.pipeline.diagnostics import InputError
 from lidarbench.server.jobs.store import JobStateError
 from lidarbench.server.scoring import NotScorable
 from lidarbench.server.submitting import FieldErrors, LimitExceeded, NotAllowed
+from lidarbench.server.templating import render
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 
 def _json(status: int, detail: str, errors: list[dict[str, object]] | None = None,
           request: Request | None = None, headers: dict[str, str] | None = None) -> Response:
     if request is not None and _wants_html(request):
-        from lidarbench.server.routers.pages import TEMPLATES
-
-        return TEMPLATES.TemplateResponse(request, "error.html", {"status": status, "detail": detail},
-                                          status_code=status, headers=headers)
+        return render(request, "error.html", status, headers, status=status, detail=detail)
     return JSONResponse({"detail": detail, "errors": errors or []}, status_code=status, headers=headers)
 
 

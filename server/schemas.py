@@ -8,6 +8,9 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 Frame = Literal["sensor", "base_link"]
+Environment = Literal["indoor", "forest", "road"]
+Modality = Literal["spinning", "solid-state"]
+Order = Literal["asc", "desc"]
 
 
 def _http_url(value: str | None) -> str | None:
@@ -188,6 +191,27 @@ class UserOut(BaseModel):
     is_admin: bool
     submissions_today: int
     daily_limit: int
+
+
+def _blank_is_none(value: object) -> object:
+    return None if value == "" else value
+
+
+class LeaderboardParams(BaseModel):
+    """The leaderboard's query, shared by GET /api/leaderboard's types and the HTML page's plain GET form
+    (a form sends "" for "all", which means not given)."""
+
+    sequence: str = Field("overall", description="a sequence name, or 'overall'")
+    environment: Environment | None = None
+    modality: Modality | None = None
+    sort: str = "ape_mean"
+    order: Order = "asc"
+    platform: str = Field("Intel PC", description="Table IV platform for the published resource figures")
+
+    @field_validator("environment", "modality", mode="before")
+    @classmethod
+    def _blank(cls, value: object) -> object:
+        return _blank_is_none(value)
 
 
 class LeaderboardRowOut(BaseModel):

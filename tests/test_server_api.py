@@ -269,7 +269,7 @@ def test_leaderboard_html_works_without_javascript(server):
     html = page.text
     assert "published" in html and "<b>0.015</b>" in html and 'href="/leaderboard?' in html
     assert 'class="viewer"' in html and "sorted-desc" in html
-    assert bad.status_code == 422 and "modality must be one of" in bad.text and "<html" in bad.text
+    assert bad.status_code == 422 and "modality" in bad.text and "solid-state" in bad.text and "<html" in bad.text
 
 
 def test_openapi_docs(server):

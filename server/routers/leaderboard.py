@@ -7,13 +7,10 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Query
 from lidarbench.server import leaderboard as lb
 from lidarbench.server.deps import CatalogDep, SessionDep, SettingsDep
-from lidarbench.server.schemas import LeaderboardOut, LeaderboardRowOut
+from lidarbench.server.schemas import Environment, LeaderboardOut, LeaderboardRowOut, Modality, Order
 
 router = APIRouter(prefix="/api/leaderboard", tags=["leaderboard"])
 
-Environment = Literal["indoor", "forest", "road"]
-Modality = Literal["spinning", "solid-state"]
-Order = Literal["asc", "desc"]
 Sort = Literal[lb.SORTABLE]  # type: ignore[valid-type]
 
 

@@ -1,10 +1,13 @@
-"""Shared pieces of the HTML pages: the template environment and value formatting."""
+"""The HTML pages' template environment and value formatting, shared by the page routers and the error
+handlers (errors.py renders error.html without importing any router)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
+from fastapi import Request
+from fastapi.responses import HTMLResponse
 from fastapi.templating import Jinja2Templates
 
 WEB = Path(__file__).resolve().parents[1] / "web"
@@ -34,3 +37,11 @@ def templates() -> Jinja2Templates:
     t = Jinja2Templates(directory=str(WEB / "templates"))
     t.env.globals.update(fmt=fmt, COLUMNS=COLUMNS)
     return t
+
+
+TEMPLATES = templates()  # read-only after import: one Jinja environment (and its template cache) per process
+
+
+def render(request: Request, name: str, status_code: int = 200, headers: dict[str, str] | None = None,
+           **context: Any) -> HTMLResponse:
+    return TEMPLATES.TemplateResponse(request, name, context, status_code=status_code, headers=headers)
