@@ -58,6 +58,9 @@ class Submission(Base):
     matched: Mapped[int | None] = mapped_column(Integer, nullable=True)
     diverged: Mapped[bool] = mapped_column(Boolean, default=False)
     diverged_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    rpe_mean: Mapped[float | None] = mapped_column(Float, nullable=True)  # RPE over 1 m of path (m)
+    kitti_t_percent: Mapped[float | None] = mapped_column(Float, nullable=True)  # KITTI segment metric (%)
+    fingerprint: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)  # guards.fingerprint
     score_json: Mapped[str | None] = mapped_column(Text, nullable=True)
     warnings_json: Mapped[str] = mapped_column(Text, default="[]")
     error: Mapped[str | None] = mapped_column(Text, nullable=True)

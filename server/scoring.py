@@ -52,10 +52,14 @@ class Score:
     diverged_reason: str | None
     full: dict[str, Any]
     warnings: list[str]
+    rpe_mean: float | None = None
+    kitti_t_percent: float | None = None
+    fingerprint: str | None = None
+    copy_of_ground_truth: str | None = None  # why the upload reproduces the ground truth (guards), else None
 
     def apply_to(self, submission: Any) -> None:
         for name in ("format", "gt_file", "ape_mean", "ape_std", "ape_rmse", "coverage", "matched",
-                     "diverged", "diverged_reason"):
+                     "diverged", "diverged_reason", "rpe_mean", "kitti_t_percent", "fingerprint"):
             setattr(submission, name, getattr(self, name))
         submission.score_json = json.dumps(self.full, default=_json_default)
         submission.warnings_json = json.dumps(self.warnings)
@@ -107,20 +111,25 @@ def ape_config(catalog: Catalog, sequence: str, upload: Upload) -> Any:
     from lidarbench.pipeline.evaluation import ApeConfig
 
     extrinsic = sensor_extrinsic(catalog, sequence, upload.sensor) if upload.frame == "sensor" else None
-    return ApeConfig(align="se3", extrinsic=extrinsic)
+    return ApeConfig(align="se3", extrinsic=extrinsic, kitti=True)
 
 
 def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
     """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError."""
+    from lidarbench.pipeline.benchmark.guards import fingerprint
     from lidarbench.pipeline.evaluation import evaluate_ape
 
     estimate, fmt, read_warnings = read_upload(upload)
     gt_file, reference = load_ground_truth(catalog, sequence)
-    result = evaluate_ape(reference, estimate, ape_config(catalog, sequence, upload))
+    config = ape_config(catalog, sequence, upload)
+    result = evaluate_ape(reference, estimate, config)
     full = result.to_dict(arrays=True)
+    rpe = _rpe(reference, estimate, config)
+    full["rpe"] = rpe.to_dict(arrays=True) if rpe is not None else None
     stats = result.stats
     diverged = bool(result.diverged)
     warnings = read_warnings + [str(w) for w in result.warnings]
+    kitti = result.kitti.translation_percent if result.kitti is not None and not diverged else None
     return Score(
         format=fmt,
         gt_file=gt_file.path,
@@ -133,7 +142,49 @@ def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
         diverged_reason=result.diverged_reason,
         full=full,
         warnings=warnings,
+        rpe_mean=None if diverged or rpe is None else _num(rpe.stats.get("mean")),
+        kitti_t_percent=_num(kitti),
+        fingerprint=fingerprint(estimate.stamps, estimate.positions, estimate.quaternions),
+        copy_of_ground_truth=_copy_reason(catalog, sequence, reference, estimate, result, config),
     )
+
+
+def _rpe(reference: Trajectory, estimate: Trajectory, config: Any) -> Any:
+    """RPE over pairs 1 m of path apart (as `lidarbench rpe --delta 1 --delta-unit m`); None when the path
+    is too short for one pair."""
+    from lidarbench.pipeline.evaluation import RpeConfig, evaluate_rpe
+    from lidarbench.pipeline.evaluation.errors import EvaluationError
+
+    rpe = RpeConfig(align=config.align, max_diff=config.max_diff, extrinsic=config.extrinsic,
+                    diverged_rule=config.diverged_rule, delta=1.0, delta_unit="m")
+    try:
+        return evaluate_rpe(reference, estimate, rpe)
+    except EvaluationError:
+        return None
+
+
+def _copy_reason(catalog: Catalog, sequence: str, reference: Trajectory, estimate: Trajectory, result: Any,
+                 config: Any) -> str | None:
+    """guards.copy_of_ground_truth on the score as submitted and, for a sensor-frame upload, as base_link (a
+    downloaded ground truth is in base_link). Digital twins are exempt: their truth is exact, so a good
+    estimate may legitimately approach zero error."""
+    from dataclasses import replace
+
+    from lidarbench.pipeline.benchmark.guards import copy_of_ground_truth
+    from lidarbench.pipeline.evaluation import evaluate_ape
+    from lidarbench.pipeline.evaluation.errors import EvaluationError
+
+    if catalog.twin(sequence) is not None:
+        return None
+    rmses = [result.rmse_trans]
+    if config.extrinsic is not None:
+        try:
+            rmses.append(evaluate_ape(reference, estimate, replace(config, extrinsic=None, kitti=False)).rmse_trans)
+        except EvaluationError:
+            pass
+    kind = catalog.sequence(sequence).ground_truth.kind
+    verdict = copy_of_ground_truth(rmses, estimate.stamps, reference.stamps, kind)
+    return verdict.reason if verdict else None
 
 
 def sha256(data: bytes) -> str:
