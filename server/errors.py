@@ -8,7 +8,7 @@ from fastapi.responses import JSONResponse, Response
 from lidarbench.pipeline.diagnostics import InputError
 from lidarbench.server.jobs.store import JobStateError
 from lidarbench.server.scoring import NotScorable
-from lidarbench.server.submitting import FieldErrors, LimitExceeded, NotAllowed
+from lidarbench.server.submitting import DuplicateSubmission, FieldErrors, LimitExceeded, NotAllowed
 from lidarbench.server.templating import render
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -49,6 +49,12 @@ def _field_errors(_: Request, exc: Exception) -> JSONResponse:
     return _json(422, str(exc), errors)
 
 
+def _duplicate(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, DuplicateSubmission)
+    return _json(409, str(exc), [{"field": "file", "message": str(exc), "submission_id": exc.submission_id,
+                                  "submission_url": exc.url}], request)
+
+
 def _http(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
     detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
@@ -67,4 +73,5 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(LimitExceeded, lambda r, e: _json(429, str(e), None, r))
     app.add_exception_handler(NotAllowed, lambda r, e: _json(403, str(e), None, r))
     app.add_exception_handler(JobStateError, lambda r, e: _json(409, str(e), None, r))
+    app.add_exception_handler(DuplicateSubmission, _duplicate)
     app.add_exception_handler(NotScorable, lambda r, e: _json(409, str(e), None, r))

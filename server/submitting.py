@@ -37,6 +37,27 @@ class NotAllowed(PermissionError):
     """Not the owner and not an admin (HTTP 403)."""
 
 
+class DuplicateSubmission(ValueError):
+    """The same trajectory is already on the leaderboard (HTTP 409, with a link to it)."""
+
+    def __init__(self, existing: Submission) -> None:
+        self.submission_id = existing.id
+        self.url = f"/submissions/{existing.id}"
+        super().__init__(f"this trajectory was already submitted as submission {existing.id} ({existing.method}, "
+                         f"{existing.sensor}, by {existing.user.name}): {self.url}. An identical upload would "
+                         "count the same run twice; edit that submission instead")
+
+
+def find_duplicate(session: Session, sequence: str, fingerprint: str | None, raw_sha256: str) -> Submission | None:
+    """A live submission with the same parsed poses (guards.fingerprint); rows scored before fingerprints
+    existed are compared by the file's sha256."""
+    same = Submission.raw_sha256 == raw_sha256
+    if fingerprint:
+        same = same | (Submission.fingerprint == fingerprint)
+    return session.scalars(select(Submission).where(
+        Submission.sequence == sequence, Submission.deleted_at.is_(None), same).order_by(Submission.id)).first()
+
+
 def day_start(now: datetime) -> datetime:
     return now.replace(hour=0, minute=0, second=0, microsecond=0)
 
@@ -102,6 +123,11 @@ def create_submission(session: Session, settings: Settings, manifest: Manifest, 
         raise file_errors(e, data) from None
     except ValueError as e:  # EvaluationError and friends: valid file, but not scorable against this GT
         raise FieldErrors({"file": f"{filename}: {e}"}) from None
+    if score.copy_of_ground_truth:
+        raise FieldErrors({"file": f"{filename}: {score.copy_of_ground_truth}"})
+    duplicate = find_duplicate(session, meta.sequence, score.fingerprint, sha256(data))
+    if duplicate is not None:
+        raise DuplicateSubmission(duplicate)
     sub = Submission(
         user_id=user.id, sequence=meta.sequence, method=meta.method, sensor=meta.sensor, frame=meta.frame,
         filename=upload.filename, format=score.format, raw=data, raw_sha256=sha256(data),

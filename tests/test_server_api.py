@@ -15,7 +15,7 @@ from lidarbench.server.scoring import load_ground_truth
 from lidarbench.server.seed import DEMO_RUNS, DemoRun, demo_trajectory
 from lidarbench.web.viewer.links import Selection, parse_selection, viewer_link
 from repo import REPO_ROOT
-from test_server_support import LiveServer, upload
+from test_server_support import LiveServer, upload, variant
 
 VIEWER = "http://viewer.test:8080/"
 
@@ -105,9 +105,9 @@ def test_upload_is_scored_like_the_evaluation_with_the_sensor_extrinsic(server, 
 
 def test_raw_file_is_stored_as_uploaded(server, tokens, indoor06):
     with server.client(tokens["alice"]) as c:
-        sub = upload(c, indoor06, "raw.tum").json()
+        sub = upload(c, variant(indoor06, 1), "raw.tum").json()
         raw = c.get(f"/api/submissions/{sub['id']}/file")
-    assert raw.status_code == 200 and raw.content == indoor06.encode()
+    assert raw.status_code == 200 and raw.content == variant(indoor06, 1).encode()
 
 
 def test_malformed_file_is_rejected_with_the_failing_line(server, tokens, indoor06):
@@ -180,7 +180,7 @@ def test_authentication_is_required_to_submit(server, indoor06):
 def test_owners_and_admins_only(server, tokens, indoor06):
     with server.client(tokens["alice"]) as alice, server.client(tokens["bob"]) as bob, \
             server.client(tokens["admin"]) as admin:
-        sub = upload(alice, indoor06, method="OwnedByAlice").json()
+        sub = upload(alice, variant(indoor06, 2), method="OwnedByAlice").json()
         sid = sub["id"]
         assert bob.patch(f"/api/submissions/{sid}", json={"method": "Stolen"}).status_code == 403
         assert bob.delete(f"/api/submissions/{sid}").status_code == 403
@@ -203,7 +203,7 @@ def test_daily_limit_gives_429_and_deleting_does_not_reset_it(server, tokens, in
         used = bob.get("/api/users/me").json()["submissions_today"]
         ids = []
         for i in range(4 - used):
-            r = upload(bob, indoor06, method=f"Bob{i}")
+            r = upload(bob, variant(indoor06, 10 + i), method=f"Bob{i}")
             assert r.status_code == 201, r.text
             ids.append(r.json()["id"])
         assert bob.delete(f"/api/submissions/{ids[0]}").status_code == 204
@@ -212,7 +212,7 @@ def test_daily_limit_gives_429_and_deleting_does_not_reset_it(server, tokens, in
         assert "daily submission limit" in r.json()["detail"] and "UTC" in r.json()["detail"]
     with server.client(tokens["admin"]) as admin:  # admins are not limited
         for _ in range(5):
-            assert upload(admin, indoor06, method="AdminRuns").status_code == 201
+            assert upload(admin, variant(indoor06, 20 + _), method="AdminRuns").status_code == 201
 
 
 def test_diverged_run_is_na_on_the_leaderboard(server, tokens, manifest, indoor06):

@@ -107,6 +107,17 @@ def upload(client: httpx.Client, data: bytes | str, filename: str = "est.tum", *
                        files={"file": (filename, body, "text/plain")})
 
 
+def variant(text: str, n: int) -> str:
+    """The same run, nudged by n*10 µm in x on its last pose: a different trajectory for the duplicate rule
+    (guards.fingerprint rounds to 1 µm), the same scores to the printed digit."""
+    lines = text.rstrip("\n").split("\n")
+    last = max(i for i, line in enumerate(lines) if line.strip() and not line.startswith("#"))
+    cols = lines[last].split()
+    cols[1] = f"{float(cols[1]) + n * 1e-5:.9f}"
+    lines[last] = " ".join(cols)
+    return "\n".join(lines) + "\n"
+
+
 def wait_job(client: httpx.Client, job_id: int, statuses: tuple[str, ...], timeout: float = 60) -> dict[str, Any]:
     deadline = time.monotonic() + timeout
     job: dict[str, Any] = {}
