@@ -204,7 +204,7 @@ class LeaderboardParams(BaseModel):
     sequence: str = Field("overall", description="a sequence name, or 'overall'")
     environment: Environment | None = None
     modality: Modality | None = None
-    sort: str = "ape_mean"
+    sort: str = "rank"
     order: Order = "asc"
     platform: str = Field("Intel PC", description="Table IV platform for the published resource figures")
 
@@ -219,16 +219,27 @@ class LeaderboardRowOut(BaseModel):
     sensor: str
     modality: str
     source: str = Field(description="'published' (the paper's Table III/IV) or 'submission'")
+    origin: str = Field("user", description="where the figures come from: 'published' (the paper), 'user' "
+                        "(uploaded; resources self-reported) or 'measured' (run by lidarbench)")
+    rank: int | None = Field(None, description="stable rank; None when the row does not cover the benchmark set "
+                             "(overall) or diverged")
+    covered_label: str | None = Field(None, description="'n of N sequences' for an unranked overall row")
     user: str | None
     sequences: int
     diverged: int
+    low_coverage: bool = False
     ape_mean: float | None
     ape_std: float | None
     ape_rmse: float | None
+    rpe_mean: float | None = Field(None, description="RPE translation over 1 m of path (m)")
+    kitti_t_percent: float | None = Field(None, description="KITTI segment metric, translation (%)")
+    per_sequence: dict[str, float | None] = Field(default_factory=dict, description="overall: APE mean per "
+                                                  "sequence (null: diverged)")
     coverage: float | None
     cpu_percent: float | None
     ram_mb: float | None
     pose_rate_hz: float | None
+    resources_origin: str | None = Field(None, description="'published', 'self-reported' or 'measured'")
     platform: str | None
     submission_id: int | None
     page_url: str | None

@@ -16,7 +16,11 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("ape_mean", "APE mean (m)", "m"),
     ("ape_std", "APE std (m)", "m"),
     ("ape_rmse", "APE RMSE (m)", "m"),
+    ("rpe_mean", "RPE /1 m (m)", "m"),
+    ("kitti_t_percent", "KITTI t (%)", "2"),
     ("coverage", "Coverage", "pct"),
+)
+RESOURCE_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("cpu_percent", "CPU (%)", "1"),
     ("ram_mb", "RAM (MB)", "1"),
     ("pose_rate_hz", "Pose rate (Hz)", "1"),
@@ -30,12 +34,14 @@ def fmt(value: Any, kind: str = "m") -> str:
         return f"{value:.3f}"
     if kind == "pct":
         return f"{100 * value:.1f}%"
+    if kind == "2":
+        return f"{value:.2f}"
     return f"{value:.1f}"
 
 
 def templates() -> Jinja2Templates:
     t = Jinja2Templates(directory=str(WEB / "templates"))
-    t.env.globals.update(fmt=fmt, COLUMNS=COLUMNS)
+    t.env.globals.update(fmt=fmt, COLUMNS=COLUMNS, RESOURCE_COLUMNS=RESOURCE_COLUMNS)
     return t
 
 
