@@ -1,11 +1,7 @@
-"""Scoring an uploaded trajectory: read it with the pipeline's readers, evaluate APE against the
-sequence's ground truth with the sensor's extrinsic, and summarise it the way the leaderboard shows it.
-
-Leaderboard convention (the paper's Table III): translation APE after SE(3) Umeyama alignment, mean and
-std in metres; N/A when the diverged rule fires. Ground truth: the FIRST file the manifest lists for the
-sequence (for Forest01/02 that is the TUM export of the MOCAP; the second file is the same data in the
-TIERS CSV layout). A digital-twin sequence (server.twins) is scored against the twin's exact base_link
-trajectory with the extrinsics the twin simulated."""
+"""Scoring an uploaded trajectory: read it with the pipeline's readers, score it by the benchmark policy
+(pipeline.benchmark.policy: which ground truth, extrinsic, alignment and diverged rule — the viewer's Compare
+view uses the same), and summarise it the way the leaderboard shows it (the paper's Table III: translation
+APE mean and std in metres; N/A when the diverged rule fires)."""
 
 from __future__ import annotations
 
@@ -15,17 +11,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.benchmark.policy import FRAMES, NotScorable, benchmark
 from lidarbench.pipeline.diagnostics import InputError
 from lidarbench.pipeline.manifest import GroundTruthFile, Manifest
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.server.catalog import Catalog
 
-FRAMES = ("sensor", "base_link")
+__all__ = ["FRAMES", "NotScorable", "Score", "Upload", "ground_truth_file", "load_ground_truth", "read_upload",
+           "score_upload", "sha256"]
 MAX_PLOT_POINTS = 1500
-
-
-class NotScorable(ValueError):
-    """The sequence cannot be scored (no ground truth); HTTP 409 with this message."""
 
 
 @dataclass(frozen=True)
@@ -68,23 +62,20 @@ class Score:
 
 
 def ground_truth_file(manifest: Manifest, sequence: str) -> GroundTruthFile:
-    seq = manifest.sequence(sequence)
-    if not seq.ground_truth.files:
-        raise NotScorable(f"sequence {seq.name} has no ground truth in the dataset, so it cannot be scored; "
-                          "pick a sequence with ground truth (see GET /api/sequences)")
-    return seq.ground_truth.files[0]
+    """The manifest entry of the file a dataset sequence is scored against (NotScorable without one)."""
+    label = benchmark(manifest, sequence, None).ground_truth.label
+    return next(f for f in manifest.sequence(sequence).ground_truth.files if f.path == label)
 
 
 def load_ground_truth(source: Manifest | Catalog, sequence: str) -> tuple[GroundTruthFile, Trajectory]:
-    from lidarbench.pipeline.trajectory.read import parse_trajectory
-
-    twin = source.twin(sequence) if isinstance(source, Catalog) else None
-    if twin is not None:
-        return twin.sequence.ground_truth.files[0], twin.load_ground_truth()
-    manifest = source.manifest if isinstance(source, Catalog) else source
-    gt = ground_truth_file(manifest, sequence)
-    path = manifest.resolve(gt.path)
-    return gt, parse_trajectory(path.read_bytes(), path.name, gt.format).trajectory
+    """The ground truth the sequence is scored against, with its manifest-shaped entry."""
+    if isinstance(source, Catalog):
+        twin = source.twin(sequence)
+        bench = source.benchmark(sequence)
+        if twin is not None:
+            return twin.sequence.ground_truth.files[0], bench.ground_truth.load()
+        return ground_truth_file(source.manifest, sequence), bench.ground_truth.load()
+    return ground_truth_file(source, sequence), benchmark(source, sequence, None).ground_truth.load()
 
 
 def read_upload(upload: Upload) -> tuple[Trajectory, str, list[str]]:
@@ -98,54 +89,38 @@ def read_upload(upload: Upload) -> tuple[Trajectory, str, list[str]]:
     return parsed.trajectory, str(parsed.format), warnings
 
 
-def sensor_extrinsic(catalog: Catalog, sequence: str, sensor: str) -> np.ndarray:
-    """sensor -> base_link: the twin's own for a digital twin (KeyError if it lacks that lidar), else the
-    manifest's published one."""
-    twin = catalog.twin(sequence)
-    if twin is not None:
-        return twin.extrinsic(catalog.manifest, sensor)
-    return catalog.manifest.extrinsic(sensor).matrix()
-
-
-def ape_config(catalog: Catalog, sequence: str, upload: Upload) -> Any:
-    from lidarbench.pipeline.evaluation import ApeConfig
-
-    extrinsic = sensor_extrinsic(catalog, sequence, upload.sensor) if upload.frame == "sensor" else None
-    return ApeConfig(align="se3", extrinsic=extrinsic, kitti=True)
-
-
 def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
-    """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError."""
+    """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError, ExtrinsicsError
+    (a sensor the twin did not simulate)."""
     from lidarbench.pipeline.benchmark.guards import fingerprint
-    from lidarbench.pipeline.evaluation import evaluate_ape
 
     estimate, fmt, read_warnings = read_upload(upload)
-    gt_file, reference = load_ground_truth(catalog, sequence)
-    config = ape_config(catalog, sequence, upload)
-    result = evaluate_ape(reference, estimate, config)
-    full = result.to_dict(arrays=True)
+    bench = catalog.benchmark(sequence)
+    reference = bench.ground_truth.load()
+    scored = bench.score(catalog.manifest, reference, estimate, upload.sensor, upload.frame)
+    config = bench.ape_config(catalog.manifest, upload.sensor, upload.frame)
+    full = scored.result.to_dict(arrays=True)
     rpe = _rpe(reference, estimate, config)
     full["rpe"] = rpe.to_dict(arrays=True) if rpe is not None else None
-    stats = result.stats
-    diverged = bool(result.diverged)
-    warnings = read_warnings + [str(w) for w in result.warnings]
-    kitti = result.kitti.translation_percent if result.kitti is not None and not diverged else None
+    kitti = None if scored.diverged else _kitti(reference, estimate, config)
+    full["kitti"] = kitti.to_dict() if kitti is not None else None
     return Score(
         format=fmt,
-        gt_file=gt_file.path,
-        ape_mean=None if diverged else _num(stats.get("mean")),
-        ape_std=None if diverged else _num(stats.get("std")),
-        ape_rmse=None if diverged else _num(stats.get("rmse")),
-        coverage=float(result.coverage),
-        matched=int(result.matched),
-        diverged=diverged,
-        diverged_reason=result.diverged_reason,
+        gt_file=bench.ground_truth.label,
+        ape_mean=scored.ape_mean,
+        ape_std=scored.ape_std,
+        ape_rmse=scored.ape_rmse,
+        coverage=scored.coverage,
+        matched=scored.matched,
+        diverged=scored.diverged,
+        diverged_reason=scored.diverged_reason,
         full=full,
-        warnings=warnings,
-        rpe_mean=None if diverged or rpe is None else _num(rpe.stats.get("mean")),
-        kitti_t_percent=_num(kitti),
+        warnings=read_warnings + scored.warnings,
+        rpe_mean=None if scored.diverged or rpe is None else _num(rpe.stats.get("mean")),
+        kitti_t_percent=_num(kitti.translation_percent) if kitti is not None else None,
         fingerprint=fingerprint(estimate.stamps, estimate.positions, estimate.quaternions),
-        copy_of_ground_truth=_copy_reason(catalog, sequence, reference, estimate, result, config),
+        copy_of_ground_truth=None if bench.twin else _copy_reason(reference, estimate, scored.result, config,
+                                                                  bench.ground_truth.kind),
     )
 
 
@@ -163,27 +138,32 @@ def _rpe(reference: Trajectory, estimate: Trajectory, config: Any) -> Any:
         return None
 
 
-def _copy_reason(catalog: Catalog, sequence: str, reference: Trajectory, estimate: Trajectory, result: Any,
-                 config: Any) -> str | None:
+def _kitti(reference: Trajectory, estimate: Trajectory, config: Any) -> Any:
+    """The KITTI segment metric (100-800 m segments) under the same policy; None on a shorter path."""
+    from dataclasses import replace
+
+    from lidarbench.pipeline.evaluation import evaluate_ape
+
+    return evaluate_ape(reference, estimate, replace(config, kitti=True)).kitti
+
+
+def _copy_reason(reference: Trajectory, estimate: Trajectory, result: Any, config: Any, gt_kind: str) -> str | None:
     """guards.copy_of_ground_truth on the score as submitted and, for a sensor-frame upload, as base_link (a
-    downloaded ground truth is in base_link). Digital twins are exempt: their truth is exact, so a good
-    estimate may legitimately approach zero error."""
+    downloaded ground truth is in base_link). Not for digital twins: their truth is exact, so a good estimate
+    may legitimately approach zero error."""
     from dataclasses import replace
 
     from lidarbench.pipeline.benchmark.guards import copy_of_ground_truth
     from lidarbench.pipeline.evaluation import evaluate_ape
     from lidarbench.pipeline.evaluation.errors import EvaluationError
 
-    if catalog.twin(sequence) is not None:
-        return None
     rmses = [result.rmse_trans]
     if config.extrinsic is not None:
         try:
-            rmses.append(evaluate_ape(reference, estimate, replace(config, extrinsic=None, kitti=False)).rmse_trans)
+            rmses.append(evaluate_ape(reference, estimate, replace(config, extrinsic=None)).rmse_trans)
         except EvaluationError:
             pass
-    kind = catalog.sequence(sequence).ground_truth.kind
-    verdict = copy_of_ground_truth(rmses, estimate.stamps, reference.stamps, kind)
+    verdict = copy_of_ground_truth(rmses, estimate.stamps, reference.stamps, gt_kind)
     return verdict.reason if verdict else None
 
 

@@ -1,3 +1,4 @@
-"""Benchmark rules shared by the server and any other front end: which sequences form the ranked set, how
-rows are ranked, when an upload is a copy of the ground truth or of an earlier upload, and which sequence a
-trajectory's stamps belong to. Pure functions over plain data (no web, no database)."""
+"""The benchmark, shared by the server, the viewer and the CLI: the scoring policy (policy.py: ground truth,
+extrinsic, alignment, diverged rule), which sequences form the ranked set and how rows are ranked
+(ranking.py), when an upload copies the ground truth or an earlier upload (guards.py), and which sequence a
+trajectory's stamps belong to (suggest.py). Plain data in and out (no web, no database)."""
