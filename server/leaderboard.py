@@ -19,7 +19,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from lidarbench.pipeline.benchmark.ranking import RankInput, benchmark_set, coverage_label, ranks
+from lidarbench.pipeline.benchmark.ranking import (
+    LOW_COVERAGE,
+    RankInput,
+    benchmark_set,
+    coverage_label,
+    ranks,
+    run_state,
+)
 from lidarbench.pipeline.manifest import PACKAGE_ROOT, Manifest
 from lidarbench.server.catalog import Catalog, modality
 from lidarbench.server.models import Submission
@@ -69,7 +76,7 @@ class Row:
     sensor: str
     modality: str
     source: str  # "published" | "submission"
-    origin: str = "user"  # "published" | "user" | "measured"
+    origin: str = "user"  # "published" | "measured" | "user" (the label every page and the API show)
     user: str | None = None
     sequences: int = 0
     diverged: int = 0
@@ -135,9 +142,9 @@ def submission_rows(session: Session, catalog: Catalog, sequence: str) -> list[R
     subs = session.scalars(select(Submission).where(
         Submission.deleted_at.is_(None), Submission.status == "scored",
         Submission.sequence == catalog.sequence(sequence).name).order_by(Submission.id)).all()
-    latest: dict[tuple[int, str, str], Submission] = {}
-    for s in subs:  # ordered by id: the newest submission of a (user, method, sensor) wins
-        latest[(s.user_id, s.method.lower(), s.sensor)] = s
+    latest: dict[tuple[int, str, str, str], Submission] = {}
+    for s in subs:  # ordered by id: the newest submission of a (user, origin, method, sensor) wins
+        latest[(s.user_id, submission_origin(s), s.method.lower(), s.sensor)] = s
     return [_submission_row(manifest, s) for s in latest.values()]
 
 
@@ -162,7 +169,7 @@ def _submission_row(manifest: Manifest, s: Submission) -> Row:
         ape_mean=s.ape_mean, ape_std=s.ape_std, ape_rmse=s.ape_rmse, rpe_mean=s.rpe_mean,
         kitti_t_percent=s.kitti_t_percent, coverage=s.coverage, cpu_percent=s.cpu_percent, ram_mb=s.ram_mb,
         pose_rate_hz=s.pose_rate_hz, platform=s.platform, submission_id=s.id, sequence=s.sequence,
-        low_coverage=bool(s.diverged and s.diverged_reason and "coverage" in s.diverged_reason),
+        low_coverage=run_state(s.diverged, s.coverage, s.matched) == LOW_COVERAGE,
     )
 
 
@@ -170,6 +177,20 @@ def submission_origin(sub: Submission) -> str:
     """"measured" for rows lidarbench ran itself (the baselines' origin column, when present), else "user"."""
     origin = getattr(sub, "origin", None)
     return str(origin) if origin in ("measured", "published", "user") else "user"
+
+
+def measured_tables(data_dir: Path) -> list[tuple[str, list[str], list[dict[str, str]]]]:
+    """The Table III / Table IV reproductions written under <data>/tables/ (scripts/twin_tables.py, `lidarbench
+    benchmark`), as (title, header, rows); empty when none were written."""
+    from lidarbench.pipeline.baselines.tables import TABLE3, TABLE4, read_table
+
+    out = []
+    for name, title in ((TABLE3, "Table III measured here: APE mean / std (m) per sequence and method"),
+                        (TABLE4, "Table IV measured here: resources per method on this server's platform")):
+        table = read_table(Path(data_dir) / "tables" / f"{name}.csv")
+        if table is not None and table[1]:
+            out.append((title, *table))
+    return out
 
 
 def sequence_names(manifest: Manifest, environment: str | None) -> list[str]:
@@ -206,7 +227,7 @@ def _rank(rows: list[Row], size: int, overall: bool) -> None:
 def _combine(rows: list[Row]) -> list[Row]:
     groups: dict[tuple[str, str, str | None], list[Row]] = defaultdict(list)
     for r in rows:
-        groups[(r.source + ":" + r.method.lower(), r.sensor, r.user)].append(r)
+        groups[(r.origin + ":" + r.method.lower(), r.sensor, r.user)].append(r)
     out = []
     for group in groups.values():
         ok = [r for r in group if not r.na]

@@ -17,6 +17,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from lidarbench.pipeline.evaluation.diverged import DivergedRule
 from lidarbench.pipeline.manifest import PACKAGE_ROOT, Manifest
 
 TABLE3 = PACKAGE_ROOT / "data" / "tiers" / "paper_table3_ape.csv"
@@ -75,6 +76,23 @@ def ranks(rows: Sequence[RankInput], size: int) -> list[int | None]:
             rank, previous = position, key
         out[i] = rank
     return out
+
+
+SCORED, DIVERGED, LOW_COVERAGE = "scored", "diverged", "low coverage"
+
+
+def run_state(diverged: bool, coverage: float | None, matched: int | None, rmse_trans: float | None = None,
+              rule: DivergedRule | None = None) -> str:
+    """The word for a run's outcome. The policy's DivergedRule decides N/A; this only names why: a run whose
+    poses are fine but cover less than the rule's minimum of the ground-truth span is "low coverage" (it
+    stopped or started late), not "diverged" (lost: too large an error, or nothing to match)."""
+    rule = rule or DivergedRule()
+    if not diverged:
+        return SCORED
+    short = rule.min_coverage is not None and coverage is not None and coverage < rule.min_coverage
+    enough = matched is None or matched >= rule.min_matched
+    lost = rule.max_rmse is not None and rmse_trans is not None and rmse_trans > rule.max_rmse
+    return LOW_COVERAGE if short and enough and not lost else DIVERGED
 
 
 def coverage_label(covered: int, size: int) -> str:

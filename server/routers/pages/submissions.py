@@ -7,6 +7,7 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from lidarbench.pipeline.benchmark.ranking import LOW_COVERAGE, run_state
 from lidarbench.server import svg
 from lidarbench.server.catalog import hidden_sequences
 from lidarbench.server.deps import CatalogDep, IdPath, SessionDep, SettingsDep
@@ -32,8 +33,10 @@ def submission_page(submission_id: IdPath, request: Request, user: PageUser, ses
         plots["paths"] = svg.xy_paths(np.asarray(score["ref_positions"]), np.asarray(score["est_positions"]))
     can_edit = user is not None and (user.is_admin or user.id == sub.user_id)
     stats = {k: score.get(k) for k in ("rmse", "mean", "median", "std", "min", "max")}
+    state = run_state(sub.diverged, sub.coverage, sub.matched, score.get("rmse_trans"))
     return render(request, "submission.html", sub=sub, out=submission_out(sub, settings), hidden=hidden,
                   plots=plots, stats=stats, score=score, user=user, can_edit=can_edit,
+                  low_coverage=state == LOW_COVERAGE,
                   seq=catalog.find(sub.sequence))  # None once a twin's folder is gone
 
 

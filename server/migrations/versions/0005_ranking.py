@@ -1,7 +1,7 @@
 """Ranking: a duplicate fingerprint, RPE per metre and the KITTI segment metric per submission.
 
-Revision ID: 0003_ranking
-Revises: 0001
+Revision ID: 0005_ranking
+Revises: 0004_origin
 Create Date: 2026-12-15
 """
 
@@ -10,8 +10,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0003_ranking"
-down_revision = "0001"
+revision = "0005_ranking"
+down_revision = "0004_origin"
 branch_labels = None
 depends_on = None
 
