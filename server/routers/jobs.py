@@ -7,6 +7,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request
 from lidarbench.server.deps import MAX_ID, AdminUser, CatalogDep, CurrentUser, IdPath, SessionDep, SettingsDep
 from lidarbench.server.jobs.kinds import job_kinds
+from lidarbench.server.jobs.params import missing_inputs
 from lidarbench.server.jobs.store import create_job, request_cancel, rerun
 from lidarbench.server.models import Job, Submission
 from lidarbench.server.schemas import ErrorOut, JobCreate, JobKindOut, JobOut
@@ -66,6 +67,9 @@ def start_job(body: JobCreate, request: Request, admin: AdminUser, session: Sess
         _check_score_params(session, body.params, sequence)
     if kind.name == "baseline":
         _check_baseline_params(body.params, catalog)
+    missing = missing_inputs(kind.name, sequence, body.params, settings.data_dir)
+    if missing:
+        raise HTTPException(422, missing)
     job = create_job(session, kind.name, sequence, body.params, admin.id)
     _wake(request)
     return job_out(job)
