@@ -15,7 +15,7 @@ from lidarbench.server.db import prepare
 from lidarbench.server.jobs.dispatcher import Dispatcher
 from lidarbench.server.jobs.store import mark_interrupted
 from lidarbench.server.limits import BodySizeLimit
-from lidarbench.server.routers import jobs, leaderboard, pages, sequences, submissions, users
+from lidarbench.server.routers import docs, jobs, leaderboard, pages, sequences, submissions, users
 from lidarbench.server.settings import Settings
 from lidarbench.server.templating import WEB
 
@@ -48,12 +48,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             dispatcher.stop()
             engine.dispose()
 
-    app = FastAPI(title="lidarbench", description=DESCRIPTION, version="0.1.0", lifespan=lifespan)
+    # docs_url/redoc_url None: routers.docs serves both with local assets (offline, no CDN)
+    app = FastAPI(title="lidarbench", description=DESCRIPTION, version="0.1.0", lifespan=lifespan, docs_url=None,
+                  redoc_url=None)
     app.state.settings = settings
     app.state.manifest = load_manifest(settings.manifest_path)
     errors.install(app)
     for router in (sequences.router, submissions.router, leaderboard.router, jobs.router, users.router,
-                   pages.router):
+                   pages.router, docs.router):
         app.include_router(router)
     app.mount("/static", StaticFiles(directory=str(WEB / "static")), name="static")
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)

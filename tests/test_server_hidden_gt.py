@@ -43,7 +43,7 @@ def flat_routes(routes):
 
 def all_requests(app, sequence: str, submission_id: int, job_id: int) -> list[tuple[str, str]]:
     ids = {"name": sequence, "submission_id": str(submission_id), "job_id": str(job_id), "action": "rerun",
-           "kind": "json"}
+           "kind": "json", "path": "nope.bag"}
     out = []
     for route in flat_routes(app.routes):
         if isinstance(route, Mount):
