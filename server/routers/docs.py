@@ -14,6 +14,8 @@ router = APIRouter(include_in_schema=False)
 ASSETS = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css",
           "redoc.standalone.js": "text/javascript", "favicon.png": "image/png"}
 PREFIX = "/docs-assets"
+# ReDoc's sidebar badge loads its logo from Redocly's CDN; point it at our icon so no request leaves the server.
+CDN_LOGO = (b"https://cdn.redoc.ly/redoc/logo-mini.svg", b"/favicon.ico")
 
 
 @router.get("/docs", response_class=HTMLResponse)
@@ -41,6 +43,8 @@ def asset(path: str) -> Response:
     if path not in ASSETS:
         raise HTTPException(404, f"no docs asset {path!r}")
     data = files("fastapi_offline").joinpath("static", path).read_bytes()
+    if path == "redoc.standalone.js":
+        data = data.replace(*CDN_LOGO)
     return Response(data, media_type=ASSETS[path], headers={"Cache-Control": "public, max-age=86400"})
 
 
