@@ -212,7 +212,7 @@ def build(session: Session, catalog: Catalog, query: Query) -> tuple[list[str], 
     if query.modality:
         rows = [r for r in rows if r.modality == query.modality]
     _rank(rows, len(names), overall=query.sequence.lower() == OVERALL)
-    _mark_best(rows)
+    _mark_best([r for r in rows if r.covered_label is None])  # a partial row's mean is not comparable
     return names, sort_rows(rows, query.sort, query.order)
 
 

@@ -15,14 +15,17 @@
     return out;
   }
 
-  function width(el) { return Math.max(280, Math.min(el.clientWidth - 8, 900)); }
+  function width(el) {  // measured before the box is cleared; the grid cell decides it
+    return Math.max(260, Math.min(Math.floor(el.getBoundingClientRect().width) - 12, 900));
+  }
 
   function plot(id, title, xLabel, series, data, extra) {
     const el = document.getElementById(id);
     if (!el) return null;
+    const w = width(el);
     el.innerHTML = "";
     const opts = Object.assign({
-      title: title, width: width(el), height: 240,
+      title: title, width: w, height: 240,
       scales: { x: { time: false } },
       axes: [{ label: xLabel }, { label: series[0].unit || "m" }],
       series: [{ label: xLabel }].concat(series.map((s) => ({ label: s.label, stroke: s.stroke, width: 1.4,
@@ -38,9 +41,9 @@
     // uPlot's x must be increasing in its default mode, so the path (x not monotonic) uses mode 2.
     const el = document.getElementById(id);
     if (!el) return null;
+    const size = width(el);
     el.innerHTML = "";
     const line = uPlot.paths.linear();
-    const size = width(el);
     const xs = ref.map((p) => p[0]).concat(est.map((p) => p[0]));
     const ys = ref.map((p) => p[1]).concat(est.map((p) => p[1]));
     const cx = (Math.min(...xs) + Math.max(...xs)) / 2, cy = (Math.min(...ys) + Math.max(...ys)) / 2;
@@ -65,6 +68,7 @@
     .then((r) => (r.ok ? r.json() : Promise.reject(new Error("score: HTTP " + r.status))))
     .then((score) => {
       if (!score.errors || !score.errors.length) return;
+      root.classList.add("interactive");  // boxes shown (and SVG fallbacks hidden) before they are measured
       const t0 = score.stamps[0];
       const t = score.stamps.map((s) => s - t0);
       const dist = pathLength(score.ref_positions);
@@ -89,7 +93,6 @@
         });
       }
       topView("top-view", score.ref_positions, score.est_positions);
-      root.classList.add("interactive");
     })
     .catch((e) => { root.insertAdjacentHTML("afterbegin", '<p class="error">' + e.message + "</p>"); });
 })();
