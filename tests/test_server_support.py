@@ -48,9 +48,7 @@ class LiveServer:
         self.data.mkdir(parents=True, exist_ok=True)
         self.starts += 1
         log = open(self.data / f"server-{self.starts}.log", "wb")
-        # tests/ on the path: job kinds such as STEPS_KIND import this module, which imports `repo`
-        path = os.pathsep.join(filter(None, [str(REPO_ROOT / "tests"), os.environ.get("PYTHONPATH")]))
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": path, **self.env}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
         self.process = subprocess.Popen(
             [sys.executable, "-m", "lidarbench", "serve", "--host", "127.0.0.1", "--port", str(self.port),
              "--no-viewer", *self._args()],  # `--no-viewer` is serve's alone: `user add` rejects it
