@@ -11,6 +11,8 @@ from lidarbench.server.seed import DEMO_RUNS, demo_trajectory
 from test_server_support import LiveServer
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
+RANKS = ("rows => rows.map(r => r.dataset.method + r.dataset.sensor + r.dataset.user + '='"
+         " + r.cells[0].textContent.trim())")  # row identity = its rank
 ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",
         "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
@@ -111,6 +113,7 @@ def test_leaderboard_without_and_with_javascript(browser, server):
     page = browser.new_page()
     page.goto(server.url + "/leaderboard?sequence=Indoor06")
     url = page.url
+    ranks = page.eval_on_selector_all("#leaderboard tbody tr", RANKS)
     page.click("th[data-key=ape_std] a")
     page.click("th[data-key=ape_std] a")  # second click: descending, still without reloading
     stds = page.eval_on_selector_all("#leaderboard tbody tr", "rows => rows.map(r => r.dataset.ape_std)")
@@ -118,5 +121,6 @@ def test_leaderboard_without_and_with_javascript(browser, server):
     assert values == sorted(values, reverse=True)
     assert all(v for v in stds[: len(values)]) and not any(stds[len(values):])  # N/A last
     assert page.url != url and "order=desc" in page.url  # the address follows, for sharing
-    assert page.text_content("#leaderboard tbody tr:first-child td.rank") == "1"
+    after = page.eval_on_selector_all("#leaderboard tbody tr", RANKS)
+    assert sorted(after) == sorted(ranks) and after != ranks  # re-ordered; every row keeps its rank
     page.close()
