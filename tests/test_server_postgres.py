@@ -81,7 +81,7 @@ def test_api_smoke_on_postgresql(tmp_path, postgres_url):
         server.start()  # migrations run again at start and keep the data
         with server.client(user) as c:
             assert c.get(f"/api/submissions/{sid}").json()["method"] == "PgSLAM"
-            assert c.get("/leaderboard?sequence=Indoor06").text.count("PgSLAM") == 1
+            assert c.get("/leaderboard?sequence=Indoor06").text.count('data-method="pgslam"') == 1  # one row
     finally:
         server.stop()
     assert "Traceback" not in server.log()
