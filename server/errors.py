@@ -10,7 +10,8 @@ from lidarbench.pipeline.errors import LidarbenchError, UnknownNameError
 from lidarbench.pipeline.evaluation.errors import EvaluationError
 from lidarbench.server.jobs.store import JobStateError
 from lidarbench.server.scoring import NotScorable
-from lidarbench.server.submitting import FieldErrors, LimitExceeded, NotAllowed
+from lidarbench.server.submitting import DuplicateSubmission, FieldErrors, LimitExceeded, NotAllowed
+from lidarbench.server.templating import render
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
@@ -19,10 +20,7 @@ from starlette.requests import ClientDisconnect
 def _json(status: int, detail: str, errors: list[dict[str, object]] | None = None,
           request: Request | None = None, headers: dict[str, str] | None = None) -> Response:
     if request is not None and _wants_html(request):
-        from lidarbench.server.routers.pages import TEMPLATES
-
-        return TEMPLATES.TemplateResponse(request, "error.html", {"status": status, "detail": detail},
-                                          status_code=status, headers=headers)
+        return render(request, "error.html", status, headers, status=status, detail=detail)
     return JSONResponse({"detail": detail, "errors": errors or []}, status_code=status, headers=headers)
 
 
@@ -75,6 +73,12 @@ def _domain(request: Request, exc: Exception) -> Response:
     return _json(status_of(exc), str(exc), None, request, headers)
 
 
+def _duplicate(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, DuplicateSubmission)
+    return _json(409, str(exc), [{"field": "file", "message": str(exc), "submission_id": exc.submission_id,
+                                  "submission_url": exc.url}], request)
+
+
 def _http(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
     detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
@@ -101,3 +105,4 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(StarletteHTTPException, _http)
     app.add_exception_handler(PoolTimeout, _busy)
     app.add_exception_handler(ClientDisconnect, _gone)
+    app.add_exception_handler(DuplicateSubmission, _duplicate)

@@ -9,6 +9,9 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, field_validator
 
 Frame = Literal["sensor", "base_link"]
+Environment = Literal["indoor", "forest", "road"]
+Modality = Literal["spinning", "solid-state"]
+Order = Literal["asc", "desc"]
 
 # Unicode categories no name or link needs: control characters (NUL breaks PostgreSQL text, ESC starts terminal
 # escapes, CR/LF forge lines in logs and CSV exports), line/paragraph separators and lone surrogates (which
@@ -264,23 +267,53 @@ class UserOut(BaseModel):
     daily_limit: int
 
 
+def _blank_is_none(value: object) -> object:
+    return None if value == "" else value
+
+
+class LeaderboardParams(BaseModel):
+    """The leaderboard's query, shared by GET /api/leaderboard's types and the HTML page's plain GET form
+    (a form sends "" for "all", which means not given)."""
+
+    sequence: str = Field("overall", description="a sequence name, or 'overall'")
+    environment: Environment | None = None
+    modality: Modality | None = None
+    sort: str = "rank"
+    order: Order = "asc"
+    platform: str = Field("Intel PC", description="Table IV platform for the published resource figures")
+
+    @field_validator("environment", "modality", mode="before")
+    @classmethod
+    def _blank(cls, value: object) -> object:
+        return _blank_is_none(value)
+
+
 class LeaderboardRowOut(BaseModel):
     method: str
     sensor: str
     modality: str
     source: str = Field(description="'published' (the paper's Table III/IV) or 'submission'")
-    origin: str = Field(description="'published' (the paper's figures), 'measured' (run here by a baseline job; "
-                        "resources measured on this server's platform) or 'user' (uploaded; resources self-reported)")
+    origin: str = Field("user", description="where the figures come from: 'published' (the paper), 'user' "
+                        "(uploaded; resources self-reported) or 'measured' (run by lidarbench)")
+    rank: int | None = Field(None, description="stable rank; None when the row does not cover the benchmark set "
+                             "(overall) or diverged")
+    covered_label: str | None = Field(None, description="'n of N sequences' for an unranked overall row")
     user: str | None
     sequences: int
     diverged: int
+    low_coverage: bool = False
     ape_mean: float | None
     ape_std: float | None
     ape_rmse: float | None
+    rpe_mean: float | None = Field(None, description="RPE translation over 1 m of path (m)")
+    kitti_t_percent: float | None = Field(None, description="KITTI segment metric, translation (%)")
+    per_sequence: dict[str, float | None] = Field(default_factory=dict, description="overall: APE mean per "
+                                                  "sequence (null: diverged)")
     coverage: float | None
     cpu_percent: float | None
     ram_mb: float | None
     pose_rate_hz: float | None
+    resources_origin: str | None = Field(None, description="'published', 'self-reported' or 'measured'")
     platform: str | None
     submission_id: int | None
     page_url: str | None

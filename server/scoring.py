@@ -47,10 +47,14 @@ class Score:
     diverged_reason: str | None
     full: dict[str, Any]
     warnings: list[str]
+    rpe_mean: float | None = None
+    kitti_t_percent: float | None = None
+    fingerprint: str | None = None
+    copy_of_ground_truth: str | None = None  # why the upload reproduces the ground truth (guards), else None
 
     def apply_to(self, submission: Any) -> None:
         for name in ("format", "gt_file", "ape_mean", "ape_std", "ape_rmse", "coverage", "matched",
-                     "diverged", "diverged_reason"):
+                     "diverged", "diverged_reason", "rpe_mean", "kitti_t_percent", "fingerprint"):
             setattr(submission, name, getattr(self, name))
         submission.score_json = json.dumps(self.full, default=_json_default)
         submission.warnings_json = json.dumps(self.warnings)
@@ -99,9 +103,18 @@ def _orientation_error(finding: Finding) -> Finding:
 def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
     """Read, evaluate and summarise. Raises InputError (bad file), NotScorable, EvaluationError, ExtrinsicsError
     (a sensor the twin did not simulate)."""
+    from lidarbench.pipeline.benchmark.guards import fingerprint
+
     estimate, fmt, read_warnings = read_upload(upload)
     bench = catalog.benchmark(sequence)
-    scored = bench.score(catalog.manifest, bench.ground_truth.load(), estimate, upload.sensor, upload.frame)
+    reference = bench.ground_truth.load()
+    scored = bench.score(catalog.manifest, reference, estimate, upload.sensor, upload.frame)
+    config = bench.ape_config(catalog.manifest, upload.sensor, upload.frame)
+    full = scored.result.to_dict(arrays=True)
+    rpe = _rpe(reference, estimate, config)
+    full["rpe"] = rpe.to_dict(arrays=True) if rpe is not None else None
+    kitti = None if scored.diverged else _kitti(reference, estimate, config)
+    full["kitti"] = kitti.to_dict() if kitti is not None else None
     return Score(
         format=fmt,
         gt_file=bench.ground_truth.label,
@@ -112,13 +125,69 @@ def score_upload(catalog: Catalog, sequence: str, upload: Upload) -> Score:
         matched=scored.matched,
         diverged=scored.diverged,
         diverged_reason=scored.diverged_reason,
-        full=scored.result.to_dict(arrays=True),
+        full=full,
         warnings=read_warnings + scored.warnings,
+        rpe_mean=None if scored.diverged or rpe is None else _num(rpe.stats.get("mean")),
+        kitti_t_percent=_num(kitti.translation_percent) if kitti is not None else None,
+        fingerprint=fingerprint(estimate.stamps, estimate.positions, estimate.quaternions),
+        copy_of_ground_truth=None if bench.twin else _copy_reason(reference, estimate, scored.result, config,
+                                                                  bench.ground_truth.kind),
     )
+
+
+def _rpe(reference: Trajectory, estimate: Trajectory, config: Any) -> Any:
+    """RPE over pairs 1 m of path apart (as `lidarbench rpe --delta 1 --delta-unit m`); None when the path
+    is too short for one pair."""
+    from lidarbench.pipeline.evaluation import RpeConfig, evaluate_rpe
+    from lidarbench.pipeline.evaluation.errors import EvaluationError
+
+    rpe = RpeConfig(align=config.align, max_diff=config.max_diff, extrinsic=config.extrinsic,
+                    diverged_rule=config.diverged_rule, delta=1.0, delta_unit="m")
+    try:
+        return evaluate_rpe(reference, estimate, rpe)
+    except EvaluationError:
+        return None
+
+
+def _kitti(reference: Trajectory, estimate: Trajectory, config: Any) -> Any:
+    """The KITTI segment metric (100-800 m segments) under the same policy; None on a shorter path."""
+    from dataclasses import replace
+
+    from lidarbench.pipeline.evaluation import evaluate_ape
+
+    return evaluate_ape(reference, estimate, replace(config, kitti=True)).kitti
+
+
+def _copy_reason(reference: Trajectory, estimate: Trajectory, result: Any, config: Any, gt_kind: str) -> str | None:
+    """guards.copy_of_ground_truth on the score as submitted and, for a sensor-frame upload, as base_link (a
+    downloaded ground truth is in base_link). Not for digital twins: their truth is exact, so a good estimate
+    may legitimately approach zero error."""
+    from dataclasses import replace
+
+    from lidarbench.pipeline.benchmark.guards import copy_of_ground_truth
+    from lidarbench.pipeline.evaluation import evaluate_ape
+    from lidarbench.pipeline.evaluation.errors import EvaluationError
+
+    rmses = [result.rmse_trans]
+    if config.extrinsic is not None:
+        try:
+            rmses.append(evaluate_ape(reference, estimate, replace(config, extrinsic=None)).rmse_trans)
+        except EvaluationError:
+            pass
+    verdict = copy_of_ground_truth(rmses, estimate.stamps, reference.stamps, gt_kind)
+    return verdict.reason if verdict else None
 
 
 def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+def _num(value: object) -> float | None:
+    try:
+        out = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+    return out if np.isfinite(out) else None
 
 
 def _json_default(value: object) -> object:
