@@ -18,7 +18,7 @@ import pytest
 from lidarbench.pipeline.manifest import load_manifest
 from lidarbench.server.scoring import load_ground_truth
 from lidarbench.server.seed import DEMO_RUNS, DemoRun, demo_trajectory
-from test_server_support import LiveServer, upload, wait_job
+from test_server_support import LiveServer, upload, variant, wait_job
 
 HIDDEN = "Indoor07"
 LIMIT = 20
@@ -85,7 +85,7 @@ def test_a_stored_diverged_run_with_nulls_and_huge_values_still_renders(server, 
     """A row as the server stored it before the magnitude check: diverged, null per-pose errors, NaN
     statistics, a 1e300 position. Its pages and API answers must work."""
     with server.client(tokens["alice"]) as c:
-        sid = upload(c, indoor06, method="OldDiverged").json()["id"]
+        sid = upload(c, variant(indoor06, 300), method="OldDiverged").json()["id"]
     with db(server) as con:
         score = json.loads(con.execute("SELECT score_json FROM submissions WHERE id=?", (sid,)).fetchone()[0])
         score["errors"] = [None] * len(score["errors"])
@@ -112,7 +112,7 @@ def concurrent_uploads(server, token: str, text: str, n: int) -> list[httpx.Resp
     def one(i: int) -> None:
         with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=300) as c:
             barrier.wait()
-            out[i] = upload(c, text, f"run{i}.tum", method=f"Burst{i}")
+            out[i] = upload(c, variant(text, 100 + i), f"run{i}.tum", method=f"Burst{i}")  # not duplicates
 
     threads = [threading.Thread(target=one, args=(i,)) for i in range(n)]
     for t in threads:
@@ -143,7 +143,7 @@ def test_thirty_concurrent_uploads_against_a_limit_of_twenty_on_sqlite(server, t
 
 def test_admins_have_a_daily_limit_too(server, tokens, indoor06):
     with server.client(tokens["admin"]) as c:
-        codes = [upload(c, indoor06, method=f"Admin{i}").status_code for i in range(4)]
+        codes = [upload(c, variant(indoor06, 200 + i), method=f"Admin{i}").status_code for i in range(4)]
         assert c.get("/api/users/me").json()["daily_limit"] == 3
     assert codes == [201, 201, 201, 429]
 
@@ -254,7 +254,7 @@ def test_the_cookie_is_secure_behind_https(server, tokens):
 
 def test_cookie_authenticated_changes_need_this_servers_origin(server, tokens, indoor06):
     with server.client(tokens["alice"]) as alice:
-        sid = upload(alice, indoor06, method="OriginTest").json()["id"]
+        sid = upload(alice, variant(indoor06, 400), method="OriginTest").json()["id"]
     viewer = server.url.rsplit(":", 1)[0] + ":8080"  # the viewer: same host, another port (same-site)
     with httpx.Client(base_url=server.url) as c:
         assert c.post("/login", data={"token": tokens["alice"]}).status_code == 303

@@ -23,6 +23,16 @@ ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-
 GOOD = DemoRun("Indoor06", "OneShot", "OS0", 0.002, 0.0002, 0.008, 0.004, 40.0, 200.0, 10.0)
 
 
+def log_in(context, server, token: str) -> None:
+    """Through the login form: the cookie holds a server-side session, never the token itself."""
+    page = context.new_page()
+    page.goto(server.url + "/login")
+    page.fill("input[name=token]", token)
+    with page.expect_navigation():
+        page.click("form button[type=submit], form input[type=submit]")
+    page.close()
+
+
 @pytest.fixture(scope="module")
 def browser():
     sync_api = pytest.importorskip("playwright.sync_api")
@@ -170,7 +180,7 @@ def test_filters_apply_on_change(browser, server):
 
 def test_running_job_updates_in_place_without_losing_the_form(browser, server, tokens):
     context = browser.new_context()
-    context.add_cookies([{"name": "lidarbench_token", "value": tokens["root"], "url": server.url}])
+    log_in(context, server, tokens["root"])
     page = context.new_page()
     with server.client(tokens["root"]) as c:
         first = c.post("/api/jobs", json={"kind": "steps", "sequence": "Indoor06",
@@ -200,7 +210,7 @@ def test_running_job_updates_in_place_without_losing_the_form(browser, server, t
 
 def test_job_with_missing_inputs_is_refused_on_the_form(browser, server, tokens):
     context = browser.new_context()
-    context.add_cookies([{"name": "lidarbench_token", "value": tokens["root"], "url": server.url}])
+    log_in(context, server, tokens["root"])
     page = context.new_page()
     page.goto(server.url + "/jobs")
     page.select_option("#start-build-map select[name=sequence]", "Indoor06")
@@ -209,11 +219,12 @@ def test_job_with_missing_inputs_is_refused_on_the_form(browser, server, tokens)
     assert response.value.status == 422
     assert "has none" in page.text_content("#job-error") and "bag" in page.text_content("#job-error")
     context.close()
-    page = browser.new_page()  # a non-admin is told who starts jobs
-    page.context.add_cookies([{"name": "lidarbench_token", "value": tokens["bob"], "url": server.url}])
+    context = browser.new_context()  # a non-admin is told who starts jobs
+    log_in(context, server, tokens["bob"])
+    page = context.new_page()
     page.goto(server.url + "/jobs")
     assert "root" in page.text_content("#who-starts") and page.locator("form.job-form").count() == 0
-    page.close()
+    context.close()
 
 
 def test_docs_and_redoc_render_with_the_network_blocked(browser, server):
@@ -257,7 +268,7 @@ def test_screenshots(browser, server, tokens):
     Path(target).mkdir(parents=True, exist_ok=True)
     for width, height in ((1280, 900), (390, 844)):
         context = browser.new_context(viewport={"width": width, "height": height})
-        context.add_cookies([{"name": "lidarbench_token", "value": tokens["root"], "url": server.url}])
+        log_in(context, server, tokens["root"])
         page = context.new_page()
         for name, path in pages.items():
             page.goto(server.url + path)

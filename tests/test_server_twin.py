@@ -256,7 +256,7 @@ def test_a_hidden_twin_reveals_no_seed_config_pose_count_or_time_span(setup):
                                    f"/submissions/{setup['sub']['id']}", f"/api/submissions/{setup['sub']['id']}")}
             # the listings: the twin's entry (the Indoor06 folder holds a copy of the run, as its local data)
             bodies["listing"] = str(next(x for x in anon.get("/api/sequences").json() if x["name"] == TWIN))
-            bodies["page"] = next(row for row in anon.get("/sequences").text.split("<tr>") if f">{TWIN}<" in row)
+            bodies["page"] = next(row for row in anon.get("/sequences").text.split("<tr") if f">{TWIN}<" in row)
             rejected = upload(owner, late, "late.tum", sequence=TWIN, method="Late")
             one = anon.get(f"/api/sequences/{TWIN}").json()
             full = admin.get(f"/api/sequences/{TWIN}").json()
