@@ -22,11 +22,12 @@ from viewer_support import open_tab, until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 SEQ = "Twin01"
+OTHER = "Twin02"  # a second, shorter twin to switch to
 
 
-def _simulate(out: Path) -> None:
-    subprocess.run([sys.executable, "-m", "lidarbench", "simulate", "--scene", "indoor_lab", "--duration", "3",
-                    "--seed", "1", "--resolution", "1024x10", "--sensors", "OS0,OS1,Velo,Avia", "--out", str(out)],
+def _simulate(out: Path, *args: str) -> None:
+    args = args or ("--duration", "3", "--seed", "1", "--resolution", "1024x10", "--sensors", "OS0,OS1,Velo,Avia")
+    subprocess.run([sys.executable, "-m", "lidarbench", "simulate", "--scene", "indoor_lab", *args, "--out", str(out)],
                    check=True, capture_output=True)
 
 
@@ -76,8 +77,8 @@ def _write_camera_bag(seq_dir: Path) -> None:
             bag.image("T265", "fisheye1_image", t, rng.integers(0, 255, (80, 80), dtype=np.uint8), "mono8")
 
 
-def _make_db(url: str, gt: Trajectory) -> list[int]:
-    """Two submissions in the server's own schema (migrations of server/), stored as raw uploads."""
+def _make_db(url: str, gt: Trajectory, sequence: str = SEQ, count: int = 2) -> list[int]:
+    """Submissions in the server's own schema (migrations of server/), stored as raw uploads."""
     from lidarbench.server.db import prepare
     from lidarbench.server.models import Submission, User
 
@@ -85,14 +86,14 @@ def _make_db(url: str, gt: Trajectory) -> list[int]:
     rng = np.random.default_rng(3)
     ids = []
     with session_factory() as db:
-        user = User(name="alice", token_hash="0" * 64)
+        user = User(name=f"alice-{sequence}", token_hash=sequence.ljust(64, "0")[:64])
         db.add(user)
         db.flush()
-        for n, noise in enumerate((0.02, 0.10)):
+        for n, noise in enumerate((0.02, 0.10, 0.05, 0.15, 0.03)[:count]):
             est = Trajectory(gt.stamps, gt.positions + rng.normal(0, noise, gt.positions.shape) + [1.0, -2.0, 0.5],
                              gt.quaternions)
             raw = format_trajectory(est, "tum").encode()
-            sub = Submission(user_id=user.id, sequence=SEQ, method=f"method{n}", sensor="OS0", frame="base_link",
+            sub = Submission(user_id=user.id, sequence=sequence, method=f"method{n}", sensor="OS0", frame="base_link",
                              filename=f"est{n}.tum", format="tum", raw=raw, raw_sha256="0" * 64, status="scored")
             db.add(sub)
             db.flush()
@@ -109,12 +110,17 @@ def world(tmp_path_factory):
     truth = read_trajectory(next(seq_dir.glob("*.base_link.tum"))).trajectory
     _write_map(seq_dir, truth)
     _write_camera_bag(data / "sequences" / "Cams01")
+    other = data / "sequences" / OTHER
+    _simulate(other, "--duration", "1.5", "--seed", "4", "--resolution", "512x10", "--sensors", "OS0")
+    other_truth = read_trajectory(next(other.glob("*.base_link.tum"))).trajectory
+    _write_map(other, other_truth)
     url = f"sqlite:///{data / 'lidarbench.db'}"
     ids = _make_db(url, truth)
+    other_ids = _make_db(url, other_truth, OTHER, count=1)
     settings = ViewerSettings(data_dir=data, db_url=url, port=0, leaderboard_url="http://127.0.0.1:1/leaderboard")
     app = ViewerApp(settings)
     with chromium() as browser:
-        yield {"app": app, "browser": browser, "ids": ids, "data": data}
+        yield {"app": app, "browser": browser, "ids": ids, "other_ids": other_ids, "data": data}
     app.stop()
 
 
@@ -317,3 +323,35 @@ def test_two_tabs_keep_their_own_time_and_camera(world):
     page_b.close()
     until(lambda: a.client.client_id not in app.sessions and b.client.client_id not in app.sessions,
            what="sessions closed with their tabs")
+
+
+def test_a_sequence_switch_resets_every_view(world):
+    """After switching sequence the IMU plot, the map and the comparison list all show the new one
+    (the IMU plot used to keep the first sequence's series)."""
+    app = world["app"]
+    page, s = open_tab(world, viewer_link(app.url, SEQ))
+    browse, map_view, compare = s.views["Browse"], s.views["Map"], s.views["Compare"]
+    s.seek(s.clock.start + 2.0)
+    until(lambda: browse.imu_plot is not None and len(browse.imu_plot.data[0]) > 50, what="first IMU plot")
+    s.show_view("Map")
+    until(lambda: map_view.shown, what="first map")
+    assert set(compare.candidates) == {f"sub:{i}" for i in world["ids"]}
+
+    s.sequence_dropdown.value = OTHER
+    until(lambda: s.context.files.name == OTHER and s._loaded.is_set(), what=f"tab on {OTHER}")
+    until(lambda: map_view.shown and map_view.levels is not None, what="the new map")
+    assert map_view.levels.path.parent.name == OTHER
+    assert set(compare.candidates) == {f"sub:{i}" for i in world["other_ids"]}
+    s.show_view("Browse")
+    assert set(browse.toggles) == {"OS0"}
+    s.seek(s.clock.start + 1.2)
+    series = s.context.source.imu("OS0")
+
+    def plot_is_the_new_series() -> bool:
+        t = s.clock.t
+        lo, hi = np.searchsorted(series.stamps, [t - 10.0, t])
+        data = browse.imu_plot.data if browse.imu_plot is not None else ((),)
+        return len(data[0]) == hi - lo and np.allclose(data[1], series.gyro[lo:hi, 0])
+
+    until(plot_is_the_new_series, what=f"the IMU plot of {OTHER}")
+    page.close()

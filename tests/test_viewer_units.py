@@ -47,6 +47,14 @@ def test_link_round_trip_through_the_websocket_path():
     assert viewer_link("http://h:1") == "http://h:1/"
 
 
+def test_the_websocket_link_read_from_the_pages_query():
+    """client_link.page_query reads the page's query string: the websocket form arrives as that."""
+    from urllib.parse import urlsplit
+
+    link = viewer_link("http://h:8080/", "Indoor 06", [3, 5], view="Compare")
+    assert parse_selection("?" + urlsplit(link).query) == Selection("Indoor 06", (3, 5), "Compare")
+
+
 def test_parse_selection_plain_query_and_junk():
     assert parse_selection("?sequence=Road03&submission=7,x,7&view=Map") == Selection("Road03", (7,), "Map")
     assert parse_selection("") == Selection()

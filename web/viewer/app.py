@@ -7,48 +7,24 @@ from __future__ import annotations
 
 import threading
 import time
-import uuid
 from pathlib import Path
 from typing import Any
 
 import viser
 from lidarbench.pipeline.manifest import Manifest, load_manifest
+from lidarbench.web.viewer.browser import BrowserView
+from lidarbench.web.viewer.calibration_view import CalibrationView
+from lidarbench.web.viewer.client_link import page_query
+from lidarbench.web.viewer.compare_view import CompareView
 from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_sets
 from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
 from lidarbench.web.viewer.links import Selection, parse_selection
-from lidarbench.web.viewer.map_view import MapCache
+from lidarbench.web.viewer.map_view import MapCache, MapLevels, MapView
 from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, step_stamp
 
 VIEWS = ("Browse", "Calibration", "Map", "Compare")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
 HIDDEN_POLL_S = 3.0  # an admin may hide or show a sequence's ground truth while a tab shows it
-
-
-def _request_path(server: viser.ViserServer, client_id: int) -> str:
-    """The websocket request path of a client (carries the link's selection, see links.py)."""
-    ws = getattr(server, "_websock_server", None)
-    conn = getattr(ws, "_live_connections", {}).get(client_id) if ws is not None else None
-    request = getattr(conn, "request", None)
-    return str(getattr(request, "path", "") or "")
-
-
-def _page_query(client: viser.ClientHandle, timeout: float = 3.0) -> str:
-    """The page's own query string (`?sequence=...&submission=...`), read in the browser: viser
-    drops it from the websocket URL. A line of JavaScript copies it into a one-off localStorage key
-    under viser's user prefix, then the server reads that key back. "" when the browser does not
-    answer (the user then picks in the panel)."""
-    from viser import _messages
-
-    key = f"lidarbench-query-{uuid.uuid4().hex}"
-    source = f"try {{ localStorage.setItem('viser-user:{key}', window.location.search); }} catch (e) {{}}"
-    try:
-        client._websock_connection.queue_message(_messages.RunJavascriptMessage(source=source))
-        client.flush()
-        value = client.local_storage.get_item(key, timeout=timeout)
-        client.local_storage.remove_item(key)
-    except (AttributeError, RuntimeError, TimeoutError):
-        return ""
-    return value or ""
 
 
 def read_ground_truth(path: Path) -> Any:
@@ -58,14 +34,9 @@ def read_ground_truth(path: Path) -> Any:
 
 
 class ClientSession:
-    """One browser tab: GUI, scene, clock and the views."""
+    """One browser tab: GUI, scene, clock and the views (the views' host, see host.ViewHost)."""
 
     def __init__(self, app: ViewerApp, client: viser.ClientHandle, selection: Selection) -> None:
-        from lidarbench.web.viewer.browser import BrowserView
-        from lidarbench.web.viewer.calibration_view import CalibrationView
-        from lidarbench.web.viewer.compare_view import CompareView
-        from lidarbench.web.viewer.map_view import MapView
-
         self.app, self.client, self.selection = app, client, selection
         self.lock = threading.RLock()
         self.clock = Clock(0.0, 0.0)
@@ -321,6 +292,15 @@ class ClientSession:
             parts.append("<br><span style='color:#e95'>" + "<br>".join(ctx.errors[-3:]) + "</span>")
         self.status.content = " · ".join(parts[:2]) + "".join(parts[2:])
 
+    def request_render(self) -> None:
+        """A view's control changed: render the active view again on the next tick."""
+        with self.lock:
+            self._dirty = True
+        self._wake.set()
+
+    def map_levels(self, path: Path) -> MapLevels:
+        return self.app.maps.get(path)
+
     def render_now(self) -> None:
         """Render the active view at the current time synchronously (tests, bench)."""
         with self.lock:
@@ -378,9 +358,7 @@ class ViewerApp:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         if self._stopped:
             return
-        selection = parse_selection(_request_path(self.server, client.client_id))
-        if selection == Selection():
-            selection = parse_selection(_page_query(client))
+        selection = parse_selection(page_query(client))
         session = ClientSession(self, client, selection)
         with self._lock:
             stopped = self._stopped

@@ -10,6 +10,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
+from lidarbench.web.viewer.host import ViewHost
 from lidarbench.web.viewer.playback import (
     COLOUR_MODES,
     DEFAULT_POINT_BUDGET,
@@ -61,8 +62,8 @@ class BrowserView(View):
     title = "Browse"
     root_name = "/browse"
 
-    def __init__(self, session: Any) -> None:
-        super().__init__(session)
+    def __init__(self, host: ViewHost) -> None:
+        super().__init__(host)
         self.cache = FrameCache()
         self.sampler = Downsampler()
         self.toggles: dict[str, Any] = {}
@@ -73,6 +74,7 @@ class BrowserView(View):
         self._rendered: dict[str, tuple] = {}
         self._imu: dict[str, ImuSeries | None] = {}
         self._imu_loading: set[str] = set()
+        self._generation = 0  # bumped per sequence: a loader of the previous one must not store its series
         self.imu_plot: Any = None
         self.frames_sent = 0
         self.points_sent = 0
@@ -83,16 +85,25 @@ class BrowserView(View):
 
     # --- GUI ---------------------------------------------------------------------------------------
 
-    def build_gui(self) -> None:
-        gui, ctx = self.client.gui, self.ctx
-        assert ctx is not None
+    def reset(self) -> None:
+        self._generation += 1
         self.toggles.clear()
         self.images.clear()
         self._rendered.clear()
         self._image_stamps.clear()
         self.cache.clear()
+        self._imu.clear()
+        self._imu_loading.clear()
+        self.imu_plot = None
+        self._last_images = self._last_plot = 0.0
         with self._pending_lock:
+            for future in self._pending.values():
+                future.cancel()
             self._pending.clear()
+
+    def build_gui(self) -> None:
+        gui, ctx = self.client.gui, self.ctx
+        assert ctx is not None
         lidars = ctx.source.lidars() if ctx.source is not None else []
         if not lidars:
             gui.add_html("<i>No bag for this sequence: nothing to play back.</i>")
@@ -145,8 +156,7 @@ class BrowserView(View):
 
     def _mark(self) -> None:
         self._rendered.clear()
-        self.session._dirty = True
-        self.session._wake.set()
+        self.mark()
 
     def build_scene(self) -> None:
         scene = self.client.scene
@@ -158,7 +168,7 @@ class BrowserView(View):
 
     def frame_camera(self) -> None:
         if self.ctx is not None and self.ctx.track is not None:
-            self.look(self.ctx.track.pose(self.session.clock.t)[:3, 3], 14.0)
+            self.look(self.ctx.track.pose(self.host.clock.t)[:3, 3], 14.0)
 
     # --- rendering -----------------------------------------------------------------------------------
 
@@ -190,7 +200,7 @@ class BrowserView(View):
 
     def _prefetch_next(self, key: str, t: float, budget: int | None) -> None:
         ctx = self.ctx
-        if ctx is None or ctx.source is None or not self.session.clock.playing:
+        if ctx is None or ctx.source is None or not self.host.clock.playing:
             return
         stamps = ctx.source.stamps(key)
         i = int(np.searchsorted(stamps, t, side="right"))
@@ -300,14 +310,16 @@ class BrowserView(View):
             return self._imu[key]
         if key not in self._imu_loading and self.ctx is not None and self.ctx.source is not None:
             self._imu_loading.add(key)
-            source = self.ctx.source
+            source, generation = self.ctx.source, self._generation
 
             def load() -> None:
                 try:
-                    self._imu[key] = source.imu(key)
+                    series = source.imu(key)
                 except Exception:
-                    self._imu[key] = None
-                self._mark()
+                    series = None
+                if generation == self._generation:  # still the sequence it was loaded for
+                    self._imu[key] = series
+                    self._mark()
 
             threading.Thread(target=load, daemon=True).start()
         return None

@@ -4,9 +4,9 @@ switch between extrinsic sets and the residual figures of each."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+from lidarbench.web.viewer.host import ViewHost
 from lidarbench.web.viewer.playback import Downsampler, prepare_cloud, sensor_colour
 from lidarbench.web.viewer.view import View
 from scipy.spatial import cKDTree
@@ -46,11 +46,15 @@ class CalibrationView(View):
     title = "Calibration"
     root_name = "/calib"
 
-    def __init__(self, session: Any) -> None:
-        super().__init__(session)
+    def __init__(self, host: ViewHost) -> None:
+        super().__init__(host)
         self.sampler = Downsampler(seed=7)
         self._rendered: tuple | None = None
         self.residuals: dict[str, LiveResidual] = {}
+
+    def reset(self) -> None:
+        self._rendered = None
+        self.residuals = {}
 
     def build_gui(self) -> None:
         gui, ctx = self.client.gui, self.ctx
@@ -63,12 +67,10 @@ class CalibrationView(View):
         self.table = gui.add_html("")
         for h in (self.kind, self.point_size):
             h.on_update(lambda _: self._mark())
-        self._rendered = None
 
     def _mark(self) -> None:
         self._rendered = None
-        self.session._dirty = True
-        self.session._wake.set()
+        self.mark()
 
     def frame_camera(self) -> None:
         self.look(np.zeros(3), 8.0)

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 from lidarbench.web.viewer.context import HIDDEN_LABEL
+from lidarbench.web.viewer.host import ViewHost
 from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
 from lidarbench.web.viewer.view import View
 
@@ -114,8 +115,8 @@ class CompareView(View):
     title = "Compare"
     root_name = "/compare"
 
-    def __init__(self, session: Any) -> None:
-        super().__init__(session)
+    def __init__(self, host: ViewHost) -> None:
+        super().__init__(host)
         self.checks: dict[str, Any] = {}
         self.candidates: dict[str, Candidate] = {}
         self.overlays: dict[str, Overlay] = {}
@@ -140,12 +141,16 @@ class CompareView(View):
                 for i, (label, path) in enumerate(ctx.settings.trajectories)]
         return out
 
+    def reset(self) -> None:
+        self.checks.clear()
+        self.candidates.clear()
+        self.overlays = {}
+        self._drawn = self._plot_state = None
+        self.plot = None
+
     def build_gui(self) -> None:
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
-        self.checks.clear()
-        self.overlays.clear()
-        self._drawn = self._plot_state = None
         self.hidden = ctx.gt_hidden
         if self.hidden:
             gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b><br><i>Only the leaderboard's scores are "
@@ -178,8 +183,7 @@ class CompareView(View):
 
     def _mark(self) -> None:
         self._drawn = None
-        self.session._dirty = True
-        self.session._wake.set()
+        self.mark()
 
     def frame_camera(self) -> None:
         ctx = self.ctx
@@ -245,8 +249,8 @@ class CompareView(View):
         rendered = False
         if state != self._drawn:
             # The selection changed: read the setting again first, so that nothing is computed
-            # against a ground truth an admin has just hidden (the session reloads the sequence).
-            if self.session.recheck_hidden():
+            # against a ground truth an admin has just hidden (the host reloads the sequence).
+            if self.host.recheck_hidden():
                 return False
             first = self._drawn is None or not self.overlays
             overlays = self._refresh_overlays()
@@ -270,7 +274,7 @@ class CompareView(View):
             return
         stamps = [o.stamps for o in self.overlays.values() if len(o.stamps)]
         if stamps:
-            self.session.fit_time_range(min(float(s[0]) for s in stamps), max(float(s[-1]) for s in stamps))
+            self.host.fit_time_range(min(float(s[0]) for s in stamps), max(float(s[-1]) for s in stamps))
 
     def _draw(self, overlays: dict[str, Overlay]) -> None:
         ctx = self.ctx
@@ -327,7 +331,7 @@ class CompareView(View):
         ctx = self.ctx
         if self.plot is None or ctx is None:
             return
-        clock = self.session.clock
+        clock = self.host.clock
         state = (round(t, 1), len(self.overlays), self._drawn)
         if state == self._plot_state:
             return

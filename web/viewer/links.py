@@ -5,10 +5,10 @@ Two link forms open the viewer on a selection:
     http://HOST:PORT/?sequence=Indoor06&submission=3,5&view=Compare        (plain query)
     http://HOST:PORT/?websocket=ws://HOST:PORT/sequence=Indoor06/submission=3,5
 
-viser's page opens its websocket on the page URL *without* the query string, so the plain form
-is read back from the browser after connecting (app._page_query); the second form carries the
-selection in the websocket path itself (viser's own `?websocket=` parameter) and needs no round
-trip. `parse_selection` reads either."""
+viser tells the server nothing about the page a tab was opened on, so the page's query string is
+read back from the browser after connecting (client_link.page_query); the second form (viser's own
+`?websocket=` parameter) keeps the selection in the websocket URL, which the page's query carries
+too. `parse_selection` reads either."""
 
 from __future__ import annotations
 
@@ -54,7 +54,11 @@ def parse_selection(request_path: str) -> Selection:
     subs: list[int] = []
     for key, value in pairs:
         key, value = unquote(key).lower(), unquote(value)
-        if key in ("submission", "submissions"):
+        if key == "websocket":  # the second link form, read from the page's query string
+            inner = parse_selection(urlsplit(value).path)
+            values.update({k: v for k, v in (("sequence", inner.sequence), ("view", inner.view)) if v})
+            subs += list(inner.submissions)
+        elif key in ("submission", "submissions"):
             subs += [int(v) for v in value.split(",") if v.strip().isdigit()]
         else:
             values[key] = value

@@ -7,10 +7,10 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from lidarbench.web.viewer.context import HIDDEN_LABEL
+from lidarbench.web.viewer.host import ViewHost
 from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
 from lidarbench.web.viewer.view import View
 from scipy.spatial.transform import Rotation
@@ -161,12 +161,17 @@ class MapView(View):
     title = "Map"
     root_name = "/map"
 
-    def __init__(self, session: Any) -> None:
-        super().__init__(session)
+    def __init__(self, host: ViewHost) -> None:
+        super().__init__(host)
         self.levels: MapLevels | None = None
         self.shown: dict[Tile, int] = {}
         self._size: float | None = None
         self.client.camera.on_update(lambda _: self._camera_moved())
+
+    def reset(self) -> None:
+        self.shown = {}
+        self._size = None
+        self.levels = None
 
     def build_gui(self) -> None:
         gui, ctx = self.client.gui, self.ctx
@@ -181,18 +186,14 @@ class MapView(View):
             gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b>")
         for h in (self.budget, self.auto_lod, self.point_size, self.show_gt):
             h.on_update(lambda _: self._mark())
-        self.shown = {}
-        self._size = None
-        self.levels = None
         if ctx.files.map is not None:
             try:
-                self.levels = self.session.app.maps.get(Path(ctx.files.map))
+                self.levels = self.host.map_levels(Path(ctx.files.map))
             except (OSError, ValueError) as exc:
                 ctx.errors.append(str(exc))
 
     def _mark(self) -> None:
-        self.session._dirty = True
-        self.session._wake.set()
+        self.mark()
 
     def _camera_moved(self) -> None:
         if self.active and self.levels is not None and self.auto_lod.value and self._plan() != self.shown:

@@ -2,25 +2,24 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from lidarbench.web.viewer.context import ViewContext
-
-if TYPE_CHECKING:
-    from lidarbench.web.viewer.app import ClientSession
+from lidarbench.web.viewer.host import ViewHost
 
 
 class View:
-    """Subclasses fill `build_gui`, `build_scene`, `update`; nodes live under /<root>/ and are kept in
-    `self.nodes` by name (tests read them)."""
+    """Subclasses fill `reset`, `build_gui`, `build_scene`, `update`; nodes live under /<root>/ and
+    are kept in `self.nodes` by name (tests read them). A view reaches its tab only through
+    `self.host` (host.ViewHost)."""
 
     title = "view"
     root_name = "/view"
 
-    def __init__(self, session: ClientSession) -> None:
-        self.session = session
-        self.client = session.client
+    def __init__(self, host: ViewHost) -> None:
+        self.host = host
+        self.client = host.client
         self.ctx: ViewContext | None = None
         self.folder: Any = None
         self.root: Any = None
@@ -28,7 +27,9 @@ class View:
         self.active = False
 
     def load(self, ctx: ViewContext) -> None:
+        """Show a (new) sequence: everything of the previous one is dropped first."""
         self.close()
+        self.reset()
         self.ctx = ctx
         order = {"Browse": 10, "Calibration": 11, "Map": 12, "Compare": 13}.get(self.title, 20)
         self.folder = self.client.gui.add_folder(self.title, order=order, visible=False)
@@ -36,6 +37,14 @@ class View:
         with self.folder:
             self.build_gui()
         self.build_scene()
+
+    def reset(self) -> None:
+        """Forget every per-sequence state (caches, loaded series, what was drawn)."""
+        return None
+
+    def mark(self) -> None:
+        """A control of this view changed: ask the host for a render."""
+        self.host.request_render()
 
     def build_gui(self) -> None:
         return None
