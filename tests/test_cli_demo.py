@@ -72,6 +72,8 @@ def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path) 
         subs = httpx.get(f"http://127.0.0.1:{port}/api/leaderboard", params={"sequence": "Indoor06"}).json()
         assert subs, "demo submissions are scored and ranked"
         assert "API token: lb_" in out
+        # A 3 s twin has no still period for Algorithm 1: the demo says so and serves on without a map.
+        assert "demo map: not built" in out and "no still period" in out
     finally:
         _stop(proc)
     assert list((data / "sequences" / "Twin-IndoorLab").glob("*.bag"))

@@ -89,11 +89,13 @@ def _make_db(url: str, gt: Trajectory, sequence: str = SEQ, count: int = 2) -> l
         user = User(name=f"alice-{sequence}", token_hash=sequence.ljust(64, "0")[:64])
         db.add(user)
         db.flush()
+        sensors = ("OS0", "OS0", "OS1", "Velo", "Avia")
         for n, noise in enumerate((0.02, 0.10, 0.05, 0.15, 0.03)[:count]):
             est = Trajectory(gt.stamps, gt.positions + rng.normal(0, noise, gt.positions.shape) + [1.0, -2.0, 0.5],
                              gt.quaternions)
             raw = format_trajectory(est, "tum").encode()
-            sub = Submission(user_id=user.id, sequence=sequence, method=f"method{n}", sensor="OS0", frame="base_link",
+            sub = Submission(user_id=user.id, sequence=sequence, method=f"method{n}", sensor=sensors[n],
+                             frame="base_link",
                              filename=f"est{n}.tum", format="tum", raw=raw, raw_sha256="0" * 64, status="scored")
             db.add(sub)
             db.flush()
@@ -115,12 +117,13 @@ def world(tmp_path_factory):
     other_truth = read_trajectory(next(other.glob("*.base_link.tum"))).trajectory
     _write_map(other, other_truth)
     url = f"sqlite:///{data / 'lidarbench.db'}"
-    ids = _make_db(url, truth)
+    ids = _make_db(url, truth, count=4)
     other_ids = _make_db(url, other_truth, OTHER, count=1)
     settings = ViewerSettings(data_dir=data, db_url=url, port=0, leaderboard_url="http://127.0.0.1:1/leaderboard")
     app = ViewerApp(settings)
     with chromium() as browser:
-        yield {"app": app, "browser": browser, "ids": ids, "other_ids": other_ids, "data": data}
+        yield {"app": app, "browser": browser, "ids": ids[:2], "more_ids": ids[2:], "other_ids": other_ids,
+               "data": data}
     app.stop()
 
 
@@ -275,7 +278,38 @@ def test_compare_view_from_a_leaderboard_link(world, tmp_path):
     view.by_error.value = True
     until(lambda: view._drawn is not None and view._drawn[2], what="colour by error")
     assert len(np.unique(view.nodes[f"est/sub:{ids[1]}"].colors.reshape(-1, 3), axis=0)) > 5
+    assert "APE (all runs)" in view.legend.content  # the colour bar of the shared mapping
+    view.error_scale.value = "per run"
+    until(lambda: view.legend.content.count("APE of #") == 2, what="a colour bar per run")
     _not_blank(page, tmp_path / "compare.png")
+    page.close()
+
+
+def test_compare_gives_n_runs_n_colours_and_labels(world):
+    """Each run keeps a colour no other run has (a kept overlay and a newly chosen one used to
+    share one) and a label with its method, sensor and leaderboard score."""
+    app, ids = world["app"], world["ids"] + world["more_ids"]
+    page, s = open_tab(world, viewer_link(app.url, SEQ, ids[:2], view="Compare"))
+    view = s.views["Compare"]
+    until(lambda: len(view.overlays) == 2, what="two runs")
+    view.checks[f"sub:{ids[0]}"].value = False
+    view.checks[f"sub:{ids[2]}"].value = True
+    until(lambda: set(view.overlays) == {f"sub:{ids[1]}", f"sub:{ids[2]}"}, what="one run swapped")
+    assert len({o.colour for o in view.overlays.values()}) == 2
+    for key in view.checks:
+        view.checks[key].value = True
+    until(lambda: len(view.overlays) == len(ids), what="every run")
+    overlays = list(view.overlays.values())
+    assert len({o.colour for o in overlays}) == len(ids)
+    assert len({tuple(np.asarray(view.nodes[f"est/{k}"].colors).reshape(-1)[:3]) for k in view.overlays}) == len(ids)
+    labels = [o.candidate.label for o in overlays]
+    assert len(set(labels)) == len(ids)
+    sensors = dict(zip(ids, ("OS0", "OS0", "OS1", "Velo"), strict=True))
+    for key, o in view.overlays.items():
+        label, sensor = o.candidate.label, sensors[int(key.split(":")[1])]
+        assert f"· {sensor} ·" in label and "method" in label and ("m" in label.rsplit("·", 1)[1] or "N/A" in label)
+        assert "(alice" not in label or label.count("(") == 1
+    assert all(label in view.legend.content for label in labels)
     page.close()
 
 
@@ -335,7 +369,7 @@ def test_a_sequence_switch_resets_every_view(world):
     until(lambda: browse.imu_plot is not None and len(browse.imu_plot.data[0]) > 50, what="first IMU plot")
     s.show_view("Map")
     until(lambda: map_view.shown, what="first map")
-    assert set(compare.candidates) == {f"sub:{i}" for i in world["ids"]}
+    assert set(compare.candidates) == {f"sub:{i}" for i in world["ids"] + world["more_ids"]}
 
     s.sequence_dropdown.value = OTHER
     until(lambda: s.context.files.name == OTHER and s._loaded.is_set(), what=f"tab on {OTHER}")
@@ -354,4 +388,35 @@ def test_a_sequence_switch_resets_every_view(world):
         return len(data[0]) == hi - lo and np.allclose(data[1], series.gyro[lo:hi, 0])
 
     until(plot_is_the_new_series, what=f"the IMU plot of {OTHER}")
+    page.close()
+
+
+def test_a_real_sequence_without_a_bag_shows_its_ground_truth(world, tmp_path):
+    """Indoor06 (no bag here, the shipped ground truth): Browse draws the path coloured by time,
+    then by speed, with the platform at the timeline's time; the Map view draws the path too.
+    Forest03 has neither bag nor ground truth: its timeline controls are hidden."""
+    app = world["app"]
+    page, s = open_tab(world, viewer_link(app.url, "Indoor06"))
+    view = s.views["Browse"]
+    assert s.context.source is None and s.context.ground_truth is not None
+    until(lambda: "gt_path" in view.nodes, what="the ground-truth path")
+    path = view.nodes["gt_path"]
+    assert path.visible and len(path.points) > 100
+    assert len(np.unique(np.asarray(path.colors).reshape(-1, 3), axis=0)) > 20  # a ramp, not one colour
+    assert "path: time since start" in view.path_bar.content
+    s.seek(s.clock.start + 30.0)
+    until(lambda: np.allclose(view.nodes["platform"].position, s.context.track.pose(s.clock.t)[:3, 3], atol=1e-4),
+          what="platform at the timeline's time")
+    view.path_colour.value = "speed"
+    until(lambda: "path: speed" in view.path_bar.content, what="path coloured by speed")
+    assert s.slider.max == round(s.slider.max, 2) and "ground truth" in s.presence.content
+    _not_blank(page, tmp_path / "indoor06-browse.png")
+    s.show_view("Map")
+    map_view = s.views["Map"]
+    until(lambda: "gt" in map_view.nodes, what="the path in the Map view")
+    assert "No built map" in map_view.info.content and "ground-truth path" in map_view.info.content
+    s.sequence_dropdown.value = "Forest03"
+    until(lambda: s.context.files.name == "Forest03" and s._loaded.is_set(), what="Forest03")
+    assert not s.slider.visible and not s.play_button.visible
+    assert not map_view.show_gt.visible and "gt_path" not in s.views["Browse"].nodes
     page.close()

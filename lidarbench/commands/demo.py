@@ -13,9 +13,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "demo",
         help="generate the demo data (cached) and start the server and viewer",
-        description="Simulate a TIERS-layout digital-twin sequence into DATA/sequences/Twin-IndoorLab (first run "
-        "only; later runs reuse it), seed a demo user and scored submissions on the shipped ground truth, then "
-        "start the leaderboard server and the 3D viewer and print their URLs.",
+        description="Simulate a TIERS-layout digital-twin sequence into DATA/sequences/Twin-IndoorLab and build "
+        "its map (first run only; later runs reuse both), seed a demo user and scored submissions on the shipped "
+        "ground truth, then start the leaderboard server and the 3D viewer and print their URLs.",
     )
     p.add_argument("--data", type=Path, default=Path("var"), help="data directory (default ./var)")
     p.add_argument("--host", default="127.0.0.1")
@@ -49,6 +49,29 @@ def prepare_demo(data: Path, duration: float, resolution: str) -> Path:
     return result.bag
 
 
+def prepare_demo_map(bag: Path) -> Path | None:
+    """The demo twin's built map (Algorithm 1) in a `map/` folder beside its bag, built on first use
+    and reused while it is newer than the bag, so the Map view has something to show."""
+    from lidarbench.pipeline.mapping.build import build_map
+    from lidarbench.pipeline.progress import TqdmProgress
+
+    out = Path(bag).parent / "map"
+    pcd = out / "map.pcd"
+    if pcd.is_file() and pcd.stat().st_mtime >= Path(bag).stat().st_mtime:
+        print(f"demo map: reusing {pcd}", flush=True)
+        return pcd
+    print(f"demo map: building the twin's map into {out} (first run only)", flush=True)
+    bar = TqdmProgress("build-map")
+    try:
+        result = build_map(bag, out, progress=bar.as_progress())
+    except ValueError as exc:  # a twin too short for a still period: the demo still serves, without a map
+        print(f"demo map: not built ({exc})", flush=True)
+        return None
+    finally:
+        bar.close()
+    return Path(result.files["pcd"])
+
+
 def run(args: argparse.Namespace) -> int:
     from lidarbench.commands._common import fail
     from lidarbench.commands.serve import serve
@@ -59,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings.from_env(host=args.host, port=args.port, data_dir=str(args.data))
     except ValueError as exc:
         return fail(str(exc))
-    prepare_demo(settings.data_dir, args.duration, args.resolution)
+    bag = prepare_demo(settings.data_dir, args.duration, args.resolution)
+    prepare_demo_map(bag)
     seed_demo(settings)
     if args.prepare_only:
         return 0

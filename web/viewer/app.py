@@ -20,7 +20,8 @@ from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_s
 from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
 from lidarbench.web.viewer.links import Selection, parse_selection
 from lidarbench.web.viewer.map_view import MapCache, MapLevels, MapView
-from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, step_stamp
+from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, sensor_colour, step_stamp
+from lidarbench.web.viewer.timeline import StreamRow, presence_html, slider_span
 
 VIEWS = ("Browse", "Calibration", "Map", "Compare")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
@@ -71,10 +72,11 @@ class ClientSession:
     def _build_gui(self) -> None:
         gui = self.client.gui
         settings = self.app.settings
+        # viser's title bar already says "lidarbench": the header only links back.
         link = ""
         if settings.leaderboard_url:
-            link = f' · <a href="{settings.leaderboard_url}" target="_blank">leaderboard</a>'
-        self.header = gui.add_html(f"<b>lidarbench viewer</b>{link}", order=0)
+            link = f'<a href="{settings.leaderboard_url}" target="_blank">← leaderboard</a>'
+        self.header = gui.add_html(link, order=0, visible=bool(link))
         names = sequence_names(settings, self.app.manifest)
         self.sequence_dropdown = gui.add_dropdown("Sequence", tuple(names), order=1)
         self.hidden_label = gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b>", order=1.5, visible=False)
@@ -83,8 +85,12 @@ class ClientSession:
             self.status = gui.add_html("t = 0.00 s", order=0)
             self.slider = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0)
             self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+            self.presence = gui.add_html("")
             self.step_buttons = gui.add_button_group("Frame step", ("◀ prev", "next ▶"))
             self.speed = gui.add_dropdown("Speed (×)", SPEEDS, initial_value="1")
+            self.loop = gui.add_checkbox("Loop", True, hint="start again at the end (else stop there)")
+            gui.add_html("<small>keys: space play/pause · ←/→ frame step · ↑/↓ speed</small>")
+        self._add_shortcuts()
 
         self.sequence_dropdown.on_update(lambda _: self._request_sequence(self.sequence_dropdown.value))
         self.view_buttons.on_click(lambda e: self.show_view(str(e.target.value)))
@@ -92,6 +98,31 @@ class ClientSession:
         self.play_button.on_click(lambda _: self.set_playing(not self.clock.playing))
         self.step_buttons.on_click(lambda e: self.step(1 if "next" in str(e.target.value) else -1))
         self.speed.on_update(lambda _: self._set_speed())
+        self.loop.on_update(lambda _: self._set_loop())
+
+    def _add_shortcuts(self) -> None:
+        """Foxglove's keys, as viser commands (they also appear in its command palette)."""
+        gui = self.client.gui
+        commands = (
+            ("Play / pause", "space", lambda: self.set_playing(not self.clock.playing)),
+            ("Next frame", "arrowright", lambda: self.step(1)),
+            ("Previous frame", "arrowleft", lambda: self.step(-1)),
+            ("Faster", "arrowup", lambda: self.change_speed(1)),
+            ("Slower", "arrowdown", lambda: self.change_speed(-1)),
+        )
+        self.shortcuts = {}
+        for label, key, action in commands:
+            handle = gui.add_command(label, hotkey=key)  # type: ignore[arg-type]
+            handle.on_trigger(lambda _, act=action: act())
+            self.shortcuts[key] = handle
+
+    def change_speed(self, direction: int) -> None:
+        i = SPEEDS.index(self.speed.value) if self.speed.value in SPEEDS else SPEEDS.index("1")
+        self.speed.value = SPEEDS[min(max(i + direction, 0), len(SPEEDS) - 1)]
+
+    def _set_loop(self) -> None:
+        with self.lock:
+            self.clock.loop = bool(self.loop.value)
 
     def _request_sequence(self, name: str) -> None:
         with self.lock:
@@ -114,6 +145,8 @@ class ClientSession:
 
     def set_playing(self, playing: bool) -> None:
         with self.lock:
+            if playing and self.clock.t >= self.clock.end:  # Play at the end plays it again
+                self.clock.seek(self.clock.start)
             self.clock.playing = playing
             self.play_button.label = "Pause" if playing else "Play"
             self.play_button.icon = viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY
@@ -188,10 +221,15 @@ class ClientSession:
         with self.lock:
             self._loaded.clear()
             self.context = ctx
-            self.clock = Clock(start, end, t=min(max(keep_t, start), end), speed=float(self.speed.value))
+            self.clock = Clock(start, end, t=min(max(keep_t, start), end), speed=float(self.speed.value),
+                               loop=bool(self.loop.value))
             self.set_playing(False)
             self._syncing = True
-            self.slider.max = max(end - start, 0.01)
+            self.slider.max = slider_span(start, end)
+            has_time = self._has_time(ctx)
+            for handle in (self.slider, self.play_button, self.step_buttons, self.speed, self.loop):
+                handle.visible = has_time
+            self.presence.content = self._presence(ctx, start, end)
             self.slider.value = round(self.clock.t - start, 2)
             self._syncing = False
             self.hidden_label.visible = ctx.gt_hidden
@@ -210,11 +248,32 @@ class ClientSession:
         with self.lock:
             if (start, end) == (self.clock.start, self.clock.end):
                 return
-            self.clock = Clock(start, end, speed=self.clock.speed)
+            self.clock = Clock(start, end, speed=self.clock.speed, loop=self.clock.loop)
             self._syncing = True
-            self.slider.max = max(end - start, 0.01)
+            self.slider.max = slider_span(start, end)
+            for handle in (self.slider, self.play_button, self.step_buttons, self.speed, self.loop):
+                handle.visible = True
             self.slider.value = 0.0
             self._syncing = False
+
+    @staticmethod
+    def _has_time(ctx: ViewContext) -> bool:
+        """Whether the sequence has anything in time (a bag or a ground truth to play)."""
+        return ctx.source is not None or (ctx.ground_truth is not None and len(ctx.ground_truth) > 1)
+
+    @staticmethod
+    def _presence(ctx: ViewContext, start: float, end: float) -> str:
+        rows = []
+        if ctx.source is not None:
+            for key in ctx.source.lidars():
+                rows.append(StreamRow(key, sensor_colour(key), ctx.source.stamps(key)))
+            for key in ctx.source.imu_keys():
+                rows.append(StreamRow(f"{key} IMU", (160, 160, 170), ctx.source.stamps(key, "imu")))
+            for key, role in ctx.source.image_roles()[:4]:
+                rows.append(StreamRow(f"{key} {role.split('_')[0]}", (120, 140, 160), ctx.source.stamps(key, role)))
+        if ctx.ground_truth is not None:
+            rows.append(StreamRow("ground truth", (235, 235, 235), ctx.ground_truth.stamps))
+        return presence_html(rows, start, end)
 
     @staticmethod
     def _time_range(ctx: ViewContext) -> tuple[float, float]:
@@ -268,7 +327,10 @@ class ClientSession:
         with self.lock:
             if self.context is None:
                 return
+            was_playing = self.clock.playing
             moved = self.clock.advance(wall_dt)
+            if was_playing and not self.clock.playing:  # the end, with loop off: the button says Play again
+                self.set_playing(False)
             if moved or self._dirty:
                 self._syncing = True
                 self.slider.value = round(self.clock.t - self.clock.start, 2)
@@ -286,11 +348,15 @@ class ClientSession:
     def _show_status(self) -> None:
         ctx = self.context
         rel = self.clock.t - self.clock.start
-        parts = [f"<b>{ctx.files.name if ctx else ''}</b> t = {rel:7.2f} s / {self.clock.end - self.clock.start:.2f} s",
-                 f"{self.fps.fps:4.1f} fps"]
+        if ctx is not None and not self._has_time(ctx) and self.slider.max <= 0.01:
+            parts = [f"<b>{ctx.files.name}</b>: no bag and no ground truth here, nothing on the timeline", ""]
+        else:
+            span = slider_span(self.clock.start, self.clock.end)
+            parts = [f"<b>{ctx.files.name if ctx else ''}</b> t = {rel:6.2f} s / {span:.2f} s",
+                     f"{self.fps.fps:4.1f} fps"]
         if ctx is not None and ctx.errors:
             parts.append("<br><span style='color:#e95'>" + "<br>".join(ctx.errors[-3:]) + "</span>")
-        self.status.content = " · ".join(parts[:2]) + "".join(parts[2:])
+        self.status.content = " · ".join(p for p in parts[:2] if p) + "".join(parts[2:])
 
     def request_render(self) -> None:
         """A view's control changed: render the active view again on the next tick."""

@@ -16,11 +16,16 @@ from lidarbench.web.viewer.playback import (
     DEFAULT_POINT_BUDGET,
     CloudFrame,
     Downsampler,
+    colour_bar_html,
     colour_frames,
+    frame_values,
     frames_window,
+    path_values,
     polyline_segments,
     precision_for,
     prepare_cloud,
+    scalar_range,
+    segment_colours,
     sensor_colour,
 )
 from lidarbench.web.viewer.source import ImuSeries, image_to_rgb
@@ -29,6 +34,8 @@ from lidarbench.web.viewer.view import View
 IMAGE_PERIOD_S = 0.2  # wall seconds between image refreshes (JPEG encoding is the cost)
 PLOT_PERIOD_S = 0.25
 IMU_WINDOW_S = 10.0
+PATH_POINTS = 5000  # vertices of the drawn ground-truth path at most
+UNITS = {"intensity": "", "height": " m", "time": " s"}
 
 
 class FrameCache:
@@ -76,6 +83,10 @@ class BrowserView(View):
         self._imu_loading: set[str] = set()
         self._generation = 0  # bumped per sequence: a loader of the previous one must not store its series
         self.imu_plot: Any = None
+        self.panel: Any = None  # the dockable window of images and plots
+        # Colour mapping per (mode, sensor): fixed at the first frame shown, so colours do not
+        # flicker during playback and the colour bar stays true.
+        self._ranges: dict[tuple[str, str], tuple[float, float]] = {}
         self.frames_sent = 0
         self.points_sent = 0
         # Decoding the next frames while the current one is sent keeps both cores busy in playback.
@@ -94,7 +105,9 @@ class BrowserView(View):
         self.cache.clear()
         self._imu.clear()
         self._imu_loading.clear()
+        self._ranges.clear()
         self.imu_plot = None
+        self.panel = None
         self._last_images = self._last_plot = 0.0
         with self._pending_lock:
             for future in self._pending.values():
@@ -106,42 +119,72 @@ class BrowserView(View):
         assert ctx is not None
         lidars = ctx.source.lidars() if ctx.source is not None else []
         if not lidars:
-            gui.add_html("<i>No bag for this sequence: nothing to play back.</i>")
-        legend = " ".join(
-            f"<span style='color:rgb{sensor_colour(k)}'>■</span> {k}" for k in lidars
-        )
-        if legend:
-            gui.add_html(legend)
+            shown = "its ground-truth path" if self._has_path() else "nothing to play back"
+            gui.add_html(f"<i>No bag for this sequence: {shown}.</i>")
         for key in lidars:
-            self.toggles[key] = gui.add_checkbox(f"{key} ({ctx.manifest.sensor(key).name})", True)
-        self.colour_by = gui.add_dropdown("Colour by", COLOUR_MODES, initial_value="sensor")
+            label = ctx.source.label(key) if ctx.source is not None else key
+            self.toggles[key] = gui.add_checkbox(f"■ {label}", True, hint=f"show the {label} cloud")
+        self.colour_by = gui.add_dropdown("Colour by", COLOUR_MODES, initial_value="sensor", visible=bool(lidars))
+        self.colour_bar = gui.add_html(self._legend(lidars), visible=bool(lidars))
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.1, step=0.005, initial_value=0.02)
         self.budget = gui.add_slider("Point budget", min=5_000, max=400_000, step=5_000,
                                      initial_value=DEFAULT_POINT_BUDGET)
         self.full_res = gui.add_checkbox("Full resolution (no budget)", False)
-        self.accumulate = gui.add_slider("Accumulate frames", min=1, max=20, step=1, initial_value=1)
+        self.accumulate = gui.add_slider("Accumulate frames", min=1, max=20, step=1, initial_value=1,
+                                         hint="each frame keeps its share of the budget: N frames, N times the points")
+        for h in (self.point_size, self.budget, self.full_res, self.accumulate):
+            h.visible = bool(lidars)
         self.show_trail = gui.add_checkbox("Platform trail", True)
         self.follow = gui.add_checkbox("Follow camera", False)
+        has_path = self._has_path()
+        self.show_path = gui.add_checkbox("Ground-truth path", has_path, visible=has_path)
+        self.path_colour = gui.add_dropdown("Path colour", ("time", "speed"), initial_value="time", visible=has_path)
+        self.path_bar = gui.add_html("", visible=has_path)
+        self.mesh_path = self._mesh_file()
+        self.show_mesh = gui.add_checkbox("Twin scene mesh", not lidars, visible=self.mesh_path is not None)
         for handle in [*self.toggles.values(), self.colour_by, self.point_size, self.budget, self.full_res,
-                       self.accumulate, self.show_trail, self.follow]:
+                       self.accumulate, self.show_trail, self.follow, self.show_path, self.path_colour,
+                       self.show_mesh]:
             handle.on_update(lambda _: self._mark())
         self._build_side_panel()
 
+    def _has_path(self) -> bool:
+        ctx = self.ctx
+        return ctx is not None and ctx.ground_truth is not None and not ctx.gt_hidden and len(ctx.ground_truth) > 1
+
+    def _mesh_file(self) -> Any:
+        """The digital twin's scene mesh beside its bag, if this is a twin sequence."""
+        ctx = self.ctx
+        directory = ctx.files.directory if ctx is not None else None
+        meshes = sorted(directory.rglob("*.scene.ply")) if directory is not None else []
+        return meshes[0] if meshes else None
+
+    def _legend(self, lidars: list[str]) -> str:
+        ctx = self.ctx
+        labels = {k: (ctx.source.label(k) if ctx is not None and ctx.source is not None else k) for k in lidars}
+        return " ".join(f"<span style='color:rgb{sensor_colour(k)}'>■</span> {labels[k]}" for k in lidars)
+
     def _build_side_panel(self) -> None:
+        """Images and IMU plots in a window of their own, docked right at a readable width; the
+        user can float, resize, dock or minimise it (viser's panels)."""
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
         roles = ctx.source.image_roles() if ctx.source is not None else []
+        imus = ctx.source.imu_keys() if ctx.source is not None else []
+        self.imu_plot = None
+        if not roles and not imus:
+            return
+        self.panel = gui.add_panel()
         if roles:
-            with gui.add_folder("Images"):
+            with self.panel.add_tab("Images", icon=None):
                 for key, role in roles:
                     blank = np.zeros((8, 8, 3), np.uint8)
-                    self.images[(key, role)] = gui.add_image(blank, label=f"{key} {role.replace('_', ' ')}")
-        imus = [k for k in (ctx.source.sensors if ctx.source is not None else []) if ctx.source.has(k, "imu")]
-        self.imu_plot = None
+                    label = ctx.source.label(key)
+                    self.images[(key, role)] = gui.add_image(blank, label=f"{label} {role.replace('_', ' ')}")
         if imus:
             from viser import uplot
 
-            with gui.add_folder("IMU"):
+            with self.panel.add_tab("IMU", icon=None):
                 self.imu_sensor = gui.add_dropdown("IMU", tuple(imus))
                 self.imu_signal = gui.add_dropdown("Signal", ("gyro", "accel"))
                 zeros = np.zeros(2)
@@ -153,6 +196,8 @@ class BrowserView(View):
                 )
                 for h in (self.imu_sensor, self.imu_signal):
                     h.on_update(lambda _: self._mark())
+        self.panel.dock_right()
+        self.panel.set_width(480)
 
     def _mark(self) -> None:
         self._rendered.clear()
@@ -167,15 +212,32 @@ class BrowserView(View):
                                                    (255, 230, 80), thickness=3.0, thickness_units="screen"))
 
     def frame_camera(self) -> None:
-        if self.ctx is not None and self.ctx.track is not None:
-            self.look(self.ctx.track.pose(self.host.clock.t)[:3, 3], 14.0)
+        ctx = self.ctx
+        if ctx is None or ctx.track is None:
+            return
+        if ctx.source is None and self._has_path():  # nothing but the path: show all of it
+            pos = ctx.track.positions
+            self.look(pos.mean(axis=0), max(float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))), 5.0))
+        else:
+            self.look(ctx.track.pose(self.host.clock.t)[:3, 3], 14.0)
+
+    def close(self) -> None:
+        super().close()
+        if self.panel is not None:
+            try:
+                self.panel.remove()
+            except Exception:  # the tab is gone
+                pass
+            self.panel = None
 
     # --- rendering -----------------------------------------------------------------------------------
 
     def _per_frame_budget(self, n_sensors: int) -> int | None:
+        """The budget is per moment: shared by the lidars, and every accumulated frame gets the
+        same share (accumulating adds density; it used to split the budget and add none)."""
         if self.full_res.value:
             return None
-        return max(500, int(self.budget.value) // max(1, n_sensors * int(self.accumulate.value)))
+        return max(500, int(self.budget.value) // max(1, n_sensors))
 
     def _compute(self, ctx: Any, key: str, stamp: float, budget: int | None) -> CloudFrame:
         cache_key = (key, stamp, budget)
@@ -218,6 +280,8 @@ class BrowserView(View):
         if ctx is None:
             return False
         changed = self._update_clouds(t)
+        self._update_path()
+        self._update_mesh()
         self._update_platform(t)
         self._update_images(t)
         self._update_imu(t)
@@ -243,14 +307,76 @@ class BrowserView(View):
                 continue
             frames = [self._prepared(key, float(s), budget) for s in window]
             xyz = np.concatenate([f.xyz for f in frames]) if frames else np.zeros((0, 3), np.float32)
-            colours = colour_frames(frames, self.colour_by.value, key)
+            colours = colour_frames(frames, self.colour_by.value, key, self._range(key, frames))
             self._send_cloud(name, xyz, colours)
             self._rendered[key] = state
             self._prefetch_next(key, t, budget)
             self.frames_sent += 1
             self.points_sent += len(xyz)
             changed = True
+        if changed:
+            self._show_colour_bar(visible)
         return changed
+
+    def _range(self, key: str, frames: list[CloudFrame]) -> tuple[float, float] | None:
+        """The colour mapping of a sensor in the current mode: height is shared by all lidars (one
+        bar), intensity is per sensor (their scales differ), time follows the shown window."""
+        mode = self.colour_by.value
+        if mode == "sensor" or not frames:
+            return None
+        if mode == "time":
+            lo = min(float(f.time.min()) for f in frames if len(f.time)) if any(len(f.time) for f in frames) else 0.0
+            self._ranges[("time", "")] = (lo, max(lo + 0.1, max(float(f.time.max()) for f in frames if len(f.time))))
+            return self._ranges[("time", "")]
+        slot = (mode, "" if mode == "height" else key)
+        if slot not in self._ranges:
+            self._ranges[slot] = scalar_range(frame_values(frames, mode))
+        return self._ranges[slot]
+
+    def _show_colour_bar(self, visible: list[str]) -> None:
+        mode = self.colour_by.value
+        if mode == "sensor":
+            self.colour_bar.content = self._legend(list(self.toggles))
+            return
+        bars = []
+        for (m, key), (lo, hi) in self._ranges.items():
+            if m == mode and (not key or key in visible):
+                label = {"height": "height (scene z)", "time": "time since start"}.get(m, f"{key} intensity")
+                bars.append(colour_bar_html(lo, hi, label, UNITS[m], digits=0 if m == "intensity" else 2))
+        self.colour_bar.content = "".join(bars)
+
+    def _update_path(self) -> None:
+        """The ground-truth path, coloured by time or speed, with its colour bar."""
+        ctx = self.ctx
+        if not self._has_path() or ctx is None or ctx.track is None:
+            return
+        state = (self.path_colour.value,)
+        if self._rendered.get("_path") != state:
+            track = ctx.track
+            step = max(1, len(track.stamps) // PATH_POINTS)
+            stamps, pos = track.stamps[::step], track.positions[::step]
+            values = path_values(stamps, pos, self.path_colour.value)
+            lo, hi = (0.0, float(values[-1])) if self.path_colour.value == "time" else scalar_range(values)
+            old = self.nodes.pop("gt_path", None)
+            if old is not None:
+                old.remove()
+            self.node("gt_path", self.client.scene.add_line_segments(
+                f"{self.root_name}/gt_path", polyline_segments(pos), segment_colours(values, lo, hi),
+                thickness=2.5, thickness_units="screen"))
+            unit, label = (" s", "path: time since start") if state[0] == "time" else (" m/s", "path: speed")
+            self.path_bar.content = colour_bar_html(lo, hi, label, unit)
+            self._rendered["_path"] = state
+        self.nodes["gt_path"].visible = bool(self.show_path.value)
+
+    def _update_mesh(self) -> None:
+        """The twin's scene mesh (in the track's scene frame), read once per sequence."""
+        ctx = self.ctx
+        if self.mesh_path is None or ctx is None or ctx.track is None:
+            return
+        if "mesh" not in self.nodes and self.show_mesh.value:
+            self.add_scene_mesh("mesh", self.mesh_path, ctx.track.origin)
+        if "mesh" in self.nodes:
+            self.nodes["mesh"].visible = bool(self.show_mesh.value)
 
     def _send_cloud(self, name: str, xyz: np.ndarray, colours: np.ndarray) -> None:
         handle = self.nodes.get(name)

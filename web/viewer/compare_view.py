@@ -16,12 +16,32 @@ from typing import Any
 import numpy as np
 from lidarbench.web.viewer.context import HIDDEN_LABEL
 from lidarbench.web.viewer.host import ViewHost
-from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
+from lidarbench.web.viewer.playback import colour_bar_html, colour_scalar, polyline_segments
 from lidarbench.web.viewer.view import View
 
 PALETTE = ((255, 99, 71), (65, 160, 255), (120, 220, 100), (230, 110, 230), (255, 200, 60),
            (80, 220, 220), (250, 150, 40), (170, 140, 255))
 GT_COLOUR = (235, 235, 235)
+ERROR_SCALES = ("shared", "per run")
+
+
+def distinct_colours(n: int) -> list[tuple[int, int, int]]:
+    """n colours, all different: the palette first, then hues spaced by the golden angle."""
+    import colorsys
+
+    out = list(PALETTE[:n])
+    for i in range(len(out), n):
+        r, g, b = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.65, 0.95)
+        out.append((int(r * 255), int(g * 255), int(b * 255)))
+    return out
+
+
+def submission_label(sub_id: int, method: str, user: str, sensor: str | None, rmse: float | None) -> str:
+    """"#7 KISS-ICP · OS0 · 0.123 m" (the user added only when the method does not already name
+    it: the demo's methods read "KISS-ICP (demo)")."""
+    who = "" if not user or user == "?" or user.lower() in method.lower() else f" ({user})"
+    score = "N/A" if rmse is None else f"{rmse:.3f}\u00a0m"
+    return f"#{sub_id} {method}{who} · {sensor or '?'} · {score}"
 PLOT_SAMPLES = 600
 
 
@@ -132,7 +152,7 @@ class CompareView(View):
 
         ctx = self.ctx
         assert ctx is not None
-        out = [Candidate(f"sub:{s.id}", s.label + (f" {s.ape_rmse:.3f} m" if s.ape_rmse is not None else ""),
+        out = [Candidate(f"sub:{s.id}", submission_label(s.id, s.method, s.user, s.sensor, s.ape_rmse),
                          submission_id=s.id, sensor=s.sensor, frame=s.frame,
                          published={"ape_mean": s.ape_mean, "ape_std": s.ape_std, "ape_rmse": s.ape_rmse,
                                     "coverage": s.coverage})
@@ -165,12 +185,14 @@ class CompareView(View):
             self.checks[key] = gui.add_checkbox(c.label, key in wanted)
             self.checks[key].on_update(lambda _: self._mark())
         self.legend = gui.add_html("")
-        self.plot = self.align = self.by_error = None
+        self.plot = self.align = self.by_error = self.error_scale = None
         if self.hidden:
             return
         self.align = gui.add_dropdown("Alignment", ("se3", "sim3", "origin", "none"), initial_value="se3")
         self.by_error = gui.add_checkbox("Colour by APE error", False)
-        for h in (self.align, self.by_error):
+        self.error_scale = gui.add_dropdown("Error scale", ERROR_SCALES, initial_value="shared",
+                                            hint="one ramp for every run, or each run on its own (a bar each)")
+        for h in (self.align, self.by_error, self.error_scale):
             h.on_update(lambda _: self._mark())
         if ctx.ground_truth is not None:
             from viser import uplot
@@ -217,11 +239,14 @@ class CompareView(View):
         align = None if self.hidden else self.align.value
         chosen = [k for k, cb in self.checks.items() if cb.value]
         overlays = {k: o for k, o in self.overlays.items() if k in chosen and o.stats.get("_align") == align}
-        for n, key in enumerate(chosen):
+        # A colour per candidate, not per position among the chosen: a kept overlay and a new one
+        # can never share one.
+        colours = dict(zip(self.candidates, distinct_colours(len(self.candidates)), strict=True))
+        for key in chosen:
             if key in overlays:
                 continue
             c = self.candidates[key]
-            colour = PALETTE[n % len(PALETTE)]
+            colour = colours[key]
             if self.hidden:
                 overlays[key] = figures_only_overlay(c, colour)
                 continue
@@ -239,7 +264,7 @@ class CompareView(View):
         chosen = tuple(k for k, cb in self.checks.items() if cb.value)
         if self.hidden:
             return (chosen, None, False)
-        return (chosen, self.align.value, self.by_error.value)
+        return (chosen, self.align.value, self.by_error.value, self.error_scale.value)
 
     def update(self, t: float) -> bool:
         ctx = self.ctx
@@ -288,9 +313,10 @@ class CompareView(View):
             self.node("gt_now", scene.add_icosphere(f"{self.root_name}/gt_now", radius=0.08,
                                                            color=GT_COLOUR))
         top = max([float(o.errors.max()) for o in overlays.values() if len(o.errors)] or [1.0])
+        per_run = not self.hidden and self.error_scale.value == "per run"
         for key, o in overlays.items() if not self.hidden else ():
             if not self.hidden and self.by_error.value:
-                c = colour_scalar(o.errors, 0.0, top)
+                c = colour_scalar(o.errors, 0.0, self._top(o) if per_run else top)
                 colours: Any = np.stack([c[:-1], c[1:]], axis=1) if len(c) > 1 else o.colour
             else:
                 colours = o.colour
@@ -302,27 +328,42 @@ class CompareView(View):
         self.legend.content = self._legend(overlays, top)
         self._make_plot(overlays)
 
+    @staticmethod
+    def _top(o: Overlay) -> float:
+        return float(o.errors.max()) if len(o.errors) and float(o.errors.max()) > 0 else 1.0
+
     def _legend(self, overlays: dict[str, Overlay], top: float) -> str:
+        """A table, one row per run: colour, label, then the figures (numbers never wrap)."""
+        cell = "<td style='white-space:nowrap;padding:0 3px'>"
         if self.hidden:
-            return "".join(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: "
+            return "".join(f"<div><span style='color:rgb{o.colour}'>━━</span> {o.candidate.label}: "
                            f"{published_figures(o.candidate.published)}</div>" for o in overlays.values())
-        rows = [f"<div><span style='color:rgb{GT_COLOUR}'>━</span> ground truth "
-                f"({self.ctx.files.ground_truth.name if self.ctx and self.ctx.files.ground_truth else ''})</div>"]
+        gt_name = self.ctx.files.ground_truth.name if self.ctx and self.ctx.files.ground_truth else ""
+        rows = [f"<tr><td style='color:rgb{GT_COLOUR}'>━━</td><td colspan=4>ground truth ({gt_name})</td></tr>"]
+        if overlays:
+            rows.append("<tr style='opacity:0.7'><td></td><td>run</td>" + cell + "APE rmse</td>" + cell + "max</td>"
+                        + cell + "cover.</td></tr>")
         for o in overlays.values():
             s = o.stats
-            rows.append(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: "
-                        f"APE rmse {s.get('rmse', float('nan')):.3f} m, mean {s.get('mean', float('nan')):.3f}, "
-                        f"max {s.get('max', float('nan')):.3f}; coverage {o.coverage:.0%}</div>")
+            rmse, worst = s.get("rmse", float("nan")), s.get("max", float("nan"))
+            rows.append(f"<tr><td style='color:rgb{o.colour}'>━━</td><td>{o.candidate.label}</td>"
+                        f"{cell}{rmse:.3f}&nbsp;m</td>{cell}{worst:.3f}</td>{cell}{o.coverage:.0%}</td></tr>")
+        html = "<table style='font-size:0.8em;border-collapse:collapse'>" + "".join(rows) + "</table>"
         if self.by_error.value and overlays:
-            rows.append(f"<div>colour: APE 0 (blue) … {top:.2f} m (red)</div>")
-        return "".join(rows)
+            if self.error_scale.value == "per run":
+                html += "".join(colour_bar_html(0.0, self._top(o), f"APE of {o.candidate.label}", " m", 3)
+                                for o in overlays.values())
+            else:
+                html += colour_bar_html(0.0, top, "APE (all runs)", " m", 3)
+        return html
 
     def _make_plot(self, overlays: dict[str, Overlay]) -> None:
         if self.plot is None:
             return
         uplot = self._uplot
         series = [uplot.Series(label="t (s)")]
-        series += [uplot.Series(label=o.candidate.label[:24], stroke="rgb({},{},{})".format(*o.colour), width=1.5)
+        series += [uplot.Series(label=o.candidate.label.split(" · ")[0][:28], stroke="rgb({},{},{})".format(*o.colour),
+                                width=1.5)
                    for o in overlays.values()]
         series.append(uplot.Series(label="now", stroke="#bbbbbb", width=1.0))
         self.plot.series = tuple(series)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from lidarbench.web.viewer.context import HIDDEN_LABEL
 from lidarbench.web.viewer.host import ViewHost
-from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
+from lidarbench.web.viewer.playback import colour_bar_html, colour_scalar, polyline_segments, scalar_range
 from lidarbench.web.viewer.view import View
 from scipy.spatial.transform import Rotation
 
@@ -48,6 +48,7 @@ class MapLevels:
     levels: tuple[MapLevel, ...]  # finest first
     tiles: tuple[Tile, ...]
     tile_centres: np.ndarray  # (T, 3), relative to centre
+    height_range: tuple[float, float] = (0.0, 1.0)  # map-frame z the height colours span
 
     @property
     def points(self) -> int:
@@ -123,12 +124,13 @@ def read_map_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 
 def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None) -> MapLevels:
     """Levels finest first: full resolution, then voxel grids doubling from 5 cm until the
-    coarsest has at most COARSEST_POINTS points; each level indexed by 16 m tiles. Colours: the
-    map's own, else height."""
+    coarsest has at most COARSEST_POINTS points; each level indexed by 16 m tiles. Coloured by
+    height (2nd..98th percentile, the range the colour bar shows); `colours` is accepted for
+    callers that read them but not drawn."""
     centre = (xyz.min(axis=0) + xyz.max(axis=0)) / 2
     rel = (xyz - centre).astype(np.float32)
-    if colours is None:
-        colours = colour_scalar(rel[:, 2])
+    lo, hi = scalar_range(rel[:, 2])
+    colours = colour_scalar(rel[:, 2], lo, hi)
     levels = [_level(0.0, rel, colours)]
     voxel = 0.05
     while len(levels[-1].xyz) > COARSEST_POINTS and voxel < 100:
@@ -138,7 +140,8 @@ def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None)
         voxel *= 2
     tiles = tuple(sorted(levels[0].spans))
     centres = np.array([levels[0].tile_points(t)[0].mean(axis=0) for t in tiles], dtype=np.float64)
-    return MapLevels(Path(path), centre, tuple(levels), tiles, centres)
+    return MapLevels(Path(path), centre, tuple(levels), tiles, centres,
+                     (lo + float(centre[2]), hi + float(centre[2])))
 
 
 class MapCache:
@@ -168,7 +171,14 @@ class MapView(View):
         self._size: float | None = None
         self.client.camera.on_update(lambda _: self._camera_moved())
 
+    def _mesh_file(self) -> Path | None:
+        ctx = self.ctx
+        directory = ctx.files.directory if ctx is not None else None
+        meshes = sorted(directory.rglob("*.scene.ply")) if directory is not None else []
+        return meshes[0] if meshes else None
+
     def reset(self) -> None:
+        self.mesh_path = None
         self.shown = {}
         self._size = None
         self.levels = None
@@ -177,6 +187,7 @@ class MapView(View):
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
         self.info = gui.add_html("")
+        self.colour_bar = gui.add_html("")
         self.budget = gui.add_slider("Map point budget", min=50_000, max=5_000_000, step=50_000,
                                      initial_value=DEFAULT_MAP_BUDGET)
         self.auto_lod = gui.add_checkbox("Detail by camera distance", True)
@@ -191,6 +202,14 @@ class MapView(View):
                 self.levels = self.host.map_levels(Path(ctx.files.map))
             except (OSError, ValueError) as exc:
                 ctx.errors.append(str(exc))
+        if self.levels is not None:
+            self.colour_bar.content = colour_bar_html(*self.levels.height_range, "map height (z)", " m")
+        for h in (self.budget, self.auto_lod, self.point_size):
+            h.visible = self.levels is not None
+        self.show_gt.visible = ctx.ground_truth is not None and not ctx.gt_hidden
+        self.mesh_path = self._mesh_file()
+        self.show_mesh = gui.add_checkbox("Twin scene mesh", self.levels is None, visible=self.mesh_path is not None)
+        self.show_mesh.on_update(lambda _: self._mark())
 
     def _mark(self) -> None:
         self.mark()
@@ -232,9 +251,18 @@ class MapView(View):
             return False
         rendered = False
         if self.levels is None:
-            self.info.content = "<i>No built map for this sequence (build-map writes one).</i>"
+            shown = [w for w, ok in (("the ground-truth path", ctx.ground_truth is not None and not ctx.gt_hidden),
+                                     ("the twin's scene mesh", self.mesh_path is not None)) if ok]
+            self.info.content = ("<i>No built map for this sequence (`lidarbench build-map` writes one)"
+                                 + (f"; showing {' and '.join(shown)}" if shown else "") + ".</i>")
         else:
             rendered = self._show(self._plan())
+        if self.mesh_path is not None:
+            if "mesh" not in self.nodes and self.show_mesh.value:
+                self.add_scene_mesh("mesh", self.mesh_path, self._origin())
+                rendered = True
+            if "mesh" in self.nodes:
+                self.nodes["mesh"].visible = bool(self.show_mesh.value)
         self._update_gt(t)
         return rendered
 

@@ -30,8 +30,18 @@ SENSOR_COLOURS: dict[str, tuple[int, int, int]] = {
 DEFAULT_POINT_BUDGET = 60_000
 
 
+# Further colours, for layers that are not TIERS sensors (a generic bag's topics).
+EXTRA_COLOURS: tuple[tuple[int, int, int], ...] = (
+    (255, 99, 71), (65, 160, 255), (120, 220, 100), (230, 110, 230), (255, 200, 60), (80, 220, 220),
+    (250, 150, 40), (170, 140, 255), (255, 160, 190), (160, 210, 60), (0, 200, 160), (220, 220, 220),
+)
+
+
 def sensor_colour(key: str) -> tuple[int, int, int]:
-    return SENSOR_COLOURS.get(key, (220, 220, 220))
+    if key in SENSOR_COLOURS:
+        return SENSOR_COLOURS[key]
+    # A stable choice per name (the same topic keeps its colour from one run to the next).
+    return EXTRA_COLOURS[sum(key.encode()) % len(EXTRA_COLOURS)]
 
 
 def _turbo_lut() -> np.ndarray:
@@ -61,6 +71,48 @@ def colour_scalar(values: np.ndarray, lo: float | None = None, hi: float | None 
     scale = 255.0 / max(hi - lo, 1e-9)
     idx = np.clip((v - lo) * scale, 0, 255).astype(np.uint8)
     return LUT[idx]
+
+
+def scalar_range(values: np.ndarray) -> tuple[float, float]:
+    """The 2nd..98th percentile of the values (what colour_scalar maps by default)."""
+    if len(values) == 0:
+        return 0.0, 1.0
+    lo, hi = np.percentile(np.asarray(values, dtype=np.float32), [2, 98])
+    return float(lo), float(max(hi, lo + 1e-6))
+
+
+def colour_bar_html(lo: float, hi: float, label: str, unit: str = "", digits: int = 2) -> str:
+    """A horizontal colour bar of the LUT with its end values, for a GUI HTML element."""
+    stops = ", ".join(f"rgb({r},{g},{b}) {i * 100 / 8:.0f}%" for i, (r, g, b) in enumerate(LUT[::32][:8].tolist()))
+    stops += f", rgb({LUT[-1][0]},{LUT[-1][1]},{LUT[-1][2]}) 100%"
+    return (f"<div style='font-size:0.8em;margin:2px 0'>{label}"
+            f"<div style='height:10px;border-radius:2px;background:linear-gradient(to right, {stops})'></div>"
+            f"<div style='display:flex;justify-content:space-between;white-space:nowrap'>"
+            f"<span>{lo:.{digits}f}{unit}</span><span>{(lo + hi) / 2:.{digits}f}{unit}</span>"
+            f"<span>{hi:.{digits}f}{unit}</span></div></div>")
+
+
+PathColour = Literal["time", "speed"]
+
+
+def path_values(stamps: np.ndarray, positions: np.ndarray, mode: PathColour) -> np.ndarray:
+    """Per-pose scalar of a trajectory: seconds since its start, or speed (m/s)."""
+    if mode == "time":
+        return stamps - stamps[0] if len(stamps) else stamps
+    if len(stamps) < 2:
+        return np.zeros(len(stamps))
+    dt = np.maximum(np.diff(stamps), 1e-6)
+    v = np.linalg.norm(np.diff(positions, axis=0), axis=1) / dt
+    # Speeds at poses: the mean of the two steps around each (ends: their one step).
+    return np.concatenate([[v[0]], (v[:-1] + v[1:]) / 2, [v[-1]]])
+
+
+def segment_colours(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """(N-1, 2, 3) uint8 colours for the segments of a polyline with N per-vertex values."""
+    c = colour_scalar(values, lo, hi)
+    if len(c) < 2:
+        return np.zeros((1, 2, 3), np.uint8) + 255
+    return np.stack([c[:-1], c[1:]], axis=1)
 
 
 @dataclass
@@ -231,18 +283,26 @@ def prepare_cloud(
     )
 
 
-def colour_frames(frames: list[CloudFrame], mode: ColourMode, sensor_key: str) -> np.ndarray:
+def frame_values(frames: list[CloudFrame], mode: ColourMode) -> np.ndarray:
+    """The scalar a colour mode maps, for the concatenation of `frames`."""
+    if mode == "intensity":
+        return np.concatenate([f.intensity for f in frames]) if frames else np.zeros(0, np.float32)
+    if mode == "height":
+        return np.concatenate([f.xyz[:, 2] for f in frames]) if frames else np.zeros(0, np.float32)
+    return np.concatenate([f.time for f in frames]) if frames else np.zeros(0, np.float32)
+
+
+def colour_frames(frames: list[CloudFrame], mode: ColourMode, sensor_key: str,
+                  value_range: tuple[float, float] | None = None) -> np.ndarray:
     """Colours for the concatenation of `frames` (all from one sensor): (N, 3) uint8, or one (3,)
-    colour in "sensor" mode."""
+    colour in "sensor" mode. `value_range` (lo, hi) fixes the mapping (the colour bar shows it);
+    by default the frames' own 2nd..98th percentile."""
     n = sum(len(f.xyz) for f in frames)
     if mode == "sensor" or n == 0:
         # One colour for the whole cloud: viser takes a single (3,) colour, a third less to send.
         return np.array(sensor_colour(sensor_key), np.uint8)
-    if mode == "intensity":
-        return colour_scalar(np.concatenate([f.intensity for f in frames]))
-    if mode == "height":
-        return colour_scalar(np.concatenate([f.xyz[:, 2] for f in frames]))
-    return colour_scalar(np.concatenate([f.time for f in frames]))
+    lo, hi = value_range if value_range is not None else (None, None)
+    return colour_scalar(frame_values(frames, mode), lo, hi)
 
 
 def precision_for(xyz: np.ndarray) -> Literal["float16", "float32"]:

@@ -84,6 +84,17 @@ class SequenceSource:
         order = [s.key for s in self._manifest.sensors]
         return sorted(self._names, key=lambda k: order.index(k) if k in order else 99)
 
+    def label(self, key: str) -> str:
+        """A sensor's display name: the key, with the model where it says more ("OS0 · OS0-128")."""
+        try:
+            name = self._manifest.sensor(key).name
+        except KeyError:
+            return key
+        return key if name.lower() == key.lower() else f"{key} · {name}"
+
+    def imu_keys(self) -> list[str]:
+        return [k for k in self.sensors if self.has(k, "imu")]
+
     def lidars(self) -> list[str]:
         return [k for k in self.sensors if self._manifest.sensor(k).is_lidar and self.has(k, "points")]
 

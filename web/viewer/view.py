@@ -79,6 +79,17 @@ class View:
         cam.position = tuple(target + offset)
         cam.look_at = tuple(target)
 
+    def add_scene_mesh(self, name: str, path: Any, origin: np.ndarray) -> Any:
+        """The digital twin's scene mesh (.scene.ply, world frame) drawn in this view's scene frame
+        (world minus `origin`), translucent so clouds and paths inside it stay visible."""
+        import open3d as o3d
+
+        mesh = o3d.io.read_triangle_mesh(str(path))
+        vertices = (np.asarray(mesh.vertices, dtype=np.float64) - origin).astype(np.float32)
+        return self.node(name, self.client.scene.add_mesh_simple(
+            f"{self.root_name}/{name}", vertices, np.asarray(mesh.triangles, np.uint32), color=(150, 160, 175),
+            opacity=0.35, flat_shading=True, side="double", cast_shadow=False, receive_shadow=False))
+
     def shutdown(self) -> None:
         """The tab is gone: stop background work (after close())."""
         return None
