@@ -4,16 +4,16 @@ the server side (the ViewerApp in this process) and screenshots must not be blan
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHORT_TWIN
 from lidarbench.pipeline.trajectory import read_trajectory
 from lidarbench.pipeline.trajectory.core import Trajectory
 from lidarbench.pipeline.trajectory.write import format_trajectory
+from lidarbench.pipeline.twin import SceneConfig, SimConfig
 from lidarbench.web.viewer.app import ViewerApp
 from lidarbench.web.viewer.data import ViewerSettings
 from lidarbench.web.viewer.headless import canvas_variance, chromium
@@ -23,12 +23,8 @@ from viewer_support import open_tab, until
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 SEQ = "Twin01"
 OTHER = "Twin02"  # a second, shorter twin to switch to
-
-
-def _simulate(out: Path, *args: str) -> None:
-    args = args or ("--duration", "3", "--seed", "1", "--resolution", "1024x10", "--sensors", "OS0,OS1,Velo,Avia")
-    subprocess.run([sys.executable, "-m", "lidarbench", "simulate", "--scene", "indoor_lab", *args, "--out", str(out)],
-                   check=True, capture_output=True)
+OTHER_TWIN = SimConfig(scene=SceneConfig("indoor_lab", seed=4), duration_s=1.5, seed=4, sensors=("OS0",),
+                       resolution="512x10", ouster_images=False, mocap=False)
 
 
 def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
@@ -36,10 +32,11 @@ def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
     shifted far from the origin (as a georeferenced map is) to exercise the re-centring."""
     import open3d as o3d
     from lidarbench.pipeline.bags.reader import open_bag
-    from lidarbench.web.viewer.data import read_extrinsics_json
+    from lidarbench.pipeline.calibration.extrinsics import read_extrinsics
+    from lidarbench.pipeline.manifest import load_manifest
     from lidarbench.web.viewer.playback import Downsampler, PoseTrack, prepare_cloud
 
-    extr = read_extrinsics_json(next(seq_dir.glob("*.extrinsics.json")))["OS0"]
+    extr = read_extrinsics(next(seq_dir.glob("*.extrinsics.json")), load_manifest())["OS0"]
     track = PoseTrack(truth, origin=np.zeros(3))
     clouds = []
     with open_bag(next(seq_dir.glob("*.bag"))) as bag:
@@ -105,15 +102,15 @@ def _make_db(url: str, gt: Trajectory, sequence: str = SEQ, count: int = 2) -> l
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory):
+def world(tmp_path_factory, place_twin):
     data = tmp_path_factory.mktemp("viewer") / "data"
     seq_dir = data / "sequences" / SEQ
-    _simulate(seq_dir)
+    place_twin(SHORT_TWIN, seq_dir)
     truth = read_trajectory(next(seq_dir.glob("*.base_link.tum"))).trajectory
     _write_map(seq_dir, truth)
     _write_camera_bag(data / "sequences" / "Cams01")
     other = data / "sequences" / OTHER
-    _simulate(other, "--duration", "1.5", "--seed", "4", "--resolution", "512x10", "--sensors", "OS0")
+    place_twin(OTHER_TWIN, other)
     other_truth = read_trajectory(next(other.glob("*.base_link.tum"))).trajectory
     _write_map(other, other_truth)
     url = f"sqlite:///{data / 'lidarbench.db'}"
@@ -385,7 +382,7 @@ def test_a_sequence_switch_resets_every_view(world):
         t = s.clock.t
         lo, hi = np.searchsorted(series.stamps, [t - 10.0, t])
         data = browse.imu_plot.data if browse.imu_plot is not None else ((),)
-        return len(data[0]) == hi - lo and np.allclose(data[1], series.gyro[lo:hi, 0])
+        return len(data[0]) == hi - lo and np.allclose(data[1], series.angular_velocity[lo:hi, 0])
 
     until(plot_is_the_new_series, what=f"the IMU plot of {OTHER}")
     page.close()

@@ -79,9 +79,11 @@ def detect_release(topics: set[str], manifest: Manifest) -> Release | None:
 
 
 def _hint(text: str) -> str | None:
+    """The TIERS sensor a name's whole word names: `velo` in `/velo/points`, not in
+    `/velocity_controller/odom` (a word ends at a non-letter; digits may follow, as in vlp16)."""
     low = text.lower()
     for token, sensor in _HINTS:
-        if re.search(rf"(^|[^a-z]){token}", low):
+        if re.search(rf"(^|[^a-z]){token}([^a-z]|$)", low):
             return sensor
     return None
 

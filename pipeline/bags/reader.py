@@ -19,6 +19,7 @@ import numpy as np
 from lidarbench.pipeline.bags import decode as dec
 from lidarbench.pipeline.bags.backend import Backend
 from lidarbench.pipeline.bags.frames import (
+    DriverCloud,
     FixFrame,
     Frame,
     ImageFrame,
@@ -238,6 +239,11 @@ class TiersBag:
         return self.manifest.sensor(sensor).name
 
     def _stream(self, sensor: str, role: str) -> _Stream:
+        # A topic name reaches its stream whatever it was recognised as (a generic bag's topics too);
+        # the role is then the message type's, not asked for.
+        by_topic = self._by_topic.get(sensor)
+        if by_topic is not None:
+            return by_topic
         name = self._sensor_name(sensor)
         try:
             return self._by_key[(name, role)]
@@ -276,6 +282,25 @@ class TiersBag:
         index %= n
         t_ns, raw = self._raw(s, index)
         return self._decode(s, index, t_ns, raw)
+
+    def driver_cloud_at(self, sensor: str, t: float, role: str = "points") -> DriverCloud | None:
+        """The PointCloud2 message nearest to time t in its driver's layout, skipping the full-size normalised
+        copy `frame_at` makes (15-30 ms for an OS0-128 frame), for callers that keep a few per cent of the
+        points (the viewer). None for a stream that is not PointCloud2 (Livox CustomMsg: use `frame_at`)."""
+        s = self._stream(sensor, role)
+        if s.msgtype != POINTS:
+            return None
+        index = self.index_at(sensor, t, role)
+        _, raw = self._raw(s, index)
+        try:
+            msg = self._deserialize(raw, s.conn.msgtype)
+            stamp = msg.header.stamp
+            points = dec.pointcloud2_view(msg)
+        except Exception as err:  # a damaged message: name the place, as frame_at does
+            raise InputError.single(
+                f"cannot decode message {index} of {s.conn.topic} ({s.msgtype}): {err}", self.path
+            ) from None
+        return DriverCloud(s.sensor or "", index, int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), points)
 
     def imu_series(
         self, sensor: str, role: str = "imu", start: float | None = None, stop: float | None = None
@@ -317,8 +342,11 @@ class TiersBag:
     ) -> Iterator[Frame]:
         """Frames of the chosen sensors and roles in record-time order, from start (inclusive) to stop."""
         roles = tuple(roles)
-        names = None if sensors is None else {self._sensor_name(x) for x in sensors}
-        chosen = [s for s in self._streams if s.sensor and s.role in roles and (names is None or s.sensor in names)]
+        wanted = None if sensors is None else list(sensors)
+        topics = {x for x in wanted or () if x in self._by_topic}
+        names = None if wanted is None else {self._sensor_name(x) for x in wanted if x not in topics}
+        chosen = [s for s in self._streams if s.conn.topic in topics
+                  or (s.sensor and s.role in roles and (names is None or s.sensor in names))]
         if not chosen:
             return
         start_ns = None if start is None else int(round(start * 1e9))

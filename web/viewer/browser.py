@@ -87,6 +87,9 @@ class BrowserView(View):
         # Colour mapping per (mode, sensor): fixed at the first frame shown, so colours do not
         # flicker during playback and the colour bar stays true.
         self._ranges: dict[tuple[str, str], tuple[float, float]] = {}
+        self.path_toggles: dict[tuple[str, str], Any] = {}
+        self._paths: dict[tuple[str, str], tuple[np.ndarray, np.ndarray] | None] = {}
+        self._paths_loading: set[tuple[str, str]] = set()
         self.frames_sent = 0
         self.points_sent = 0
         # Decoding the next frames while the current one is sent keeps both cores busy in playback.
@@ -106,6 +109,9 @@ class BrowserView(View):
         self._imu.clear()
         self._imu_loading.clear()
         self._ranges.clear()
+        self.path_toggles.clear()
+        self._paths.clear()
+        self._paths_loading.clear()
         self.imu_plot = None
         self.panel = None
         self._last_images = self._last_plot = 0.0
@@ -140,24 +146,20 @@ class BrowserView(View):
         self.show_path = gui.add_checkbox("Ground-truth path", has_path, visible=has_path)
         self.path_colour = gui.add_dropdown("Path colour", ("time", "speed"), initial_value="time", visible=has_path)
         self.path_bar = gui.add_html("", visible=has_path)
-        self.mesh_path = self._mesh_file()
+        for key, role in ctx.source.paths() if ctx.source is not None else []:
+            self.path_toggles[(key, role)] = gui.add_checkbox(
+                f"━ {ctx.source.label(key)} ({role})", not has_path, hint="the stream's positions as a path")
+        self.mesh_path = self.scene_mesh()
         self.show_mesh = gui.add_checkbox("Twin scene mesh", not lidars, visible=self.mesh_path is not None)
         for handle in [*self.toggles.values(), self.colour_by, self.point_size, self.budget, self.full_res,
                        self.accumulate, self.show_trail, self.follow, self.show_path, self.path_colour,
-                       self.show_mesh]:
+                       self.show_mesh, *self.path_toggles.values()]:
             handle.on_update(lambda _: self._mark())
         self._build_side_panel()
 
     def _has_path(self) -> bool:
         ctx = self.ctx
         return ctx is not None and ctx.ground_truth is not None and not ctx.gt_hidden and len(ctx.ground_truth) > 1
-
-    def _mesh_file(self) -> Any:
-        """The digital twin's scene mesh beside its bag, if this is a twin sequence."""
-        ctx = self.ctx
-        directory = ctx.files.directory if ctx is not None else None
-        meshes = sorted(directory.rglob("*.scene.ply")) if directory is not None else []
-        return meshes[0] if meshes else None
 
     def _legend(self, lidars: list[str]) -> str:
         ctx = self.ctx
@@ -281,6 +283,7 @@ class BrowserView(View):
             return False
         changed = self._update_clouds(t)
         self._update_path()
+        self._update_pose_paths(t)
         self._update_mesh()
         self._update_platform(t)
         self._update_images(t)
@@ -367,6 +370,56 @@ class BrowserView(View):
             self.path_bar.content = colour_bar_html(lo, hi, label, unit)
             self._rendered["_path"] = state
         self.nodes["gt_path"].visible = bool(self.show_path.value)
+
+    def _pose_path(self, slot: tuple[str, str]) -> tuple[np.ndarray, np.ndarray] | None:
+        """A pose stream's path, read in the background the first time (every message is decoded)."""
+        if slot in self._paths:
+            return self._paths[slot]
+        ctx = self.ctx
+        if slot not in self._paths_loading and ctx is not None and ctx.source is not None:
+            self._paths_loading.add(slot)
+            source, generation = ctx.source, self._generation
+
+            def load() -> None:
+                try:
+                    path: tuple[np.ndarray, np.ndarray] | None = source.path(*slot)
+                except Exception as exc:  # a damaged stream: say so, keep the tab
+                    path = None
+                    ctx.errors.append(f"{slot[0]} {slot[1]}: {exc}")
+                if generation == self._generation:
+                    self._paths[slot] = path
+                    self._mark()
+
+            threading.Thread(target=load, daemon=True).start()
+        return None
+
+    def _update_pose_paths(self, t: float) -> None:
+        """Every PoseStamped / Odometry / NavSatFix stream of the bag as a path with a marker at t,
+        in the scene frame (the ground truth's origin subtracted, as the platform's)."""
+        ctx = self.ctx
+        if ctx is None or ctx.track is None:
+            return
+        for slot, toggle in self.path_toggles.items():
+            name = f"pose/{slot[0]}/{slot[1]}"
+            if not toggle.value:
+                for n in (name, f"{name}/now"):
+                    if n in self.nodes:
+                        self.nodes[n].visible = False
+                continue
+            path = self._pose_path(slot)
+            if path is None or len(path[0]) == 0:
+                continue
+            stamps, positions = path
+            positions = positions - ctx.track.origin
+            if name not in self.nodes:
+                colour = sensor_colour(slot[0] + slot[1])
+                self.node(name, self.client.scene.add_line_segments(
+                    f"{self.root_name}/{name}", polyline_segments(positions), colour, thickness=2.5,
+                    thickness_units="screen"))
+                self.node(f"{name}/now", self.client.scene.add_icosphere(
+                    f"{self.root_name}/{name}/now", radius=0.1, color=colour))
+            self.nodes[name].visible = self.nodes[f"{name}/now"].visible = True
+            self.nodes[f"{name}/now"].position = tuple(np.interp(t, stamps, positions[:, i]) for i in range(3))
 
     def _update_mesh(self) -> None:
         """The twin's scene mesh (in the track's scene frame), read once per sequence."""
@@ -460,10 +513,10 @@ class BrowserView(View):
         self._last_plot = now
         lo, hi = np.searchsorted(series.stamps, [t - IMU_WINDOW_S, t])
         lo, hi = int(lo), max(int(hi), int(lo) + 2)
-        values = series.gyro if self.imu_signal.value == "gyro" else series.accel
+        values = series.angular_velocity if self.imu_signal.value == "gyro" else series.linear_acceleration
         xs = series.stamps[lo:hi] - t
         v = values[lo:hi]
         if len(xs) < 2:
             return
         self.imu_plot.data = (xs, v[:, 0], v[:, 1], v[:, 2])
-        self.imu_plot.title = f"{series.sensor} {self.imu_signal.value} (last {IMU_WINDOW_S:.0f} s)"
+        self.imu_plot.title = f"{self.imu_sensor.value} {self.imu_signal.value} (last {IMU_WINDOW_S:.0f} s)"

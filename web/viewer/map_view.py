@@ -112,14 +112,9 @@ def _level(voxel: float, xyz: np.ndarray, colours: np.ndarray) -> MapLevel:
 
 def read_map_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """(N, 3) float64 positions and (N, 3) uint8 colours (or None) of a .pcd/.ply map."""
-    import open3d as o3d
+    from lidarbench.pipeline.pointcloud import read_points_and_colours
 
-    cloud = o3d.io.read_point_cloud(str(path))
-    xyz = np.asarray(cloud.points, dtype=np.float64)
-    if len(xyz) == 0:
-        raise ValueError(f"{path}: map has no points (or open3d cannot read it)")
-    colours = (np.asarray(cloud.colors) * 255).astype(np.uint8) if cloud.has_colors() else None
-    return xyz, colours
+    return read_points_and_colours(path)
 
 
 def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None) -> MapLevels:
@@ -171,12 +166,6 @@ class MapView(View):
         self._size: float | None = None
         self.client.camera.on_update(lambda _: self._camera_moved())
 
-    def _mesh_file(self) -> Path | None:
-        ctx = self.ctx
-        directory = ctx.files.directory if ctx is not None else None
-        meshes = sorted(directory.rglob("*.scene.ply")) if directory is not None else []
-        return meshes[0] if meshes else None
-
     def reset(self) -> None:
         self.mesh_path = None
         self.shown = {}
@@ -207,7 +196,7 @@ class MapView(View):
         for h in (self.budget, self.auto_lod, self.point_size):
             h.visible = self.levels is not None
         self.show_gt.visible = ctx.ground_truth is not None and not ctx.gt_hidden
-        self.mesh_path = self._mesh_file()
+        self.mesh_path = self.scene_mesh()
         self.show_mesh = gui.add_checkbox("Twin scene mesh", self.levels is None, visible=self.mesh_path is not None)
         self.show_mesh.on_update(lambda _: self._mark())
 

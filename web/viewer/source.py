@@ -1,6 +1,10 @@
-"""One open bag for one viewer tab: frame stamps per (sensor, role), nearest frames, IMU series.
+"""One open bag for one viewer tab: frame stamps per (layer, role), nearest frames, IMU series,
+pose paths.
 
-Wraps pipeline.bags.open_bag; sensors are named by their manifest key (OS0, Velo, ...)."""
+Wraps pipeline.bags.open_bag. Any ROS1/ROS2 bag works: a stream the reader recognises as a TIERS
+sensor is named by its manifest key (OS0, Velo, ...; MOCAP and GNSS for the ground-truth streams),
+every other PointCloud2 / Livox / Imu / Image / PoseStamped / Odometry / NavSatFix topic is a
+layer named by its topic, with the role its message type gives."""
 
 from __future__ import annotations
 
@@ -11,9 +15,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.bags.frames import ImuSeries
 from lidarbench.pipeline.manifest import Manifest
 
+__all__ = ["IMAGE_ROLES", "ImuSeries", "RawCloud", "SequenceSource", "image_to_rgb"]
+
 IMAGE_ROLES = ("range_image", "reflectivity_image", "color_image", "fisheye1_image")
+PATH_ROLES = ("pose", "odometry", "local_odometry", "fix")
+# The role a topic that is no TIERS stream gets from its message type.
+TYPE_ROLES = {
+    "sensor_msgs/msg/PointCloud2": "points", "sensor_msgs/msg/Imu": "imu", "sensor_msgs/msg/Image": "image",
+    "geometry_msgs/msg/PoseStamped": "pose", "nav_msgs/msg/Odometry": "odometry", "sensor_msgs/msg/NavSatFix": "fix",
+}
 
 
 @dataclass(frozen=True)
@@ -30,24 +43,6 @@ class RawCloud:
     normalised: bool
 
 
-@dataclass(frozen=True)
-class ImuSeries:
-    """IMU samples of one sensor: stamps (N,), angular velocity (N,3) rad/s, acceleration (N,3) m/s^2."""
-
-    sensor: str
-    stamps: np.ndarray
-    gyro: np.ndarray
-    accel: np.ndarray
-
-
-def _vector(sample: Any, *names: str) -> np.ndarray:
-    for name in names:
-        value = getattr(sample, name, None)
-        if value is not None:
-            return np.asarray(value, dtype=np.float64).reshape(-1)[:3]
-    return np.full(3, np.nan)
-
-
 class SequenceSource:
     """Frames of one bag on demand. Thread-safe: one lock around the reader."""
 
@@ -60,51 +55,97 @@ class SequenceSource:
         self._bag = self._stack.enter_context(open_bag(self.path))
         self._lock = threading.Lock()
         self._stamps: dict[tuple[str, str], np.ndarray] = {}
-        self._names: dict[str, str] = {}
-        for sensor in self._sensor_names():
-            try:
-                self._names[manifest.sensor(sensor).key] = sensor
-            except KeyError:
-                continue
+        self._names: dict[str, str] = {}  # layer key -> what the reader is asked for (name or topic)
+        self._roles: dict[str, list[str]] = {}  # layer key -> its roles
+        self._topic_layers: set[str] = set()
+        self._topics: dict[str, list[str]] = {}  # layer key -> its topics
+        for info in self._bag.streams():
+            self._add_layer(info)
         self.start = float(self._bag.start)
         self.end = float(self._bag.end)
 
-    def _sensor_names(self) -> list[str]:
-        sensors = self._bag.sensors
-        if isinstance(sensors, dict):
-            return [str(k) for k in sensors]
-        return [str(getattr(s, "name", s)) for s in sensors]
+    def _add_layer(self, info: Any) -> None:
+        from lidarbench.pipeline.bags.infer import is_livox
+
+        if info.sensor and info.role:
+            try:
+                key = self._manifest.sensor(info.sensor).key
+            except KeyError:
+                key = info.sensor  # MOCAP, GNSS
+            self._names[key] = info.sensor
+            self._roles.setdefault(key, []).append(info.role)
+            self._topics.setdefault(key, []).append(info.topic)
+            return
+        role = "points" if is_livox(info.msgtype) else TYPE_ROLES.get(info.msgtype)
+        if role is None or not info.count:
+            return
+        self._names[info.topic] = info.topic
+        self._roles[info.topic] = [role]
+        self._topics[info.topic] = [info.topic]
+        self._topic_layers.add(info.topic)
+
+    def is_topic_layer(self, key: str) -> bool:
+        """True for a layer that is a bag topic, not a TIERS sensor (a generic bag's)."""
+        return key in self._topic_layers
 
     def close(self) -> None:
         self._stack.close()
 
     @property
     def sensors(self) -> list[str]:
-        """Keys of the sensors in the bag, in manifest order."""
-        order = [s.key for s in self._manifest.sensors]
-        return sorted(self._names, key=lambda k: order.index(k) if k in order else 99)
+        """Keys of the layers in the bag: TIERS sensors in manifest order, then topics."""
+        order = [s.key for s in self._manifest.sensors] + ["MOCAP", "GNSS"]
+        return sorted(self._names, key=lambda k: (order.index(k) if k in order else len(order), k))
 
     def label(self, key: str) -> str:
-        """A sensor's display name: the key, with the model where it says more ("OS0 · OS0-128")."""
+        """A layer's display name: the sensor key with the model where it says more ("OS0 · OS0-128"),
+        or the topic of a layer that is no TIERS sensor."""
+        if key in self._topic_layers:
+            return key
         try:
             name = self._manifest.sensor(key).name
-        except KeyError:
-            return key
+        except KeyError:  # MOCAP / GNSS: any pose or fix topic is taken for them; say which
+            return f"{key} · {', '.join(self._topics.get(key, []))}"
         return key if name.lower() == key.lower() else f"{key} · {name}"
 
     def imu_keys(self) -> list[str]:
         return [k for k in self.sensors if self.has(k, "imu")]
 
     def lidars(self) -> list[str]:
-        return [k for k in self.sensors if self._manifest.sensor(k).is_lidar and self.has(k, "points")]
+        """Layers with point clouds: the TIERS lidars, and every other cloud topic."""
+        return [k for k in self.sensors if self.has(k, "points") and (k in self._topic_layers or self._is_lidar(k))]
+
+    def _is_lidar(self, key: str) -> bool:
+        try:
+            return self._manifest.sensor(key).is_lidar
+        except KeyError:
+            return False
+
+    def paths(self) -> list[tuple[str, str]]:
+        """(layer, role) of every pose stream: PoseStamped, Odometry, NavSatFix."""
+        return [(k, r) for k in self.sensors for r in self._roles.get(k, []) if r in PATH_ROLES]
+
+    def path(self, key: str, role: str) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps (N,), positions (N, 3)) of a pose stream; NavSatFix in ENU metres about its first fix."""
+        stamps, positions = [], []
+        with self._lock:
+            for frame in self._bag.frames([self._names[key]], roles=(role,)):
+                if frame.role and frame.role != role and key not in self._topic_layers:
+                    continue
+                p = getattr(frame, "enu", None) if role == "fix" else getattr(frame, "position", None)
+                if p is None:
+                    continue
+                stamps.append(float(frame.stamp))
+                positions.append(np.asarray(p, dtype=np.float64)[:3])
+        return np.array(stamps), np.array(positions).reshape(-1, 3)
 
     def has(self, key: str, role: str) -> bool:
-        return len(self.stamps(key, role)) > 0
+        return role in self._roles.get(key, []) and len(self.stamps(key, role)) > 0
 
     def stamps(self, key: str, role: str = "points") -> np.ndarray:
         cache_key = (key, role)
         if cache_key not in self._stamps:
-            name = self._names.get(key)
+            name = self._names.get(key) if role in self._roles.get(key, []) else None
             values = np.zeros(0)
             if name is not None:
                 with self._lock:
@@ -126,39 +167,16 @@ class SequenceSource:
         return float(stamps[i])
 
     def cloud(self, key: str, t: float) -> RawCloud:
-        """The lidar message nearest to t, decoded as little as possible (see RawCloud)."""
+        """The lidar message nearest to t, decoded as little as possible (see RawCloud): a PointCloud2 in its
+        driver's layout (TiersBag.driver_cloud_at), a Livox frame normalised."""
         name = self._names[key]
         with self._lock:
-            raw = self._driver_cloud(name, t)
+            raw = self._bag.driver_cloud_at(name, t)
             if raw is not None:
-                return RawCloud(key, raw[0] * 1e-9, raw[0], raw[1], normalised=False)
+                return RawCloud(key, raw.stamp_ns * 1e-9, raw.stamp_ns, raw.points, normalised=False)
             frame = self._bag.frame_at(name, t, role="points")
         stamp = float(frame.stamp)
         return RawCloud(key, stamp, int(round(stamp * 1e9)), frame.points, normalised=True)
-
-    def _driver_cloud(self, name: str, t: float) -> tuple[int, np.ndarray] | None:
-        """(stamp ns, driver-layout array) of a PointCloud2 message, skipping the full-size
-        normalised copy frame_at makes (15-30 ms for an OS0-128 frame). It uses the reader's
-        message access below its public frame API; None (frame_at is used) for Livox streams or
-        when the reader does not offer it."""
-        from lidarbench.pipeline.bags.infer import POINTS
-
-        bag = self._bag
-        try:
-            stream = bag._stream(name, "points")
-            if stream.msgtype != POINTS:
-                return None
-            index = bag.index_at(name, t, "points")
-            _, data = bag._raw(stream, index)
-            msgtype = stream.conn.msgtype
-        except AttributeError:
-            return None
-        try:
-            msg = bag._deserialize(data, msgtype)
-            stamp = msg.header.stamp
-            return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), _cloud_view(msg)
-        except Exception as exc:  # a damaged message: name it, as frame_at would
-            raise ValueError(f"{self.path.name}: cannot decode message {index} of {stream.conn.topic}: {exc}") from None
 
     def frame(self, key: str, t: float, role: str = "points") -> Any:
         """The frame nearest to t (a cloud frame with .stamp/.points, or an image frame)."""
@@ -166,39 +184,22 @@ class SequenceSource:
             return self._bag.frame_at(self._names[key], t, role=role)
 
     def image_roles(self) -> list[tuple[str, str]]:
-        """(sensor key, role) pairs with images in this bag."""
-        return [(k, r) for k in self.sensors for r in IMAGE_ROLES if self.has(k, r)]
+        """(layer, role) pairs with images in this bag (role "image" for an image topic)."""
+        return [(k, r) for k in self.sensors for r in (*IMAGE_ROLES, "image") if self.has(k, r)]
 
     def imu(self, key: str) -> ImuSeries | None:
-        """All IMU samples of a sensor (role "imu"), or None when the bag has none."""
+        """All IMU samples of a sensor in SI units (pipeline.bags.imu.read_imu, the series mapping and
+        calibration use), or None when the bag has none."""
+        from lidarbench.pipeline.bags.imu import ImuError, read_imu
+
         name = self._names.get(key)
         if name is None or not self.has(key, "imu"):
             return None
-        stamps, gyro, accel = [], [], []
         with self._lock:
-            for sample in self._bag.frames([name], roles=("imu",)):
-                stamps.append(float(sample.stamp))
-                gyro.append(_vector(sample, "angular_velocity", "gyro"))
-                accel.append(_vector(sample, "linear_acceleration", "accel"))
-        if not stamps:
-            return None
-        return ImuSeries(key, np.array(stamps), np.array(gyro), np.array(accel))
-
-
-def _cloud_view(msg: Any) -> np.ndarray:
-    """The PointCloud2's points as a structured view of its bytes, unaligned as they come: the
-    viewer copies only the records it keeps (playback.gather_rows), so the aligned copy of the
-    whole message pointcloud2_raw makes is skipped. Padded rows: pointcloud2_raw."""
-    from lidarbench.pipeline.bags.decode import pointcloud2_raw
-    from lidarbench.pipeline.bags.layouts import Field, dtype_from_pointfields
-
-    h, w, step = int(msg.height), int(msg.width), int(msg.point_step)
-    row_step = int(msg.row_step) or w * step
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if step <= 0 or h * w == 0 or row_step != w * step or data.size < h * w * step:
-        return pointcloud2_raw(msg)
-    fields = [Field(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
-    return np.frombuffer(data, dtype_from_pointfields(fields, step, bool(msg.is_bigendian)), count=h * w)
+            try:
+                return read_imu(self._bag, name)
+            except ImuError:
+                return None
 
 
 def image_to_rgb(image: Any) -> np.ndarray:

@@ -79,6 +79,11 @@ class View:
         cam.position = tuple(target + offset)
         cam.look_at = tuple(target)
 
+    def scene_mesh(self) -> Any:
+        """The digital twin's scene mesh of this sequence (pipeline.sequence's TwinRun), or None."""
+        twin = self.ctx.files.twin if self.ctx is not None else None
+        return twin.mesh if twin is not None and twin.mesh.is_file() else None
+
     def add_scene_mesh(self, name: str, path: Any, origin: np.ndarray) -> Any:
         """The digital twin's scene mesh (.scene.ply, world frame) drawn in this view's scene frame
         (world minus `origin`), translucent so clouds and paths inside it stay visible."""
