@@ -382,7 +382,7 @@ class BrowserView(View):
 
             def load() -> None:
                 try:
-                    path: tuple[np.ndarray, np.ndarray] | None = source.path(*slot)
+                    path: tuple[np.ndarray, np.ndarray] | None = source.pose_path(*slot)
                 except Exception as exc:  # a damaged stream: say so, keep the tab
                     path = None
                     ctx.errors.append(f"{slot[0]} {slot[1]}: {exc}")
@@ -414,10 +414,10 @@ class BrowserView(View):
             if name not in self.nodes:
                 colour = sensor_colour(slot[0] + slot[1])
                 self.node(name, self.client.scene.add_line_segments(
-                    f"{self.root_name}/{name}", polyline_segments(positions), colour, thickness=2.5,
+                    self.scene_path(name), polyline_segments(positions), colour, thickness=2.5,
                     thickness_units="screen"))
                 self.node(f"{name}/now", self.client.scene.add_icosphere(
-                    f"{self.root_name}/{name}/now", radius=0.1, color=colour))
+                    self.scene_path(f"{name}/now"), radius=0.1, color=colour))
             self.nodes[name].visible = self.nodes[f"{name}/now"].visible = True
             self.nodes[f"{name}/now"].position = tuple(np.interp(t, stamps, positions[:, i]) for i in range(3))
 
@@ -439,7 +439,7 @@ class BrowserView(View):
             if handle is not None:
                 handle.remove()
             self.node(name, self.client.scene.add_point_cloud(
-                f"{self.root_name}/{name}", xyz, colours, point_size=size, precision=precision,
+                self.scene_path(name), xyz, colours, point_size=size, precision=precision,
                 point_shape="square", point_shading="flat"))
             return
         handle.points = xyz
@@ -472,7 +472,10 @@ class BrowserView(View):
     def _update_images(self, t: float) -> None:
         ctx = self.ctx
         now = time.perf_counter()
-        if not self.images or ctx is None or ctx.source is None or now - self._last_images < IMAGE_PERIOD_S:
+        # The refresh period thins updates during playback only: a paused tab renders once per change,
+        # and an update skipped then would never come.
+        throttled = self.host.clock.playing and now - self._last_images < IMAGE_PERIOD_S
+        if not self.images or ctx is None or ctx.source is None or throttled:
             return
         self._last_images = now
         for (key, role), handle in self.images.items():
@@ -505,7 +508,7 @@ class BrowserView(View):
 
     def _update_imu(self, t: float) -> None:
         now = time.perf_counter()
-        if self.imu_plot is None or now - self._last_plot < PLOT_PERIOD_S:
+        if self.imu_plot is None or (self.host.clock.playing and now - self._last_plot < PLOT_PERIOD_S):
             return
         series = self._imu_series(str(self.imu_sensor.value))
         if series is None:

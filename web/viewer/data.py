@@ -33,11 +33,21 @@ class ViewerSettings:
     manifest_path: Path | None = None
     # Extra trajectory files to offer in the comparison view, as (label, path).
     trajectories: tuple[tuple[str, Path], ...] = ()
+    # Bags opened on their own (`lidarbench view BAG`), any ROS1/ROS2 bag: listed first, named by file.
+    bags: tuple[Path, ...] = ()
     verbose: bool = False
+
+    def bag_named(self, name: str) -> Path | None:
+        return next((p for p in self.bags if bag_name(p).lower() == name.lower()), None)
 
     @property
     def database_url(self) -> str:
         return self.db_url or f"sqlite:///{(Path(self.data_dir) / 'lidarbench.db').resolve()}"
+
+
+def bag_name(path: Path) -> str:
+    """A bag's sequence name in the viewer: its file (or ROS2 folder) name without the suffix."""
+    return Path(path).stem if Path(path).suffix in (".bag", ".mcap", ".db3") else Path(path).name
 
 
 @dataclass(frozen=True)
@@ -84,9 +94,10 @@ class SubmissionInfo:
 def sequence_names(settings: ViewerSettings, manifest: Manifest | None = None) -> list[str]:
     """Sequences on disk first (what can be browsed), then the rest of the manifest's."""
     manifest = manifest or load_manifest(settings.manifest_path)
+    opened = [bag_name(p) for p in settings.bags]
     on_disk = [f.name for f in DataDir(Path(settings.data_dir)).folders()]
-    known = {n.lower() for n in on_disk}
-    return on_disk + [s.name for s in manifest.sequences if s.name.lower() not in known]
+    known = {n.lower() for n in opened + on_disk}
+    return opened + on_disk + [s.name for s in manifest.sequences if s.name.lower() not in known]
 
 
 def sequence_files(settings: ViewerSettings, name: str, manifest: Manifest | None = None) -> SequenceFiles:
@@ -94,6 +105,9 @@ def sequence_files(settings: ViewerSettings, name: str, manifest: Manifest | Non
     from lidarbench.pipeline.benchmark.policy import NotScorable, UnknownSequence, benchmark
 
     manifest = manifest or load_manifest(settings.manifest_path)
+    opened = settings.bag_named(name)
+    if opened is not None:  # a bag given on the command line: only what it holds, no benchmark
+        return SequenceFiles(name, None, bag=Path(opened), in_manifest=False, notes=(f"bag {opened}",))
     data = DataDir(Path(settings.data_dir))
     folder = data.folder(name)
     try:

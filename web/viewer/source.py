@@ -125,7 +125,7 @@ class SequenceSource:
         """(layer, role) of every pose stream: PoseStamped, Odometry, NavSatFix."""
         return [(k, r) for k in self.sensors for r in self._roles.get(k, []) if r in PATH_ROLES]
 
-    def path(self, key: str, role: str) -> tuple[np.ndarray, np.ndarray]:
+    def pose_path(self, key: str, role: str) -> tuple[np.ndarray, np.ndarray]:
         """(stamps (N,), positions (N, 3)) of a pose stream; NavSatFix in ENU metres about its first fix."""
         stamps, positions = [], []
         with self._lock:

@@ -52,6 +52,11 @@ class View:
     def build_scene(self) -> None:
         return None
 
+    def scene_path(self, name: str) -> str:
+        """The scene-tree path of a node: one level under the view's root, whatever the name holds
+        (a topic's slashes would make empty levels and implicit parent frames)."""
+        return f"{self.root_name}/" + name.strip("/").replace("//", "/").replace("/", "__")
+
     def node(self, name: str, handle: Any) -> Any:
         self.nodes[name] = handle
         return handle
