@@ -15,8 +15,44 @@ from lidarbench.pipeline.bags.typestore import Format
 from lidarbench.pipeline.diagnostics import InputError
 
 
-def _bag_error(path: Path, problem: str, hint: str = "") -> InputError:
-    return InputError.single(problem + (f"; {hint}" if hint else ""), path)
+def _bag_error(path: Path, problem: str, hint: str = "", line: int | None = None) -> InputError:
+    return InputError.single(problem + (f"; {hint}" if hint else ""), path, line)
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def mcap_profile(path: Path) -> str | None:
+    """The profile an MCAP file's header record names ("ros1", "ros2", ...), None if unreadable."""
+    with path.open("rb") as f:
+        head = f.read(64)
+    # magic, then the Header record: opcode 0x01, u64 length, profile as u32 length + UTF-8.
+    if not head.startswith(MCAP_MAGIC) or len(head) < 22 or head[8] != 0x01:
+        return None
+    n = struct.unpack_from("<I", head, 17)[0]
+    return head[21:21 + n].decode("utf-8", "replace") if 21 + n <= len(head) else None
+
+
+def _check_ros2_inputs(path: Path) -> None:
+    """Problems rosbags reports only vaguely ("Storage plugin '' not supported", "Profile is not
+    ros2"), named with the file, line and what to do."""
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        for number, line in enumerate(meta.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+            key, _, value = line.strip().partition(":")
+            if key == "storage_identifier" and value.strip().strip("'\"") == "":
+                kinds = sorted({p.suffix for p in path.iterdir() if p.suffix in (".db3", ".mcap")})
+                guess = {".db3": "sqlite3", ".mcap": "mcap"}.get(kinds[0]) if len(kinds) == 1 else None
+                hint = f"its files are {kinds[0]}: set `storage_identifier: {guess}`" if guess else \
+                    "set it to sqlite3 (.db3 files) or mcap (.mcap files)"
+                raise _bag_error(meta, "empty storage_identifier: rosbag2 cannot tell the storage format", hint,
+                                 number)
+    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path] if path.suffix == ".mcap" else []
+    for f in files:
+        profile = mcap_profile(f)
+        if profile == "ros1":
+            raise _bag_error(f, "an MCAP file with the ros1 profile (ROS1-serialised messages); only ROS2 (cdr) "
+                             "MCAP and ROS1 .bag files are read", "record or convert it as a ROS1 .bag instead")
 
 
 class Backend:
@@ -82,6 +118,7 @@ class Backend:
             path = path.parent
         if path.is_dir() and not (path / "metadata.yaml").exists():
             raise _bag_error(path, "directory has no metadata.yaml", "`ros2 bag reindex DIR` rebuilds it")
+        _check_ros2_inputs(path)
         try:
             reader = Reader(path)
             reader.open()
