@@ -366,6 +366,7 @@ def test_a_sequence_switch_resets_every_view(world):
     until(lambda: browse.imu_plot is not None and len(browse.imu_plot.data[0]) > 50, what="first IMU plot")
     s.show_view("Map")
     until(lambda: map_view.shown, what="first map")
+    assert browse.panel is not None and not browse.panel.visible  # Browse's images/IMU window goes with it
     assert set(compare.candidates) == {f"sub:{i}" for i in world["ids"] + world["more_ids"]}
 
     s.sequence_dropdown.value = OTHER

@@ -223,6 +223,11 @@ class BrowserView(View):
         else:
             self.look(ctx.track.pose(self.host.clock.t)[:3, 3], 14.0)
 
+    def set_active(self, active: bool) -> None:
+        super().set_active(active)
+        if self.panel is not None:  # the images/IMU window belongs to this view: hidden with it
+            self.panel.visible = active
+
     def close(self) -> None:
         super().close()
         if self.panel is not None:

@@ -177,7 +177,7 @@ class CalibrationView(View):
                                                                axes_radius=0.008))
             # The sensors sit centimetres apart: each label on its own height so none covers another.
             self.node(f"label/{key}", scene.add_label(f"{self.root_name}/sensor/{key}/label", key,
-                                                      position=(0.0, 0.0, 0.12 + 0.1 * index)))
+                                                      position=(0.0, 0.0, 0.15 + 0.3 * index)))
         frame.position = tuple(extrinsic[:3, 3])
         frame.wxyz = (w, x, y, z)
 

@@ -223,7 +223,8 @@ class MapView(View):
             coarse = self.levels.levels[-1].xyz
             self.look(np.zeros(3), float(np.linalg.norm(coarse.max(axis=0) - coarse.min(axis=0))))
         elif self.ctx is not None and self.ctx.track is not None:
-            self.look(self._gt_positions().mean(axis=0), 20.0)
+            pos = self._gt_positions()  # no map: the whole path in view
+            self.look(pos.mean(axis=0), max(float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))) * 0.8, 5.0))
 
     def _origin(self) -> np.ndarray:
         """Map frame -> scene: the map centre sits at the scene origin."""
