@@ -226,7 +226,7 @@ def test_calibration_overlay_switches_extrinsics(world, tmp_path):
     until(lambda: view._rendered is not None and view._rendered[0] == "nominal", what="nominal extrinsics")
     worse = dict(view.residuals)
     assert worse["OS1"].median_m > good["OS1"].median_m
-    assert "NN med." in view.table.content and "Avia" in view.table.content
+    assert "NN to OS0" in view.table.content and "Avia" in view.table.content
     _not_blank(page, tmp_path / "calibration.png")
     page.close()
 

@@ -14,7 +14,7 @@ def open_tab(world: dict[str, Any], link: str, viewport: tuple[int, int] = (1100
     before = set(app.sessions)
     page = world["browser"].new_page(viewport={"width": viewport[0], "height": viewport[1]})
     page.goto(link)
-    deadline = time.time() + 30
+    deadline = time.time() + 90  # the viewer reads the link from the page first (client_link.page_query)
     while time.time() < deadline:
         new = set(app.sessions) - before
         if new:

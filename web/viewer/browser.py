@@ -146,7 +146,8 @@ class BrowserView(View):
         self.show_path = gui.add_checkbox("Ground-truth path", has_path, visible=has_path)
         self.path_colour = gui.add_dropdown("Path colour", ("time", "speed"), initial_value="time", visible=has_path)
         self.path_bar = gui.add_html("", visible=has_path)
-        for key, role in ctx.source.paths() if ctx.source is not None else []:
+        # No pose stream of a hidden sequence is drawn: its MOCAP/GNSS streams are the ground truth.
+        for key, role in ctx.source.paths() if ctx.source is not None and not ctx.gt_hidden else []:
             self.path_toggles[(key, role)] = gui.add_checkbox(
                 f"━ {ctx.source.label(key)} ({role})", not has_path, hint="the stream's positions as a path")
         self.mesh_path = self.scene_mesh()

@@ -26,11 +26,11 @@ def _probe_html(key: str) -> str:
     return f'<img src="data:," alt="" style="display:none" onerror="{script}">'
 
 
-def page_query(client: Any, timeout: float = 10.0) -> str:
+def page_query(client: Any, timeout: float = 30.0) -> str:
     """The query string of the page a viser client was opened on ("" when the browser does not
     answer within `timeout`; the user then picks in the panel). A page without a query answers
     "" at once; the timeout only bounds a browser too busy to draw the panel (SwiftShader on a
-    loaded machine took over 3 s)."""
+    loaded machine took over 10 s)."""
     key = f"lidarbench-query-{uuid.uuid4().hex}"
     probe = client.gui.add_html(_probe_html(key), order=1e9)
     try:
