@@ -77,6 +77,8 @@ def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path) 
         if importlib.util.find_spec("evalio") is not None:  # the [baselines] extra seeds measured rows
             measured = {r["method"].split()[0] for r in twin["rows"] if r["origin"] == "measured"}
             assert measured == {"kiss-icp", "lio-sam"}, twin["rows"]
+        # A 3 s twin has no still period for Algorithm 1: the demo says so and serves on without a map.
+        assert "demo map: not built" in out and "no still period" in out
     finally:
         _stop(proc)
     assert list((data / "sequences" / "Twin-IndoorLab").glob("*.bag"))

@@ -6,14 +6,13 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
 from repo import REPO_ROOT
 
 # folder -> the package it installs as (setup.py's mapping)
 PACKAGES = {"lidarbench": "lidarbench", "pipeline": "lidarbench.pipeline", "server": "lidarbench.server",
             "web": "lidarbench.web"}
-# The viewer's app <-> views cycle is the viewer helper's part of issue 17; the test flips to a failure
-# (strict xfail) once it is gone, so this mark is removed then.
+# The viewer's app <-> views cycle (gone since the views talk to their tab through web/viewer/host.py) has a
+# test of its own, so a regression names it.
 KNOWN_CYCLES = {frozenset({"lidarbench.web.viewer.app"}): "web/viewer/app.py <-> the views (issue 17, viewer part)"}
 
 
@@ -153,7 +152,6 @@ def test_no_import_cycles_outside_the_viewer() -> None:
     assert not other, "import cycles:\n" + "\n".join(" -> ".join(c) for c in other)
 
 
-@pytest.mark.xfail(strict=True, reason="web/viewer/app.py <-> its views: the viewer helper's part of issue 17")
 def test_no_import_cycle_in_the_viewer() -> None:
     known, _ = _split(cycles(import_graph()))
     assert not known, "import cycles:\n" + "\n".join(" -> ".join(c) for c in known)

@@ -240,6 +240,11 @@ class TiersBag:
         return self.manifest.sensor(sensor).name
 
     def _stream(self, sensor: str, role: str) -> _Stream:
+        # A topic name reaches its stream whatever it was recognised as (a generic bag's topics too);
+        # the role is then the message type's, not asked for.
+        by_topic = self._by_topic.get(sensor)
+        if by_topic is not None:
+            return by_topic
         name = self._sensor_name(sensor)
         try:
             return self._by_key[(name, role)]
@@ -338,8 +343,11 @@ class TiersBag:
     ) -> Iterator[Frame]:
         """Frames of the chosen sensors and roles in record-time order, from start (inclusive) to stop."""
         roles = tuple(roles)
-        names = None if sensors is None else {self._sensor_name(x) for x in sensors}
-        chosen = [s for s in self._streams if s.sensor and s.role in roles and (names is None or s.sensor in names)]
+        wanted = None if sensors is None else list(sensors)
+        topics = {x for x in wanted or () if x in self._by_topic}
+        names = None if wanted is None else {self._sensor_name(x) for x in wanted if x not in topics}
+        chosen = [s for s in self._streams if s.conn.topic in topics
+                  or (s.sensor and s.role in roles and (names is None or s.sensor in names))]
         if not chosen:
             return
         start_ns = None if start is None else int(round(start * 1e9))

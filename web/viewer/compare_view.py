@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from lidarbench.pipeline.benchmark.policy import LEADERBOARD_ALIGN
 from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext
-from lidarbench.web.viewer.playback import PoseTrack, colour_scalar, polyline_segments
+from lidarbench.web.viewer.host import ViewHost
+from lidarbench.web.viewer.playback import PoseTrack, colour_bar_html, colour_scalar, polyline_segments
 from lidarbench.web.viewer.view import View
 
 if TYPE_CHECKING:
@@ -31,6 +32,26 @@ if TYPE_CHECKING:
 PALETTE = ((255, 99, 71), (65, 160, 255), (120, 220, 100), (230, 110, 230), (255, 200, 60),
            (80, 220, 220), (250, 150, 40), (170, 140, 255))
 GT_COLOUR = (235, 235, 235)
+ERROR_SCALES = ("shared", "per run")
+
+
+def distinct_colours(n: int) -> list[tuple[int, int, int]]:
+    """n colours, all different: the palette first, then hues spaced by the golden angle."""
+    import colorsys
+
+    out = list(PALETTE[:n])
+    for i in range(len(out), n):
+        r, g, b = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.65, 0.95)
+        out.append((int(r * 255), int(g * 255), int(b * 255)))
+    return out
+
+
+def submission_label(sub_id: int, method: str, user: str, sensor: str | None, rmse: float | None) -> str:
+    """"#7 KISS-ICP · OS0 · 0.123 m" (the user added only when the method does not already name
+    it: the demo's methods read "KISS-ICP (demo)")."""
+    who = "" if not user or user == "?" or user.lower() in method.lower() else f" ({user})"
+    score = "N/A" if rmse is None else f"{rmse:.3f}\u00a0m"
+    return f"#{sub_id} {method}{who} · {sensor or '?'} · {score}"
 PLOT_SAMPLES = 600
 
 
@@ -78,7 +99,7 @@ def submission_candidates(db_url: str, sequence: str) -> list[Candidate]:
     """The sequence's live submissions as candidates, with the figures the leaderboard publishes."""
     from lidarbench.web.viewer.data import list_submissions
 
-    return [Candidate(f"sub:{s.id}", s.label + (f" {s.ape_rmse:.3f} m" if s.ape_rmse is not None else ""),
+    return [Candidate(f"sub:{s.id}", submission_label(s.id, s.method, s.user, s.sensor, s.ape_rmse),
                       submission_id=s.id, sensor=s.sensor, frame=s.frame,
                       published={"ape_mean": s.ape_mean, "ape_std": s.ape_std, "ape_rmse": s.ape_rmse,
                                  "coverage": s.coverage})
@@ -161,8 +182,8 @@ class CompareView(View):
     title = "Compare"
     root_name = "/compare"
 
-    def __init__(self, session: Any) -> None:
-        super().__init__(session)
+    def __init__(self, host: ViewHost) -> None:
+        super().__init__(host)
         self.checks: dict[str, Any] = {}
         self.candidates: dict[str, Candidate] = {}
         self.overlays: dict[str, Overlay] = {}
@@ -182,12 +203,16 @@ class CompareView(View):
                 for i, (label, path) in enumerate(ctx.settings.trajectories)]
         return out
 
+    def reset(self) -> None:
+        self.checks.clear()
+        self.candidates.clear()
+        self.overlays = {}
+        self._drawn = self._plot_state = None
+        self.plot = None
+
     def build_gui(self) -> None:
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
-        self.checks.clear()
-        self.overlays.clear()
-        self._drawn = self._plot_state = None
         self.hidden = ctx.gt_hidden
         self.reference = None if self.hidden else benchmark_reference(ctx)
         if self.hidden:
@@ -203,12 +228,14 @@ class CompareView(View):
             self.checks[key] = gui.add_checkbox(c.label, key in wanted)
             self.checks[key].on_update(lambda _: self._mark())
         self.legend = gui.add_html("")
-        self.plot = self.align = self.by_error = None
+        self.plot = self.align = self.by_error = self.error_scale = None
         if self.hidden:
             return
         self.align = gui.add_dropdown("Alignment", ("se3", "sim3", "origin", "none"), initial_value=LEADERBOARD_ALIGN)
         self.by_error = gui.add_checkbox("Colour by APE error", False)
-        for h in (self.align, self.by_error):
+        self.error_scale = gui.add_dropdown("Error scale", ERROR_SCALES, initial_value="shared",
+                                            hint="one ramp for every run, or each run on its own (a bar each)")
+        for h in (self.align, self.by_error, self.error_scale):
             h.on_update(lambda _: self._mark())
         if self.reference is not None:
             from viser import uplot
@@ -221,8 +248,7 @@ class CompareView(View):
 
     def _mark(self) -> None:
         self._drawn = None
-        self.session._dirty = True
-        self.session._wake.set()
+        self.mark()
 
     def _track(self) -> PoseTrack | None:
         """The track the view draws against: the benchmark ground truth's, else the session's."""
@@ -252,11 +278,14 @@ class CompareView(View):
         align = None if self.hidden else self.align.value
         chosen = [k for k, cb in self.checks.items() if cb.value]
         overlays = {k: o for k, o in self.overlays.items() if k in chosen and o.stats.get("_align") == align}
-        for n, key in enumerate(chosen):
+        # A colour per candidate, not per position among the chosen: a kept overlay and a new one
+        # can never share one.
+        colours = dict(zip(self.candidates, distinct_colours(len(self.candidates)), strict=True))
+        for key in chosen:
             if key in overlays:
                 continue
             c = self.candidates[key]
-            colour = PALETTE[n % len(PALETTE)]
+            colour = colours[key]
             if self.hidden:
                 overlays[key] = figures_only_overlay(c, colour)
                 continue
@@ -276,7 +305,7 @@ class CompareView(View):
         chosen = tuple(k for k, cb in self.checks.items() if cb.value)
         if self.hidden:
             return (chosen, None, False)
-        return (chosen, self.align.value, self.by_error.value)
+        return (chosen, self.align.value, self.by_error.value, self.error_scale.value)
 
     def update(self, t: float) -> bool:
         ctx = self.ctx
@@ -286,8 +315,8 @@ class CompareView(View):
         rendered = False
         if state != self._drawn:
             # The selection changed: read the setting again first, so that nothing is computed
-            # against a ground truth an admin has just hidden (the session reloads the sequence).
-            if self.session.recheck_hidden():
+            # against a ground truth an admin has just hidden (the host reloads the sequence).
+            if self.host.recheck_hidden():
                 return False
             first = self._drawn is None or not self.overlays
             overlays = self._refresh_overlays()
@@ -311,7 +340,7 @@ class CompareView(View):
             return
         stamps = [o.stamps for o in self.overlays.values() if len(o.stamps)]
         if stamps:
-            self.session.fit_time_range(min(float(s[0]) for s in stamps), max(float(s[-1]) for s in stamps))
+            self.host.fit_time_range(min(float(s[0]) for s in stamps), max(float(s[-1]) for s in stamps))
 
     def _draw(self, overlays: dict[str, Overlay]) -> None:
         track = self._track()
@@ -325,9 +354,10 @@ class CompareView(View):
             self.node("gt_now", scene.add_icosphere(f"{self.root_name}/gt_now", radius=0.08,
                                                            color=GT_COLOUR))
         top = max([float(o.errors.max()) for o in overlays.values() if len(o.errors)] or [1.0])
+        per_run = not self.hidden and self.error_scale.value == "per run"
         for key, o in overlays.items() if not self.hidden else ():
             if not self.hidden and self.by_error.value:
-                c = colour_scalar(o.errors, 0.0, top)
+                c = colour_scalar(o.errors, 0.0, self._top(o) if per_run else top)
                 colours: Any = np.stack([c[:-1], c[1:]], axis=1) if len(c) > 1 else o.colour
             else:
                 colours = o.colour
@@ -339,28 +369,49 @@ class CompareView(View):
         self.legend.content = self._legend(overlays, top)
         self._make_plot(overlays)
 
+    @staticmethod
+    def _top(o: Overlay) -> float:
+        return float(o.errors.max()) if len(o.errors) and float(o.errors.max()) > 0 else 1.0
+
     def _legend(self, overlays: dict[str, Overlay], top: float) -> str:
+        """A table, one row per run: colour, label, then the figures (numbers never wrap)."""
+        cell = "<td style='white-space:nowrap;padding:0 3px'>"
         if self.hidden:
-            return "".join(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: "
+            return "".join(f"<div><span style='color:rgb{o.colour}'>━━</span> {o.candidate.label}: "
                            f"{published_figures(o.candidate.published)}</div>" for o in overlays.values())
         bench = self.ctx.files.benchmark if self.ctx is not None else None
-        rows = [f"<div><span style='color:rgb{GT_COLOUR}'>━</span> ground truth "
-                f"({Path(bench.ground_truth.label).name if bench is not None else ''})</div>"]
+        gt_name = Path(bench.ground_truth.label).name if bench is not None else ""
+        rows = [f"<tr><td style='color:rgb{GT_COLOUR}'>━━</td><td colspan=4>ground truth ({gt_name})</td></tr>"]
+        if overlays:
+            rows.append("<tr style='opacity:0.7'><td></td><td>run</td>" + cell + "APE rmse</td>" + cell + "max</td>"
+                        + cell + "cover.</td></tr>")
         for o in overlays.values():
-            rows.append(f"<div><span style='color:rgb{o.colour}'>━</span> {o.candidate.label}: {score_text(o)}</div>")
+            s, score = o.stats, o.score
+            if score is not None and score.diverged:  # the leaderboard's rule: no figure for a diverged run
+                figures = f"<td colspan=2 title='{score.diverged_reason}'>N/A (diverged)</td>"
+            else:
+                figures = (f"{cell}{s.get('rmse', float('nan')):.3f}&nbsp;m</td>"
+                           f"{cell}{s.get('max', float('nan')):.3f}</td>")
+            rows.append(f"<tr><td style='color:rgb{o.colour}'>━━</td><td>{o.candidate.label}</td>{figures}"
+                        f"{cell}{o.coverage:.0%}</td></tr>")
+        html = "<table style='font-size:0.8em;border-collapse:collapse'>" + "".join(rows) + "</table>"
         if self.align is not None and self.align.value != LEADERBOARD_ALIGN and overlays:
-            rows.append(f"<div><i>alignment {self.align.value}: the leaderboard's figures use "
-                        f"{LEADERBOARD_ALIGN}</i></div>")
+            html += f"<div><i>alignment {self.align.value}: the leaderboard's figures use {LEADERBOARD_ALIGN}</i></div>"
         if self.by_error.value and overlays:
-            rows.append(f"<div>colour: APE 0 (blue) … {top:.2f} m (red)</div>")
-        return "".join(rows)
+            if self.error_scale.value == "per run":
+                html += "".join(colour_bar_html(0.0, self._top(o), f"APE of {o.candidate.label}", " m", 3)
+                                for o in overlays.values())
+            else:
+                html += colour_bar_html(0.0, top, "APE (all runs)", " m", 3)
+        return html
 
     def _make_plot(self, overlays: dict[str, Overlay]) -> None:
         if self.plot is None:
             return
         uplot = self._uplot
         series = [uplot.Series(label="t (s)")]
-        series += [uplot.Series(label=o.candidate.label[:24], stroke="rgb({},{},{})".format(*o.colour), width=1.5)
+        series += [uplot.Series(label=o.candidate.label.split(" · ")[0][:28], stroke="rgb({},{},{})".format(*o.colour),
+                                width=1.5)
                    for o in overlays.values()]
         series.append(uplot.Series(label="now", stroke="#bbbbbb", width=1.0))
         self.plot.series = tuple(series)
@@ -369,7 +420,7 @@ class CompareView(View):
         ctx = self.ctx
         if self.plot is None or ctx is None:
             return
-        clock = self.session.clock
+        clock = self.host.clock
         state = (round(t, 1), len(self.overlays), self._drawn)
         if state == self._plot_state:
             return

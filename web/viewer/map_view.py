@@ -7,11 +7,11 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from lidarbench.web.viewer.context import HIDDEN_LABEL
-from lidarbench.web.viewer.playback import colour_scalar, polyline_segments
+from lidarbench.web.viewer.host import ViewHost
+from lidarbench.web.viewer.playback import colour_bar_html, colour_scalar, polyline_segments, scalar_range
 from lidarbench.web.viewer.view import View
 from scipy.spatial.transform import Rotation
 
@@ -48,6 +48,7 @@ class MapLevels:
     levels: tuple[MapLevel, ...]  # finest first
     tiles: tuple[Tile, ...]
     tile_centres: np.ndarray  # (T, 3), relative to centre
+    height_range: tuple[float, float] = (0.0, 1.0)  # map-frame z the height colours span
 
     @property
     def points(self) -> int:
@@ -118,12 +119,13 @@ def read_map_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 
 def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None) -> MapLevels:
     """Levels finest first: full resolution, then voxel grids doubling from 5 cm until the
-    coarsest has at most COARSEST_POINTS points; each level indexed by 16 m tiles. Colours: the
-    map's own, else height."""
+    coarsest has at most COARSEST_POINTS points; each level indexed by 16 m tiles. Coloured by
+    height (2nd..98th percentile, the range the colour bar shows); `colours` is accepted for
+    callers that read them but not drawn."""
     centre = (xyz.min(axis=0) + xyz.max(axis=0)) / 2
     rel = (xyz - centre).astype(np.float32)
-    if colours is None:
-        colours = colour_scalar(rel[:, 2])
+    lo, hi = scalar_range(rel[:, 2])
+    colours = colour_scalar(rel[:, 2], lo, hi)
     levels = [_level(0.0, rel, colours)]
     voxel = 0.05
     while len(levels[-1].xyz) > COARSEST_POINTS and voxel < 100:
@@ -133,7 +135,8 @@ def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None)
         voxel *= 2
     tiles = tuple(sorted(levels[0].spans))
     centres = np.array([levels[0].tile_points(t)[0].mean(axis=0) for t in tiles], dtype=np.float64)
-    return MapLevels(Path(path), centre, tuple(levels), tiles, centres)
+    return MapLevels(Path(path), centre, tuple(levels), tiles, centres,
+                     (lo + float(centre[2]), hi + float(centre[2])))
 
 
 class MapCache:
@@ -156,17 +159,24 @@ class MapView(View):
     title = "Map"
     root_name = "/map"
 
-    def __init__(self, session: Any) -> None:
-        super().__init__(session)
+    def __init__(self, host: ViewHost) -> None:
+        super().__init__(host)
         self.levels: MapLevels | None = None
         self.shown: dict[Tile, int] = {}
         self._size: float | None = None
         self.client.camera.on_update(lambda _: self._camera_moved())
 
+    def reset(self) -> None:
+        self.mesh_path = None
+        self.shown = {}
+        self._size = None
+        self.levels = None
+
     def build_gui(self) -> None:
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
         self.info = gui.add_html("")
+        self.colour_bar = gui.add_html("")
         self.budget = gui.add_slider("Map point budget", min=50_000, max=5_000_000, step=50_000,
                                      initial_value=DEFAULT_MAP_BUDGET)
         self.auto_lod = gui.add_checkbox("Detail by camera distance", True)
@@ -176,18 +186,22 @@ class MapView(View):
             gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b>")
         for h in (self.budget, self.auto_lod, self.point_size, self.show_gt):
             h.on_update(lambda _: self._mark())
-        self.shown = {}
-        self._size = None
-        self.levels = None
         if ctx.files.map is not None:
             try:
-                self.levels = self.session.app.maps.get(Path(ctx.files.map))
+                self.levels = self.host.map_levels(Path(ctx.files.map))
             except (OSError, ValueError) as exc:
                 ctx.errors.append(str(exc))
+        if self.levels is not None:
+            self.colour_bar.content = colour_bar_html(*self.levels.height_range, "map height (z)", " m")
+        for h in (self.budget, self.auto_lod, self.point_size):
+            h.visible = self.levels is not None
+        self.show_gt.visible = ctx.ground_truth is not None and not ctx.gt_hidden
+        self.mesh_path = self.scene_mesh()
+        self.show_mesh = gui.add_checkbox("Twin scene mesh", self.levels is None, visible=self.mesh_path is not None)
+        self.show_mesh.on_update(lambda _: self._mark())
 
     def _mark(self) -> None:
-        self.session._dirty = True
-        self.session._wake.set()
+        self.mark()
 
     def _camera_moved(self) -> None:
         if self.active and self.levels is not None and self.auto_lod.value and self._plan() != self.shown:
@@ -209,7 +223,8 @@ class MapView(View):
             coarse = self.levels.levels[-1].xyz
             self.look(np.zeros(3), float(np.linalg.norm(coarse.max(axis=0) - coarse.min(axis=0))))
         elif self.ctx is not None and self.ctx.track is not None:
-            self.look(self._gt_positions().mean(axis=0), 20.0)
+            pos = self._gt_positions()  # no map: the whole path in view
+            self.look(pos.mean(axis=0), max(float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))) * 0.8, 5.0))
 
     def _origin(self) -> np.ndarray:
         """Map frame -> scene: the map centre sits at the scene origin."""
@@ -226,9 +241,18 @@ class MapView(View):
             return False
         rendered = False
         if self.levels is None:
-            self.info.content = "<i>No built map for this sequence (build-map writes one).</i>"
+            shown = [w for w, ok in (("the ground-truth path", ctx.ground_truth is not None and not ctx.gt_hidden),
+                                     ("the twin's scene mesh", self.mesh_path is not None)) if ok]
+            self.info.content = ("<i>No built map for this sequence (`lidarbench build-map` writes one)"
+                                 + (f"; showing {' and '.join(shown)}" if shown else "") + ".</i>")
         else:
             rendered = self._show(self._plan())
+        if self.mesh_path is not None:
+            if "mesh" not in self.nodes and self.show_mesh.value:
+                self.add_scene_mesh("mesh", self.mesh_path, self._origin())
+                rendered = True
+            if "mesh" in self.nodes:
+                self.nodes["mesh"].visible = bool(self.show_mesh.value)
         self._update_gt(t)
         return rendered
 

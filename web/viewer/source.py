@@ -1,6 +1,10 @@
-"""One open bag for one viewer tab: frame stamps per (sensor, role), nearest frames, IMU series.
+"""One open bag for one viewer tab: frame stamps per (layer, role), nearest frames, IMU series,
+pose paths.
 
-Wraps pipeline.bags.open_bag; sensors are named by their manifest key (OS0, Velo, ...)."""
+Wraps pipeline.bags.open_bag. Any ROS1/ROS2 bag works: a stream the reader recognises as a TIERS
+sensor is named by its manifest key (OS0, Velo, ...; MOCAP and GNSS for the ground-truth streams),
+every other PointCloud2 / Livox / Imu / Image / PoseStamped / Odometry / NavSatFix topic is a
+layer named by its topic, with the role its message type gives."""
 
 from __future__ import annotations
 
@@ -17,6 +21,12 @@ from lidarbench.pipeline.manifest import Manifest
 __all__ = ["IMAGE_ROLES", "ImuSeries", "RawCloud", "SequenceSource", "image_to_rgb"]
 
 IMAGE_ROLES = ("range_image", "reflectivity_image", "color_image", "fisheye1_image")
+PATH_ROLES = ("pose", "odometry", "local_odometry", "fix")
+# The role a topic that is no TIERS stream gets from its message type.
+TYPE_ROLES = {
+    "sensor_msgs/msg/PointCloud2": "points", "sensor_msgs/msg/Imu": "imu", "sensor_msgs/msg/Image": "image",
+    "geometry_msgs/msg/PoseStamped": "pose", "nav_msgs/msg/Odometry": "odometry", "sensor_msgs/msg/NavSatFix": "fix",
+}
 
 
 @dataclass(frozen=True)
@@ -45,40 +55,97 @@ class SequenceSource:
         self._bag = self._stack.enter_context(open_bag(self.path))
         self._lock = threading.Lock()
         self._stamps: dict[tuple[str, str], np.ndarray] = {}
-        self._names: dict[str, str] = {}
-        for sensor in self._sensor_names():
-            try:
-                self._names[manifest.sensor(sensor).key] = sensor
-            except KeyError:
-                continue
+        self._names: dict[str, str] = {}  # layer key -> what the reader is asked for (name or topic)
+        self._roles: dict[str, list[str]] = {}  # layer key -> its roles
+        self._topic_layers: set[str] = set()
+        self._topics: dict[str, list[str]] = {}  # layer key -> its topics
+        for info in self._bag.streams():
+            self._add_layer(info)
         self.start = float(self._bag.start)
         self.end = float(self._bag.end)
 
-    def _sensor_names(self) -> list[str]:
-        sensors = self._bag.sensors
-        if isinstance(sensors, dict):
-            return [str(k) for k in sensors]
-        return [str(getattr(s, "name", s)) for s in sensors]
+    def _add_layer(self, info: Any) -> None:
+        from lidarbench.pipeline.bags.infer import is_livox
+
+        if info.sensor and info.role:
+            try:
+                key = self._manifest.sensor(info.sensor).key
+            except KeyError:
+                key = info.sensor  # MOCAP, GNSS
+            self._names[key] = info.sensor
+            self._roles.setdefault(key, []).append(info.role)
+            self._topics.setdefault(key, []).append(info.topic)
+            return
+        role = "points" if is_livox(info.msgtype) else TYPE_ROLES.get(info.msgtype)
+        if role is None or not info.count:
+            return
+        self._names[info.topic] = info.topic
+        self._roles[info.topic] = [role]
+        self._topics[info.topic] = [info.topic]
+        self._topic_layers.add(info.topic)
+
+    def is_topic_layer(self, key: str) -> bool:
+        """True for a layer that is a bag topic, not a TIERS sensor (a generic bag's)."""
+        return key in self._topic_layers
 
     def close(self) -> None:
         self._stack.close()
 
     @property
     def sensors(self) -> list[str]:
-        """Keys of the sensors in the bag, in manifest order."""
-        order = [s.key for s in self._manifest.sensors]
-        return sorted(self._names, key=lambda k: order.index(k) if k in order else 99)
+        """Keys of the layers in the bag: TIERS sensors in manifest order, then topics."""
+        order = [s.key for s in self._manifest.sensors] + ["MOCAP", "GNSS"]
+        return sorted(self._names, key=lambda k: (order.index(k) if k in order else len(order), k))
+
+    def label(self, key: str) -> str:
+        """A layer's display name: the sensor key with the model where it says more ("OS0 · OS0-128"),
+        or the topic of a layer that is no TIERS sensor."""
+        if key in self._topic_layers:
+            return key
+        try:
+            name = self._manifest.sensor(key).name
+        except KeyError:  # MOCAP / GNSS: any pose or fix topic is taken for them; say which
+            return f"{key} · {', '.join(self._topics.get(key, []))}"
+        return key if name.lower() == key.lower() else f"{key} · {name}"
+
+    def imu_keys(self) -> list[str]:
+        return [k for k in self.sensors if self.has(k, "imu")]
 
     def lidars(self) -> list[str]:
-        return [k for k in self.sensors if self._manifest.sensor(k).is_lidar and self.has(k, "points")]
+        """Layers with point clouds: the TIERS lidars, and every other cloud topic."""
+        return [k for k in self.sensors if self.has(k, "points") and (k in self._topic_layers or self._is_lidar(k))]
+
+    def _is_lidar(self, key: str) -> bool:
+        try:
+            return self._manifest.sensor(key).is_lidar
+        except KeyError:
+            return False
+
+    def paths(self) -> list[tuple[str, str]]:
+        """(layer, role) of every pose stream: PoseStamped, Odometry, NavSatFix."""
+        return [(k, r) for k in self.sensors for r in self._roles.get(k, []) if r in PATH_ROLES]
+
+    def pose_path(self, key: str, role: str) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps (N,), positions (N, 3)) of a pose stream; NavSatFix in ENU metres about its first fix."""
+        stamps, positions = [], []
+        with self._lock:
+            for frame in self._bag.frames([self._names[key]], roles=(role,)):
+                if frame.role and frame.role != role and key not in self._topic_layers:
+                    continue
+                p = getattr(frame, "enu", None) if role == "fix" else getattr(frame, "position", None)
+                if p is None:
+                    continue
+                stamps.append(float(frame.stamp))
+                positions.append(np.asarray(p, dtype=np.float64)[:3])
+        return np.array(stamps), np.array(positions).reshape(-1, 3)
 
     def has(self, key: str, role: str) -> bool:
-        return len(self.stamps(key, role)) > 0
+        return role in self._roles.get(key, []) and len(self.stamps(key, role)) > 0
 
     def stamps(self, key: str, role: str = "points") -> np.ndarray:
         cache_key = (key, role)
         if cache_key not in self._stamps:
-            name = self._names.get(key)
+            name = self._names.get(key) if role in self._roles.get(key, []) else None
             values = np.zeros(0)
             if name is not None:
                 with self._lock:
@@ -117,8 +184,8 @@ class SequenceSource:
             return self._bag.frame_at(self._names[key], t, role=role)
 
     def image_roles(self) -> list[tuple[str, str]]:
-        """(sensor key, role) pairs with images in this bag."""
-        return [(k, r) for k in self.sensors for r in IMAGE_ROLES if self.has(k, r)]
+        """(layer, role) pairs with images in this bag (role "image" for an image topic)."""
+        return [(k, r) for k in self.sensors for r in (*IMAGE_ROLES, "image") if self.has(k, r)]
 
     def imu(self, key: str) -> ImuSeries | None:
         """All IMU samples of a sensor in SI units (pipeline.bags.imu.read_imu, the series mapping and
