@@ -11,9 +11,9 @@ import sys
 import numpy as np
 import pytest
 from conftest import SHORT_TWIN
+from headless import chromium
 from lidarbench.web.viewer.app import ViewerApp
 from lidarbench.web.viewer.data import ViewerSettings
-from lidarbench.web.viewer.headless import chromium
 from lidarbench.web.viewer.links import viewer_link
 from viewer_support import open_tab, until
 

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from headless import canvas_variance, chromium
 from lidarbench.pipeline.bags.reader import open_bag
 from lidarbench.pipeline.bags.writer import BagWriter
 from lidarbench.web.viewer.app import ViewerApp
 from lidarbench.web.viewer.data import ViewerSettings, bag_name
-from lidarbench.web.viewer.headless import canvas_variance, chromium
 from lidarbench.web.viewer.links import viewer_link
 from viewer_support import open_tab, until
 
