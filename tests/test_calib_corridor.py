@@ -23,7 +23,7 @@ def corridor(tmp_path_factory: pytest.TempPathFactory):
 
 def test_a_corridor_reports_what_it_cannot_constrain(corridor) -> None:
     manifest = load_manifest()
-    truth = load_extrinsics(corridor.extrinsics, manifest)["Horizon"]
+    truth = load_extrinsics(corridor.extrinsics, manifest)["Hori"]  # keyed by the manifest's sensor key
     result, warnings = calibrate_bag(corridor.bag, CalibrationConfig(initial="nominal", sensors=("Horizon",)))
     horizon = result.sensors[0]
     assert horizon.weak, "the corridor should leave a direction of the Horizon's extrinsic unconstrained"
