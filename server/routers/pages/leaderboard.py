@@ -43,7 +43,8 @@ def leaderboard_page(request: Request, params: Annotated[LeaderboardParams, Quer
     return render(request, "leaderboard.html", q=q, rows=[(r, row_out(r, settings)) for r in rows], names=names,
                   choices=choices, environments=ENVIRONMENTS, modalities=MODALITIES, platforms=lb.PLATFORMS,
                   sort_link=sort_link, export_link=export_link, user=user, viewer=bool(settings.viewer_url),
-                  is_seq=q.sequence != lb.OVERALL, bench=benchmark_set(catalog.manifest, q.environment))
+                  is_seq=q.sequence != lb.OVERALL, bench=benchmark_set(catalog.manifest, q.environment),
+                  measured_tables=lb.measured_tables(settings.data_dir))
 
 
 @router.get("/leaderboard.{kind}")
