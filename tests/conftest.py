@@ -122,3 +122,15 @@ def short_twin(twin_factory: TwinFactory) -> SimResult:
 @pytest.fixture(scope="session")
 def perturbed_twin(twin_factory: TwinFactory) -> SimResult:
     return twin_factory(PERTURBED_TWIN)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    """Headless Debian Chromium through Playwright (tests/headless.py), one per test module."""
+    pytest.importorskip("playwright.sync_api")
+    if shutil.which("chromium") is None:
+        pytest.skip("chromium is not installed (scripts/install-os-deps.sh installs it)")
+    from headless import chromium
+
+    with chromium() as b:
+        yield b

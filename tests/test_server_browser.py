@@ -3,8 +3,6 @@ the leaderboard works without JavaScript and sorts client-side with it."""
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 from lidarbench.pipeline.manifest import load_manifest
 from lidarbench.server.seed import DEMO_RUNS, demo_trajectory
@@ -13,20 +11,6 @@ from test_server_support import LiveServer
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 RANKS = ("rows => rows.map(r => r.dataset.method + r.dataset.sensor + r.dataset.user + '='"
          " + r.cells[0].textContent.trim())")  # row identity = its rank
-ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        pytest.skip("chromium is not installed (scripts/install-os-deps.sh installs it)")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium, args=ARGS, headless=True)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,6 @@ With LIDARBENCH_SHOTS=DIR the last test also writes screenshots of the main page
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import pytest
@@ -17,8 +16,6 @@ from lidarbench.server.seed import DemoRun, demo_trajectory
 from test_server_support import STEPS_KIND, LiveServer, wait_job
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
-ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 # A good Indoor06 run (about 2 cm APE): better than the whole published field on that sequence.
 GOOD = DemoRun("Indoor06", "OneShot", "OS0", 0.002, 0.0002, 0.008, 0.004, 40.0, 200.0, 10.0)
 
@@ -31,18 +28,6 @@ def log_in(context, server, token: str) -> None:
     with page.expect_navigation():
         page.click("form button[type=submit], form input[type=submit]")
     page.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        pytest.skip("chromium is not installed (scripts/install-os-deps.sh installs it)")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium, args=ARGS, headless=True)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
