@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
 import subprocess
 import sys
@@ -41,10 +42,13 @@ def _simulate(scene: str, seed: int, args: argparse.Namespace) -> Path:
 def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
     bag = _simulate(scene, seed, args)
     gt_dir = args.out / f"{scene}_{seed}_gt"
-    start = time.perf_counter()
+    start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run(_cli("groundtruth", str(bag), "--out", str(gt_dir), "--json"), capture_output=True,
                           text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # CPU seconds of the run: on a machine other work loads, wall time says more about the others than about us
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     if proc.returncode != 0:
         return {"run": f"{scene}/{seed}", "error": proc.stderr.strip().splitlines()[-1:]}
     report = json.loads((gt_dir / "report.json").read_text())
@@ -61,20 +65,25 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
         "still_ok": still["found"] == still["of"],
         "poor_share": report["ndt_poor_matches"] / max(report["poses"], 1),
         "x_duration": wall / args.duration,
+        "x_duration_cpu": cpu / args.duration,
         "stages_s": {k: round(v, 1) for k, v in report["timings_s"].items()},
+        # imports, reading the bag's header and the report itself (the stages above do not include them)
+        "other_s": round(wall - report["timings_s"].get("build-map", 0.0) - sum(
+            v for k, v in report["timings_s"].items() if k in ("ndt", "refine")), 1),
     }
 
 
 def _table(rows: list[dict[str, object]]) -> None:
     cols = ("trajectory_mm", "rotation_deg", "map_mean_mm", "map_p95_mm", "completeness", "poor_share",
-            "x_duration")
+            "x_duration", "x_duration_cpu")
     print("| run | " + " | ".join(cols) + " | still | stages (s) |")
     print("|---" * (len(cols) + 3) + "|")
     for r in rows:
         if "error" in r:
             print(f"| {r['run']} | failed: {r['error']} |")
             continue
-        print(f"| {r['run']} | " + " | ".join(f"{r[c]:.3g}" for c in cols) + f" | {r['still']} | {r['stages_s']} |")
+        values = " | ".join(f"{r[c]:.3g}" for c in cols)
+        print(f"| {r['run']} | {values} | {r['still']} | {r['stages_s']}, other {r['other_s']} |")
     good = [r for r in rows if "error" not in r]
     if not good:
         return

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.errors import ConfigError
 from lidarbench.pipeline.geometry import ypr_matrix
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, localize_each, localize_sequence
 from lidarbench.pipeline.progress import Cancelled, Progress
@@ -114,3 +115,26 @@ def test_fitness_csv(tmp_path, ndt_map, run):
     rows = path.read_text().splitlines()
     assert rows[0].startswith("stamp,fitness,rmse") and len(rows) == 4
     assert float(rows[2].split(",")[0]) == pytest.approx(stamps[1])
+
+
+def test_coarse_first_match_and_full_steps_agree_with_the_plain_match(ndt_map, run):
+    """The ground truth's speed settings (a first match on every 4th point, then all points; Newton steps
+    under 1 cm taken without a line search) land where the plain match does, and stay deterministic."""
+    stamps, poses, scans = run
+    start = poses[0].copy()
+    start[:3, 3] += [0.05, -0.03, 0.02]
+    plain = localize_sequence(ndt_map, scans, start, NdtConfig())
+    fast_config = NdtConfig(coarse_stride=4, full_step_factor=100.0)
+    fast = localize_sequence(ndt_map, scans, start, fast_config)
+    assert not fast.poor.any() and fast.converged.all()
+    t_rmse, r_rmse = errors(fast.poses, poses)
+    assert t_rmse <= 0.01 and r_rmse <= 0.2, (t_rmse, r_rmse)
+    gap = np.linalg.norm(fast.poses[:, :3, 3] - plain.poses[:, :3, 3], axis=1)
+    assert gap.max() < 0.003, gap.max()
+    again = localize_sequence(ndt_map, scans, start, fast_config)
+    assert np.array_equal(again.poses, fast.poses)
+
+
+def test_coarse_stride_is_validated():
+    with pytest.raises(ConfigError, match="coarse_stride"):
+        NdtConfig(coarse_stride=0)

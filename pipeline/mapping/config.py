@@ -28,6 +28,8 @@ class OdometryConfig:
     # one thread: KISS-ICP's parallel reduction sums in a run-dependent order (poses differ by ~6e-11 m after
     # 60 frames and the map by mm after a full run), and a second thread saved no CPU time on a 1024x10 OS0
     num_threads: int = 1
+    max_iterations: int = 500  # KISS-ICP's ICP iteration cap and convergence criterion (its defaults)
+    convergence: float = 1e-4
 
 
 @dataclass

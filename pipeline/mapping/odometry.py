@@ -80,12 +80,12 @@ def _blend(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
 def deskew(xyz: np.ndarray, times: np.ndarray, delta: np.ndarray, period: float) -> np.ndarray:
     """Points measured at `times` (s after the stamp) expressed in the sensor frame at the stamp,
     assuming the constant motion `delta` (sensor pose change over one `period`)."""
-    s = (times / period)[:, None]
+    from lidarbench.pipeline.ndt.sequence import deskew_points
+
     rotvec = Rotation.from_matrix(delta[:3, :3]).as_rotvec()
     if not np.any(rotvec) and not np.any(delta[:3, 3]):
         return xyz
-    rot = Rotation.from_rotvec(s * rotvec[None, :])
-    return rot.apply(xyz) + s * delta[:3, 3][None, :]
+    return deskew_points(xyz, times, np.concatenate([delta[:3, 3], rotvec]) / period)
 
 
 def frame_xyz(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,7 +114,11 @@ class SpinningOdometry:
         kiss_config = KISSConfig(
             data=DataConfig(max_range=config.max_range, min_range=config.min_range, deskew=False),
             mapping=MappingConfig(voxel_size=voxel, max_points_per_voxel=config.max_points_per_voxel),
-            registration=RegistrationConfig(max_num_threads=config.num_threads),
+            registration=RegistrationConfig(
+                max_num_threads=config.num_threads,
+                max_num_iterations=config.max_iterations,
+                convergence_criterion=config.convergence,
+            ),
             adaptive_threshold=AdaptiveThresholdConfig(
                 fixed_threshold=config.fixed_threshold, initial_threshold=config.initial_threshold
             ),

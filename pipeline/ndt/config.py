@@ -50,11 +50,18 @@ class NdtConfig:
     translation_tolerance: float = 1e-4  # metres, on the last increment
     rotation_tolerance: float = 1e-4  # radians, on the last increment
     line_search_max_evals: int = 10
+    # a Newton increment below this many times the tolerances is stepped without a line search when it raises the
+    # score (a line search costs ~1.7 score evaluations per iteration, a full step one); 10: only the last steps
+    full_step_factor: float = 10.0
     compute_covariance: bool = False
 
     # sequential localisation
     deskew: bool = True  # undo motion within a sweep (scans with per-point times) by the motion model
     deskew_passes: int = 2  # >1: re-deskew with the velocity implied by the match itself, and re-match
+    # >1: a scan is first matched with every coarse_stride-th of its filtered points only, and then polished with
+    # all of them from there (the last deskew pass, or one more match): the first match, from the motion-model
+    # prediction, takes most of the iterations, and on a subset each costs a fraction
+    coarse_stride: int = 1
     min_fitness: float = 0.5  # fraction of scan points within reach of a map cell
     max_translation_jump: float = 0.5  # metres between the motion-model prediction and the match
     max_rotation_jump: float = math.radians(10.0)
@@ -70,6 +77,8 @@ class NdtConfig:
             raise ConfigError("min_points_per_voxel must be at least 3 for a covariance")
         if self.max_iterations < 1:
             raise ConfigError("max_iterations must be at least 1")
+        if self.coarse_stride < 1:
+            raise ConfigError(f"coarse_stride must be at least 1, got {self.coarse_stride}")
         if self.poor_pose not in ("prediction", "match"):
             raise ConfigError(f"poor_pose must be 'prediction' or 'match', got {self.poor_pose!r}")
         object.__setattr__(self, "neighbor_search", NeighborSearch(self.neighbor_search))

@@ -201,14 +201,17 @@ def localize_sequence(
         start = time.perf_counter()
         stamp, xyz, times = _unpack(item)
         moving = config.deskew and times is not None and model is not None and model.twist.any()
-        points = preprocess_scan(_deskewed(xyz, times, model.twist) if moving else xyz, config)
+        points = preprocess_scan(deskew_points(xyz, times, model.twist) if moving else xyz, config)
         prediction = model.predict(stamp) if model else np.asarray(initial, dtype=np.float64)
         fallback = model.pose if model is not None and model.twist.any() else None
-        res, reason, retried = _match(ndt_map, points, prediction, fallback, prediction if model else None, config)
-        for _ in range(config.deskew_passes - 1 if moving and not reason else 0):
-            # the motion over this sweep is better told by this match than by the previous two
-            twist = model.twist_to(res.transform, stamp)
-            points = preprocess_scan(_deskewed(xyz, times, twist), config)
+        judged = prediction if model else None
+        res, reason, retried = _match(ndt_map, points[:: config.coarse_stride], prediction, fallback, judged, config)
+        if reason and config.coarse_stride > 1:  # a poor coarse match gets the whole scan's chance
+            res, reason, retried = _match(ndt_map, points, prediction, fallback, judged, config)
+        deskews = config.deskew_passes - 1 if moving else 0
+        for k in range(0 if reason else max(deskews, int(config.coarse_stride > 1))):
+            if k < deskews:  # the motion over this sweep is better told by this match than by the previous two
+                points = preprocess_scan(deskew_points(xyz, times, model.twist_to(res.transform, stamp)), config)
             again = register(ndt_map, points, res.transform, config, preprocessed=True)
             if not judge(again, prediction, config):
                 res = again
@@ -255,7 +258,10 @@ def localize_each(
     return rows.finish()
 
 
-def _deskewed(xyz: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.ndarray:
+def deskew_points(xyz: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """Points (N, >=3) measured at `times` (s after the stamp) in the sensor frame at the stamp, for the constant
+    body twist (vx, vy, vz, wx, wy, wz) per second (compiled: 5 ms of CPU for a 131k-point OS0 frame, scipy's
+    Rotation 18 ms)."""
     pts = np.ascontiguousarray(np.asarray(xyz)[:, :3], dtype=np.float64)
     return _kernels.deskew(pts, np.ascontiguousarray(times, dtype=np.float64).ravel(), twist)
 
