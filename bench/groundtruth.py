@@ -67,6 +67,7 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
         "x_duration": wall / args.duration,
         "x_duration_cpu": cpu / args.duration,
         "stages_s": {k: round(v, 1) for k, v in report["timings_s"].items()},
+        "stages_cpu_s": {k: round(v, 1) for k, v in report.get("cpu_s", {}).items()},
         # imports, reading the bag's header and the report itself (the stages above do not include them)
         "other_s": round(wall - report["timings_s"].get("build-map", 0.0) - sum(
             v for k, v in report["timings_s"].items() if k in ("ndt", "refine")), 1),
@@ -83,7 +84,8 @@ def _table(rows: list[dict[str, object]]) -> None:
             print(f"| {r['run']} | failed: {r['error']} |")
             continue
         values = " | ".join(f"{r[c]:.3g}" for c in cols)
-        print(f"| {r['run']} | {values} | {r['still']} | {r['stages_s']}, other {r['other_s']} |")
+        print(f"| {r['run']} | {values} | {r['still']} | wall {r['stages_s']}, other {r['other_s']}; "
+              f"CPU {r['stages_cpu_s']} |")
     good = [r for r in rows if "error" not in r]
     if not good:
         return

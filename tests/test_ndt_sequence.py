@@ -3,10 +3,13 @@ silent jump), independent per-scan guesses, cancellation through Progress."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from lidarbench.pipeline.errors import ConfigError
 from lidarbench.pipeline.geometry import ypr_matrix
+from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig
 from lidarbench.pipeline.ndt import NdtConfig, NdtMap, localize_each, localize_sequence
 from lidarbench.pipeline.progress import Cancelled, Progress
 from ndt_synthetic import LidarPattern, SyntheticScene, default_viewpoints, trajectory
@@ -117,14 +120,17 @@ def test_fitness_csv(tmp_path, ndt_map, run):
     assert float(rows[2].split(",")[0]) == pytest.approx(stamps[1])
 
 
-def test_coarse_first_match_and_full_steps_agree_with_the_plain_match(ndt_map, run):
-    """The ground truth's speed settings (a first match on every 4th point, then all points; Newton steps
-    under 1 cm taken without a line search) land where the plain match does, and stay deterministic."""
+def test_coarse_first_match_agrees_with_the_plain_match(ndt_map, run):
+    """The ground truth's speed settings (a first match on every 4th point, then all points; 1 mm / 0.03 deg
+    increments as convergence) land where the plain match does, and stay deterministic."""
     stamps, poses, scans = run
     start = poses[0].copy()
     start[:3, 3] += [0.05, -0.03, 0.02]
     plain = localize_sequence(ndt_map, scans, start, NdtConfig())
-    fast_config = NdtConfig(coarse_stride=4, full_step_factor=100.0)
+    gt = GroundTruthConfig().ndt
+    fast_config = replace(NdtConfig(), coarse_stride=gt.coarse_stride, translation_tolerance=gt.translation_tolerance,
+                          rotation_tolerance=gt.rotation_tolerance)
+    assert gt.coarse_stride > 1
     fast = localize_sequence(ndt_map, scans, start, fast_config)
     assert not fast.poor.any() and fast.converged.all()
     t_rmse, r_rmse = errors(fast.poses, poses)

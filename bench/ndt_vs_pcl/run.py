@@ -5,7 +5,7 @@ PCL gets the scans already voxel-filtered with our filter (its time excludes the
 timed from the raw scan (filter included); GICP is timed with its own preprocessing of the raw scan
 (downsampling, kd-tree, covariances), against a target preprocessed once.
 
-    .venv/bin/python bench/ndt_vs_pcl/run.py [--source synthetic|indoor_lab|corridor|forest] [--scans 20]
+    .venv/bin/python bench/ndt_vs_pcl/run.py [--source synthetic|rooms|indoor_lab|corridor|forest] [--scans 20]
 
 Prints per-method median time per scan, rate, translation/rotation error (median, RMSE, max) and
 the ratios ours/PCL and ours/GICP; writes bench/out/ndt_vs_pcl/<source>_<offset>m_<angle>deg/results.json.
@@ -91,6 +91,14 @@ def twin_data(name: str, n: int, rng: np.random.Generator) -> tuple[np.ndarray, 
     poses = os0_poses(np.linspace(8.0, 58.0, n))
     scans = [caster.scan(p, pattern, range_noise=0.02, rng=rng) for p in poses]
     return map_points, scans, poses
+
+
+def rooms_data(n: int, seed: int) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+    """The furnished-room cases of tests/ndt_rooms.py (OS0-128-like scans with 1.5 cm noise, the issue's kind)."""
+    from ndt_rooms import room_case
+
+    case = room_case(seed=seed, scans=n)
+    return case.map_points, case.scans, np.stack(case.truths)
 
 
 def pose_errors(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,7 +195,8 @@ def print_table(rows: list[dict]) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--source", default="synthetic", choices=("synthetic", "indoor_lab", "corridor", "forest", "hall"))
+    ap.add_argument("--source", default="synthetic",
+                    choices=("synthetic", "rooms", "indoor_lab", "corridor", "forest", "hall"))
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--offset", type=float, default=0.2, help="initial translation error (m)")
     ap.add_argument("--angle", type=float, default=2.0, help="initial rotation error (deg)")
@@ -202,8 +211,12 @@ def main() -> int:
     (work / "scans").mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
-    map_points, scans, truth = (synthetic_data(args.scans, rng) if args.source == "synthetic"
-                                else twin_data(args.source, args.scans, rng))
+    if args.source == "synthetic":
+        map_points, scans, truth = synthetic_data(args.scans, rng)
+    elif args.source == "rooms":
+        map_points, scans, truth = rooms_data(args.scans, 50 + args.seed)
+    else:
+        map_points, scans, truth = twin_data(args.source, args.scans, rng)
     guesses = np.stack([perturb(p, args.offset, args.angle, rng) for p in truth])
     print(f"data ({args.source}): map {len(map_points)} points, {len(scans)} scans of "
           f"{int(np.median([len(s) for s in scans]))} points (median), guesses {args.offset} m / {args.angle} deg off;"

@@ -3,7 +3,6 @@ and the files it writes (map PCD/PLY, submap poses TUM, per-submap fitness CSV/J
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from lidarbench.pipeline.mapping.result import MapResult, SubmapRecord, summary,
 from lidarbench.pipeline.mapping.sources import bag_extrinsics, read_imu
 from lidarbench.pipeline.mapping.still import detect_still
 from lidarbench.pipeline.mapping.submaps import integrate_submaps
+from lidarbench.pipeline.mapping.timing import StageClock
 from lidarbench.pipeline.mapping.write import write_map_outputs
 from lidarbench.pipeline.progress import Progress, silent
 
@@ -50,7 +50,7 @@ def build_map(
     config = config or MapConfig()
     progress = progress or silent()
     bag_path = Path(bag_path)
-    timings: dict[str, float] = {}
+    clock = StageClock()
     with open_bag(bag_path) as bag:
         manifest = bag.manifest
         extrinsics = bag_extrinsics(bag_path, manifest, extrinsics_path)
@@ -61,34 +61,34 @@ def build_map(
             if not bag.has(sensor, role):
                 raise MappingError(f"{bag_path}: no {role} stream of {sensor}, which the prior map needs")
 
-        t = time.perf_counter()
+        clock.start()
         odometry = run_odometry(
             bag.frames([spin]), e_spin, config.odometry, _stage(progress, "odometry"), total=bag.count(spin)
         )
-        timings["odometry"] = time.perf_counter() - t
+        clock.stop("odometry")
 
-        t = time.perf_counter()
+        clock.start()
         still_progress = _stage(progress, "still detection")
         still_progress.update("still detection", 0.0, "reading IMU")
         imu = read_imu(bag, config.imu)
         periods = detect_still(imu, odometry, config.still)
         still_progress.update("still detection", 1.0, f"{len(periods)} still periods")
-        timings["still detection"] = time.perf_counter() - t
+        clock.stop("still detection")
         if not periods:
             raise MappingError(f"{bag_path}: no still period found (thresholds: {config.still})")
 
-        t = time.perf_counter()
+        clock.start()
         frames = bag.frames([solid], start=periods[0].start - 0.5, stop=periods[-1].stop + 0.5)
         submaps = integrate_submaps(frames, periods, odometry, e_solid, config.submap, _stage(progress, "submaps"))
-        timings["submaps"] = time.perf_counter() - t
+        clock.stop("submaps")
 
-        t = time.perf_counter()
+        clock.start()
         merged = merge_submaps(submaps, config.merge, _stage(progress, "merge"))
-        timings["merge"] = time.perf_counter() - t
+        clock.stop("merge")
 
         points, used = merged.points, 0
         if config.fill.enabled:
-            t = time.perf_counter()
+            clock.start()
             mids = np.array([0.5 * (s.period.start + s.period.stop) for s in submaps])
             filled, used = fill_from_spinning(
                 bag.frames([spin]), odometry, e_spin, merged, mids, config.fill, config.merge, _stage(progress, "fill")
@@ -96,11 +96,11 @@ def build_map(
             extra = filled[len(merged.points) :]
             merged = retry_submaps(submaps, merged, extra, config.merge)
             points = np.concatenate([merged.points, extra])
-            timings["fill"] = time.perf_counter() - t
+            clock.stop("fill")
 
-    t = time.perf_counter()
+    clock.start()
     points = denoise(points, config.denoise, _stage(progress, "denoise"))
-    timings["denoise"] = time.perf_counter() - t
+    clock.stop("denoise")
 
     records = [
         SubmapRecord(
@@ -120,7 +120,8 @@ def build_map(
         )
         for i, (s, p) in enumerate(zip(submaps, merged.placements, strict=True))
     ]
-    result = MapResult(points, odometry, periods, records, {spin: e_spin, solid: e_solid}, used, timings)
+    result = MapResult(points, odometry, periods, records, {spin: e_spin, solid: e_solid}, used, clock.wall,
+                       cpu_timings=clock.cpu)
     if out_dir is not None:
         result.files = write_map_outputs(result, Path(out_dir), config, bag_path)
     return result

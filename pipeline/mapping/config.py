@@ -19,7 +19,11 @@ class OdometryConfig:
     # then slides along the corridor even while the platform stands still
     max_range: float = 100.0
     voxel_size: float | None = None  # None: KISS-ICP's rule, max_range / 100
-    deskew: bool = True
+    # off: deskewing each frame by KISS-ICP's last increment fed its errors back and the odometry lost track in
+    # the turns of the 15 s realistic hall and road twins (seed 301, bench/odometry.py: APE 130 mm and 1.17 m
+    # deskewed, 25 mm and 59 mm not, at 0.7x and 0.2x the CPU time), although the same deskew with the true motion
+    # halves a frame's distance to the surface; these poses are only the rough ones (NDT deskews on its own)
+    deskew: bool = False
     max_points_per_voxel: int = 20
     # KISS-ICP's adaptive threshold starts at 2 m and grows with jerky hand-held motion, which makes
     # point-to-point ICP slow and biased indoors; a fixed correspondence threshold suits slow platforms.
@@ -28,8 +32,10 @@ class OdometryConfig:
     # one thread: KISS-ICP's parallel reduction sums in a run-dependent order (poses differ by ~6e-11 m after
     # 60 frames and the map by mm after a full run), and a second thread saved no CPU time on a 1024x10 OS0
     num_threads: int = 1
-    max_iterations: int = 500  # KISS-ICP's ICP iteration cap and convergence criterion (its defaults)
-    convergence: float = 1e-4
+    max_iterations: int = 500  # KISS-ICP's ICP iteration cap (its default)
+    # 1e-3 instead of KISS-ICP's 1e-4: on the hall twin (seed 301) 3.5x less CPU, and the odometry no longer
+    # diverged in the turn (APE 2.1 m -> 0.13 m, deskewed); the rough poses need cm, not 0.1 mm, increments
+    convergence: float = 1e-3
 
 
 @dataclass

@@ -4,7 +4,6 @@ then keeps the NDT-only result); the trajectory is of base_link in the map frame
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ from lidarbench.pipeline.mapping.build import build_map
 from lidarbench.pipeline.mapping.config import MapConfig
 from lidarbench.pipeline.mapping.refine import RefineConfig
 from lidarbench.pipeline.mapping.result import GroundTruthResult, MapResult
+from lidarbench.pipeline.mapping.timing import StageClock
 from lidarbench.pipeline.mapping.write import poses_trajectory
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
 from lidarbench.pipeline.progress import Progress, silent
@@ -26,8 +26,11 @@ from lidarbench.pipeline.trajectory import Trajectory, write_tum
 def _ground_truth_ndt() -> NdtConfig:
     # 0.75 m cells: on the twin runs 0.5 m and 1.0 m gave 0.19-0.24 deg rotation RMSE on a short run where 0.75 m
     # gave 0.11; min_fitness 0.3 because the map covers only what the Avia and the OS0 fill saw; RADIUS
-    # neighbours, the more accurate search (NdtConfig)
-    return NdtConfig(resolution=0.75, scan_voxel=0.15, min_fitness=0.3, neighbor_search=NeighborSearch.RADIUS)
+    # neighbours, the more accurate search (NdtConfig). Speed (bench/groundtruth_ndt.py, hall/301 15 s realistic
+    # twin): the first match on every 4th point and increments of 1 mm / 0.03 deg as convergence take 103 ms of CPU
+    # a scan against 180 ms (0.57x) at 15.0 mm / 0.173 deg APE against 14.8 mm / 0.170 deg, no poor match either way
+    return NdtConfig(resolution=0.75, scan_voxel=0.15, min_fitness=0.3, neighbor_search=NeighborSearch.RADIUS,
+                     coarse_stride=4, translation_tolerance=1e-3, rotation_tolerance=5e-4)
 
 
 @dataclass
@@ -101,24 +104,25 @@ def generate_ground_truth(
     config = config or GroundTruthConfig()
     progress = progress or silent()
     bag_path, out_dir = Path(bag_path), Path(out_dir)
-    t = time.perf_counter()
+    clock = StageClock()
+    clock.start()
     result = build_map(bag_path, out_dir / "map", config.map, progress.sub("build-map", 0.0, 0.6))
-    timings = {"build-map": time.perf_counter() - t}
-    t = time.perf_counter()
+    clock.stop("build-map")
+    clock.start()
     trajectory, loc = localize_scans(bag_path, result, config, progress.sub("ndt", 0.6, 0.8))
-    timings["ndt"] = time.perf_counter() - t
+    clock.stop("ndt")
     files = {"groundtruth_tum": out_dir / "groundtruth.tum", "ndt_fitness_csv": out_dir / "ndt_fitness.csv"}
     ndt_trajectory, refined = None, None
     if config.refine.enabled:
-        t = time.perf_counter()
+        clock.start()
         ndt_trajectory = trajectory
         trajectory, refined = refine_scans(bag_path, result, loc, config.refine, progress.sub("refine", 0.8, 0.95))
-        timings["refine"] = time.perf_counter() - t
+        clock.stop("refine")
         files["ndt_tum"] = out_dir / "groundtruth_ndt.tum"
         write_tum(files["ndt_tum"], ndt_trajectory)
     write_tum(files["groundtruth_tum"], trajectory)
     loc.write_fitness_csv(files["ndt_fitness_csv"])
-    gt = GroundTruthResult(result, trajectory, loc, timings, files, ndt_trajectory, refined)
+    gt = GroundTruthResult(result, trajectory, loc, clock.wall, files, ndt_trajectory, refined, clock.cpu)
     progress.update("report", 0.95, "report")
     files.update(write_report(bag_path, gt, out_dir))
     progress.update("report", 1.0, "done")

@@ -145,6 +145,7 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         ],
         "map_points": len(gt.map.points),
         "timings_s": {**gt.map.timings, **gt.timings},
+        "cpu_s": {**gt.map.cpu_timings, **gt.cpu_timings},
     }
     series: dict[str, Any] = {"traj": traj, "spread": spread}
     reference = reference_from_bag(bag_path)

@@ -45,6 +45,7 @@ class MapResult:
     fill_frames: int = 0
     timings: dict[str, float] = field(default_factory=dict)
     files: dict[str, Path] = field(default_factory=dict)
+    cpu_timings: dict[str, float] = field(default_factory=dict)  # CPU seconds per stage (pipeline.mapping.timing)
 
 
 @dataclass
@@ -56,6 +57,7 @@ class GroundTruthResult:
     files: dict[str, Path] = field(default_factory=dict)
     ndt_trajectory: Trajectory | None = None  # before the GICP refinement, when there was one
     refined: np.ndarray | None = None  # per scan: refinement accepted
+    cpu_timings: dict[str, float] = field(default_factory=dict)
 
 
 def summary(result: MapResult) -> dict[str, object]:
@@ -80,6 +82,7 @@ def summary(result: MapResult) -> dict[str, object]:
         ],
         "fill_frames": result.fill_frames,
         "timings_s": result.timings,
+        "cpu_s": result.cpu_timings,
         "files": {k: str(v) for k, v in result.files.items()},
     }
 

@@ -50,9 +50,6 @@ class NdtConfig:
     translation_tolerance: float = 1e-4  # metres, on the last increment
     rotation_tolerance: float = 1e-4  # radians, on the last increment
     line_search_max_evals: int = 10
-    # a Newton increment below this many times the tolerances is stepped without a line search when it raises the
-    # score (a line search costs ~1.7 score evaluations per iteration, a full step one); 10: only the last steps
-    full_step_factor: float = 10.0
     compute_covariance: bool = False
 
     # sequential localisation

@@ -170,11 +170,6 @@ def _newton(problem: _Problem, config: NdtConfig) -> tuple[np.ndarray, _Eval, in
             p = p + delta
             current = problem.evaluate(p)
             continue
-        if config.full_step_factor > 10.0 and _small(delta, config, factor=config.full_step_factor):
-            trial = problem.evaluate(p + delta)
-            if trial.score >= current.score:
-                p, current = p + delta, trial
-                continue
         direction = delta / norm
         found = _line_search(problem, p, current, direction, min(norm, config.step_size), config)
         if found.payload is None:
