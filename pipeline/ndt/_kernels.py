@@ -177,9 +177,9 @@ def derivatives(
     for c in prange(N_CHUNKS):
         acc = np.zeros(ROW)
         v = np.empty((3, 3))
-        w = np.empty((9, 3))
-        qv = np.empty(3)
-        qmv = np.empty((3, 3))
+        g = np.empty(3)  # sum over the point's cells of d(score)/dy
+        hy = np.empty((3, 3))  # and of d2(score)/dy2
+        hv = np.empty((3, 3))
         q = np.empty(3)
         for i in range(c * n // N_CHUNKS, (c + 1) * n // N_CHUNKS):
             x0, x1, x2 = points[i, 0], points[i, 1], points[i, 2]
@@ -188,13 +188,14 @@ def derivatives(
                          int(np.floor(y2 * inv_res)))
             if row < 0:
                 continue
-            for k in range(3):
-                for a in range(3):
-                    v[k, a] = d_rot[k, a, 0] * x0 + d_rot[k, a, 1] * x1 + d_rot[k, a, 2] * x2
-            if want_hessian:
-                for jk in range(9):
-                    for a in range(3):
-                        w[jk, a] = dd_rot[jk, a, 0] * x0 + dd_rot[jk, a, 1] * x1 + dd_rot[jk, a, 2] * x2
+            # The score's derivatives in y are summed over the point's cells first and carried to the six
+            # parameters once per point (y is linear in the translation, dy/d(angle_k) = v[k]): per cell only
+            # 3 + 6 sums instead of the 6 + 21 of the parameter-space gradient and Hessian.
+            contributed = False
+            for a in range(3):
+                g[a] = 0.0
+                for b in range(3):
+                    hy[a, b] = 0.0
             for member in range(starts[row], starts[row + 1]):
                 idx = members[member]
                 e0 = y0 - means[idx, 0]
@@ -209,30 +210,47 @@ def derivatives(
                 half = 0.5 * d2 * (e0 * q[0] + e1 * q[1] + e2 * q[2])
                 if half > 40.0:  # exp(-40) ~ 4e-18: no contribution worth the work
                     continue
+                contributed = True
                 ex = np.exp(-half)
                 acc[0] += -d1 * ex
                 f = d1 * d2 * ex
-                for k in range(3):
-                    qv[k] = q[0] * v[k, 0] + q[1] * v[k, 1] + q[2] * v[k, 2]
-                    acc[1 + k] += f * q[k]
-                    acc[4 + k] += f * qv[k]
-                if not want_hessian:
-                    continue
-                for k in range(3):
-                    for a in range(3):
-                        qmv[k, a] = ic[a, 0] * v[k, 0] + ic[a, 1] * v[k, 1] + ic[a, 2] * v[k, 2]
-                h = 7
                 for a in range(3):
-                    for b in range(a, 3):
-                        acc[h + 6 * a + b] += f * (-d2 * q[a] * q[b] + ic[a, b])
-                    for k in range(3):
-                        acc[h + 6 * a + 3 + k] += f * (-d2 * q[a] * qv[k] + qmv[k, a])
-                for j in range(3):
-                    for k in range(j, 3):
-                        jk = 3 * j + k
-                        second = q[0] * w[jk, 0] + q[1] * w[jk, 1] + q[2] * w[jk, 2]
-                        cross = v[j, 0] * qmv[k, 0] + v[j, 1] * qmv[k, 1] + v[j, 2] * qmv[k, 2]
-                        acc[h + 6 * (3 + j) + 3 + k] += f * (-d2 * qv[j] * qv[k] + cross + second)
+                    g[a] += f * q[a]
+                if want_hessian:
+                    for a in range(3):
+                        for b in range(a, 3):
+                            hy[a, b] += f * (-d2 * q[a] * q[b] + ic[a, b])
+            if not contributed:
+                continue
+            for k in range(3):
+                for a in range(3):
+                    v[k, a] = d_rot[k, a, 0] * x0 + d_rot[k, a, 1] * x1 + d_rot[k, a, 2] * x2
+            for a in range(3):
+                acc[1 + a] += g[a]
+            for k in range(3):
+                acc[4 + k] += g[0] * v[k, 0] + g[1] * v[k, 1] + g[2] * v[k, 2]
+            if not want_hessian:
+                continue
+            for a in range(3):
+                for b in range(a):
+                    hy[a, b] = hy[b, a]
+            for k in range(3):  # hv[k] = hy @ v[k]
+                for a in range(3):
+                    hv[k, a] = hy[a, 0] * v[k, 0] + hy[a, 1] * v[k, 1] + hy[a, 2] * v[k, 2]
+            h = 7
+            for a in range(3):
+                for b in range(a, 3):
+                    acc[h + 6 * a + b] += hy[a, b]
+                for k in range(3):
+                    acc[h + 6 * a + 3 + k] += hv[k, a]
+            for j in range(3):
+                for k in range(j, 3):
+                    jk = 3 * j + k
+                    second = 0.0
+                    for a in range(3):
+                        second += g[a] * (dd_rot[jk, a, 0] * x0 + dd_rot[jk, a, 1] * x1 + dd_rot[jk, a, 2] * x2)
+                    cross = v[j, 0] * hv[k, 0] + v[j, 1] * hv[k, 1] + v[j, 2] * hv[k, 2]
+                    acc[h + 6 * (3 + j) + 3 + k] += cross + second
         for r in range(ROW):
             out[c, r] = acc[r]
     return out

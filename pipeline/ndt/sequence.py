@@ -177,6 +177,18 @@ def _match(
     return best[0], best[1], True
 
 
+def _first_match(
+    ndt_map: NdtMap, points: np.ndarray, guess: np.ndarray, fallback: np.ndarray | None,
+    prediction: np.ndarray | None, config: NdtConfig,
+) -> tuple[NdtResult, str, bool]:
+    """_match on every coarse_stride-th point (the caller polishes with all of them); a poor coarse match gets
+    the whole scan's chance before it is called poor."""
+    res, reason, retried = _match(ndt_map, points[:: config.coarse_stride], guess, fallback, prediction, config)
+    if reason and config.coarse_stride > 1:
+        res, reason, retried = _match(ndt_map, points, guess, fallback, prediction, config)
+    return res, reason, retried
+
+
 def localize_sequence(
     ndt_map: NdtMap,
     scans: Iterable[Scan],
@@ -204,10 +216,8 @@ def localize_sequence(
         points = preprocess_scan(deskew_points(xyz, times, model.twist) if moving else xyz, config)
         prediction = model.predict(stamp) if model else np.asarray(initial, dtype=np.float64)
         fallback = model.pose if model is not None and model.twist.any() else None
-        judged = prediction if model else None
-        res, reason, retried = _match(ndt_map, points[:: config.coarse_stride], prediction, fallback, judged, config)
-        if reason and config.coarse_stride > 1:  # a poor coarse match gets the whole scan's chance
-            res, reason, retried = _match(ndt_map, points, prediction, fallback, judged, config)
+        res, reason, retried = _first_match(ndt_map, points, prediction, fallback, prediction if model else None,
+                                            config)
         deskews = config.deskew_passes - 1 if moving else 0
         for k in range(0 if reason else max(deskews, int(config.coarse_stride > 1))):
             if k < deskews:  # the motion over this sweep is better told by this match than by the previous two
@@ -249,7 +259,11 @@ def localize_each(
         start = time.perf_counter()
         guess = np.asarray(initials[index], dtype=np.float64)
         points = preprocess_scan(xyz, config)
-        res, reason, retried = _match(ndt_map, points, guess, None, guess, config)
+        res, reason, retried = _first_match(ndt_map, points, guess, None, guess, config)
+        if not reason and config.coarse_stride > 1:
+            again = register(ndt_map, points, res.transform, config, preprocessed=True)
+            if not judge(again, guess, config):
+                res = again
         if reason:
             rows.warnings.append(PoorMatch(index, float(stamp), reason))
         pose = guess if reason and config.poor_pose == "prediction" else res.transform
