@@ -121,7 +121,7 @@ def test_fitness_csv(tmp_path, ndt_map, run):
 
 
 def test_coarse_first_match_agrees_with_the_plain_match(ndt_map, run):
-    """The ground truth's speed settings (a first match on every 4th point, then all points; 1 mm / 0.03 deg
+    """The ground truth's speed settings (a first match on every 4th point, then all points; 1 mm translation
     increments as convergence) land where the plain match does, and stay deterministic."""
     stamps, poses, scans = run
     start = poses[0].copy()

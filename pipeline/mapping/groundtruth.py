@@ -27,10 +27,11 @@ def _ground_truth_ndt() -> NdtConfig:
     # 0.75 m cells: on the twin runs 0.5 m and 1.0 m gave 0.19-0.24 deg rotation RMSE on a short run where 0.75 m
     # gave 0.11; min_fitness 0.3 because the map covers only what the Avia and the OS0 fill saw; RADIUS
     # neighbours, the more accurate search (NdtConfig). Speed (bench/groundtruth_ndt.py, hall/301 15 s realistic
-    # twin): the first match on every 4th point and increments of 1 mm / 0.03 deg as convergence take 103 ms of CPU
-    # a scan against 180 ms (0.57x) at 15.0 mm / 0.173 deg APE against 14.8 mm / 0.170 deg, no poor match either way
+    # twin): the first match on every 4th point and 1 mm translation increments as convergence take 82 ms of CPU a
+    # scan against 151 ms at 15.0 mm / 0.184 deg APE against 14.8 mm / 0.170 deg, no poor match either way; a
+    # 5e-4 rad rotation tolerance saved nothing more and gave 0.197 deg
     return NdtConfig(resolution=0.75, scan_voxel=0.15, min_fitness=0.3, neighbor_search=NeighborSearch.RADIUS,
-                     coarse_stride=4, translation_tolerance=1e-3, rotation_tolerance=5e-4)
+                     coarse_stride=4, translation_tolerance=1e-3)
 
 
 @dataclass
