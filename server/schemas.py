@@ -118,6 +118,35 @@ class SubmissionMeta(BaseModel):
         return value or None
 
 
+MeasuredNumber = Annotated[float, Field(ge=0, le=1e7, allow_inf_nan=False)]
+PlatformValue = Annotated[str, Field(max_length=200)] | int | float | None
+
+
+class MeasuredRunIn(BaseModel):
+    """A pipeline run lidarbench measured itself elsewhere (a `lidarbench benchmark` cell on a cluster), posted by
+    an admin: scored like an upload and stored with origin 'measured', its resources as measured by that run."""
+
+    model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
+
+    sequence: PlainText = Field(min_length=1, max_length=40, description="sequence name, e.g. Indoor06")
+    sensor: PlainText = Field(min_length=1, max_length=16, description="lidar the pipeline ran on (OS0, ...)")
+    pipeline: PlainText = Field(min_length=1, max_length=60, description="pipeline name (lidarbench pipelines)")
+    version: PlainText = Field("", max_length=40, description="the pipeline package's version")
+    label: PlainText | None = Field(None, max_length=60, description="the benchmark's label of this setting; "
+                                    "the ranking's method name is '<label or pipeline> <version>'")
+    params: dict[str, Any] = Field(default_factory=dict, max_length=64,
+                                   description="the pipeline's parameters as run (defaults and overrides)")
+    trajectory: str = Field(min_length=1, description="the trajectory as TUM text (stamp x y z qx qy qz qw), "
+                            "poses of the lidar's own frame")
+    cpu_percent: MeasuredNumber | None = Field(None, description="mean CPU over the run, % of one core")
+    rss_peak_mb: MeasuredNumber | None = Field(None, description="peak resident memory of the pipeline, MB")
+    pose_rate_hz: MeasuredNumber | None = Field(None, description="poses per second of wall time")
+    wall_s: MeasuredNumber | None = Field(None, description="wall time of the run, s")
+    node: PlainText = Field("", max_length=200, description="the Dask worker (or host) the run was measured on")
+    platform: dict[str, PlatformValue] = Field(default_factory=dict, max_length=16,
+                                               description="cpu, logical_cores, ram_gb, os of that node")
+
+
 class SubmissionPatch(BaseModel):
     """Editable after upload (the file and its score are not)."""
 

@@ -17,7 +17,7 @@ from lidarbench.pipeline.trajectory.formats import FORMAT_NAMES
 from lidarbench.server.catalog import Catalog, is_hidden, lidar_keys
 from lidarbench.server.models import Submission, UploadReservation, User, utcnow
 from lidarbench.server.schemas import SubmissionMeta, text_problem
-from lidarbench.server.scoring import NotScorable, Upload, score_upload, sha256
+from lidarbench.server.scoring import NotScorable, Score, Upload, score_upload, sha256
 from lidarbench.server.settings import Settings
 from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
@@ -53,12 +53,13 @@ class NotAllowed(LidarbenchError):
 class DuplicateSubmission(LidarbenchError):
     """The same trajectory is already on the leaderboard (HTTP 409, with a link to it)."""
 
-    def __init__(self, existing: Submission) -> None:
+    def __init__(self, existing: Submission, message: str | None = None) -> None:
         self.submission_id = existing.id
         self.url = f"/submissions/{existing.id}"
-        super().__init__(f"this trajectory was already submitted as submission {existing.id} ({existing.method}, "
-                         f"{existing.sensor}, by {existing.user.name}): {self.url}. An identical upload would "
-                         "count the same run twice; edit that submission instead")
+        super().__init__(message or (
+            f"this trajectory was already submitted as submission {existing.id} ({existing.method}, "
+            f"{existing.sensor}, by {existing.user.name}): {self.url}. An identical upload would count the same "
+            "run twice; edit that submission instead"))
 
 
 def find_duplicate(session: Session, sequence: str, fingerprint: str | None, raw_sha256: str) -> Submission | None:
@@ -174,18 +175,7 @@ def create_submission(session: Session, settings: Settings, manifest: Manifest, 
 def _score_and_store(session: Session, catalog: Catalog, user: User, meta: SubmissionMeta, filename: str,
                      data: bytes, reservation: int | None) -> Submission:
     upload = Upload(data, (filename or "trajectory.txt")[-255:], meta.format, meta.sensor, meta.frame)
-    try:
-        score = score_upload(catalog, meta.sequence, upload)
-    except InputError as e:
-        raise file_errors(e, data) from None
-    except ValueError as e:  # EvaluationError and friends: valid file, but not scorable against this GT
-        message = evaluation_message(e, is_hidden(session, meta.sequence))
-        raise FieldErrors({"file": f"{filename}: {message}"}) from None
-    if score.copy_of_ground_truth:
-        raise FieldErrors({"file": f"{filename}: {score.copy_of_ground_truth}"})
-    duplicate = find_duplicate(session, meta.sequence, score.fingerprint, sha256(data))
-    if duplicate is not None:
-        raise DuplicateSubmission(duplicate)
+    score = checked_score(session, catalog, meta.sequence, upload, filename)
     sub = Submission(
         user_id=user.id, sequence=meta.sequence, method=meta.method, sensor=meta.sensor, frame=meta.frame,
         filename=upload.filename, format=score.format, raw=data, raw_sha256=sha256(data),
@@ -197,6 +187,25 @@ def _score_and_store(session: Session, catalog: Catalog, user: User, meta: Submi
     release_slot(session, reservation)  # the submission takes the slot in the same commit
     session.commit()
     return sub
+
+
+def checked_score(session: Session, catalog: Catalog, sequence: str, upload: Upload, name: str) -> Score:
+    """The upload's score, or the refusal every row gets (uploaded or measured): unreadable lines, a valid file
+    that cannot be scored against this ground truth, a copy of the ground truth (never for a digital twin,
+    whose truth is exact), or a trajectory already on the leaderboard."""
+    try:
+        score = score_upload(catalog, sequence, upload)
+    except InputError as e:
+        raise file_errors(e, upload.data) from None
+    except ValueError as e:  # EvaluationError and friends: valid file, but not scorable against this GT
+        message = evaluation_message(e, is_hidden(session, sequence))
+        raise FieldErrors({"file": f"{name}: {message}"}) from None
+    if score.copy_of_ground_truth:
+        raise FieldErrors({"file": f"{name}: {score.copy_of_ground_truth}"})
+    duplicate = find_duplicate(session, sequence, score.fingerprint, sha256(upload.data))
+    if duplicate is not None:
+        raise DuplicateSubmission(duplicate)
+    return score
 
 
 def evaluation_message(error: ValueError, hidden: bool) -> str:
@@ -219,17 +228,28 @@ def evaluation_message(error: ValueError, hidden: bool) -> str:
         text = "; ".join(p for p in re.split(r"\s*(?:;|—)\s*", text) if "--" not in p) or "cannot be scored"
     return text
 def create_measured_submission(session: Session, data_dir: Path, manifest: Manifest, user_id: int,
-                               sequence: str, data: bytes, run: dict[str, Any], job_id: int | None) -> Submission:
-    """A row the system produced itself: the trajectory of a baseline job, scored like an upload (so its APE is
-    the leaderboard's), with the resources measured in that run and the run (pipeline, version, parameters,
-    platform, job) recorded. Raises like create_submission when the trajectory cannot be scored."""
+                               sequence: str, data: bytes, run: dict[str, Any], job_id: int | None,
+                               refuse_remeasure: bool = False) -> Submission:
+    """A row the system produced itself: the trajectory of a baseline job or a benchmark cell, scored like an
+    upload (so its APE is the leaderboard's, with the same refusals: checked_score), with the resources
+    measured in that run and the run (pipeline, version, parameters, platform, job) recorded.
+
+    `refuse_remeasure`: a live measured row of the same pipeline, version and parameters on the same sequence
+    and lidar is a DuplicateSubmission too (a benchmark rerun must not add the cell twice); a baseline job's
+    rerun is a deliberate new measurement and passes False."""
     from lidarbench.pipeline.baselines.resources import platform_label
 
     catalog = Catalog.load(manifest, data_dir)
     meta = check_meta(catalog, SubmissionMeta(sequence=sequence, method=measured_method(run), sensor=run["sensor"],
                                               frame="sensor"))
-    upload = Upload(data, f"{run['pipeline']}_{meta.sensor}.tum", "tum", meta.sensor, "sensor")
-    score = score_upload(catalog, meta.sequence, upload)
+    upload = Upload(data, f"{run['pipeline']}_{meta.sensor}.tum"[-255:], "tum", meta.sensor, "sensor")
+    score = checked_score(session, catalog, meta.sequence, upload, upload.filename)  # a bad file is a 422 first
+    if refuse_remeasure:
+        existing = find_measured(session, meta.sequence, meta.sensor, meta.method, run.get("params") or {})
+        if existing is not None:
+            raise DuplicateSubmission(existing, (
+                f"{meta.method} with these parameters on {meta.sequence} / {meta.sensor} was already measured as "
+                f"submission {existing.id}: /submissions/{existing.id}. Delete that row to measure it again"))
     sub = Submission(
         user_id=user_id, sequence=meta.sequence, method=meta.method, sensor=meta.sensor, frame="sensor",
         filename=upload.filename, format=score.format, raw=data, raw_sha256=sha256(data), code_url=run.get("url"),
@@ -243,14 +263,27 @@ def create_measured_submission(session: Session, data_dir: Path, manifest: Manif
     return sub
 
 
+def find_measured(session: Session, sequence: str, sensor: str, method: str,
+                  params: dict[str, Any]) -> Submission | None:
+    """The live measured row of this pipeline/version (`method`) and parameters on the sequence's lidar."""
+    wanted = json.dumps(params, sort_keys=True, default=str)
+    rows = session.scalars(select(Submission).where(
+        Submission.origin == "measured", Submission.sequence == sequence, Submission.sensor == sensor,
+        Submission.method == method, Submission.deleted_at.is_(None)).order_by(Submission.id))
+    return next((r for r in rows if json.dumps((r.run or {}).get("params") or {}, sort_keys=True,
+                                               default=str) == wanted), None)
+
+
 # What a measured row keeps of its run: enough to rerun it exactly and to read its resources.
 MEASURED_KEYS = ("pipeline", "version", "source", "url", "params", "sensor", "imu", "frames", "poses", "data_s",
                  "wall_s", "pipeline_s", "cpu_percent", "rss_peak_mb", "rss_mean_mb", "pose_rate_hz", "frames_per_s",
-                 "realtime_factor", "platform", "bag")
+                 "realtime_factor", "platform", "bag", "label", "node")
 
 
 def measured_method(run: dict[str, Any]) -> str:
-    return f"{run['pipeline']} {run['version']}"[:80]
+    """The ranking's name of a measured row: the benchmark's label of the setting (else the pipeline) and the
+    pipeline's version."""
+    return f"{run.get('label') or run['pipeline']} {run.get('version') or ''}".strip()[:80]
 
 
 def file_errors(error: InputError, data: bytes) -> FieldErrors:

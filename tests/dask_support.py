@@ -16,7 +16,8 @@ from pathlib import Path
 import psutil
 from repo import REPO_ROOT
 
-DASK = str(Path(sys.executable).parent / "dask")
+# `python -m dask`, not the `dask` script: a venv that reuses another's packages (tools/mkvenv) has no script
+DASK = (sys.executable, "-m", "dask")
 LOOPBACK_HTTP = ("--no-dashboard", "--dashboard-address", "127.0.0.1:0")
 
 
@@ -39,7 +40,7 @@ class LoopbackCluster:
         log = open(self.root / f"{name}.log", "wb")
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT / "tests"), str(REPO_ROOT)]),
                "PYTHONUNBUFFERED": "1"}
-        return subprocess.Popen([DASK, *args], cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+        return subprocess.Popen([*DASK, *args], cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)
 
     def start(self, workers: int = 2, timeout: float = 60.0) -> LoopbackCluster:

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from lidarbench.pipeline.baselines.registry import load_registry
     from lidarbench.pipeline.benchmark.cluster import advertised_resources, dask_client, run_matrix
     from lidarbench.pipeline.benchmark.matrix import BenchmarkConfig, Located, expand
-    from lidarbench.pipeline.benchmark.results import ResultsDir
+    from lidarbench.pipeline.benchmark.results import ResultsDir, row_key
     from lidarbench.pipeline.errors import LidarbenchError
     from lidarbench.pipeline.manifest import load_manifest
     from lidarbench.pipeline.progress import Cancelled
@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
         pipelines = load_registry().info
         located = Located(tuple(s.key for s in load_manifest().sensors if s.is_lidar), data)
         out = ResultsDir(args.out)
+        submit = _submitter(args)
         cells = expand(config, located, pipelines) if config.locality == "shared" else []  # before any cluster
         if cells and not args.force and len(out.done(cells)) == len(cells):
             report = run_matrix(None, config, cells, out)  # all done: no cluster to start
@@ -57,21 +58,27 @@ def run(args: argparse.Namespace) -> int:
                 if config.locality == "resources":
                     cells = expand(config, located, pipelines, advertised_resources(client))
                 pending = len(cells) - (0 if args.force else len(out.done(cells)))
-                bar, submit = _bar(pending), _submitter(args)
-                report = run_matrix(client, config, cells, out, on_row=lambda row: (bar(row), submit(row)),
-                                    force=args.force)
+                bar = _bar(pending)
+                report = run_matrix(client, config, cells, out, force=args.force,
+                                    on_row=lambda row: (bar(row), submit and submit(row)))
+        keys = {c.key for c in cells}  # rows of this config's cells (results.csv keeps older settings' rows)
+        sent = submit.finish([r for r in out.rows() if row_key(r) in keys]) if submit else None
     except Cancelled as exc:
         return fail(str(exc), code=130)
     except (LidarbenchError, OSError) as exc:
         return fail(str(exc))
     summary = {"cells": report.total, "skipped_done": report.skipped, "ran": report.ran, "ok": report.ok,
                "failed": report.failed, "results": str(out.csv_path), "table": str(report.table)}
+    if sent is not None:
+        summary["submitted"] = {"new": sent.sent, "already_there": sent.present, "refused": sent.refused}
     if args.json:
         print_json(summary)
     else:
         print(f"{report.total} cells: {report.skipped} already done, {report.ran} ran ({report.ok} ok, "
               f"{report.failed} not ok) -> {out.csv_path}, {report.table}")
-    return 0 if report.failed == 0 else 1
+        if sent is not None:
+            print(sent.line())
+    return 0 if report.failed == 0 and not (sent and sent.refused) else 1
 
 
 def _bar(total: int):  # noqa: ANN202 - a closure over the tqdm bar
@@ -88,9 +95,11 @@ def _bar(total: int):  # noqa: ANN202 - a closure over the tqdm bar
     return advance
 
 
-def _submitter(args: argparse.Namespace):  # noqa: ANN202
+def _submitter(args: argparse.Namespace):  # noqa: ANN202 - a Submitter, or None (imports httpx only with --submit)
     if not args.submit:
-        return lambda row: None
+        return None
     from lidarbench.pipeline.benchmark.submit import Submitter
 
-    return Submitter(args.submit, args.token, args.out)
+    submitter = Submitter(args.submit, args.token, args.out)
+    submitter.check()  # before any cell runs: a wrong token must not cost a whole matrix
+    return submitter

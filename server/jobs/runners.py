@@ -92,14 +92,21 @@ def build_map(ctx: JobContext) -> dict[str, Any]:
 
 def groundtruth(ctx: JobContext) -> dict[str, Any]:
     """build-map then NDT of every scan: groundtruth.tum, ndt_fitness.csv, map and report in the job folder.
-    params: bag, config ({"map": MapConfig, "ndt": NdtConfig fields})."""
+    params: bag, config ({"map": MapConfig, "ndt": NdtConfig fields}), chunk_scans. On a cluster (`serve
+    --scheduler`) a sequence longer than chunk_scans has its NDT split into chunks across the workers, as
+    `lidarbench groundtruth --chunk-scans` does."""
+    from lidarbench.pipeline.benchmark.groundtruth import DEFAULT_CHUNK_SCANS, ChunkedLocalizer
     from lidarbench.pipeline.mapping.build import summary
     from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig, generate_ground_truth
 
     config = GroundTruthConfig.from_dict(dict(ctx.params.get("config") or {}))
-    gt = generate_ground_truth(_bag(ctx), ctx.artifacts, config, ctx.progress)
+    chunk_scans = ctx.params.get("chunk_scans")
+    localizer = ChunkedLocalizer(DEFAULT_CHUNK_SCANS if chunk_scans is None else int(chunk_scans), ctx.scheduler)
+    gt = generate_ground_truth(_bag(ctx), ctx.artifacts, config, ctx.progress,
+                               localize=localizer if ctx.scheduler else None)
     return {"poses": len(gt.trajectory), "timings_s": gt.timings, "map": summary(gt.map),
-            "poor_matches": len(gt.localization.warnings), "files": {k: str(v) for k, v in gt.files.items()}}
+            "poor_matches": len(gt.localization.warnings), "ndt_chunks": localizer.chunks or 1,
+            "files": {k: str(v) for k, v in gt.files.items()}}
 
 
 def localize(ctx: JobContext) -> dict[str, Any]:
@@ -198,7 +205,7 @@ def baseline(ctx: JobContext) -> dict[str, Any]:
     from lidarbench.pipeline.baselines.run import run_baseline
     from lidarbench.pipeline.errors import BaselineError
     from lidarbench.server.models import Job
-    from lidarbench.server.submitting import FieldErrors, create_measured_submission
+    from lidarbench.server.submitting import DuplicateSubmission, FieldErrors, create_measured_submission
 
     request = baseline_request(ctx)
     result = run_baseline(request, ctx.progress)
@@ -216,7 +223,7 @@ def baseline(ctx: JobContext) -> dict[str, Any]:
         try:
             sub = create_measured_submission(session, ctx.data_dir, manifest, user_id, str(ctx.sequence),
                                              result.trajectory.read_bytes(), result.summary, ctx.job_id)
-        except (FieldErrors, InputError, ValueError) as exc:
+        except (FieldErrors, DuplicateSubmission, InputError, ValueError) as exc:
             raise BaselineError(f"the trajectory could not be submitted: {exc}") from None
         ctx.progress.log(f"submission {sub.id}: {sub.method} on {sub.sensor}, APE mean {sub.ape_mean} m")
         return {**{k: result.summary.get(k) for k in ("pipeline", "version", "sensor", "frames", "poses", "wall_s",

@@ -7,10 +7,17 @@ from typing import Annotated, Any
 from fastapi import APIRouter, File, Form, HTTPException, Response, UploadFile
 from fastapi.concurrency import run_in_threadpool
 from lidarbench.server.catalog import is_hidden
-from lidarbench.server.deps import CurrentUser, IdPath, ManifestDep, OptionalUser, SessionDep, SettingsDep
+from lidarbench.server.deps import AdminUser, CurrentUser, IdPath, ManifestDep, OptionalUser, SessionDep, SettingsDep
 from lidarbench.server.forms import meta_from_fields, read_limited
-from lidarbench.server.schemas import SubmissionOut, SubmissionPatch, error_responses
-from lidarbench.server.submitting import FieldErrors, check_owner, create_submission, list_for, soft_delete
+from lidarbench.server.schemas import MeasuredRunIn, SubmissionOut, SubmissionPatch, error_responses
+from lidarbench.server.submitting import (
+    FieldErrors,
+    check_owner,
+    create_measured_submission,
+    create_submission,
+    list_for,
+    soft_delete,
+)
 from lidarbench.server.views import finite_json, redact_for, submission_or_404, submission_out
 
 # A measured row's resources and name come from its run; editing them would make the label a lie.
@@ -37,6 +44,21 @@ async def upload(
         code_url=code_url, cpu_percent=cpu_percent, ram_mb=ram_mb, pose_rate_hz=pose_rate_hz, platform=platform))
     filename, data = await read_limited(file, settings.max_upload_bytes)
     sub = await run_in_threadpool(create_submission, session, settings, manifest, user, meta, filename, data)
+    return submission_out(sub, settings, redact=redact_for(session, user, sub.sequence))
+
+
+@router.post("/measured", response_model=SubmissionOut, status_code=201,
+             responses=error_responses(401, 403, 409, 413, 422, 429))
+async def post_measured(run: MeasuredRunIn, user: AdminUser, session: SessionDep, settings: SettingsDep,
+                        manifest: ManifestDep) -> SubmissionOut:
+    """A run lidarbench measured on another machine (`lidarbench benchmark --submit`), admins only: scored like
+    an upload and stored with origin 'measured', the run's resources, pipeline, version and parameters
+    recorded (not editable later). 409 when the same trajectory, or the same pipeline, version and parameters
+    on this sequence and lidar, is already on the leaderboard (the answer links that row). Admin rows have
+    no daily limit: a benchmark matrix posts one row per cell."""
+    fields = run.model_dump(exclude={"trajectory"})
+    sub = await run_in_threadpool(create_measured_submission, session, settings.data_dir, manifest, user.id,
+                                  run.sequence, run.trajectory.encode("utf-8"), fields, None, True)
     return submission_out(sub, settings, redact=redact_for(session, user, sub.sequence))
 
 
