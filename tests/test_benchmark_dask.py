@@ -5,6 +5,7 @@ before any task, server jobs with progress and cancel, and nothing of the cluste
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -190,59 +191,171 @@ def _alive_after(pid: int, timeout: float) -> bool:
         return False
 
 
-def test_server_jobs_on_the_cluster_with_progress_and_cancel(cluster, data, tmp_path):
-    """The executor is generic: a job kind runs the same on the cluster; the test kind `steps` shows progress
-    and the cancel/terminate path without the minutes a ground-truth job takes. Then a matrix row submitted
-    to the same server with --submit."""
+@pytest.fixture(scope="module")
+def served(cluster, data, tmp_path_factory, place_twin):
+    """`lidarbench serve --scheduler` on the test cluster, with TwinA (shared with the matrix tests) and the
+    session's perturbed twin (OS0 + Avia: what a ground-truth job needs) as sequences; an admin and a user."""
+    from conftest import PERTURBED_TWIN
+
+    root = tmp_path_factory.mktemp("served") / "data"
     env = {"LIDARBENCH_SCHEDULER": cluster.address, "LIDARBENCH_EXTRA_JOB_KINDS": STEPS_KIND,
            "LIDARBENCH_CANCEL_GRACE_S": "1.5",
            "PYTHONPATH": os.pathsep.join([str(REPO_ROOT / "tests"), os.environ.get("PYTHONPATH", "")])}
-    server = LiveServer(tmp_path / "data", env=env)
-    (tmp_path / "data" / "sequences").mkdir(parents=True)
-    (tmp_path / "data" / "sequences" / "TwinA").symlink_to(data / "sequences" / "TwinA")  # a twin sequence
+    server = LiveServer(root, env=env)
+    (root / "sequences").mkdir(parents=True)
+    (root / "sequences" / "TwinA").symlink_to(data / "sequences" / "TwinA")
+    place_twin(PERTURBED_TWIN, root / "sequences" / "TwinPert")
     server.start()
     try:
-        admin = server.add_user("root", admin=True)
-        workers = set(cluster.worker_addresses().values())
-        with server.client(admin) as c:
-            job = c.post("/api/jobs", json={"kind": "steps", "sequence": "Indoor06",
-                                            "params": {"steps": 15, "step_s": 0.1}}).json()
-            seen = []
-            while (j := c.get(f"/api/jobs/{job['id']}").json())["status"] in ("queued", "starting", "running"):
-                seen.append(j["progress"])
-                time.sleep(0.1)
-            assert j["status"] == "succeeded" and j["result"] == {"steps": 15}, j
-            assert any(0 < p < 100 for p in seen)
-            assert any(f"running on Dask worker {w}" in j["log_tail"] for w in workers), j["log_tail"]
-            stubborn = c.post("/api/jobs", json={"kind": "steps", "sequence": "Indoor06",
-                                                 "params": {"steps": 400, "step_s": 0.05, "ignore_cancel": True}})
-            stubborn_id = stubborn.json()["id"]
-            running = wait_job(c, stubborn_id, ("running",))
-            assert c.post(f"/api/jobs/{stubborn_id}/cancel").json()["cancel_requested"]
-            ended = wait_job(c, stubborn_id, ("cancelled", "succeeded", "failed"), timeout=30)
-            assert ended["status"] == "cancelled" and "terminated" in ended["error"], ended
-            # the dispatcher records the cancel at once; the task on the worker kills the job's process within
-            # its next poll of the stop event
-            assert not _alive_after(running["pid"], 10)
-            again = c.post(f"/api/jobs/{stubborn_id}/rerun").json()
-            c.post(f"/api/jobs/{again['id']}/cancel")
-            assert wait_job(c, again["id"], ("cancelled",), timeout=30)["status"] == "cancelled"
-            config = tmp_path / "one.yaml"
-            config.write_text("sequences: [TwinA]\nsensors: [OS0]\npipelines:\n"
-                              "  - {name: kiss-icp-py, label: kiss-submitted, params: {voxel_size: 0.8}}\n")
-            done = subprocess.run([sys.executable, "-m", "lidarbench", "benchmark", str(config), "--out",
-                                   str(tmp_path / "out"), "--data", str(tmp_path / "data"), "--scheduler",
-                                   cluster.address, "--submit", server.url, "--token", admin],
-                                  cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
-            assert done.returncode == 0, done.stderr
-            row = rows(tmp_path / "out")[0]
-            subs = [s for s in c.get("/api/submissions").json() if s["method"] == "kiss-submitted"]
-            assert len(subs) == 1 and subs[0]["sequence"] == "TwinA" and subs[0]["status"] == "scored", subs
-            assert subs[0]["cpu_percent"] == pytest.approx(float(row["cpu_percent"]))
-            assert subs[0]["ape_rmse"] == pytest.approx(float(row["ape_rmse_m"]), abs=0.02)
-            # a built-in kind on the cluster too: re-score that submission
-            score = c.post("/api/jobs", json={"kind": "score", "params": {"submission_id": subs[0]["id"]}}).json()
-            scored = wait_job(c, score["id"], ("succeeded", "failed"), timeout=60)
-            assert scored["status"] == "succeeded" and scored["result"]["scored"] == [subs[0]["id"]], scored
+        yield server, server.add_user("root", admin=True), server.add_user("guest")
     finally:
         server.stop()
+
+
+def test_server_jobs_on_the_cluster_with_progress_and_cancel(cluster, served):
+    """The executor is generic: a job kind runs the same on the cluster; the test kind `steps` shows progress
+    and the cancel/terminate path without the minutes a ground-truth job takes."""
+    server, admin, _ = served
+    workers = set(cluster.worker_addresses().values())
+    with server.client(admin) as c:
+        job = c.post("/api/jobs", json={"kind": "steps", "sequence": "Indoor06",
+                                        "params": {"steps": 15, "step_s": 0.1}}).json()
+        seen = []
+        while (j := c.get(f"/api/jobs/{job['id']}").json())["status"] in ("queued", "starting", "running"):
+            seen.append(j["progress"])
+            time.sleep(0.1)
+        assert j["status"] == "succeeded" and j["result"] == {"steps": 15}, j
+        assert any(0 < p < 100 for p in seen)
+        assert any(f"running on Dask worker {w}" in j["log_tail"] for w in workers), j["log_tail"]
+        stubborn = c.post("/api/jobs", json={"kind": "steps", "sequence": "Indoor06",
+                                             "params": {"steps": 400, "step_s": 0.05, "ignore_cancel": True}})
+        stubborn_id = stubborn.json()["id"]
+        running = wait_job(c, stubborn_id, ("running",))
+        assert c.post(f"/api/jobs/{stubborn_id}/cancel").json()["cancel_requested"]
+        ended = wait_job(c, stubborn_id, ("cancelled", "succeeded", "failed"), timeout=30)
+        assert ended["status"] == "cancelled" and "terminated" in ended["error"], ended
+        # the dispatcher records the cancel at once; the task on the worker kills the job's process within
+        # its next poll of the stop event
+        assert not _alive_after(running["pid"], 10)
+        again = c.post(f"/api/jobs/{stubborn_id}/rerun").json()
+        c.post(f"/api/jobs/{again['id']}/cancel")
+        assert wait_job(c, again["id"], ("cancelled",), timeout=30)["status"] == "cancelled"
+
+
+def test_a_baseline_job_runs_on_the_cluster_and_submits_a_measured_row(cluster, served):
+    pytest.importorskip("evalio")
+    server, admin, _ = served
+    workers = set(cluster.worker_addresses().values())
+    with server.client(admin) as c:
+        r = c.post("/api/jobs", json={"kind": "baseline", "sequence": "TwinA",
+                                      "params": {"pipeline": "kiss-icp", "sensor": "OS0"}})
+        assert r.status_code == 202, r.text
+        job = wait_job(c, r.json()["id"], ("succeeded", "failed", "cancelled"), timeout=300)
+        assert job["status"] == "succeeded", (job["error"], job["log_tail"][-2000:])
+        assert any(f"running on Dask worker {w}" in job["log_tail"] for w in workers), job["log_tail"]
+        sub = c.get(f"/api/submissions/{job['result']['submission_id']}").json()
+    # 2.5 s corridor twin: kiss-icp at defaults is within a few cm (8 s twins: 4.8 cm, tests/test_baselines.py)
+    assert sub["origin"] == "measured" and sub["run"]["job_id"] == job["id"] and sub["ape_mean"] < 0.15, sub
+    assert sub["cpu_percent"] > 0 and sub["pose_rate_hz"] > 0
+
+
+def test_benchmark_submit_makes_measured_rows_once_and_only_for_admins(cluster, served, tmp_path):
+    server, admin, guest = served
+    data = server.data
+    config = tmp_path / "one.yaml"
+    config.write_text("sequences: [TwinA]\nsensors: [OS0]\npipelines:\n"
+                      "  - {name: kiss-icp-py, label: kiss-submitted, params: {voxel_size: 0.8}}\n")
+
+    def submit(token: str):
+        return subprocess.run([sys.executable, "-m", "lidarbench", "benchmark", str(config), "--out",
+                               str(tmp_path / "out"), "--data", str(data), "--scheduler", cluster.address,
+                               "--submit", server.url, "--token", token],
+                              cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
+
+    refused = submit(guest)  # checked before any cell runs
+    assert refused.returncode == 2 and "guest is not an admin" in refused.stderr, refused.stderr
+    assert not (tmp_path / "out").exists()
+    done = submit(admin)
+    assert done.returncode == 0 and "submitted 1 measured row(s), 0 already" in done.stdout, done.stdout + done.stderr
+    row = rows(tmp_path / "out")[0]
+    with server.client(admin) as c:
+        subs = [s for s in c.get("/api/submissions").json() if s["method"].startswith("kiss-submitted ")]
+        assert len(subs) == 1, subs
+        sub = subs[0]
+        board = c.get("/api/leaderboard", params={"sequence": "TwinA"}).json()
+    assert sub["origin"] == "measured" and sub["sequence"] == "TwinA" and sub["status"] == "scored", sub
+    assert sub["run"]["pipeline"] == "kiss-icp-py" and sub["run"]["params"]["voxel_size"] == 0.8
+    assert sub["run"]["node"] == row["node"] and sub["run"]["version"] and sub["run"]["job_id"] is None
+    assert sub["cpu_percent"] == pytest.approx(float(row["cpu_percent"]))
+    assert sub["pose_rate_hz"] == pytest.approx(float(row["pose_rate_hz"]))
+    assert sub["ape_rmse"] == pytest.approx(float(row["ape_rmse_m"]), abs=0.02)
+    assert [r["origin"] for r in board["rows"] if r["submission_id"] == sub["id"]] == ["measured"]
+    # a rerun (every cell done) sends the row again; the server already has it
+    again = submit(admin)
+    assert again.returncode == 0 and "submitted 0 measured row(s), 1 already on the server" in again.stdout, (
+        again.stdout + again.stderr)
+    with server.client(admin) as c:
+        assert len([s for s in c.get("/api/submissions").json() if s["method"] == sub["method"]]) == 1
+        # a built-in kind on the cluster too: re-score that submission
+        score = c.post("/api/jobs", json={"kind": "score", "params": {"submission_id": sub["id"]}}).json()
+        scored = wait_job(c, score["id"], ("succeeded", "failed"), timeout=60)
+        assert scored["status"] == "succeeded" and scored["result"]["scored"] == [sub["id"]], scored
+
+
+def test_the_measured_route_refuses_non_admins_and_bad_input(served, data, tmp_path):
+    from test_server_support import variant
+
+    server, admin, guest = served
+    tum = (data / "sequences" / "TwinA" / "twin_corridor_1.base_link.tum").read_text()
+    body = {"sequence": "TwinA", "sensor": "OS0", "pipeline": "exact", "version": "1", "trajectory": tum,
+            "cpu_percent": 50.0, "rss_peak_mb": 100.0, "pose_rate_hz": 10.0, "wall_s": 2.0, "node": "tcp://x"}
+    route = "/api/submissions/measured"
+    with server.client(guest) as c:
+        r = c.post(route, json=body)
+        assert r.status_code == 403 and "not an admin" in r.json()["detail"], r.text
+    with server.client() as c:
+        assert c.post(route, json=body).status_code == 401
+    with server.client(admin) as c:
+        # the twin's truth file itself: on a real sequence the copy-of-ground-truth guard would refuse it (it
+        # tries the base_link reading too), but a twin's truth is exact, so a near-perfect run is a valid one
+        first = c.post(route, json=body)
+        assert first.status_code == 201 and first.json()["origin"] == "measured", first.text
+        same = c.post(route, json=body)
+        assert same.status_code == 409 and same.json()["errors"][0]["submission_id"] == first.json()["id"]
+        nudged = c.post(route, json={**body, "trajectory": variant(tum, 3)})  # re-measured: another trajectory
+        assert nudged.status_code == 409 and "already measured" in nudged.json()["detail"], nudged.text
+        other = c.post(route, json={**body, "trajectory": variant(tum, 3), "params": {"voxel_size": 1.0}})
+        assert other.status_code == 201, other.text  # another setting is another row
+        # a real sequence's truth posted as a measured run: the guard every upload gets refuses it
+        truth = c.get("/api/sequences/Indoor06/groundtruth").text
+        copy = c.post(route, json={**body, "sequence": "Indoor06", "trajectory": truth})
+        assert copy.status_code == 422 and "reproduces the ground truth" in copy.text, copy.text
+        cases = [({**body, "sequence": "Nowhere"}, "sequence"), ({**body, "sensor": "OS9"}, "unknown lidar"),
+                 ({**body, "trajectory": "1 2 3\nnot a pose\n"}, "line"), ({**body, "cpu_percent": -1}, "cpu"),
+                 ({**body, "colour": "red"}, "colour"), ({k: v for k, v in body.items() if k != "trajectory"},
+                                                         "trajectory"),
+                 ({**body, "wall_s": "fast"}, "wall_s")]
+        for bad, word in cases:
+            r = c.post(route, json=bad)
+            assert r.status_code == 422 and word in r.text, (bad.keys(), r.status_code, r.text)
+        assert c.post(route, content=b"{not json", headers={"content-type": "application/json"}).status_code == 422
+
+
+def test_a_groundtruth_job_splits_its_ndt_across_the_cluster(served):
+    """A server groundtruth job on a cluster takes the CLI's chunked NDT (chunk_scans 20 of 39 scans: 2 chunks),
+    with progress per chunk; its ground truth is as accurate as one piece (6.7 mm RMSE against the twin's
+    truth in 4 chunks when measured)."""
+    server, admin, _ = served
+    with server.client(admin) as c:
+        r = c.post("/api/jobs", json={"kind": "groundtruth", "sequence": "TwinPert", "params": {"chunk_scans": 20}})
+        assert r.status_code == 202, r.text
+        messages, deadline = set(), time.monotonic() + 600
+        while (j := c.get(f"/api/jobs/{r.json()['id']}").json())["status"] in ("queued", "starting", "running"):
+            messages.add((j["stage"], j["message"], j["progress"]))
+            assert time.monotonic() < deadline, j
+            time.sleep(0.2)
+    assert j["status"] == "succeeded", (j["error"], j["log_tail"][-3000:])
+    assert j["result"]["ndt_chunks"] == 2 and j["result"]["poses"] == 39, j["result"]
+    assert any("chunk" in (m or "") and 60 <= p <= 80 for _, m, p in messages), sorted(messages, key=str)
+    report = json.loads(Path(j["result"]["files"]["report_json"]).read_text())
+    assert report["truth"]["translation_rmse_m"] < 0.03, report["truth"]

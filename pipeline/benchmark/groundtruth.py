@@ -7,7 +7,6 @@ another; the warm-up scans, localised only to give the motion model its velocity
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -18,7 +17,10 @@ from lidarbench.pipeline.progress import Progress, silent
 
 if TYPE_CHECKING:
     from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig
+    from lidarbench.pipeline.mapping.result import MapResult
+    from lidarbench.pipeline.ndt.config import NdtConfig
     from lidarbench.pipeline.ndt.sequence import LocalizationResult
+    from lidarbench.pipeline.trajectory import Trajectory
 
 # scans a chunk localises before its first kept one, discarded: they give its motion model (deskew and
 # prediction) the velocity the scan before would have had in one piece
@@ -58,13 +60,12 @@ def plan_chunks(record_times: np.ndarray, pose_at: Callable[[float], np.ndarray]
     return chunks
 
 
-def localize_chunk(bag_path: str, sensor: str, points: np.ndarray, ndt: dict[str, Any],
+def localize_chunk(bag_path: str, sensor: str, points: np.ndarray, config: NdtConfig,
                    chunk: Chunk) -> LocalizationResult:
     """The NDT of one chunk's scans (a Dask task; the map points arrive scattered once per worker)."""
     from lidarbench.pipeline.bags.reader import open_bag
-    from lidarbench.pipeline.ndt import NdtConfig, NdtMap, localize_sequence
+    from lidarbench.pipeline.ndt import NdtMap, localize_sequence
 
-    config = NdtConfig(**ndt)
     ndt_map = NdtMap.build(points, config)
     with open_bag(bag_path) as bag:
         frames = bag.frames(sensors=[sensor], roles=("points",), start=chunk.start, stop=chunk.stop)
@@ -83,67 +84,82 @@ def join(chunks: list[Chunk], results: list[LocalizationResult]) -> Localization
     return LocalizationResult(**arrays, warnings=warnings)
 
 
+# The chunk size of a server groundtruth job on a cluster when its params name none: 60 s of a 10 Hz lidar,
+# so a minutes-long sequence (the TIERS ones run 2-10 min) spreads over several workers and a short one stays
+# one piece (a chunk rebuilds the NDT map, seconds the split must win back).
+DEFAULT_CHUNK_SCANS = 600
+
+
+@dataclass
+class ChunkedLocalizer:
+    """generate_ground_truth's NDT stage split into chunks of `chunk_scans` scans, run as tasks of the Dask
+    cluster and joined in scan order; a sequence of at most `chunk_scans` scans (or chunk_scans 0) is localised
+    in one piece here. The cluster: this task's own when called on a Dask worker (worker_client), else the
+    scheduler at `scheduler` (a server job's process), else none (the chunks one after another here)."""
+
+    chunk_scans: int
+    scheduler: str | None = None
+    chunks: int = 0  # how many chunks the last call ran (1: one piece)
+
+    def __call__(self, bag: Path, result: MapResult, config: GroundTruthConfig,
+                 progress: Progress) -> tuple[Trajectory, LocalizationResult]:
+        from lidarbench.pipeline.bags.reader import open_bag
+        from lidarbench.pipeline.geometry import invert
+        from lidarbench.pipeline.mapping.groundtruth import localize_scans
+        from lidarbench.pipeline.mapping.write import poses_trajectory
+
+        spin = next(iter(result.extrinsics))
+        with open_bag(bag) as b:
+            record_times = b.stamps(spin)
+        if not self.chunk_scans or len(record_times) <= self.chunk_scans:
+            self.chunks = 1
+            return localize_scans(bag, result, config, progress)  # type: ignore[no-any-return]
+        extrinsic = result.extrinsics[spin]
+        chunks = plan_chunks(record_times, result.odometry.interpolate, extrinsic, self.chunk_scans)
+        self.chunks = len(chunks)
+        parts = _run_chunks(str(bag), spin, result.points, config.ndt, chunks, self.scheduler, progress)
+        loc = join(chunks, parts)
+        return poses_trajectory(loc.stamps, loc.poses @ invert(extrinsic), "ndt"), loc
+
+
 def sequence_ground_truth(bag_path: str, out_dir: str, config: GroundTruthConfig, chunk_scans: int = 0,
                           progress: Progress | None = None) -> dict[str, Any]:
     """Algorithm 1 then NDT for one sequence (a Dask task when run as a matrix). With `chunk_scans` and more
     scans than that, the NDT chunks are handed to the cluster from within this task (worker_client)."""
-    from lidarbench.pipeline.geometry import invert
-    from lidarbench.pipeline.mapping.build import build_map
-    from lidarbench.pipeline.mapping.groundtruth import GroundTruthResult, generate_ground_truth, refine_scans
-    from lidarbench.pipeline.mapping.report import write_report
-    from lidarbench.pipeline.mapping.write import poses_trajectory
-    from lidarbench.pipeline.trajectory import write_tum
+    from lidarbench.pipeline.mapping.groundtruth import generate_ground_truth
 
-    progress = progress or silent()
-    bag, out = Path(bag_path), Path(out_dir)
-    record_times = _record_times(bag, config)
-    if not chunk_scans or len(record_times) <= chunk_scans:
-        gt = generate_ground_truth(bag, out, config, progress)
-        return _summary(gt, chunks=1)
-    t = time.perf_counter()
-    result = build_map(bag, out / "map", config.map, progress.sub("build-map", 0.0, 0.6))
-    timings = {"build-map": time.perf_counter() - t}
-    spin = next(iter(result.extrinsics))
-    extrinsic = result.extrinsics[spin]
-    chunks = plan_chunks(record_times, result.odometry.interpolate, extrinsic, chunk_scans)
-    t = time.perf_counter()
-    loc = join(chunks, _run_chunks(str(bag), spin, result.points, dict(config.ndt), chunks))
-    timings["ndt"] = time.perf_counter() - t
-    trajectory = poses_trajectory(loc.stamps, loc.poses @ invert(extrinsic), "ndt")
-    files = {"groundtruth_tum": out / "groundtruth.tum", "ndt_fitness_csv": out / "ndt_fitness.csv"}
-    ndt_trajectory, refined = None, None
-    if config.refine.enabled:
-        ndt_trajectory = trajectory
-        trajectory, refined = refine_scans(bag, result, loc, config.refine, progress.sub("refine", 0.8, 0.95))
-        files["ndt_tum"] = write_tum(out / "groundtruth_ndt.tum", ndt_trajectory)
-    write_tum(files["groundtruth_tum"], trajectory)
-    loc.write_fitness_csv(files["ndt_fitness_csv"])
-    gt = GroundTruthResult(result, trajectory, loc, timings, files, ndt_trajectory, refined)
-    files.update(write_report(bag, gt, out))
-    return _summary(gt, chunks=len(chunks))
+    localizer = ChunkedLocalizer(chunk_scans)
+    gt = generate_ground_truth(Path(bag_path), Path(out_dir), config, progress or silent(), localize=localizer)
+    return _summary(gt, chunks=localizer.chunks)
 
 
-def _record_times(bag: Path, config: GroundTruthConfig) -> np.ndarray:
-    from lidarbench.pipeline.bags.reader import open_bag
-
-    with open_bag(bag) as b:
-        return b.stamps(config.map.spinning)
-
-
-def _run_chunks(bag: str, spin: str, points: np.ndarray, ndt: dict[str, Any],
-                chunks: list[Chunk]) -> list[LocalizationResult]:
-    """On a Dask worker: the chunks as tasks of the same cluster (this task secedes while it waits);
-    elsewhere (a plain call), one after another here."""
-    from distributed import get_worker, worker_client
+def _run_chunks(bag: str, spin: str, points: np.ndarray, ndt: NdtConfig, chunks: list[Chunk],
+                scheduler: str | None, progress: Progress) -> list[LocalizationResult]:
+    """The chunks as tasks of the cluster (on a worker, this task secedes while it waits), in plan order; the
+    progress advances a chunk at a time (and a cancel stops waiting: the futures are released with the client)."""
+    from distributed import Client, as_completed, get_worker, worker_client
 
     try:
         get_worker()
+        cluster = worker_client()
     except ValueError:  # not inside a Dask task
-        return [localize_chunk(bag, spin, points, ndt, c) for c in chunks]
-    with worker_client() as client:
+        cluster = Client(scheduler, timeout="30s", set_as_default=False) if scheduler else None
+    if cluster is None:
+        out = []
+        for c in chunks:
+            progress.update("ndt", c.index / len(chunks), f"chunk {c.index + 1} of {len(chunks)} here")
+            out.append(localize_chunk(bag, spin, points, ndt, c))
+        return out
+    with cluster as client:
+        progress.update("ndt", 0.0, f"{len(chunks)} chunks sent to the cluster")
         shared = client.scatter(points, broadcast=True)
-        futures = [client.submit(localize_chunk, bag, spin, shared, ndt, c, pure=False) for c in chunks]
-        return list(client.gather(futures))
+        futures = {client.submit(localize_chunk, bag, spin, shared, ndt, c, pure=False): c.index for c in chunks}
+        results: dict[int, LocalizationResult] = {}
+        for future in as_completed(list(futures), loop=client.loop):  # a client that is not the default one
+            results[futures[future]] = future.result()
+            progress.update("ndt", len(results) / len(chunks), f"chunk {futures[future] + 1} done "
+                            f"({len(results)} of {len(chunks)})")
+        return [results[c.index] for c in chunks]
 
 
 def _summary(gt: Any, chunks: int) -> dict[str, Any]:

@@ -5,7 +5,7 @@ then keeps the NDT-only result); the trajectory is of base_link in the map frame
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,13 +89,20 @@ def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConf
     return poses_trajectory(loc.stamps, poses @ invert(extrinsic), "ndt+gicp"), accepted
 
 
+# The NDT stage: (bag, prior map, config, progress) -> (base_link trajectory, LocalizationResult). One piece here
+# (localize_scans); chunks of scans across a Dask cluster in lidarbench.pipeline.benchmark.groundtruth.
+Localizer = Callable[[Path, MapResult, "GroundTruthConfig", Progress], tuple[Trajectory, Any]]
+
+
 def generate_ground_truth(
     bag_path: str | Path,
     out_dir: str | Path,
     config: GroundTruthConfig | None = None,
     progress: Progress | None = None,
+    localize: Localizer | None = None,
 ) -> GroundTruthResult:
-    """build-map then localize; writes map files, groundtruth.tum, ndt_fitness.csv and the report."""
+    """build-map then localize (`localize`, default localize_scans); writes map files, groundtruth.tum,
+    ndt_fitness.csv and the report."""
     from lidarbench.pipeline.mapping.report import write_report
 
     config = config or GroundTruthConfig()
@@ -105,7 +112,7 @@ def generate_ground_truth(
     result = build_map(bag_path, out_dir / "map", config.map, progress.sub("build-map", 0.0, 0.6))
     timings = {"build-map": time.perf_counter() - t}
     t = time.perf_counter()
-    trajectory, loc = localize_scans(bag_path, result, config, progress.sub("ndt", 0.6, 0.8))
+    trajectory, loc = (localize or localize_scans)(bag_path, result, config, progress.sub("ndt", 0.6, 0.8))
     timings["ndt"] = time.perf_counter() - t
     files = {"groundtruth_tum": out_dir / "groundtruth.tum", "ndt_fitness_csv": out_dir / "ndt_fitness.csv"}
     ndt_trajectory, refined = None, None

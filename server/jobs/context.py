@@ -21,6 +21,7 @@ class JobContext:
     manifest_path: Path | None
     progress: Progress
     sessions: sessionmaker[Session]
+    scheduler: str | None = None  # `serve --scheduler`: the cluster a job may hand parts of its work to
 
     def sequence_dir(self) -> Path:
         if not self.sequence:

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import time
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing.process import BaseProcess
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -28,6 +28,10 @@ if TYPE_CHECKING:
     from sqlalchemy import Engine
 
 STOP_POLL_S = 0.5
+# Job kinds that submit tasks of their own to the cluster (groundtruth: the NDT chunks). Their task gives its
+# worker slot back while it waits on its child, or a cluster of one single-thread worker would deadlock; the
+# price is that the job's own build-map stage shares that worker with one other task.
+HANDS_OUT_TASKS = ("groundtruth",)
 WORKERS_TTL_S = 2.0
 
 
@@ -123,6 +127,7 @@ class DaskExecutor:
 
     def start(self, args: WorkerArgs, resources: dict[str, float] | None) -> None:
         stop = f"lidarbench-job-{args.job_id}-stop-{uuid.uuid4().hex[:6]}"
+        args = replace(args, scheduler=self.address)
         # a lost worker's task is rescheduled by Dask itself; run_on_dask then restarts the job from scratch
         self._futures[args.job_id] = self.client().submit(run_on_dask, args, stop, key=stop.replace("-stop-", "-"),
                                                           pure=False, resources=resources)
@@ -169,10 +174,12 @@ def run_on_dask(args: WorkerArgs, stop_event: str) -> dict[str, Any]:
     """The Dask task of a job (on a worker): the job's worker entry point in a child process of its own
     session, killed when the stop event is set or the job row stops being active (interrupted by a
     restarted server, say). Returns how the child ended."""
-    from distributed import Event, get_worker
+    from distributed import Event, get_worker, secede
     from lidarbench.server.db import make_engine
 
     node = str(get_worker().address)
+    if args.kind in HANDS_OUT_TASKS:
+        secede()  # its child waits on tasks of its own (NDT chunks): holding this slot could leave none to run them
     engine = make_engine(args.db_url)
     try:
         _reclaim_after_worker_loss(engine, args.job_id)

@@ -29,6 +29,12 @@ class BagParams(_Params):
                                    "(empty: the defaults)")
 
 
+class GroundtruthParams(BagParams):
+    chunk_scans: int | None = Field(None, ge=0, le=10**7, description="with `serve --scheduler`: split the NDT of "
+                                    "a sequence longer than this many scans into chunks run across the cluster "
+                                    "(0: one piece; empty: 600)")
+
+
 class LocalizeParams(_Params):
     bag: str | None = Field(None, description="bag file, relative to the sequence folder; empty: the newest")
     map: str | None = Field(None, description="built map (.pcd/.ply), relative to the sequence folder; empty: the "
@@ -55,7 +61,7 @@ class GenericParams(_Params):
 
 
 PARAMS: dict[str, type[_Params]] = {
-    "score": ScoreParams, "build-map": BagParams, "groundtruth": BagParams, "calibrate": BagParams,
+    "score": ScoreParams, "build-map": BagParams, "groundtruth": GroundtruthParams, "calibrate": BagParams,
     "localize": LocalizeParams, "baseline": BaselineParams,
 }
 NEEDS_BAG = ("build-map", "groundtruth", "calibrate", "localize", "baseline")

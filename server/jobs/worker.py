@@ -35,6 +35,7 @@ class WorkerArgs:
     manifest_path: str | None
     parent_pid: int
     node: str | None = None  # the Dask worker running the job (None: a local worker process)
+    scheduler: str | None = None  # the Dask scheduler of `serve --scheduler`: jobs may spread work over it
 
 
 def run_job(args: WorkerArgs) -> None:
@@ -53,7 +54,8 @@ def run_job(args: WorkerArgs) -> None:
         return
     threading.Thread(target=_watch_parent, args=(args.parent_pid, reporter), daemon=True).start()
     ctx = JobContext(args.job_id, args.kind, args.sequence, args.params, Path(args.data_dir), artifacts,
-                     Path(args.manifest_path) if args.manifest_path else None, reporter.progress(), sessions)
+                     Path(args.manifest_path) if args.manifest_path else None, reporter.progress(), sessions,
+                     args.scheduler)
     if args.node:
         reporter.log(f"running on Dask worker {args.node}")
     status, result, error = _call(args.target, ctx, reporter)
