@@ -146,6 +146,18 @@ class MeasuredRunIn(BaseModel):
     platform: dict[str, PlatformValue] = Field(default_factory=dict, max_length=16,
                                                description="cpu, logical_cores, ram_gb, os of that node")
 
+    @field_validator("params", "platform")
+    @classmethod
+    def _finite_json(cls, value: dict[str, Any]) -> dict[str, Any]:
+        """Stored and served as JSON, which has no NaN or infinity (Python's parser accepts them)."""
+        import json
+
+        try:
+            json.dumps(value, allow_nan=False)
+        except ValueError:
+            raise ValueError("must not contain NaN or infinite numbers") from None
+        return value
+
 
 class SubmissionPatch(BaseModel):
     """Editable after upload (the file and its score are not)."""

@@ -227,6 +227,8 @@ def evaluation_message(error: ValueError, hidden: bool) -> str:
     if "--" in text:  # a hint written for the command line
         text = "; ".join(p for p in re.split(r"\s*(?:;|—)\s*", text) if "--" not in p) or "cannot be scored"
     return text
+
+
 def create_measured_submission(session: Session, data_dir: Path, manifest: Manifest, user_id: int,
                                sequence: str, data: bytes, run: dict[str, Any], job_id: int | None,
                                refuse_remeasure: bool = False) -> Submission:
@@ -236,7 +238,7 @@ def create_measured_submission(session: Session, data_dir: Path, manifest: Manif
 
     `refuse_remeasure`: a live measured row of the same pipeline, version and parameters on the same sequence
     and lidar is a DuplicateSubmission too (a benchmark rerun must not add the cell twice); a baseline job's
-    rerun is a deliberate new measurement and passes False."""
+    rerun is a deliberate new measurement and passes False (an identical trajectory is still stored once)."""
     from lidarbench.pipeline.baselines.resources import platform_label
 
     catalog = Catalog.load(manifest, data_dir)

@@ -254,6 +254,10 @@ def test_a_baseline_job_runs_on_the_cluster_and_submits_a_measured_row(cluster, 
         assert job["status"] == "succeeded", (job["error"], job["log_tail"][-2000:])
         assert any(f"running on Dask worker {w}" in job["log_tail"] for w in workers), job["log_tail"]
         sub = c.get(f"/api/submissions/{job['result']['submission_id']}").json()
+        rerun = wait_job(c, c.post(f"/api/jobs/{job['id']}/rerun").json()["id"], ("succeeded", "failed"), 300)
+    # kiss-icp is deterministic on one thread: the rerun's trajectory is the same, kept once
+    assert rerun["status"] == "succeeded" and rerun["result"]["submission_id"] == sub["id"], rerun
+    assert "not stored twice" in rerun["log_tail"]
     # 2.5 s corridor twin: kiss-icp at defaults is within a few cm (8 s twins: 4.8 cm, tests/test_baselines.py)
     assert sub["origin"] == "measured" and sub["run"]["job_id"] == job["id"] and sub["ape_mean"] < 0.15, sub
     assert sub["cpu_percent"] > 0 and sub["pose_rate_hz"] > 0
@@ -339,12 +343,15 @@ def test_the_measured_route_refuses_non_admins_and_bad_input(served, data, tmp_p
             r = c.post(route, json=bad)
             assert r.status_code == 422 and word in r.text, (bad.keys(), r.status_code, r.text)
         assert c.post(route, content=b"{not json", headers={"content-type": "application/json"}).status_code == 422
+        nan = json.dumps({**body, "params": {"voxel_size": float("nan")}})  # Python's JSON parser accepts NaN
+        r = c.post(route, content=nan.encode(), headers={"content-type": "application/json"})
+        assert r.status_code == 422 and "NaN" in r.text, r.text
 
 
-def test_a_groundtruth_job_splits_its_ndt_across_the_cluster(served):
+def test_a_groundtruth_job_splits_its_ndt_across_the_cluster(cluster, served, tmp_path):
     """A server groundtruth job on a cluster takes the CLI's chunked NDT (chunk_scans 20 of 39 scans: 2 chunks),
     with progress per chunk; its ground truth is as accurate as one piece (6.7 mm RMSE against the twin's
-    truth in 4 chunks when measured)."""
+    truth in 4 chunks when measured), and the same as `lidarbench groundtruth --scheduler --chunk-scans`."""
     server, admin, _ = served
     with server.client(admin) as c:
         r = c.post("/api/jobs", json={"kind": "groundtruth", "sequence": "TwinPert", "params": {"chunk_scans": 20}})
@@ -359,3 +366,10 @@ def test_a_groundtruth_job_splits_its_ndt_across_the_cluster(served):
     assert any("chunk" in (m or "") and 60 <= p <= 80 for _, m, p in messages), sorted(messages, key=str)
     report = json.loads(Path(j["result"]["files"]["report_json"]).read_text())
     assert report["truth"]["translation_rmse_m"] < 0.03, report["truth"]
+    bag = next((server.data / "sequences" / "TwinPert").glob("*.bag"))
+    cli = subprocess.run([sys.executable, "-m", "lidarbench", "groundtruth", str(bag), "--out", str(tmp_path / "gt"),
+                          "--scheduler", cluster.address, "--chunk-scans", "20"],
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
+    assert cli.returncode == 0 and "39 poses in 2 NDT chunk(s)" in cli.stdout, cli.stdout + cli.stderr
+    mine = (tmp_path / "gt" / bag.stem / "groundtruth.tum").read_text()
+    assert mine == Path(j["result"]["files"]["groundtruth_tum"]).read_text()  # one chunking, two callers

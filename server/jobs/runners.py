@@ -223,11 +223,15 @@ def baseline(ctx: JobContext) -> dict[str, Any]:
         try:
             sub = create_measured_submission(session, ctx.data_dir, manifest, user_id, str(ctx.sequence),
                                              result.trajectory.read_bytes(), result.summary, ctx.job_id)
-        except (FieldErrors, DuplicateSubmission, InputError, ValueError) as exc:
+            sub_id = sub.id
+            ctx.progress.log(f"submission {sub.id}: {sub.method} on {sub.sensor}, APE mean {sub.ape_mean} m")
+        except DuplicateSubmission as exc:  # a deterministic pipeline rerun: the same trajectory, stored once
+            sub_id = exc.submission_id
+            ctx.progress.log(f"the run gave the trajectory of submission {sub_id} again; not stored twice")
+        except (FieldErrors, InputError, ValueError) as exc:
             raise BaselineError(f"the trajectory could not be submitted: {exc}") from None
-        ctx.progress.log(f"submission {sub.id}: {sub.method} on {sub.sensor}, APE mean {sub.ape_mean} m")
         return {**{k: result.summary.get(k) for k in ("pipeline", "version", "sensor", "frames", "poses", "wall_s",
                                                        "cpu_percent", "rss_peak_mb", "pose_rate_hz",
                                                        "realtime_factor", "ape")},
-                "submission_id": sub.id, "files": {"trajectory_tum": str(result.trajectory),
+                "submission_id": sub_id, "files": {"trajectory_tum": str(result.trajectory),
                                                    "run_json": str(ctx.artifacts / "run.json")}}
