@@ -354,6 +354,10 @@ def test_a_groundtruth_job_splits_its_ndt_across_the_cluster(cluster, served, tm
     truth in 4 chunks when measured), and the same as `lidarbench groundtruth --scheduler --chunk-scans`."""
     server, admin, _ = served
     with server.client(admin) as c:
+        for bad, word in (({"chunk_scans": -1}, "chunk_scans"), ({"chunk_scans": "many"}, "chunk_scans"),
+                          ({"chunks": 5}, "chunks")):
+            r = c.post("/api/jobs", json={"kind": "groundtruth", "sequence": "TwinPert", "params": bad})
+            assert r.status_code == 422 and f"params.{word}" in r.json()["detail"], r.text
         r = c.post("/api/jobs", json={"kind": "groundtruth", "sequence": "TwinPert", "params": {"chunk_scans": 20}})
         assert r.status_code == 202, r.text
         messages, deadline = set(), time.monotonic() + 600

@@ -7,11 +7,12 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, HTTPException, Query, Request
 from lidarbench.server.deps import MAX_ID, AdminUser, CatalogDep, CurrentUser, IdPath, SessionDep, SettingsDep
 from lidarbench.server.jobs.kinds import job_kinds
-from lidarbench.server.jobs.params import missing_inputs
+from lidarbench.server.jobs.params import GroundtruthParams, missing_inputs
 from lidarbench.server.jobs.store import create_job, request_cancel, rerun
 from lidarbench.server.models import Job, Submission, User
 from lidarbench.server.schemas import JobCreate, JobKindOut, JobOut, error_responses
 from lidarbench.server.views import job_out, sequence_or_404
+from pydantic import ValidationError
 from sqlalchemy import select
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
@@ -74,6 +75,8 @@ def start_job(body: JobCreate, request: Request, admin: AdminUser, session: Sess
         _check_score_params(session, body.params, sequence)
     if kind.name == "baseline":
         _check_baseline_params(body.params, catalog)
+    if kind.name == "groundtruth":
+        _check_groundtruth_params(body.params)
     missing = missing_inputs(kind.name, sequence, body.params, settings.data_dir)
     if missing:
         raise HTTPException(422, missing)
@@ -89,6 +92,15 @@ def _check_score_params(session: SessionDep, params: dict[str, Any], sequence: s
     if sub_id is not None and (not isinstance(sub_id, int) or not 0 < sub_id <= MAX_ID
                                or session.get(Submission, sub_id) is None):
         raise HTTPException(422, f"params.submission_id {sub_id!r} is not an existing submission id")
+
+
+def _check_groundtruth_params(params: dict[str, Any]) -> None:
+    """bag, config and chunk_scans only, chunk_scans a count (422 naming the field before the job is queued)."""
+    try:
+        GroundtruthParams.model_validate(params)
+    except ValidationError as exc:
+        problems = "; ".join(f"params.{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
+        raise HTTPException(422, f"invalid groundtruth job parameters: {problems}") from None
 
 
 def _check_baseline_params(params: dict[str, Any], catalog: CatalogDep) -> None:
