@@ -23,8 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=2, help="worker processes of the local cluster (default 2)")
     p.add_argument("--resume", action="store_true", help="run only the cells not done yet (also the default)")
     p.add_argument("--force", action="store_true", help="run every cell again, done or not")
-    p.add_argument("--submit", metavar="URL", help="also send each measured row to this lidarbench server")
-    p.add_argument("--token", help="API token for --submit (lidarbench user add NAME prints one)")
+    p.add_argument("--submit", metavar="URL", help="also store each ok cell on this lidarbench server as a "
+                   "measured row (a rerun adds none twice)")
+    p.add_argument("--token", help="an admin's API token for --submit (lidarbench user add NAME --admin prints one)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
