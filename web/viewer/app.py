@@ -18,6 +18,7 @@ from lidarbench.web.viewer.client_link import page_query
 from lidarbench.web.viewer.compare_view import CompareView
 from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_sets
 from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
+from lidarbench.web.viewer.layout import DEFAULT_PANEL_HEIGHT, DEFAULT_PANEL_WIDTH, PLACEMENTS, Layout, place_panel
 from lidarbench.web.viewer.links import Selection, parse_selection
 from lidarbench.web.viewer.map_view import MapCache, MapLevels, MapView
 from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, sensor_colour, step_stamp
@@ -37,13 +38,17 @@ def read_ground_truth(path: Path) -> Any:
 class ClientSession:
     """One browser tab: GUI, scene, clock and the views (the views' host, see host.ViewHost)."""
 
-    def __init__(self, app: ViewerApp, client: viser.ClientHandle, selection: Selection) -> None:
+    def __init__(self, app: ViewerApp, client: viser.ClientHandle, selection: Selection,
+                 layout: Layout | None = None) -> None:
         self.app, self.client, self.selection = app, client, selection
+        self.layout = layout if layout is not None else Layout(client=client)
         self.lock = threading.RLock()
         self.clock = Clock(0.0, 0.0)
         self.fps = FpsMeter()
         self.context: ViewContext | None = None
-        self.active_view = selection.view if selection.view in VIEWS else "Browse"
+        # A link's view wins over the one this browser used last.
+        remembered = self.layout.get("view", "Browse")
+        self.active_view = next(v for v in (selection.view, remembered, "Browse") if v in VIEWS)
         self._syncing = False
         self._dirty = True
         self._pending_sequence: str | None = None
@@ -90,6 +95,7 @@ class ClientSession:
             self.speed = gui.add_dropdown("Speed (×)", SPEEDS, initial_value="1")
             self.loop = gui.add_checkbox("Loop", True, hint="start again at the end (else stop there)")
             gui.add_html("<small>keys: space play/pause · ←/→ frame step · ↑/↓ speed</small>")
+        self._build_layout_gui()
         self._add_shortcuts()
 
         self.sequence_dropdown.on_update(lambda _: self._request_sequence(self.sequence_dropdown.value))
@@ -97,8 +103,47 @@ class ClientSession:
         self.slider.on_update(lambda _: self._on_slider())
         self.play_button.on_click(lambda _: self.set_playing(not self.clock.playing))
         self.step_buttons.on_click(lambda e: self.step(1 if "next" in str(e.target.value) else -1))
+        self.layout.bind(self.speed, "timeline.speed")
+        self.layout.bind(self.loop, "timeline.loop")
         self.speed.on_update(lambda _: self._set_speed())
         self.loop.on_update(lambda _: self._set_loop())
+
+    def _build_layout_gui(self) -> None:
+        """Where the images/IMU window sits and how big it is, remembered by this browser (layout.py)."""
+        gui = self.client.gui
+        with gui.add_folder("Layout", order=4, expand_by_default=False):
+            self.panel_place = gui.add_dropdown("Side panel", PLACEMENTS, initial_value=PLACEMENTS[0])
+            self.panel_width = gui.add_slider("Panel width (px)", min=280, max=1200, step=20,
+                                              initial_value=DEFAULT_PANEL_WIDTH)
+            self.panel_height = gui.add_slider("Floating height (px)", min=200, max=1200, step=20,
+                                               initial_value=DEFAULT_PANEL_HEIGHT)
+            self.reset_layout = gui.add_button("Reset layout", hint="forget this browser's arrangement")
+        for handle, name in ((self.panel_place, "layout.panel"), (self.panel_width, "layout.width"),
+                             (self.panel_height, "layout.height")):
+            self.layout.bind(handle, name)
+            handle.on_update(lambda _: self._place_panels())
+        self.reset_layout.on_click(lambda _: self._reset_layout())
+
+    def place_side_panel(self, panel: Any) -> None:
+        """Put a view's side panel where this browser's layout says."""
+        place_panel(panel, str(self.panel_place.value), float(self.panel_width.value), float(self.panel_height.value))
+
+    def _place_panels(self) -> None:
+        for view in self.views.values():
+            panel = getattr(view, "panel", None)
+            if panel is not None:
+                self.place_side_panel(panel)
+
+    def _reset_layout(self) -> None:
+        """Forget the stored arrangement; the views are built again with their defaults."""
+        self.layout.clear()
+        self.panel_place.value, self.panel_width.value = PLACEMENTS[0], DEFAULT_PANEL_WIDTH
+        self.panel_height.value, self.speed.value, self.loop.value = DEFAULT_PANEL_HEIGHT, "1", True
+        self.layout.clear()
+        with self.lock:
+            if self.context is not None:
+                self._pending_sequence = self.context.files.name
+        self._wake.set()
 
     def _add_shortcuts(self) -> None:
         """Foxglove's keys, as viser commands (they also appear in its command palette)."""
@@ -180,6 +225,7 @@ class ClientSession:
     def show_view(self, name: str) -> None:
         if name not in VIEWS:
             return
+        self.layout.set("view", name)
         with self.lock:
             self.active_view = name
             for view_name, view in self.views.items():
@@ -425,7 +471,7 @@ class ViewerApp:
         if self._stopped:
             return
         selection = parse_selection(page_query(client))
-        session = ClientSession(self, client, selection)
+        session = ClientSession(self, client, selection, Layout.read(client))
         with self._lock:
             stopped = self._stopped
             if not stopped:

@@ -152,6 +152,11 @@ class BrowserView(View):
                 f"━ {ctx.source.label(key)} ({role})", not has_path, hint="the stream's positions as a path")
         self.mesh_path = self.scene_mesh()
         self.show_mesh = gui.add_checkbox("Twin scene mesh", not lidars, visible=self.mesh_path is not None)
+        # The display settings this browser chose last time (layout.py); the toggles are per bag.
+        for handle, name in ((self.colour_by, "colour_by"), (self.point_size, "point_size"), (self.budget, "budget"),
+                             (self.full_res, "full_res"), (self.accumulate, "accumulate"),
+                             (self.show_trail, "trail"), (self.follow, "follow"), (self.path_colour, "path_colour")):
+            self.host.layout.bind(handle, f"browse.{name}")
         for handle in [*self.toggles.values(), self.colour_by, self.point_size, self.budget, self.full_res,
                        self.accumulate, self.show_trail, self.follow, self.show_path, self.path_colour,
                        self.show_mesh, *self.path_toggles.values()]:
@@ -168,8 +173,8 @@ class BrowserView(View):
         return " ".join(f"<span style='color:rgb{sensor_colour(k)}'>■</span> {labels[k]}" for k in lidars)
 
     def _build_side_panel(self) -> None:
-        """Images and IMU plots in a window of their own, docked right at a readable width; the
-        user can float, resize, dock or minimise it (viser's panels)."""
+        """Images and IMU plots in a window of their own, placed as this browser's layout says (docked
+        right at a readable width by default); the user can also drag, resize or minimise it."""
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
         roles = ctx.source.image_roles() if ctx.source is not None else []
@@ -199,8 +204,7 @@ class BrowserView(View):
                 )
                 for h in (self.imu_sensor, self.imu_signal):
                     h.on_update(lambda _: self._mark())
-        self.panel.dock_right()
-        self.panel.set_width(480)
+        self.host.place_side_panel(self.panel)
 
     def _mark(self) -> None:
         self._rendered.clear()

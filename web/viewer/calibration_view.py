@@ -119,6 +119,7 @@ class CalibrationView(View):
         self.kind = gui.add_dropdown("Extrinsics", tuple(kinds), initial_value=default)
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.02)
         self.table = gui.add_html("")
+        self.host.layout.bind(self.point_size, "calibration.point_size")
         for h in (self.kind, self.point_size):
             h.on_update(lambda _: self._mark())
 

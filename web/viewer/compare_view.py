@@ -235,6 +235,8 @@ class CompareView(View):
         self.by_error = gui.add_checkbox("Colour by APE error", False)
         self.error_scale = gui.add_dropdown("Error scale", ERROR_SCALES, initial_value="shared",
                                             hint="one ramp for every run, or each run on its own (a bar each)")
+        self.host.layout.bind(self.by_error, "compare.by_error")
+        self.host.layout.bind(self.error_scale, "compare.error_scale")
         for h in (self.align, self.by_error, self.error_scale):
             h.on_update(lambda _: self._mark())
         if self.reference is not None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Protocol
 
+from lidarbench.web.viewer.layout import Layout
 from lidarbench.web.viewer.playback import Clock
 
 
@@ -13,6 +14,11 @@ class ViewHost(Protocol):
     """One browser tab as its views see it."""
 
     client: Any  # viser.ClientHandle of the tab
+    layout: Layout  # this browser's remembered settings: views bind their controls to it
+
+    def place_side_panel(self, panel: Any) -> None:
+        """Put a view's viser panel where this browser's layout says."""
+        ...
 
     @property
     def clock(self) -> Clock:

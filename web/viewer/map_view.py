@@ -184,6 +184,8 @@ class MapView(View):
         self.show_gt = gui.add_checkbox("Ground-truth trajectory", True, visible=not ctx.gt_hidden)
         if ctx.gt_hidden:
             gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b>")
+        for handle, name in ((self.budget, "budget"), (self.auto_lod, "auto_lod"), (self.point_size, "point_size")):
+            self.host.layout.bind(handle, f"map.{name}")
         for h in (self.budget, self.auto_lod, self.point_size, self.show_gt):
             h.on_update(lambda _: self._mark())
         if ctx.files.map is not None:

@@ -1,0 +1,144 @@
+"""The viewer remembers a browser's arrangement (view, side-panel placement and size, display
+settings) in that browser's localStorage: a reload in the same browser context gets it back, a new
+context (another browser) starts from the defaults. Headless Chromium and the server-side state."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+from lidarbench.web.viewer.app import ViewerApp
+from lidarbench.web.viewer.data import ViewerSettings
+from lidarbench.web.viewer.layout import STORAGE_KEY, Layout
+from lidarbench.web.viewer.links import viewer_link
+from viewer_support import until
+
+SEQ = "Cams01"
+
+
+def _write_bag(seq_dir: Path) -> None:
+    """A second of VLP-16 clouds and L515 images: enough for Browse's side panel."""
+    from lidarbench.pipeline.bags.layouts import VELODYNE_DTYPE
+    from lidarbench.pipeline.bags.writer import BagWriter
+
+    seq_dir.mkdir(parents=True)
+    rng = np.random.default_rng(5)
+    with BagWriter(seq_dir / "cams.bag") as bag:
+        for i in range(10):
+            t = 1_700_000_000.0 + i * 0.1
+            cloud = np.zeros(2000, VELODYNE_DTYPE)
+            cloud["x"], cloud["y"], cloud["z"] = rng.uniform(-5, 5, (3, 2000))
+            cloud["intensity"] = rng.uniform(0, 100, 2000)
+            bag.pointcloud2("Velo", t, cloud)
+            bag.image("L515", "color_image", t, np.full((48, 64, 3), i * 20, np.uint8), "rgb8")
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory, browser):
+    data = tmp_path_factory.mktemp("layout") / "data"
+    _write_bag(data / "sequences" / SEQ)
+    app = ViewerApp(ViewerSettings(data_dir=data, port=0))
+    yield {"app": app, "browser": browser}
+    app.stop()
+
+
+def _session_of(app: ViewerApp, before: set[int]):
+    deadline = time.time() + 90
+    while time.time() < deadline:
+        new = set(app.sessions) - before
+        if new:
+            session = app.sessions[max(new)]
+            session.wait_loaded()
+            return session
+        time.sleep(0.05)
+    raise TimeoutError("the page did not connect")
+
+
+def _open(world, context, link: str):
+    before = set(world["app"].sessions)
+    page = context.new_page()
+    page.goto(link)
+    return page, _session_of(world["app"], before)
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_a_reload_keeps_the_arrangement_and_another_browser_gets_the_defaults(world):
+    app = world["app"]
+    link = viewer_link(app.url, SEQ)
+    mine = world["browser"].new_context(viewport={"width": 1100, "height": 750})
+    page, s = _open(world, mine, link)
+    browse = s.views["Browse"]
+    assert browse.panel is not None and s.panel_place.value == "docked right"
+    # What a user changes in the panel (server-side assignment runs the same callbacks).
+    browse.colour_by.value = "height"
+    browse.accumulate.value = 5
+    browse.budget.value = 120_000
+    s.panel_place.value = "floating"
+    s.panel_width.value = 640
+    s.speed.value = "2"
+    s.show_view("Map")
+    s.views["Map"].point_size.value = 0.05
+
+    def stored() -> dict:
+        text = page.evaluate(f"() => localStorage.getItem('viser-user:{STORAGE_KEY}')")
+        return json.loads(text) if text else {}
+
+    until(lambda: stored().get("view") == "Map" and stored().get("map.point_size") == 0.05, what="layout stored")
+    assert stored()["browse.colour_by"] == "height" and stored()["layout.panel"] == "floating"
+
+    before = set(app.sessions)
+    page.reload()
+    again = _session_of(app, before)
+    assert again is not s
+    assert again.active_view == "Map" and again.views["Map"].root.visible
+    b = again.views["Browse"]
+    assert (b.colour_by.value, b.accumulate.value, b.budget.value) == ("height", 5, 120_000)
+    assert again.panel_place.value == "floating" and again.panel_width.value == 640
+    assert again.speed.value == "2" and again.clock.speed == 2.0
+    assert again.views["Map"].point_size.value == 0.05
+    # Restored settings are used, not only shown: the clouds are coloured by height.
+    again.show_view("Browse")
+    again.seek(again.clock.start + 0.65)
+    until(lambda: len(b._rendered.get("Velo", ((),))[0]) == 5, what="5 accumulated frames")
+    assert np.asarray(b.nodes["lidar/Velo"].colors).ndim == 2  # per point, by height
+
+    # Another browser (a fresh context has its own localStorage): the defaults.
+    other = world["browser"].new_context(viewport={"width": 1100, "height": 750})
+    page_b, fresh = _open(world, other, link)
+    assert fresh.active_view == "Browse" and fresh.panel_place.value == "docked right"
+    assert fresh.views["Browse"].colour_by.value == "sensor" and fresh.views["Browse"].accumulate.value == 1
+    assert fresh.speed.value == "1"
+
+    # Reset layout forgets it: the next load of that browser gets the defaults.
+    again._reset_layout()
+    until(lambda: page.evaluate(f"() => localStorage.getItem('viser-user:{STORAGE_KEY}')") is None,
+          what="stored layout removed")
+    mine.close()
+    other.close()
+
+
+def test_a_stored_layout_is_user_input():
+    """Garbage, oversized or mistyped values give the defaults; values a control rejects are skipped."""
+    assert Layout.parse("{not json").values == {}
+    assert Layout.parse("[1, 2]").values == {}
+    assert Layout.parse(json.dumps({"x": "y" * 20_000})).values == {}
+    layout = Layout.parse(json.dumps({"view": 3, "a": {"nested": 1}, "speed": "2"}))
+    assert layout.get("view", "Browse") == "Browse" and "a" not in layout.values
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        layout = Layout.parse(json.dumps({"d": "nope", "s": 9.0, "c": "yes", "ok": "b", "n": 3}))
+        dropdown = layout.bind(server.gui.add_dropdown("d", ("a", "b")), "d")
+        slider = layout.bind(server.gui.add_slider("s", min=0.0, max=1.0, step=0.1, initial_value=0.5), "s")
+        check = layout.bind(server.gui.add_checkbox("c", False), "c")
+        good = layout.bind(server.gui.add_dropdown("ok", ("a", "b")), "ok")
+        count = layout.bind(server.gui.add_slider("n", min=1, max=20, step=1, initial_value=1), "n")
+        assert (dropdown.value, slider.value, check.value, good.value, count.value) == ("a", 0.5, False, "b", 3)
+        slider.value = 0.7
+        assert layout.values["s"] == 0.7
+    finally:
+        server.stop()
