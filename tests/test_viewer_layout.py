@@ -1,6 +1,7 @@
 """The viewer remembers a browser's arrangement (view, side-panel placement and size, display
 settings) in that browser's localStorage: a reload in the same browser context gets it back, a new
-context (another browser) starts from the defaults. Headless Chromium and the server-side state."""
+context (another browser) starts from the defaults. And the timeline strip's cursor follows the
+clock. Headless Chromium and the server-side state."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from lidarbench.web.viewer.app import ViewerApp
 from lidarbench.web.viewer.data import ViewerSettings
 from lidarbench.web.viewer.layout import STORAGE_KEY, Layout
 from lidarbench.web.viewer.links import viewer_link
+from lidarbench.web.viewer.timeline import cursor_percent
 from viewer_support import until
 
 SEQ = "Cams01"
@@ -142,3 +144,41 @@ def test_a_stored_layout_is_user_input():
         assert layout.values["s"] == 0.7
     finally:
         server.stop()
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_the_timeline_strip_cursor_follows_scrubbing_and_playback(world):
+    app = world["app"]
+    context = world["browser"].new_context(viewport={"width": 1100, "height": 750})
+    page, s = _open(world, context, viewer_link(app.url, SEQ))
+
+    def drawn_at() -> float:
+        """The cursor's place on its strip in the page, in per cent of the strip's width."""
+        return page.evaluate("""() => { const c = document.querySelector('.lb-cursor');
+            if (!c) return -1; const r = c.getBoundingClientRect(), p = c.parentElement.getBoundingClientRect();
+            return (r.left + r.width / 2 - p.left) / p.width * 100; }""")
+
+    assert s.presence.content.count("lb-cursor") == 2  # one mark per row: Velo and the L515 images
+    until(lambda: abs(drawn_at()) < 1.0, what="cursor at the start")
+    s.seek(s.clock.start + 0.45)
+    expected = cursor_percent(s.clock.t, s.clock.start, s.clock.end)
+    assert 45 < expected < 55
+    until(lambda: f"left:calc({expected:.2f}% - 1px)" in s.presence.content, what="cursor moved by a seek")
+    until(lambda: abs(drawn_at() - expected) < 1.5, what=f"cursor drawn at {expected}%")
+    s.seek(s.clock.start)
+    s.speed.value = "0.25"
+    s.set_playing(True)
+    until(lambda: s.clock.t > s.clock.start + 0.2, what="playback")
+    s.set_playing(False)
+    at = cursor_percent(s.clock.t, s.clock.start, s.clock.end)
+    until(lambda: f"left:calc({at:.2f}% - 1px)" in s.presence.content, what="cursor moved by playback")
+    assert at > 20
+    context.close()
+
+
+def test_cursor_percent_is_clamped_and_stepped():
+    assert cursor_percent(5.0, 0.0, 10.0) == 50.0
+    assert cursor_percent(-1.0, 0.0, 10.0) == 0.0 and cursor_percent(11.0, 0.0, 10.0) == 100.0
+    assert cursor_percent(1.0, 1.0, 1.0) == 0.0
+    assert cursor_percent(3.337, 0.0, 10.0) == 33.25

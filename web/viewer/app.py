@@ -22,7 +22,7 @@ from lidarbench.web.viewer.layout import DEFAULT_PANEL_HEIGHT, DEFAULT_PANEL_WID
 from lidarbench.web.viewer.links import Selection, parse_selection
 from lidarbench.web.viewer.map_view import MapCache, MapLevels, MapView
 from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, sensor_colour, step_stamp
-from lidarbench.web.viewer.timeline import StreamRow, presence_html, slider_span
+from lidarbench.web.viewer.timeline import StreamRow, cursor_percent, presence_html, slider_span
 
 VIEWS = ("Browse", "Calibration", "Map", "Compare")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
@@ -52,6 +52,8 @@ class ClientSession:
         self._syncing = False
         self._dirty = True
         self._pending_sequence: str | None = None
+        self._presence_rows: list[StreamRow] = []
+        self._cursor: float | None = None
         self._last_hidden_check = time.perf_counter()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -275,7 +277,9 @@ class ClientSession:
             has_time = self._has_time(ctx)
             for handle in (self.slider, self.play_button, self.step_buttons, self.speed, self.loop):
                 handle.visible = has_time
-            self.presence.content = self._presence(ctx, start, end)
+            self._presence_rows = self._presence(ctx)
+            self._cursor = None
+            self._update_cursor()
             self.slider.value = round(self.clock.t - start, 2)
             self._syncing = False
             self.hidden_label.visible = ctx.gt_hidden
@@ -301,14 +305,24 @@ class ClientSession:
                 handle.visible = True
             self.slider.value = 0.0
             self._syncing = False
+            self._cursor = None
+            self._update_cursor()
 
     @staticmethod
     def _has_time(ctx: ViewContext) -> bool:
         """Whether the sequence has anything in time (a bag or a ground truth to play)."""
         return ctx.source is not None or (ctx.ground_truth is not None and len(ctx.ground_truth) > 1)
 
+    def _update_cursor(self) -> None:
+        """Move the strip's current-time cursor (the HTML is sent again only when it moved a step)."""
+        clock = self.clock
+        at = cursor_percent(clock.t, clock.start, clock.end)
+        if at != self._cursor:
+            self._cursor = at
+            self.presence.content = presence_html(self._presence_rows, clock.start, clock.end, at)
+
     @staticmethod
-    def _presence(ctx: ViewContext, start: float, end: float) -> str:
+    def _presence(ctx: ViewContext) -> list[StreamRow]:
         rows = []
         if ctx.source is not None:
             for key in ctx.source.lidars():
@@ -319,7 +333,7 @@ class ClientSession:
                 rows.append(StreamRow(f"{key} {role.split('_')[0]}", (120, 140, 160), ctx.source.stamps(key, role)))
         if ctx.ground_truth is not None:
             rows.append(StreamRow("ground truth", (235, 235, 235), ctx.ground_truth.stamps))
-        return presence_html(rows, start, end)
+        return rows
 
     @staticmethod
     def _time_range(ctx: ViewContext) -> tuple[float, float]:
@@ -381,6 +395,7 @@ class ClientSession:
                 self._syncing = True
                 self.slider.value = round(self.clock.t - self.clock.start, 2)
                 self._syncing = False
+                self._update_cursor()
             if not (moved or self._dirty):
                 return
             self._dirty = False

@@ -42,15 +42,32 @@ def _gradient(occupied: np.ndarray, colour: tuple[int, int, int]) -> str:
     return f"linear-gradient(to right, {', '.join(stops)})"
 
 
-def presence_html(rows: list[StreamRow], start: float, end: float) -> str:
+CURSOR_STEP = 0.25  # per cent of the strip: the cursor is redrawn when it moves this far, not every tick
+
+
+def cursor_percent(t: float, start: float, end: float) -> float:
+    """Where time t sits on the strip, in per cent, rounded to CURSOR_STEP."""
+    if end <= start:
+        return 0.0
+    share = min(max((t - start) / (end - start), 0.0), 1.0) * 100
+    return round(share / CURSOR_STEP) * CURSOR_STEP
+
+
+def presence_html(rows: list[StreamRow], start: float, end: float, cursor: float | None = None) -> str:
+    """The strip, with the current-time cursor at `cursor` per cent (cursor_percent) when given:
+    a white mark across every row at the same place."""
     if not rows:
         return ""
+    mark = "" if cursor is None else (
+        f"<span class='lb-cursor' style='position:absolute;left:calc({cursor:.2f}% - 1px);top:-2px;bottom:-2px;"
+        "width:2px;background:#fff;box-shadow:0 0 2px #000'></span>")
     lines = []
     for row in rows:
         bar = _gradient(occupancy(row.stamps, start, end), row.colour)
         lines.append(f"<div style='display:flex;align-items:center;gap:4px;font-size:0.7em;line-height:1.1'>"
                      f"<span style='width:6em;overflow:hidden;white-space:nowrap'>{row.label}</span>"
-                     f"<span style='flex:1;height:6px;border-radius:1px;background:{bar}'></span></div>")
+                     f"<span style='flex:1;position:relative;height:6px;border-radius:1px;background:{bar}'>"
+                     f"{mark}</span></div>")
     return "".join(lines)
 
 
