@@ -30,9 +30,16 @@ TOPICS = {
 }
 
 
-def _write_generic_bag(path: Path) -> Path:
+# The rover's mounting on /tf_static: the rear lidar looks backwards.
+FRONT = ("rover_base", "front_lidar", (0.5, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0))
+REAR = ("rover_base", "rear_lidar", (-0.5, 0.0, 0.3), (0.0, 0.0, 1.0, 0.0))
+
+
+def _write_generic_bag(path: Path, tf: bool = True) -> Path:
     rng = np.random.default_rng(11)
     with BagWriter(path, fmt="ros2", topics=TOPICS) as bag:
+        if tf:
+            bag.transforms("/tf_static", 1_650_000_000.0, [FRONT, REAR])
         for i in range(20):
             t = 1_650_000_000.0 + i * 0.1
             for sensor, frame in (("Velo", "front_lidar"), ("OS1", "rear_lidar")):
@@ -44,6 +51,8 @@ def _write_generic_bag(path: Path) -> Path:
             bag.pose(t, pos, (0, 0, 0, 1), frame_id="map")
             bag.odometry("Velo", t, pos, (0, 0, 0, 1), frame_id="odom", child_frame_id="rover_base")
             bag.navsatfix(t, 60.45 + i * 1e-6, 22.28, 10.0, frame_id="navsat_link")
+            if tf:  # the motion on /tf moves: no part of the mounting
+                bag.transforms("/tf", t, [("odom", "rover_base", pos, (0, 0, 0, 1))])
             for k in range(10):
                 bag.imu("OS0", t + k * 0.01, (0.01 * k, 0.0, 0.1), (0.0, 0.0, 9.81), frame_id="imu_link")
     return path
@@ -53,9 +62,10 @@ def _write_generic_bag(path: Path) -> Path:
 def generic(tmp_path_factory):
     root = tmp_path_factory.mktemp("generic")
     bag = _write_generic_bag(root / "rover_run")
-    app = ViewerApp(ViewerSettings(data_dir=root / "data", port=0, bags=(bag,)))
+    bare = _write_generic_bag(root / "rover_notf", tf=False)
+    app = ViewerApp(ViewerSettings(data_dir=root / "data", port=0, bags=(bag, bare)))
     with chromium() as browser:
-        yield {"app": app, "browser": browser, "bag": bag, "root": root}
+        yield {"app": app, "browser": browser, "bag": bag, "bare": bare, "root": root}
     app.stop()
 
 
@@ -87,9 +97,64 @@ def test_a_generic_bag_shows_cloud_imu_and_pose_layers(generic, tmp_path):
     odom = view.nodes["pose//rover/velocity_controller/odom/odometry"]
     assert len(odom.points) == 19 and np.allclose(odom.points[-1, 1], [0.95, 0.2 * np.sin(1.9), 0.0], atol=1e-4)
     labels = [h.label for h in view.toggles.values()]
-    assert any("/rover/front_lidar/cloud" in lb for lb in labels)
+    assert any("/rover/front_lidar/cloud (PointCloud2)" in lb for lb in labels)
+    # A generic bag's PoseStamped / NavSatFix are named by topic and type, not taken for MOCAP / GNSS.
+    path_labels = " ".join(h.label for h in view.path_toggles.values())
+    assert "/rover/pose (PoseStamped)" in path_labels and "/rover/navsat/fix (NavSatFix)" in path_labels
+    assert "MOCAP" not in path_labels and "GNSS" not in path_labels
+    assert "/rover/velocity_controller/odom (Odometry)" in path_labels
     assert "/rover/imu/data" in s.presence.content  # the timeline's presence rows name the topics
+    # Both clouds in rover_base (the /tf_static mounting); the platform follows the odometry.
+    assert "rover_base" in view.frames_note.content and "follows /rover/velocity_controller/odom" in \
+        view.frames_note.content
+    assert s.context.platform_topic == "/rover/velocity_controller/odom"
+    rear = s.context.mount("/rover/rear_lidar/cloud")
+    assert np.allclose(rear[:3, 3], REAR[2]) and np.allclose(rear[:3, :3], np.diag([-1.0, -1.0, 1.0]), atol=1e-9)
+    with open_bag(generic["bag"]) as bag:
+        t_cloud = float(bag.stamps("/rover/rear_lidar/cloud")[10])
+    s.seek(t_cloud)
+    until(lambda: np.allclose(view.nodes["platform"].position, [0.5, 0.2 * np.sin(1.0), 0.0], atol=1e-3),
+          what="the platform at the odometry's pose")
+    until(lambda: view._rendered.get("/rover/rear_lidar/cloud", ((),))[0] == (t_cloud,), what="the frame at t")
+    with open_bag(generic["bag"]) as bag:
+        raw = bag.frame_at("/rover/rear_lidar/cloud", t_cloud).points
+    xyz = np.stack([raw["x"], raw["y"], raw["z"]], axis=1).astype(np.float64)
+    # Every drawn point is a raw point through odometry pose @ mounting (float16 on the wire: ~1 cm).
+    pose = s.context.track.pose(t_cloud) @ rear
+    expected = xyz @ pose[:3, :3].T + pose[:3, 3]
+    drawn = np.asarray(view.nodes["lidar//rover/rear_lidar/cloud"].points, dtype=np.float64)
+    from scipy.spatial import cKDTree
+
+    assert np.median(cKDTree(expected).query(drawn)[0]) < 0.01
     # The page, not the first canvas: the IMU panel's plot canvas comes first in this layout.
     png = page.screenshot(path=str(tmp_path / "generic.png"), timeout=90_000)
     assert canvas_variance(png) > 50.0
     page.close()
+
+
+def test_without_tf_each_cloud_stays_in_its_own_frame_and_says_so(generic):
+    app = generic["app"]
+    page, s = open_tab(generic, viewer_link(app.url, bag_name(generic["bare"])))
+    view = s.views["Browse"]
+    assert "own frame" in view.frames_note.content and "front_lidar" in view.frames_note.content
+    assert np.allclose(s.context.mount("/rover/rear_lidar/cloud"), np.eye(4))
+    page.close()
+
+
+def test_fixed_transforms_link_frames_and_motion_does_not():
+    from lidarbench.pipeline.bags.poses import StampedTransform
+    from lidarbench.pipeline.bags.tf import link_frames
+
+    def tf(parent, child, x, static, stamp=0.0):
+        m = np.eye(4)
+        m[0, 3] = x
+        return StampedTransform(stamp, parent, child, m, static)
+
+    transforms = [tf("base", "lidar_a", 1.0, True), tf("mount", "lidar_b", 0.5, True)]
+    # /tf republishing a fixed joint links; a moving transform does not.
+    transforms += [tf("base", "mount", 2.0, False, k) for k in range(3)]
+    transforms += [tf("odom", "base", 0.1 * k, False, k) for k in range(3)]
+    links = link_frames(["lidar_a", "lidar_b", "camera"], transforms)
+    assert links.root == "base" and links.unlinked == ("camera",)
+    assert links.to_root["lidar_b"][0, 3] == pytest.approx(2.5) and links.to_root["lidar_a"][0, 3] == 1.0
+    assert link_frames(["x", "y"], []).root is None

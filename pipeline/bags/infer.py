@@ -59,6 +59,7 @@ class Assignment:
     sensor: str | None  # None: not a TIERS stream we recognise
     role: str | None
     inferred: bool  # False when the release's topic map named it
+    by_type: bool = False  # True when only the message type named the sensor (PoseStamped -> MOCAP, ...)
 
 
 def normalise_msgtype(msgtype: str) -> str:
@@ -132,12 +133,13 @@ def assign_topics(
     out: dict[str, Assignment] = {}
     taken: set[tuple[str, str]] = set()
 
-    def put(topic: str, msgtype: str, sensor: str | None, role: str | None, inferred: bool) -> None:
+    def put(topic: str, msgtype: str, sensor: str | None, role: str | None, inferred: bool,
+            by_type: bool = False) -> None:
         if sensor and role and (sensor, role) in taken:
             sensor, role = None, None  # a second stream for the same slot stays unmapped, not overwritten
         if sensor and role:
             taken.add((sensor, role))
-        out[topic] = Assignment(topic, msgtype, sensor, role, inferred)
+        out[topic] = Assignment(topic, msgtype, sensor, role, inferred, by_type and bool(sensor and role))
 
     pending = []
     for topic, msgtype in connections:
@@ -169,11 +171,39 @@ def assign_topics(
     for topic, msgtype in pending:
         if msgtype == POINTS or is_livox(msgtype):
             continue
-        sensor = lidar_ns.get(_namespace(topic)) or _hint(sample_frame_id(topic)) or _hint(topic)
-        sensor = sensor or {POSE: "MOCAP", FIX: "GNSS"}.get(msgtype)
+        named = lidar_ns.get(_namespace(topic)) or _hint(sample_frame_id(topic)) or _hint(topic)
+        sensor = named or TYPE_SENSORS.get(msgtype)
         role = _role(topic, msgtype, sensor)
-        put(topic, msgtype, sensor if role else None, role if sensor else None, inferred=True)
+        put(topic, msgtype, sensor if role else None, role if sensor else None, inferred=True, by_type=named is None)
     return [out[t] for t, _ in connections]
+
+
+# The TIERS stream a topic is taken for when nothing but its message type says what it is.
+TYPE_SENSORS = {POSE: "MOCAP", FIX: "GNSS"}
+PLATFORM_TYPES = (ODOM, POSE)  # pose streams a platform can follow, in order of preference
+
+
+def is_tiers_stream(sensor: str | None, role: str | None, by_type: bool) -> bool:
+    """Whether a stream is a TIERS sensor's: named by the release's topic map, a topic/frame/namespace
+    hint, or the lidar it sits beside, not only by its message type (a generic bag's PoseStamped is
+    some robot's pose, not the TIERS MOCAP)."""
+    return bool(sensor and role) and not by_type
+
+
+def stream_label(topic: str, msgtype: str) -> str:
+    """What a stream that is no TIERS sensor's is called in a UI: its topic and message type."""
+    return f"{topic} ({msgtype.rsplit('/', 1)[-1]})"
+
+
+def platform_stream(streams: list[tuple[str, str, int, bool]]) -> str | None:
+    """The topic a platform follows when there is no ground truth, from (topic, msgtype, count,
+    tiers) of the bag's streams: a TIERS MOCAP/odometry stream first, then Odometry before
+    PoseStamped (odometry is the robot's own body frame), then the longest stream; None without one."""
+    usable = [s for s in streams if normalise_msgtype(s[1]) in PLATFORM_TYPES and s[2] >= 2]
+    if not usable:
+        return None
+    best = min(usable, key=lambda s: (not s[3], PLATFORM_TYPES.index(normalise_msgtype(s[1])), -s[2], s[0]))
+    return best[0]
 
 
 def is_livox(msgtype: str) -> bool:

@@ -128,6 +128,44 @@ def pose_topics(path: str | Path) -> list[PoseTopic]:
         bag.close()
 
 
+@dataclass(frozen=True)
+class StampedTransform:
+    """One transform of a tf topic: `matrix` (4x4) maps `child` coordinates into `parent`'s."""
+
+    stamp: float
+    parent: str
+    child: str
+    matrix: np.ndarray
+    static: bool  # published on a /tf_static topic
+
+
+def read_transforms(path: str | Path) -> list[StampedTransform]:
+    """Every transform on the bag's tf2_msgs/TFMessage topics (/tf, /tf_static and namespaced ones), in
+    bag order; frame names without a leading slash."""
+    from scipy.spatial.transform import Rotation
+
+    bag = _PoseBag(Path(path))
+    out = []
+    try:
+        for topic in sorted(bag.by_topic):
+            if bag.msgtype(topic) != TF_TYPE:
+                continue
+            static = topic.rstrip("/").endswith("tf_static")
+            for msg in bag.messages(topic):
+                for tf in msg.transforms:
+                    p, q, t = tf.transform.translation, tf.transform.rotation, tf.header.stamp
+                    m = np.eye(4)
+                    norm = float(np.linalg.norm([q.x, q.y, q.z, q.w]))
+                    if norm > 1e-9:
+                        m[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+                    m[:3, 3] = [p.x, p.y, p.z]
+                    out.append(StampedTransform(t.sec + t.nanosec * 1e-9, _frame(tf.header.frame_id),
+                                                _frame(tf.child_frame_id), m, static))
+    finally:
+        bag.close()
+    return out
+
+
 def read_pose_topic(path: str | Path, spec: str) -> tuple[Trajectory, list[Finding]]:
     """The trajectory on topic ``spec`` of the bag at ``path`` and the findings about it.
 

@@ -63,6 +63,9 @@ class StreamInfo:
     end: float | None
     rate_hz: float | None
     inferred: bool
+    # True when only the message type named the sensor (any PoseStamped is taken for MOCAP, any
+    # NavSatFix for GNSS): no topic name, frame id or namespace said so.
+    by_type: bool = False
 
     def to_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
@@ -77,6 +80,7 @@ class _Stream:
     role: str | None
     msgtype: str
     inferred: bool
+    by_type: bool = False
 
     @property
     def conn(self) -> Any:
@@ -140,7 +144,8 @@ class TiersBag:
             overrides=topics,
         )
         self._streams = [
-            _Stream(grouped[a.topic], a.sensor, a.role, normalise_msgtype(a.msgtype), a.inferred) for a in assignments
+            _Stream(grouped[a.topic], a.sensor, a.role, normalise_msgtype(a.msgtype), a.inferred, a.by_type)
+            for a in assignments
         ]
         self._by_topic = {s.conn.topic: s for s in self._streams}
         self._indexes: dict[str, _Index] = {}
@@ -224,6 +229,7 @@ class TiersBag:
             float(times[-1]) if n else None,
             float(rate) if rate else None,
             s.inferred,
+            s.by_type,
         )
 
     def has(self, sensor: str, role: str = "points") -> bool:
@@ -251,6 +257,10 @@ class TiersBag:
         except KeyError:
             have = ", ".join(f"{s}/{r}" for s, r in self._by_key) or "none"
             raise NoSuchStreamError(f"{self.path.name} has no {role!r} stream for {name}; it has: {have}") from None
+
+    def frame_id(self, sensor: str, role: str = "points") -> str:
+        """The frame id of the stream's first message ("" for an empty stream or one without a header)."""
+        return self._sample_frame_id(self._stream(sensor, role).conn)
 
     def stamps(self, sensor: str, role: str = "points") -> np.ndarray:
         """Record times (float64 s) of every message of the stream, from the bag index (no data read)."""

@@ -43,6 +43,11 @@ def _quat(types: dict, xyzw: Any) -> Any:
     return types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
 
 
+def _vector(types: dict, values: Any) -> Any:
+    x, y, z = (float(v) for v in values)
+    return types["geometry_msgs/msg/Vector3"](x=x, y=y, z=z)
+
+
 def _point(types: dict, values: Any) -> Any:
     x, y, z = (float(v) for v in values)
     return types["geometry_msgs/msg/Point"](x=x, y=y, z=z)
@@ -282,6 +287,25 @@ class BagWriter:
         pose = t["geometry_msgs/msg/Pose"](position=_point(t, position), orientation=_quat(t, quaternion_xyzw))
         msg = t["geometry_msgs/msg/PoseStamped"](header=self._header(topic, stamp, frame_id), pose=pose)
         self.write_message(topic, "geometry_msgs/msg/PoseStamped", stamp, msg)
+
+    def transforms(self, topic: str, stamp: float, transforms: list[tuple[str, str, Any, Any]]) -> None:
+        """A tf2_msgs/TFMessage on `topic` (/tf or /tf_static): (parent, child, translation, quaternion xyzw)
+        per transform, each stamped `stamp`."""
+        from lidarbench.pipeline.bags.poses import TF_DEFINITION, TF_TYPE
+
+        if TF_TYPE not in self.typestore.fielddefs:  # the ROS1 store has no tf2_msgs
+            from rosbags.typesys import get_types_from_msg
+
+            self.typestore.register(get_types_from_msg(TF_DEFINITION, TF_TYPE))
+            self._types = self.typestore.types
+        t = self._types
+        items = [
+            t["geometry_msgs/msg/TransformStamped"](
+                header=self._header(topic, stamp, parent), child_frame_id=child,
+                transform=t["geometry_msgs/msg/Transform"](translation=_vector(t, xyz), rotation=_quat(t, q)))
+            for parent, child, xyz, q in transforms
+        ]
+        self.write_message(topic, TF_TYPE, stamp, t[TF_TYPE](transforms=items))
 
     def navsatfix(
         self,

@@ -260,6 +260,16 @@ class ClientSession:
                 ctx.track = PoseTrack(ctx.ground_truth)
             except Exception as exc:
                 ctx.errors.append(f"{files.ground_truth}: {exc}")
+        if ctx.track is None and ctx.source is not None and not ctx.gt_hidden:
+            # No ground truth: the platform follows the bag's own pose stream (odometry), if it has one.
+            try:
+                found = ctx.source.platform_track()
+            except Exception as exc:
+                found = None
+                ctx.errors.append(f"{files.bag}: platform pose stream: {exc}")
+            if found is not None:
+                ctx.platform_topic, trajectory = found
+                ctx.track = PoseTrack(trajectory)
         start, end = self._time_range(ctx)
         if ctx.track is None:
             ctx.track = identity_track(start, end)

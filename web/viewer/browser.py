@@ -130,6 +130,7 @@ class BrowserView(View):
         for key in lidars:
             label = ctx.source.label(key) if ctx.source is not None else key
             self.toggles[key] = gui.add_checkbox(f"■ {label}", True, hint=f"show the {label} cloud")
+        self.frames_note = gui.add_html(self._frames_note(lidars), visible=bool(lidars))
         self.colour_by = gui.add_dropdown("Colour by", COLOUR_MODES, initial_value="sensor", visible=bool(lidars))
         self.colour_bar = gui.add_html(self._legend(lidars), visible=bool(lidars))
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.1, step=0.005, initial_value=0.02)
@@ -148,8 +149,9 @@ class BrowserView(View):
         self.path_bar = gui.add_html("", visible=has_path)
         # No pose stream of a hidden sequence is drawn: its MOCAP/GNSS streams are the ground truth.
         for key, role in ctx.source.paths() if ctx.source is not None and not ctx.gt_hidden else []:
+            label = ctx.source.label(key) if ctx.source.is_topic_layer(key) else f"{ctx.source.label(key)} ({role})"
             self.path_toggles[(key, role)] = gui.add_checkbox(
-                f"━ {ctx.source.label(key)} ({role})", not has_path, hint="the stream's positions as a path")
+                f"━ {label}", not has_path, hint="the stream's positions as a path")
         self.mesh_path = self.scene_mesh()
         self.show_mesh = gui.add_checkbox("Twin scene mesh", not lidars, visible=self.mesh_path is not None)
         # The display settings this browser chose last time (layout.py); the toggles are per bag.
@@ -162,6 +164,27 @@ class BrowserView(View):
                        self.show_mesh, *self.path_toggles.values()]:
             handle.on_update(lambda _: self._mark())
         self._build_side_panel()
+
+    def _frames_note(self, lidars: list[str]) -> str:
+        """Which frame the clouds are drawn in, and what moves the platform, for a bag that is no TIERS
+        recording (its clouds are placed by its own tf tree, not the TIERS extrinsics)."""
+        ctx = self.ctx
+        if ctx is None or ctx.source is None:
+            return ""
+        topics = [k for k in lidars if ctx.source.is_topic_layer(k)]
+        parts = []
+        if topics:
+            links = ctx.source.frame_links()
+            if links.root is None:
+                parts.append("No /tf or /tf_static links the cloud frames: each cloud is drawn in its own frame ("
+                             + ", ".join(ctx.source.frame_id(k) or "?" for k in topics) + ").")
+            else:
+                own = [ctx.source.frame_id(k) for k in topics if ctx.source.mount(k) is None]
+                parts.append(f"Clouds in frame <b>{links.root}</b> (the bag's fixed tf transforms)."
+                             + (f" Not linked, in their own frames: {', '.join(own)}." if own else ""))
+        if ctx.platform_topic:
+            parts.append(f"Platform: follows {ctx.platform_topic} (no ground truth).")
+        return "<small>" + "<br>".join(parts) + "</small>" if parts else ""
 
     def _has_path(self) -> bool:
         ctx = self.ctx
@@ -256,8 +279,7 @@ class BrowserView(View):
         frame = self.cache.get(cache_key)
         if frame is None:
             raw = ctx.source.cloud(key, stamp)
-            extrinsic = ctx.extrinsics().get(key, np.eye(4))
-            frame = prepare_cloud(raw.points, key, raw.stamp, ctx.track.pose(raw.stamp) @ extrinsic, budget,
+            frame = prepare_cloud(raw.points, key, raw.stamp, ctx.track.pose(raw.stamp) @ ctx.mount(key), budget,
                                   self.sampler, t0=ctx.source.start, stamp_ns=raw.stamp_ns)
             self.cache.put(cache_key, frame)
         return frame

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from lidarbench.pipeline.calibration.extrinsics import (
     ExtrinsicsError,
     ExtrinsicSet,
@@ -37,6 +38,8 @@ class ViewContext:
     # The server's hidden-ground-truth setting when the sequence was loaded: then ground_truth is
     # None, track is not derived from it, and no view shows anything computed from it.
     gt_hidden: bool = False
+    # The pose stream the platform follows when there is no ground truth (a generic bag's odometry).
+    platform_topic: str | None = None
 
     def extrinsics(self, kind: str | None = None) -> ExtrinsicSet:
         """Sensor key -> 4x4 sensor->base_link; default: the best available set (a calibrated or twin set is
@@ -44,6 +47,15 @@ class ViewContext:
         if kind is None:
             kind = next(k for k in ("calibrated", "twin", "published") if k in self.extrinsic_sets)
         return self.extrinsic_sets[kind]
+
+
+    def mount(self, key: str) -> np.ndarray:
+        """4x4 of a cloud layer into the platform frame: a TIERS lidar's extrinsic, a generic cloud
+        topic's fixed tf chain to the topics' common frame, else identity (its own frame)."""
+        if self.source is not None and self.source.is_topic_layer(key):
+            m = self.source.mount(key)
+            return m if m is not None else np.eye(4)
+        return self.extrinsics().get(key, np.eye(4))
 
 
 def extrinsic_sets(manifest: Manifest, files: SequenceFiles) -> tuple[dict[str, ExtrinsicSet], list[str]]:

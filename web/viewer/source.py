@@ -4,7 +4,8 @@ pose paths.
 Wraps pipeline.bags.open_bag. Any ROS1/ROS2 bag works: a stream the reader recognises as a TIERS
 sensor is named by its manifest key (OS0, Velo, ...; MOCAP and GNSS for the ground-truth streams),
 every other PointCloud2 / Livox / Imu / Image / PoseStamped / Odometry / NavSatFix topic is a
-layer named by its topic, with the role its message type gives."""
+layer named by its topic and type, with the role its message type gives (which stream is a TIERS
+one, what the platform follows and how frames link are pipeline.bags' rules: infer.py, tf.py)."""
 
 from __future__ import annotations
 
@@ -59,15 +60,20 @@ class SequenceSource:
         self._roles: dict[str, list[str]] = {}  # layer key -> its roles
         self._topic_layers: set[str] = set()
         self._topics: dict[str, list[str]] = {}  # layer key -> its topics
+        self._msgtypes: dict[str, str] = {}  # topic -> message type
+        self._counts: dict[str, int] = {}  # topic -> messages
+        self._links: Any = None  # pipeline.bags.tf.FrameLinks of the cloud topics, read on first use
         for info in self._bag.streams():
             self._add_layer(info)
         self.start = float(self._bag.start)
         self.end = float(self._bag.end)
 
     def _add_layer(self, info: Any) -> None:
-        from lidarbench.pipeline.bags.infer import is_livox
+        from lidarbench.pipeline.bags.infer import is_livox, is_tiers_stream
 
-        if info.sensor and info.role:
+        self._msgtypes[info.topic] = info.msgtype
+        self._counts[info.topic] = int(info.count or 0)
+        if is_tiers_stream(info.sensor, info.role, getattr(info, "by_type", False)):
             try:
                 key = self._manifest.sensor(info.sensor).key
             except KeyError:
@@ -101,7 +107,9 @@ class SequenceSource:
         """A layer's display name: the sensor key with the model where it says more ("OS0 · OS0-128"),
         or the topic of a layer that is no TIERS sensor."""
         if key in self._topic_layers:
-            return key
+            from lidarbench.pipeline.bags.infer import stream_label
+
+            return stream_label(key, self._msgtypes.get(key, ""))
         try:
             name = self._manifest.sensor(key).name
         except KeyError:  # MOCAP / GNSS: any pose or fix topic is taken for them; say which
@@ -120,6 +128,50 @@ class SequenceSource:
             return self._manifest.sensor(key).is_lidar
         except KeyError:
             return False
+
+    def platform_topic(self) -> str | None:
+        """The pose stream (PoseStamped / Odometry topic) the platform follows when the sequence has no
+        ground truth (pipeline.bags.infer.platform_stream), or None."""
+        from lidarbench.pipeline.bags.infer import platform_stream
+
+        streams = [(topic, msgtype, self._counts.get(topic, 0), topic not in self._topic_layers)
+                   for key in self.sensors for topic in self._topics.get(key, [])
+                   if (msgtype := self._msgtypes.get(topic, ""))]
+        return platform_stream(streams)
+
+    def platform_track(self) -> tuple[str, Any] | None:
+        """(topic, Trajectory) of platform_topic(), read with the one bag pose reader, or None."""
+        from lidarbench.pipeline.bags.poses import read_pose_topic
+
+        topic = self.platform_topic()
+        if topic is None:
+            return None
+        return topic, read_pose_topic(self.path, topic)[0]
+
+    def frame_links(self) -> Any:
+        """How the cloud topics that are no TIERS sensors' link through the bag's fixed tf transforms
+        (pipeline.bags.tf.FrameLinks, keyed by frame id), read once."""
+        if self._links is None:
+            from lidarbench.pipeline.bags.poses import read_transforms
+            from lidarbench.pipeline.bags.tf import FrameLinks, link_frames
+
+            frames = [self.frame_id(k) for k in self.lidars() if k in self._topic_layers]
+            has_tf = any(m.endswith("TFMessage") for m in self._msgtypes.values())
+            self._links = link_frames(frames, read_transforms(self.path)) if frames and has_tf \
+                else FrameLinks(None, {}, tuple(f for f in frames if f))
+        return self._links
+
+    def frame_id(self, key: str) -> str:
+        """The frame id of a cloud layer's first message ("" when it has none)."""
+        with self._lock:
+            return self._bag.frame_id(self._names[key]).lstrip("/")
+
+    def mount(self, key: str) -> np.ndarray | None:
+        """4x4 cloud frame -> the topics' common frame (frame_links) of a topic layer, None when no fixed
+        transform places it (then it is drawn in its own frame)."""
+        if key not in self._topic_layers:
+            return None
+        return self.frame_links().to_root.get(self.frame_id(key))
 
     def paths(self) -> list[tuple[str, str]]:
         """(layer, role) of every pose stream: PoseStamped, Odometry, NavSatFix."""
