@@ -22,7 +22,7 @@ from lidarbench.web.viewer.layout import DEFAULT_PANEL_HEIGHT, DEFAULT_PANEL_WID
 from lidarbench.web.viewer.links import Selection, parse_selection
 from lidarbench.web.viewer.map_view import MapCache, MapLevels, MapView
 from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, sensor_colour, step_stamp
-from lidarbench.web.viewer.timeline import StreamRow, cursor_percent, presence_html, slider_span
+from lidarbench.web.viewer.timeline import PresenceStrip, StreamRow, cursor_percent, slider_span
 
 VIEWS = ("Browse", "Calibration", "Map", "Compare")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
@@ -52,7 +52,7 @@ class ClientSession:
         self._syncing = False
         self._dirty = True
         self._pending_sequence: str | None = None
-        self._presence_rows: list[StreamRow] = []
+        self._strip = PresenceStrip(())
         self._cursor: float | None = None
         self._last_hidden_check = time.perf_counter()
         self._stop = threading.Event()
@@ -287,7 +287,7 @@ class ClientSession:
             has_time = self._has_time(ctx)
             for handle in (self.slider, self.play_button, self.step_buttons, self.speed, self.loop):
                 handle.visible = has_time
-            self._presence_rows = self._presence(ctx)
+            self._strip = PresenceStrip.of(self._presence(ctx), start, end)
             self._cursor = None
             self._update_cursor()
             self.slider.value = round(self.clock.t - start, 2)
@@ -315,6 +315,7 @@ class ClientSession:
                 handle.visible = True
             self.slider.value = 0.0
             self._syncing = False
+            self._strip = PresenceStrip(())
             self._cursor = None
             self._update_cursor()
 
@@ -329,7 +330,7 @@ class ClientSession:
         at = cursor_percent(clock.t, clock.start, clock.end)
         if at != self._cursor:
             self._cursor = at
-            self.presence.content = presence_html(self._presence_rows, clock.start, clock.end, at)
+            self.presence.content = self._strip.html(at)
 
     @staticmethod
     def _presence(ctx: ViewContext) -> list[StreamRow]:

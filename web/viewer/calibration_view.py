@@ -3,6 +3,7 @@ switch between extrinsic sets and the residual figures of each."""
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,10 +31,33 @@ class LiveResidual:
     points: int
 
 
-def nn_residual(reference: np.ndarray, points: np.ndarray, gate: float = GATE_M) -> LiveResidual:
-    if len(reference) == 0 or len(points) == 0:
+@dataclass
+class LocalFrame:
+    """One lidar message prepared once, in its own sensor frame: what is drawn, the dense cloud the other
+    lidars are measured against and its KD-tree (built on first use). Distances are the same in any
+    frame, so switching the extrinsic set moves the query points, never rebuilds a tree."""
+
+    drawn: np.ndarray  # (N, 3) float32
+    dense: np.ndarray  # (M, 3) float64
+    _tree: cKDTree | None = None
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.dense)
+        return self._tree
+
+
+def _moved(points: np.ndarray, m: np.ndarray) -> np.ndarray:
+    return np.asarray(points, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
+
+
+def nn_residual(reference: LocalFrame | None, points: np.ndarray, to_reference: np.ndarray,
+                gate: float = GATE_M) -> LiveResidual:
+    """`points` (their sensor frame) mapped by `to_reference` into the reference's frame, against its cloud."""
+    if reference is None or len(reference.dense) == 0 or len(points) == 0:
         return LiveResidual(float("nan"), 0.0, len(points))
-    d, _ = cKDTree(reference).query(points, distance_upper_bound=gate)
+    d, _ = reference.tree.query(_moved(points, to_reference), distance_upper_bound=gate)
     ok = np.isfinite(d)
     return LiveResidual(float(np.median(d[ok])) if ok.any() else float("nan"), float(ok.mean()), len(points))
 
@@ -66,24 +90,35 @@ def _plane_distances(tree: cKDTree, data: np.ndarray, pts: np.ndarray, k: int = 
     return near, plane
 
 
-def neighbour_residuals(dense: dict[str, np.ndarray], drawn: dict[str, np.ndarray]) -> dict[str, NeighbourResidual]:
-    """Each lidar's drawn points against the dense clouds of all the others (see NeighbourResidual)."""
-    trees = {k: cKDTree(v) for k, v in dense.items() if len(v) >= 8}
+def queries(frame: LocalFrame) -> np.ndarray:
+    """The drawn points whose distances the table reports (at most NEIGHBOUR_QUERIES, float64): the drawn
+    points are a random subset already, so every n-th is one too."""
+    step = max(1, len(frame.drawn) // NEIGHBOUR_QUERIES)
+    return np.asarray(frame.drawn[::step], dtype=np.float64)
+
+
+def neighbour_residuals(frames: dict[str, LocalFrame],
+                        extrinsics: dict[str, np.ndarray]) -> dict[str, NeighbourResidual]:
+    """Each lidar's drawn points against the dense clouds of all the others (see NeighbourResidual), with
+    the lidars placed by `extrinsics` (sensor -> base_link). The closest other cloud of a point is found
+    with one nearest-neighbour query per cloud; only that cloud's 8 neighbours and plane are computed
+    (a third of the plane fits of querying every cloud for 8, the cost of this table)."""
     out = {}
-    for key, pts in drawn.items():
-        step = max(1, len(pts) // NEIGHBOUR_QUERIES)  # the drawn points are a random subset already
-        pts64 = np.asarray(pts[::step], dtype=np.float64)
-        best_near = np.full(len(pts64), np.inf)
-        best_plane = np.full(len(pts64), np.inf)
-        for other, tree in trees.items():
-            if other == key or len(pts64) == 0:
-                continue
-            near, plane = _plane_distances(tree, np.asarray(dense[other], dtype=np.float64), pts64)
-            better = near < best_near
-            best_near[better], best_plane[better] = near[better], plane[better]
-        ok = np.isfinite(best_plane)
-        out[key] = NeighbourResidual(float(np.median(best_plane[ok])) if ok.any() else float("nan"),
-                                     float(ok.mean()) if len(ok) else 0.0, len(pts64))
+    for key, frame in frames.items():
+        pts = queries(frame)
+        others = [o for o in frames if o != key and len(frames[o].dense) >= 8]
+        plane = np.full(len(pts), np.inf)
+        if len(pts) and others:
+            moved = {o: _moved(pts, np.linalg.inv(extrinsics[o]) @ extrinsics[key]) for o in others}
+            nearest = np.stack([frames[o].tree.query(moved[o], distance_upper_bound=GATE_M)[0] for o in others])
+            best = np.argmin(nearest, axis=0)
+            for i, other in enumerate(others):
+                mine = (best == i) & np.isfinite(nearest[i])
+                if mine.any():
+                    plane[mine] = _plane_distances(frames[other].tree, frames[other].dense, moved[other][mine])[1]
+        ok = np.isfinite(plane)
+        out[key] = NeighbourResidual(float(np.median(plane[ok])) if ok.any() else float("nan"),
+                                     float(ok.mean()) if len(ok) else 0.0, len(pts))
     return out
 
 
@@ -104,11 +139,26 @@ class CalibrationView(View):
         self._rendered: tuple | None = None
         self.residuals: dict[str, LiveResidual] = {}
         self.neighbours: dict[str, NeighbourResidual] = {}
+        # Prepared frames by (lidar, stamp) and residual tables by (extrinsic set, stamps): a switch
+        # between sets or back to a moment shown before neither decodes nor builds a tree again.
+        self._frames: OrderedDict[tuple[str, float], LocalFrame] = OrderedDict()
+        self._tables: OrderedDict[tuple, tuple[dict, dict]] = OrderedDict()
+        self._drawn: dict[str, float] = {}  # lidar -> stamp of the cloud it shows
 
     def reset(self) -> None:
         self._rendered = None
         self.residuals = {}
         self.neighbours = {}
+        self.clear_caches()
+
+    def clear_caches(self) -> None:
+        """Forget prepared frames and residual tables (a new sequence; bench/calibration_view.py's reference)."""
+        self._frames.clear()
+        self._tables.clear()
+        self._drawn = {}
+        self._rendered = None
+        for name in [n for n in self.nodes if n.startswith("cloud/")]:
+            self.nodes.pop(name).remove()
 
     def build_gui(self) -> None:
         gui, ctx = self.client.gui, self.ctx
@@ -120,12 +170,20 @@ class CalibrationView(View):
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.02)
         self.table = gui.add_html("")
         self.host.layout.bind(self.point_size, "calibration.point_size")
-        for h in (self.kind, self.point_size):
-            h.on_update(lambda _: self._mark())
+        self.kind.on_update(lambda _: self._mark())
+        self.point_size.on_update(lambda _: self._resize())
 
     def _mark(self) -> None:
         self._rendered = None
         self.mark()
+
+    def _resize(self) -> None:
+        """A new point size is a property of the drawn clouds: nothing is computed or sent again."""
+        for name, handle in self.nodes.items():
+            if name.startswith("cloud/"):
+                handle.point_size = float(self.point_size.value)
+        if self._rendered is not None:
+            self._rendered = (*self._rendered[:2], self.point_size.value)
 
     def frame_camera(self) -> None:
         self.look(np.zeros(3), 8.0)
@@ -133,6 +191,27 @@ class CalibrationView(View):
     def build_scene(self) -> None:
         self.node("base_link", self.client.scene.add_frame(f"{self.root_name}/base_link", axes_length=0.4,
                                                            axes_radius=0.015))
+
+    def _frame(self, key: str, t: float, stamp: float) -> LocalFrame:
+        """The lidar's message at t prepared in its own frame, from the cache when it was shown before."""
+        ctx = self.ctx
+        assert ctx is not None and ctx.source is not None
+        slot = (key, stamp)
+        frame = self._frames.get(slot)
+        if frame is None:
+            raw = ctx.source.cloud(key, t)
+            budget = REFERENCE_POINTS if key == REFERENCE else NEIGHBOUR_POINTS
+            dense = prepare_cloud(raw.points, key, raw.stamp, np.eye(4), budget, self.sampler,
+                                  stamp_ns=raw.stamp_ns).xyz
+            # The drawn points: a fixed random share of the dense ones (one decode, not two).
+            pick = np.sort(np.random.default_rng(7).permutation(len(dense))[:POINTS_PER_SENSOR])
+            frame = LocalFrame(dense[pick], dense.astype(np.float64))
+            self._frames[slot] = frame
+            while len(self._frames) > 2 * len(ctx.source.lidars()):  # this moment and the one before
+                self._frames.popitem(last=False)
+        else:
+            self._frames.move_to_end(slot)
+        return frame
 
     def update(self, t: float) -> bool:
         ctx = self.ctx
@@ -146,41 +225,49 @@ class CalibrationView(View):
         if state == self._rendered:
             return False
         extrinsics = ctx.extrinsics(self.kind.value)
-        clouds, dense = {}, {}
+        mounts = {k: extrinsics.get(k, np.eye(4)) for k in lidars}
+        frames = {k: self._frame(k, t, s) for k, s in zip(lidars, stamps, strict=True)}
         for i, key in enumerate(lidars):
-            raw = ctx.source.cloud(key, t)
-            e = extrinsics.get(key, np.eye(4))
-            clouds[key] = prepare_cloud(raw.points, key, raw.stamp, e, POINTS_PER_SENSOR, self.sampler,
-                                        stamp_ns=raw.stamp_ns).xyz
-            budget = REFERENCE_POINTS if key == REFERENCE else NEIGHBOUR_POINTS
-            dense[key] = prepare_cloud(raw.points, key, raw.stamp, e, budget, self.sampler,
-                                       stamp_ns=raw.stamp_ns).xyz
-            self._draw(key, clouds[key], e, i)
-        ref = dense.get(REFERENCE, np.zeros((0, 3), np.float32))
-        self.residuals = {k: nn_residual(ref, v) for k, v in clouds.items() if k != REFERENCE}
-        self.neighbours = neighbour_residuals(dense, clouds)
+            self._draw(key, frames[key], stamps[i], mounts[key], i)
+        table_key = (self.kind.value, stamps)
+        cached = self._tables.get(table_key)
+        if cached is None:
+            ref = frames.get(REFERENCE)
+            to_ref = np.linalg.inv(mounts[REFERENCE]) if ref is not None else np.eye(4)
+            residuals = {k: nn_residual(ref, queries(f), to_ref @ mounts[k])
+                         for k, f in frames.items() if k != REFERENCE}
+            cached = (residuals, neighbour_residuals(frames, mounts))
+            self._tables[table_key] = cached
+            while len(self._tables) > 16:
+                self._tables.popitem(last=False)
+        self.residuals, self.neighbours = cached
         self.table.content = self._table(lidars, extrinsics)
         self._rendered = state
         return True
 
-    def _draw(self, key: str, xyz: np.ndarray, extrinsic: np.ndarray, index: int = 0) -> None:
+    def _draw(self, key: str, frame: LocalFrame, stamp: float, extrinsic: np.ndarray, index: int = 0) -> None:
+        """The cloud hangs under its sensor's frame node in sensor coordinates: another extrinsic set
+        moves the frame, the points are sent only for a new message."""
         scene = self.client.scene
-        x, y, z, w = Rotation.from_matrix(extrinsic[:3, :3]).as_quat()
-        name = f"cloud/{key}"
-        old = self.nodes.get(name)
-        if old is not None:
-            old.remove()
-        self.node(name, scene.add_point_cloud(f"{self.root_name}/{name}", xyz, sensor_colour(key),
-                                              point_size=float(self.point_size.value), point_shading="flat"))
-        frame = self.nodes.get(f"sensor/{key}")
-        if frame is None:
-            frame = self.node(f"sensor/{key}", scene.add_frame(f"{self.root_name}/sensor/{key}", axes_length=0.15,
-                                                               axes_radius=0.008))
+        sensor = self.nodes.get(f"sensor/{key}")
+        if sensor is None:
+            sensor = self.node(f"sensor/{key}", scene.add_frame(f"{self.root_name}/sensor/{key}", axes_length=0.15,
+                                                                axes_radius=0.008))
             # The sensors sit centimetres apart: each label on its own height so none covers another.
             self.node(f"label/{key}", scene.add_label(f"{self.root_name}/sensor/{key}/label", key,
                                                       position=(0.0, 0.0, 0.15 + 0.3 * index)))
-        frame.position = tuple(extrinsic[:3, 3])
-        frame.wxyz = (w, x, y, z)
+        x, y, z, w = Rotation.from_matrix(extrinsic[:3, :3]).as_quat()
+        sensor.position = tuple(extrinsic[:3, 3])
+        sensor.wxyz = (w, x, y, z)
+        name = f"cloud/{key}"
+        if self._drawn.get(key) == stamp and name in self.nodes:
+            return
+        old = self.nodes.pop(name, None)
+        if old is not None:
+            old.remove()
+        self.node(name, scene.add_point_cloud(f"{self.root_name}/sensor/{key}/cloud", frame.drawn, sensor_colour(key),
+                                              point_size=float(self.point_size.value), point_shading="flat"))
+        self._drawn[key] = stamp
 
     def _table(self, lidars: list[str], extrinsics: ExtrinsicSet) -> str:
         ctx = self.ctx

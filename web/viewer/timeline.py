@@ -53,22 +53,28 @@ def cursor_percent(t: float, start: float, end: float) -> float:
     return round(share / CURSOR_STEP) * CURSOR_STEP
 
 
-def presence_html(rows: list[StreamRow], start: float, end: float, cursor: float | None = None) -> str:
-    """The strip, with the current-time cursor at `cursor` per cent (cursor_percent) when given:
-    a white mark across every row at the same place."""
-    if not rows:
-        return ""
-    mark = "" if cursor is None else (
-        f"<span class='lb-cursor' style='position:absolute;left:calc({cursor:.2f}% - 1px);top:-2px;bottom:-2px;"
-        "width:2px;background:#fff;box-shadow:0 0 2px #000'></span>")
-    lines = []
-    for row in rows:
-        bar = _gradient(occupancy(row.stamps, start, end), row.colour)
-        lines.append(f"<div style='display:flex;align-items:center;gap:4px;font-size:0.7em;line-height:1.1'>"
-                     f"<span style='width:6em;overflow:hidden;white-space:nowrap'>{row.label}</span>"
-                     f"<span style='flex:1;position:relative;height:6px;border-radius:1px;background:{bar}'>"
-                     f"{mark}</span></div>")
-    return "".join(lines)
+@dataclass(frozen=True)
+class PresenceStrip:
+    """The strip of one sequence: the rows' bars are worked out once (a long bag's IMU has hundreds of
+    thousands of stamps), the cursor is placed per call."""
+
+    bars: tuple[tuple[str, str], ...]  # (label, CSS background) per row
+
+    @classmethod
+    def of(cls, rows: list[StreamRow], start: float, end: float) -> PresenceStrip:
+        return cls(tuple((row.label, _gradient(occupancy(row.stamps, start, end), row.colour)) for row in rows))
+
+    def html(self, cursor: float | None = None) -> str:
+        """The strip, with the current-time cursor at `cursor` per cent (cursor_percent) when given:
+        a white mark across every row at the same place."""
+        mark = "" if cursor is None else (
+            f"<span class='lb-cursor' style='position:absolute;left:calc({cursor:.2f}% - 1px);top:-2px;"
+            "bottom:-2px;width:2px;background:#fff;box-shadow:0 0 2px #000'></span>")
+        return "".join(
+            f"<div style='display:flex;align-items:center;gap:4px;font-size:0.7em;line-height:1.1'>"
+            f"<span style='width:6em;overflow:hidden;white-space:nowrap' title='{label}'>{label}</span>"
+            f"<span style='flex:1;position:relative;height:6px;border-radius:1px;background:{bar}'>"
+            f"{mark}</span></div>" for label, bar in self.bars)
 
 
 def slider_span(start: float, end: float) -> float:
