@@ -28,7 +28,7 @@ def _start(data: Path, port: int, viewer_port: int) -> tuple[subprocess.Popen, P
     log = data.parent / f"demo-{time.monotonic_ns()}.log"
     proc = subprocess.Popen(
         [sys.executable, "-m", "lidarbench", "demo", "--data", str(data), "--port", str(port),
-         "--viewer-port", str(viewer_port), "--duration", "3", "--resolution", "512x10"],
+         "--viewer-port", str(viewer_port), "--duration", "4", "--resolution", "512x10"],
         stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
@@ -59,7 +59,7 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.wait()
 
 
-def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path) -> None:
+def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path, browser) -> None:
     data = tmp_path / "var"
     port, viewer_port = _free_port(), _free_port()
     proc, log = _start(data, port, viewer_port)
@@ -77,17 +77,46 @@ def test_demo_serves_leaderboard_and_viewer_and_reuses_its_data(tmp_path: Path) 
         if importlib.util.find_spec("evalio") is not None:  # the [baselines] extra seeds measured rows
             measured = {r["method"].split()[0] for r in twin["rows"] if r["origin"] == "measured"}
             assert measured == {"kiss-icp", "lio-sam"}, twin["rows"]
-        # A 3 s twin has no still period for Algorithm 1: the demo says so and serves on without a map.
-        assert "demo map: not built" in out and "no still period" in out
+        # A 4 s twin starts with 1 s standing still: enough for Algorithm 1's one submap, so the map is built.
+        assert "demo map: building" in out and "demo map: not built" not in out
     finally:
         _stop(proc)
     assert list((data / "sequences" / "Twin-IndoorLab").glob("*.bag"))
     proc, log = _start(data, port, viewer_port)
     try:
         _wait_for(f"http://127.0.0.1:{port}/leaderboard", proc, log)
-        assert "demo sequence: reusing" in log.read_text()
+        assert "demo sequence: reusing" in log.read_text() and "demo map: reusing" in log.read_text()
         if importlib.util.find_spec("evalio") is not None:
             assert "demo baseline kiss-icp on OS0: measured row" in log.read_text()
             assert "(cached run)" in log.read_text()
     finally:
         _stop(proc)
+    _the_demo_map_view_shows_the_built_map(data, browser)
+
+
+def _the_demo_map_view_shows_the_built_map(data: Path, browser) -> None:
+    """The viewer on the demo's data directory (in this process, to read its scene state): the Map view
+    of the demo twin draws the map `demo` built, not "No built map"."""
+    import numpy as np
+    from lidarbench.web.viewer.app import ViewerApp
+    from lidarbench.web.viewer.data import ViewerSettings
+    from lidarbench.web.viewer.links import viewer_link
+    from viewer_support import open_tab, until
+
+    from lidarbench.commands.demo import DEMO_SEQUENCE
+
+    built = data / "sequences" / DEMO_SEQUENCE / "map" / "map.pcd"
+    assert built.is_file()
+    app = ViewerApp(ViewerSettings(data_dir=data, port=0))
+    try:
+        page, s = open_tab({"app": app, "browser": browser}, viewer_link(app.url, DEMO_SEQUENCE, view="Map"))
+        view = s.views["Map"]
+        until(lambda: view.shown and view.points_shown > 10_000, timeout=60, what="the demo map's tiles")
+        # build-map writes the map as PCD and PLY: the viewer may read either
+        assert view.levels is not None and view.levels.path.resolve().parent == built.resolve().parent
+        assert "No built map" not in view.info.content and "map height" in view.colour_bar.content
+        tiles = [h for n, h in view.nodes.items() if n.startswith("tile/")]
+        assert tiles and all(len(np.unique(np.asarray(h.colors).reshape(-1, 3), axis=0)) > 1 for h in tiles[:3])
+        page.close()
+    finally:
+        app.stop()
