@@ -242,6 +242,13 @@ def test_map_view_recentred_with_ground_truth(world, tmp_path):
     assert len(tiles) == len([t for t in view.shown if levels.levels[view.shown[t]].count(t)])
     assert all(h.precision == "float32" and float(np.abs(h.points).max()) < 100.0 for h in tiles.values())
     assert sum(len(h.points) for h in tiles.values()) == view.points_shown <= int(view.budget.value)
+    # The lab's ceiling is found and left out by default, so the room shows from above.
+    assert levels.ceiling is not None and view.hide_ceiling.visible and view.hide_ceiling.value
+    assert max(float(h.points[:, 2].max()) for h in tiles.values()) <= levels.ceiling + 1e-4
+    view.hide_ceiling.value = False
+    until(lambda: max(float(h.points[:, 2].max()) for n, h in list(view.nodes.items()) if n.startswith("tile/"))
+          > levels.ceiling, what="the ceiling shown again")
+    view.hide_ceiling.value = True
     gt_first = s.context.track.positions[0] + s.context.track.origin - levels.centre
     assert np.allclose(view.nodes["gt"].points[0, 0], gt_first, atol=1e-3)
     # A small budget coarsens tiles; only the tiles that changed are sent again.
@@ -409,6 +416,15 @@ def test_a_real_sequence_without_a_bag_shows_its_ground_truth(world, tmp_path):
     until(lambda: "path: speed" in view.path_bar.content, what="path coloured by speed")
     assert s.slider.max == round(s.slider.max, 2) and "ground truth" in s.presence.content
     _not_blank(page, tmp_path / "indoor06-browse.png")
+    # Calibration without a bag: the lidars' frames of the chosen set, and the note why no clouds.
+    s.show_view("Calibration")
+    calib = s.views["Calibration"]
+    until(lambda: {f"sensor/{k}" for k in ("OS0", "OS1", "Velo", "Avia", "Hori")} <= set(calib.nodes),
+          what="the lidars' frames")
+    assert "No bag for this sequence" in calib.table.content and "Δ publ." in calib.table.content
+    assert not any(n.startswith("cloud/") for n in calib.nodes)
+    os0 = s.context.extrinsics(calib.kind.value)["OS0"]
+    assert np.allclose(calib.nodes["sensor/OS0"].position, os0[:3, 3])
     s.show_view("Map")
     map_view = s.views["Map"]
     until(lambda: "gt" in map_view.nodes, what="the path in the Map view")

@@ -381,3 +381,15 @@ def test_downsampler_reads_a_prefix_but_keeps_the_first_valid_in_permutation_ord
         expected = np.sort(perm[valid[perm]][:budget])
         got = sampler.select(xyz[0], xyz[1], xyz[2], budget)
         assert np.array_equal(got, expected), invalid_share
+
+
+def test_a_flat_ceiling_is_found_and_open_ground_has_none():
+    from lidarbench.web.viewer.map_view import CEILING_BAND_M, find_ceiling
+
+    rng = np.random.default_rng(2)
+    walls = rng.uniform(-1.0, 1.8, 20_000)
+    ceiling = rng.uniform(1.9, 1.95, 8_000)  # a room's flat top, as dense as the lab twin's (28%)
+    cut = find_ceiling(np.concatenate([walls, ceiling]))
+    assert cut is not None and cut == pytest.approx(1.95 - CEILING_BAND_M, abs=1e-3)
+    trees = rng.uniform(-1.0, 12.0, 20_000)  # a forest: heights spread, no dense top layer
+    assert find_ceiling(trees) is None and find_ceiling(np.zeros(0)) is None

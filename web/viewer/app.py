@@ -18,7 +18,15 @@ from lidarbench.web.viewer.client_link import page_query
 from lidarbench.web.viewer.compare_view import CompareView
 from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_sets
 from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
-from lidarbench.web.viewer.layout import DEFAULT_PANEL_HEIGHT, DEFAULT_PANEL_WIDTH, PLACEMENTS, Layout, place_panel
+from lidarbench.web.viewer.layout import (
+    CONTROL_PLACEMENTS,
+    DEFAULT_PANEL_HEIGHT,
+    DEFAULT_PANEL_WIDTH,
+    PLACEMENTS,
+    Layout,
+    place_controls,
+    place_panel,
+)
 from lidarbench.web.viewer.links import Selection, parse_selection
 from lidarbench.web.viewer.map_view import MapCache, MapLevels, MapView
 from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, sensor_colour, step_stamp
@@ -114,7 +122,10 @@ class ClientSession:
         """Where the images/IMU window sits and how big it is, remembered by this browser (layout.py)."""
         gui = self.client.gui
         with gui.add_folder("Layout", order=4, expand_by_default=False):
-            self.panel_place = gui.add_dropdown("Side panel", PLACEMENTS, initial_value=PLACEMENTS[0])
+            self.controls_place = gui.add_dropdown("Controls", CONTROL_PLACEMENTS, initial_value=CONTROL_PLACEMENTS[0],
+                                                   hint="this panel: floating over the scene, or docked beside it")
+            self.panel_place = gui.add_dropdown("Side panel", PLACEMENTS, initial_value=PLACEMENTS[0],
+                                                hint="the images and IMU window")
             self.panel_width = gui.add_slider("Panel width (px)", min=280, max=1200, step=20,
                                               initial_value=DEFAULT_PANEL_WIDTH)
             self.panel_height = gui.add_slider("Floating height (px)", min=200, max=1200, step=20,
@@ -125,6 +136,10 @@ class ClientSession:
             self.layout.bind(handle, name)
             handle.on_update(lambda _: self._place_panels())
         self.reset_layout.on_click(lambda _: self._reset_layout())
+        self.layout.bind(self.controls_place, "layout.controls")
+        self.controls_place.on_update(lambda _: place_controls(gui.main_panel, str(self.controls_place.value)))
+        if self.controls_place.value != CONTROL_PLACEMENTS[0]:  # a remembered dock; viser's default floats
+            place_controls(gui.main_panel, str(self.controls_place.value))
 
     def place_side_panel(self, panel: Any) -> None:
         """Put a view's side panel where this browser's layout says."""
@@ -140,6 +155,7 @@ class ClientSession:
         """Forget the stored arrangement; the views are built again with their defaults."""
         self.layout.clear()
         self.panel_place.value, self.panel_width.value = PLACEMENTS[0], DEFAULT_PANEL_WIDTH
+        self.controls_place.value = CONTROL_PLACEMENTS[0]
         self.panel_height.value, self.speed.value, self.loop.value = DEFAULT_PANEL_HEIGHT, "1", True
         self.layout.clear()
         with self.lock:

@@ -141,9 +141,10 @@ class BrowserView(View):
                                          hint="each frame keeps its share of the budget: N frames, N times the points")
         for h in (self.point_size, self.budget, self.full_res, self.accumulate):
             h.visible = bool(lidars)
-        self.show_trail = gui.add_checkbox("Platform trail", True)
-        self.follow = gui.add_checkbox("Follow camera", False)
         has_path = self._has_path()
+        # The whole ground-truth path is drawn in time colours: a trail over it would hide them.
+        self.show_trail = gui.add_checkbox("Platform trail", not has_path)
+        self.follow = gui.add_checkbox("Follow camera", False)
         self.show_path = gui.add_checkbox("Ground-truth path", has_path, visible=has_path)
         self.path_colour = gui.add_dropdown("Path colour", ("time", "speed"), initial_value="time", visible=has_path)
         self.path_bar = gui.add_html("", visible=has_path)

@@ -186,7 +186,8 @@ class CalibrationView(View):
             self._rendered = (*self._rendered[:2], self.point_size.value)
 
     def frame_camera(self) -> None:
-        self.look(np.zeros(3), 8.0)
+        # Without a bag there are only the sensor frames, centimetres apart: come close.
+        self.look(np.zeros(3), 8.0 if self.ctx is None or self.ctx.source is not None else 1.2)
 
     def build_scene(self) -> None:
         self.node("base_link", self.client.scene.add_frame(f"{self.root_name}/base_link", axes_length=0.4,
@@ -215,9 +216,10 @@ class CalibrationView(View):
 
     def update(self, t: float) -> bool:
         ctx = self.ctx
-        if ctx is None or ctx.source is None:
-            self.table.content = "<i>No bag for this sequence.</i>"
+        if ctx is None:
             return False
+        if ctx.source is None:
+            return self._mounting_only()
         lidars = ctx.source.lidars()
         # Which message is nearest comes from the bag index: no decoding unless it changed.
         stamps = tuple(ctx.source.nearest_stamp(k, t) for k in lidars)
@@ -245,9 +247,24 @@ class CalibrationView(View):
         self._rendered = state
         return True
 
-    def _draw(self, key: str, frame: LocalFrame, stamp: float, extrinsic: np.ndarray, index: int = 0) -> None:
-        """The cloud hangs under its sensor's frame node in sensor coordinates: another extrinsic set
-        moves the frame, the points are sent only for a new message."""
+    def _mounting_only(self) -> bool:
+        """No bag: the lidars' frames of the chosen set where they sit on the platform, with each one's
+        difference to the published set (the clouds need the bag)."""
+        ctx = self.ctx
+        assert ctx is not None
+        state = (self.kind.value, (), self.point_size.value)
+        if state == self._rendered:
+            return False
+        extrinsics = ctx.extrinsics(self.kind.value)
+        lidars = [s.key for s in ctx.manifest.sensors if s.is_lidar and s.key in extrinsics]
+        for i, key in enumerate(lidars):
+            self._place_sensor(key, extrinsics[key], i)
+        self.table.content = ("<i>No bag for this sequence: the lidars' mounting in this extrinsic set (the "
+                              "clouds and their residuals need the bag).</i>" + self._table(lidars, extrinsics))
+        self._rendered = state
+        return True
+
+    def _place_sensor(self, key: str, extrinsic: np.ndarray, index: int) -> None:
         scene = self.client.scene
         sensor = self.nodes.get(f"sensor/{key}")
         if sensor is None:
@@ -259,6 +276,12 @@ class CalibrationView(View):
         x, y, z, w = Rotation.from_matrix(extrinsic[:3, :3]).as_quat()
         sensor.position = tuple(extrinsic[:3, 3])
         sensor.wxyz = (w, x, y, z)
+
+    def _draw(self, key: str, frame: LocalFrame, stamp: float, extrinsic: np.ndarray, index: int = 0) -> None:
+        """The cloud hangs under its sensor's frame node in sensor coordinates: another extrinsic set
+        moves the frame, the points are sent only for a new message."""
+        scene = self.client.scene
+        self._place_sensor(key, extrinsic, index)
         name = f"cloud/{key}"
         if self._drawn.get(key) == stamp and name in self.nodes:
             return

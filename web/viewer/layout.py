@@ -15,6 +15,7 @@ from typing import Any
 
 STORAGE_KEY = "lidarbench-layout-v1"
 PLACEMENTS = ("docked right", "docked left", "floating", "minimised")
+CONTROL_PLACEMENTS = ("floating", "docked left", "docked right")  # viser's control panel floats by default
 DEFAULT_PANEL_WIDTH = 480.0
 DEFAULT_PANEL_HEIGHT = 520.0
 MAX_BYTES = 16_000  # a stored layout is a few hundred bytes; anything far larger is not ours
@@ -101,6 +102,16 @@ class Layout:
             handle.value = stored
         handle.on_update(lambda _: self.set(name, handle.value))
         return handle
+
+
+def place_controls(main_panel: Any, placement: str) -> None:
+    """Put viser's control panel (gui.main_panel) where the layout says."""
+    if placement == "docked left":
+        main_panel.dock_left()
+    elif placement == "docked right":
+        main_panel.dock_right()
+    else:
+        main_panel.float(x=-15, y=15)
 
 
 def place_panel(panel: Any, placement: str, width: float, height: float) -> None:

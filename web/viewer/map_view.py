@@ -19,6 +19,8 @@ COARSEST_POINTS = 50_000
 DEFAULT_MAP_BUDGET = 1_500_000
 DETAIL_PER_METRE = 0.002  # wanted voxel (m) per metre of camera distance: 20 m away -> 4 cm
 TILE_M = 16.0
+CEILING_BAND_M = 0.2
+CEILING_SHARE = 0.10
 
 Tile = tuple[int, int]
 
@@ -49,6 +51,7 @@ class MapLevels:
     tiles: tuple[Tile, ...]
     tile_centres: np.ndarray  # (T, 3), relative to centre
     height_range: tuple[float, float] = (0.0, 1.0)  # map-frame z the height colours span
+    ceiling: float | None = None  # z (relative to centre) above which a flat ceiling lies, None: no ceiling
 
     @property
     def points(self) -> int:
@@ -136,7 +139,18 @@ def build_levels(path: Path, xyz: np.ndarray, colours: np.ndarray | None = None)
     tiles = tuple(sorted(levels[0].spans))
     centres = np.array([levels[0].tile_points(t)[0].mean(axis=0) for t in tiles], dtype=np.float64)
     return MapLevels(Path(path), centre, tuple(levels), tiles, centres,
-                     (lo + float(centre[2]), hi + float(centre[2])))
+                     (lo + float(centre[2]), hi + float(centre[2])), find_ceiling(rel[:, 2]))
+
+
+def find_ceiling(z: np.ndarray) -> float | None:
+    """The height a flat ceiling starts at: an indoor map's top CEILING_BAND_M holds a large share of its
+    points (28% in the twin's lab, against 1-2% per band of the same height on the walls); seen from
+    above it is all one sees. None when the top band is not that dense (outdoors, or no ceiling)."""
+    if len(z) == 0:
+        return None
+    top = float(z.max())
+    share = float(np.count_nonzero(z > top - CEILING_BAND_M)) / len(z)
+    return top - CEILING_BAND_M if share >= CEILING_SHARE else None
 
 
 class MapCache:
@@ -163,13 +177,15 @@ class MapView(View):
         super().__init__(host)
         self.levels: MapLevels | None = None
         self.shown: dict[Tile, int] = {}
-        self._size: float | None = None
+        self._size: tuple | None = None
+        self._counts: dict[Tile, int] = {}  # points drawn per tile
         self.client.camera.on_update(lambda _: self._camera_moved())
 
     def reset(self) -> None:
         self.mesh_path = None
         self.shown = {}
         self._size = None
+        self._counts = {}
         self.levels = None
 
     def build_gui(self) -> None:
@@ -182,11 +198,14 @@ class MapView(View):
         self.auto_lod = gui.add_checkbox("Detail by camera distance", True)
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.1, step=0.005, initial_value=0.02)
         self.show_gt = gui.add_checkbox("Ground-truth trajectory", True, visible=not ctx.gt_hidden)
+        self.hide_ceiling = gui.add_checkbox("Hide the ceiling", True, visible=False,
+                                             hint="leave out the map's flat top layer, so the room shows from above")
         if ctx.gt_hidden:
             gui.add_html(f"<b style='color:#e9a23b'>{HIDDEN_LABEL}</b>")
-        for handle, name in ((self.budget, "budget"), (self.auto_lod, "auto_lod"), (self.point_size, "point_size")):
+        for handle, name in ((self.budget, "budget"), (self.auto_lod, "auto_lod"), (self.point_size, "point_size"),
+                             (self.hide_ceiling, "hide_ceiling")):
             self.host.layout.bind(handle, f"map.{name}")
-        for h in (self.budget, self.auto_lod, self.point_size, self.show_gt):
+        for h in (self.budget, self.auto_lod, self.point_size, self.show_gt, self.hide_ceiling):
             h.on_update(lambda _: self._mark())
         if ctx.files.map is not None:
             try:
@@ -197,6 +216,7 @@ class MapView(View):
             self.colour_bar.content = colour_bar_html(*self.levels.height_range, "map height (z)", " m")
         for h in (self.budget, self.auto_lod, self.point_size):
             h.visible = self.levels is not None
+        self.hide_ceiling.visible = self.levels is not None and self.levels.ceiling is not None
         self.show_gt.visible = ctx.ground_truth is not None and not ctx.gt_hidden
         self.mesh_path = self.scene_mesh()
         self.show_mesh = gui.add_checkbox("Twin scene mesh", self.levels is None, visible=self.mesh_path is not None)
@@ -216,9 +236,10 @@ class MapView(View):
 
     @property
     def points_shown(self) -> int:
+        """Points drawn (after the ceiling cut)."""
         if self.levels is None:
             return 0
-        return sum(self.levels.levels[lvl].count(t) for t, lvl in self.shown.items())
+        return sum(self._counts.get(t, 0) for t in self.shown)
 
     def frame_camera(self) -> None:
         if self.levels is not None:
@@ -262,18 +283,24 @@ class MapView(View):
         """Send the tiles whose level changed (all of them when the point size changed)."""
         assert self.levels is not None
         size = float(self.point_size.value)
-        changed = [tile for tile, lvl in plan.items() if self.shown.get(tile) != lvl or self._size != size]
+        cut = self.levels.ceiling if self.hide_ceiling.value else None
+        look = (size, cut)  # a new point size or ceiling cut sends every tile again
+        changed = [tile for tile, lvl in plan.items() if self.shown.get(tile) != lvl or self._size != look]
         for tile in changed:
             name = f"tile/{tile[0]}_{tile[1]}"
             old = self.nodes.pop(name, None)
             if old is not None:
                 old.remove()
             xyz, colours = self.levels.levels[plan[tile]].tile_points(tile)
+            if cut is not None:
+                below = xyz[:, 2] <= cut
+                xyz, colours = xyz[below], colours[below]
+            self._counts[tile] = len(xyz)
             if len(xyz):
                 self.node(name, self.client.scene.add_point_cloud(
                     f"{self.root_name}/{name}", xyz, colours, point_size=size, precision="float32",
                     point_shading="flat"))
-        self.shown, self._size = dict(plan), size
+        self.shown, self._size = dict(plan), look
         if changed:
             used = np.bincount(list(plan.values()), minlength=len(self.levels.levels))
             mix = ", ".join(f"{n} at {self._voxel_label(i)}" for i, n in enumerate(used) if n)

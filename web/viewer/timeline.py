@@ -69,7 +69,7 @@ class PresenceStrip:
         a white mark across every row at the same place."""
         mark = "" if cursor is None else (
             f"<span class='lb-cursor' style='position:absolute;left:calc({cursor:.2f}% - 1px);top:-2px;"
-            "bottom:-2px;width:2px;background:#fff;box-shadow:0 0 2px #000'></span>")
+            "bottom:-2px;width:2px;background:#ff4040;box-shadow:0 0 2px #000'></span>")
         return "".join(
             f"<div style='display:flex;align-items:center;gap:4px;font-size:0.7em;line-height:1.1'>"
             f"<span style='width:6em;overflow:hidden;white-space:nowrap' title='{label}'>{label}</span>"
