@@ -186,8 +186,10 @@ class CalibrationView(View):
             self._rendered = (*self._rendered[:2], self.point_size.value)
 
     def frame_camera(self) -> None:
-        # Without a bag there are only the sensor frames, centimetres apart: come close.
-        self.look(np.zeros(3), 8.0 if self.ctx is None or self.ctx.source is not None else 1.2)
+        if self.ctx is None or self.ctx.source is not None:
+            self.look(np.zeros(3), 8.0)
+        else:  # only the sensor frames, centimetres apart, and their labels stacked up to ~1.4 m: come close
+            self.look(np.array([0.0, 0.0, 0.6]), 3.0)
 
     def build_scene(self) -> None:
         self.node("base_link", self.client.scene.add_frame(f"{self.root_name}/base_link", axes_length=0.4,

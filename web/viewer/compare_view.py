@@ -246,7 +246,7 @@ class CompareView(View):
             self.plot = gui.add_uplot((np.zeros(2), np.zeros(2)), (uplot.Series(label="t (s)"),
                                       uplot.Series(label="now", stroke="#888")), title="APE over time (m)",
                                       scales={"x": {"time": False}},
-                                      aspect=1.6)
+                                      aspect=1.6, visible=bool(self.checks))  # no runs: no errors to plot
 
     def _mark(self) -> None:
         self._drawn = None
