@@ -18,10 +18,19 @@ from lidarbench.web.viewer.client_link import page_query
 from lidarbench.web.viewer.compare_view import CompareView
 from lidarbench.web.viewer.context import HIDDEN_LABEL, ViewContext, extrinsic_sets
 from lidarbench.web.viewer.data import ViewerSettings, ground_truth_hidden, sequence_files, sequence_names
+from lidarbench.web.viewer.layout import (
+    CONTROL_PLACEMENTS,
+    DEFAULT_PANEL_HEIGHT,
+    DEFAULT_PANEL_WIDTH,
+    PLACEMENTS,
+    Layout,
+    place_controls,
+    place_panel,
+)
 from lidarbench.web.viewer.links import Selection, parse_selection
 from lidarbench.web.viewer.map_view import MapCache, MapLevels, MapView
 from lidarbench.web.viewer.playback import Clock, FpsMeter, PoseTrack, identity_track, sensor_colour, step_stamp
-from lidarbench.web.viewer.timeline import StreamRow, presence_html, slider_span
+from lidarbench.web.viewer.timeline import PresenceStrip, StreamRow, cursor_percent, slider_span
 
 VIEWS = ("Browse", "Calibration", "Map", "Compare")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
@@ -37,16 +46,22 @@ def read_ground_truth(path: Path) -> Any:
 class ClientSession:
     """One browser tab: GUI, scene, clock and the views (the views' host, see host.ViewHost)."""
 
-    def __init__(self, app: ViewerApp, client: viser.ClientHandle, selection: Selection) -> None:
+    def __init__(self, app: ViewerApp, client: viser.ClientHandle, selection: Selection,
+                 layout: Layout | None = None) -> None:
         self.app, self.client, self.selection = app, client, selection
+        self.layout = layout if layout is not None else Layout(client=client)
         self.lock = threading.RLock()
         self.clock = Clock(0.0, 0.0)
         self.fps = FpsMeter()
         self.context: ViewContext | None = None
-        self.active_view = selection.view if selection.view in VIEWS else "Browse"
+        # A link's view wins over the one this browser used last.
+        remembered = self.layout.get("view", "Browse")
+        self.active_view = next(v for v in (selection.view, remembered, "Browse") if v in VIEWS)
         self._syncing = False
         self._dirty = True
         self._pending_sequence: str | None = None
+        self._strip = PresenceStrip(())
+        self._cursor: float | None = None
         self._last_hidden_check = time.perf_counter()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -90,6 +105,7 @@ class ClientSession:
             self.speed = gui.add_dropdown("Speed (×)", SPEEDS, initial_value="1")
             self.loop = gui.add_checkbox("Loop", True, hint="start again at the end (else stop there)")
             gui.add_html("<small>keys: space play/pause · ←/→ frame step · ↑/↓ speed</small>")
+        self._build_layout_gui()
         self._add_shortcuts()
 
         self.sequence_dropdown.on_update(lambda _: self._request_sequence(self.sequence_dropdown.value))
@@ -97,8 +113,55 @@ class ClientSession:
         self.slider.on_update(lambda _: self._on_slider())
         self.play_button.on_click(lambda _: self.set_playing(not self.clock.playing))
         self.step_buttons.on_click(lambda e: self.step(1 if "next" in str(e.target.value) else -1))
+        self.layout.bind(self.speed, "timeline.speed")
+        self.layout.bind(self.loop, "timeline.loop")
         self.speed.on_update(lambda _: self._set_speed())
         self.loop.on_update(lambda _: self._set_loop())
+
+    def _build_layout_gui(self) -> None:
+        """Where the images/IMU window sits and how big it is, remembered by this browser (layout.py)."""
+        gui = self.client.gui
+        with gui.add_folder("Layout", order=4, expand_by_default=False):
+            self.controls_place = gui.add_dropdown("Controls", CONTROL_PLACEMENTS, initial_value=CONTROL_PLACEMENTS[0],
+                                                   hint="this panel: floating over the scene, or docked beside it")
+            self.panel_place = gui.add_dropdown("Side panel", PLACEMENTS, initial_value=PLACEMENTS[0],
+                                                hint="the images and IMU window")
+            self.panel_width = gui.add_slider("Panel width (px)", min=280, max=1200, step=20,
+                                              initial_value=DEFAULT_PANEL_WIDTH)
+            self.panel_height = gui.add_slider("Floating height (px)", min=200, max=1200, step=20,
+                                               initial_value=DEFAULT_PANEL_HEIGHT)
+            self.reset_layout = gui.add_button("Reset layout", hint="forget this browser's arrangement")
+        for handle, name in ((self.panel_place, "layout.panel"), (self.panel_width, "layout.width"),
+                             (self.panel_height, "layout.height")):
+            self.layout.bind(handle, name)
+            handle.on_update(lambda _: self._place_panels())
+        self.reset_layout.on_click(lambda _: self._reset_layout())
+        self.layout.bind(self.controls_place, "layout.controls")
+        self.controls_place.on_update(lambda _: place_controls(gui.main_panel, str(self.controls_place.value)))
+        if self.controls_place.value != CONTROL_PLACEMENTS[0]:  # a remembered dock; viser's default floats
+            place_controls(gui.main_panel, str(self.controls_place.value))
+
+    def place_side_panel(self, panel: Any) -> None:
+        """Put a view's side panel where this browser's layout says."""
+        place_panel(panel, str(self.panel_place.value), float(self.panel_width.value), float(self.panel_height.value))
+
+    def _place_panels(self) -> None:
+        for view in self.views.values():
+            panel = getattr(view, "panel", None)
+            if panel is not None:
+                self.place_side_panel(panel)
+
+    def _reset_layout(self) -> None:
+        """Forget the stored arrangement; the views are built again with their defaults."""
+        self.layout.clear()
+        self.panel_place.value, self.panel_width.value = PLACEMENTS[0], DEFAULT_PANEL_WIDTH
+        self.controls_place.value = CONTROL_PLACEMENTS[0]
+        self.panel_height.value, self.speed.value, self.loop.value = DEFAULT_PANEL_HEIGHT, "1", True
+        self.layout.clear()
+        with self.lock:
+            if self.context is not None:
+                self._pending_sequence = self.context.files.name
+        self._wake.set()
 
     def _add_shortcuts(self) -> None:
         """Foxglove's keys, as viser commands (they also appear in its command palette)."""
@@ -180,6 +243,7 @@ class ClientSession:
     def show_view(self, name: str) -> None:
         if name not in VIEWS:
             return
+        self.layout.set("view", name)
         with self.lock:
             self.active_view = name
             for view_name, view in self.views.items():
@@ -212,6 +276,16 @@ class ClientSession:
                 ctx.track = PoseTrack(ctx.ground_truth)
             except Exception as exc:
                 ctx.errors.append(f"{files.ground_truth}: {exc}")
+        if ctx.track is None and ctx.source is not None and not ctx.gt_hidden:
+            # No ground truth: the platform follows the bag's own pose stream (odometry), if it has one.
+            try:
+                found = ctx.source.platform_track()
+            except Exception as exc:
+                found = None
+                ctx.errors.append(f"{files.bag}: platform pose stream: {exc}")
+            if found is not None:
+                ctx.platform_topic, trajectory = found
+                ctx.track = PoseTrack(trajectory)
         start, end = self._time_range(ctx)
         if ctx.track is None:
             ctx.track = identity_track(start, end)
@@ -229,7 +303,9 @@ class ClientSession:
             has_time = self._has_time(ctx)
             for handle in (self.slider, self.play_button, self.step_buttons, self.speed, self.loop):
                 handle.visible = has_time
-            self.presence.content = self._presence(ctx, start, end)
+            self._strip = PresenceStrip.of(self._presence(ctx), start, end)
+            self._cursor = None
+            self._update_cursor()
             self.slider.value = round(self.clock.t - start, 2)
             self._syncing = False
             self.hidden_label.visible = ctx.gt_hidden
@@ -255,14 +331,25 @@ class ClientSession:
                 handle.visible = True
             self.slider.value = 0.0
             self._syncing = False
+            self._strip = PresenceStrip(())
+            self._cursor = None
+            self._update_cursor()
 
     @staticmethod
     def _has_time(ctx: ViewContext) -> bool:
         """Whether the sequence has anything in time (a bag or a ground truth to play)."""
         return ctx.source is not None or (ctx.ground_truth is not None and len(ctx.ground_truth) > 1)
 
+    def _update_cursor(self) -> None:
+        """Move the strip's current-time cursor (the HTML is sent again only when it moved a step)."""
+        clock = self.clock
+        at = cursor_percent(clock.t, clock.start, clock.end)
+        if at != self._cursor:
+            self._cursor = at
+            self.presence.content = self._strip.html(at)
+
     @staticmethod
-    def _presence(ctx: ViewContext, start: float, end: float) -> str:
+    def _presence(ctx: ViewContext) -> list[StreamRow]:
         rows = []
         if ctx.source is not None:
             for key in ctx.source.lidars():
@@ -273,7 +360,7 @@ class ClientSession:
                 rows.append(StreamRow(f"{key} {role.split('_')[0]}", (120, 140, 160), ctx.source.stamps(key, role)))
         if ctx.ground_truth is not None:
             rows.append(StreamRow("ground truth", (235, 235, 235), ctx.ground_truth.stamps))
-        return presence_html(rows, start, end)
+        return rows
 
     @staticmethod
     def _time_range(ctx: ViewContext) -> tuple[float, float]:
@@ -335,6 +422,7 @@ class ClientSession:
                 self._syncing = True
                 self.slider.value = round(self.clock.t - self.clock.start, 2)
                 self._syncing = False
+                self._update_cursor()
             if not (moved or self._dirty):
                 return
             self._dirty = False
@@ -425,7 +513,7 @@ class ViewerApp:
         if self._stopped:
             return
         selection = parse_selection(page_query(client))
-        session = ClientSession(self, client, selection)
+        session = ClientSession(self, client, selection, Layout.read(client))
         with self._lock:
             stopped = self._stopped
             if not stopped:
