@@ -130,6 +130,7 @@ class BrowserView(View):
         for key in lidars:
             label = ctx.source.label(key) if ctx.source is not None else key
             self.toggles[key] = gui.add_checkbox(f"■ {label}", True, hint=f"show the {label} cloud")
+        self.frames_note = gui.add_html(self._frames_note(lidars), visible=bool(lidars))
         self.colour_by = gui.add_dropdown("Colour by", COLOUR_MODES, initial_value="sensor", visible=bool(lidars))
         self.colour_bar = gui.add_html(self._legend(lidars), visible=bool(lidars))
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.1, step=0.005, initial_value=0.02)
@@ -140,23 +141,51 @@ class BrowserView(View):
                                          hint="each frame keeps its share of the budget: N frames, N times the points")
         for h in (self.point_size, self.budget, self.full_res, self.accumulate):
             h.visible = bool(lidars)
-        self.show_trail = gui.add_checkbox("Platform trail", True)
-        self.follow = gui.add_checkbox("Follow camera", False)
         has_path = self._has_path()
+        # The whole ground-truth path is drawn in time colours: a trail over it would hide them.
+        self.show_trail = gui.add_checkbox("Platform trail", not has_path)
+        self.follow = gui.add_checkbox("Follow camera", False)
         self.show_path = gui.add_checkbox("Ground-truth path", has_path, visible=has_path)
         self.path_colour = gui.add_dropdown("Path colour", ("time", "speed"), initial_value="time", visible=has_path)
         self.path_bar = gui.add_html("", visible=has_path)
         # No pose stream of a hidden sequence is drawn: its MOCAP/GNSS streams are the ground truth.
         for key, role in ctx.source.paths() if ctx.source is not None and not ctx.gt_hidden else []:
+            label = ctx.source.label(key) if ctx.source.is_topic_layer(key) else f"{ctx.source.label(key)} ({role})"
             self.path_toggles[(key, role)] = gui.add_checkbox(
-                f"━ {ctx.source.label(key)} ({role})", not has_path, hint="the stream's positions as a path")
+                f"━ {label}", not has_path, hint="the stream's positions as a path")
         self.mesh_path = self.scene_mesh()
         self.show_mesh = gui.add_checkbox("Twin scene mesh", not lidars, visible=self.mesh_path is not None)
+        # The display settings this browser chose last time (layout.py); the toggles are per bag.
+        for handle, name in ((self.colour_by, "colour_by"), (self.point_size, "point_size"), (self.budget, "budget"),
+                             (self.full_res, "full_res"), (self.accumulate, "accumulate"),
+                             (self.show_trail, "trail"), (self.follow, "follow"), (self.path_colour, "path_colour")):
+            self.host.layout.bind(handle, f"browse.{name}")
         for handle in [*self.toggles.values(), self.colour_by, self.point_size, self.budget, self.full_res,
                        self.accumulate, self.show_trail, self.follow, self.show_path, self.path_colour,
                        self.show_mesh, *self.path_toggles.values()]:
             handle.on_update(lambda _: self._mark())
         self._build_side_panel()
+
+    def _frames_note(self, lidars: list[str]) -> str:
+        """Which frame the clouds are drawn in, and what moves the platform, for a bag that is no TIERS
+        recording (its clouds are placed by its own tf tree, not the TIERS extrinsics)."""
+        ctx = self.ctx
+        if ctx is None or ctx.source is None:
+            return ""
+        topics = [k for k in lidars if ctx.source.is_topic_layer(k)]
+        parts = []
+        if topics:
+            links = ctx.source.frame_links()
+            if links.root is None:
+                parts.append("No /tf or /tf_static links the cloud frames: each cloud is drawn in its own frame ("
+                             + ", ".join(ctx.source.frame_id(k) or "?" for k in topics) + ").")
+            else:
+                own = [ctx.source.frame_id(k) for k in topics if ctx.source.mount(k) is None]
+                parts.append(f"Clouds in frame <b>{links.root}</b> (the bag's fixed tf transforms)."
+                             + (f" Not linked, in their own frames: {', '.join(own)}." if own else ""))
+        if ctx.platform_topic:
+            parts.append(f"Platform: follows {ctx.platform_topic} (no ground truth).")
+        return "<small>" + "<br>".join(parts) + "</small>" if parts else ""
 
     def _has_path(self) -> bool:
         ctx = self.ctx
@@ -168,8 +197,8 @@ class BrowserView(View):
         return " ".join(f"<span style='color:rgb{sensor_colour(k)}'>■</span> {labels[k]}" for k in lidars)
 
     def _build_side_panel(self) -> None:
-        """Images and IMU plots in a window of their own, docked right at a readable width; the
-        user can float, resize, dock or minimise it (viser's panels)."""
+        """Images and IMU plots in a window of their own, placed as this browser's layout says (docked
+        right at a readable width by default); the user can also drag, resize or minimise it."""
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
         roles = ctx.source.image_roles() if ctx.source is not None else []
@@ -199,8 +228,7 @@ class BrowserView(View):
                 )
                 for h in (self.imu_sensor, self.imu_signal):
                     h.on_update(lambda _: self._mark())
-        self.panel.dock_right()
-        self.panel.set_width(480)
+        self.host.place_side_panel(self.panel)
 
     def _mark(self) -> None:
         self._rendered.clear()
@@ -252,8 +280,7 @@ class BrowserView(View):
         frame = self.cache.get(cache_key)
         if frame is None:
             raw = ctx.source.cloud(key, stamp)
-            extrinsic = ctx.extrinsics().get(key, np.eye(4))
-            frame = prepare_cloud(raw.points, key, raw.stamp, ctx.track.pose(raw.stamp) @ extrinsic, budget,
+            frame = prepare_cloud(raw.points, key, raw.stamp, ctx.track.pose(raw.stamp) @ ctx.mount(key), budget,
                                   self.sampler, t0=ctx.source.start, stamp_ns=raw.stamp_ns)
             self.cache.put(cache_key, frame)
         return frame
