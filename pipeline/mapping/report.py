@@ -180,15 +180,21 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
 
 def twin_only_checks(bag_path: Path, gt: GroundTruthResult, truth: Trajectory, to_world: np.ndarray,
                      mesh_path: Path) -> dict[str, Any]:
-    """Still intervals found against the twin's own, and the map's completeness on the visible true surface."""
-    from lidarbench.pipeline.mapping.twin_checks import map_completeness, sim_still_intervals, still_interval_coverage
+    """Still intervals found against the twin's own, and the map's completeness on the observed true surface."""
+    from lidarbench.pipeline.mapping.twin_checks import (
+        map_completeness,
+        observed_surface,
+        sim_still_intervals,
+        still_interval_coverage,
+    )
 
     out: dict[str, Any] = {}
     intervals = sim_still_intervals(bag_path)
     if intervals is not None:
         out["still_intervals"] = still_interval_coverage(intervals, gt.map.periods)
     world = gt.map.points @ to_world[:3, :3].T + to_world[:3, 3]
-    out["map_completeness"] = map_completeness(world, mesh_path, truth.positions, truth.stamps)
+    observed = observed_surface(bag_path, mesh_path, truth, list(gt.map.extrinsics))
+    out["map_completeness"] = map_completeness(world, observed, truth.positions)
     return out
 
 

@@ -1,10 +1,15 @@
 """Checks of a generated ground truth that only a digital twin allows, from what `lidarbench simulate` wrote
-beside its bag: still intervals found against the twin's own, and how much of the visible true surface the
-map covers (the map-to-surface distance scores closeness only, a map of one wall would score perfectly)."""
+beside its bag: still intervals found against the twin's own, and how much of the true surface the lidars observed
+the map covers (the map-to-surface distance scores closeness only, a map of one wall would score perfectly).
+
+"Observed" is what the recording actually hit: each return of the mapping lidars carried to the world with the
+exact truth and put on the mesh, so the lidars' fields of view, range limits, occlusions and frame rate decide it,
+not a guess of what a viewpoint could see."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,13 +20,25 @@ from lidarbench.pipeline.mapping.still import StillPeriod
 
 @dataclass(frozen=True)
 class CompletenessConfig:
-    within_m: float = 0.02  # a true-surface sample counts as mapped when a map point is this close
-    sample_spacing_m: float = 0.05  # about one surface sample per spacing^2
+    within_m: float = 0.02  # an observed surface sample counts as mapped when a map point is this close
+    # observed samples: one per occupied cell of this edge (about area-uniform); a map voxelised at 1 cm reaches
+    # every such cell within 2 cm, so the figure asks for the surface, not for a resolution the map cannot have
+    sample_cell_m: float = 0.02
+    # a return is of the static surface when its exact-truth position is this close to the mesh: 3 sigma of the
+    # twin's 2 cm range noise; farther ones are people, swaying plants or glass ghosts, which the map must not hold
+    on_surface_m: float = 0.06
     max_samples: int = 400_000
-    sensor_range_m: float = 40.0  # samples farther from every viewpoint are not "visible"
-    viewpoint_step_s: float = 0.5  # viewpoints along the true trajectory
-    sensor_height_m: float = 0.0  # base_link is the OS0 frame turned, so its origin is at the lidar
+    near_m: float = 10.0  # also reported: completeness of the samples within this distance of the path
     seed: int = 0
+
+
+@dataclass(frozen=True)
+class ObservedSurface:
+    """Points on the true surface that the lidars hit, one per sample cell, and where they were seen from."""
+
+    samples: np.ndarray  # (N, 3) world frame, on the mesh
+    returns: int  # returns read
+    on_surface: int  # of them, within on_surface_m of the mesh
 
 
 def sim_still_intervals(bag_path: Path) -> list[tuple[float, float]] | None:
@@ -46,50 +63,121 @@ def still_interval_coverage(truth: list[tuple[float, float]], found: list[StillP
     return {"intervals": rows, "found": sum(r["found"] for r in rows), "of": len(rows)}
 
 
-def _sample_surface(vertices: np.ndarray, triangles: np.ndarray, config: CompletenessConfig) -> np.ndarray:
-    """Area-uniform surface samples, seeded so the figure is reproducible."""
-    corners = vertices[triangles]
-    areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    count = int(min(config.max_samples, max(1000, areas.sum() / config.sample_spacing_m**2)))
-    rng = np.random.default_rng(config.seed)
-    which = rng.choice(len(triangles), size=count, p=areas / areas.sum())
-    u, v = rng.random(count), rng.random(count)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    c = corners[which]
-    return c[:, 0] + u[:, None] * (c[:, 1] - c[:, 0]) + v[:, None] * (c[:, 2] - c[:, 0])
+def _first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
+    """The first point of each occupied cell of edge `cell` (deterministic; exact positions, no averaging)."""
+    import pandas as pd
+
+    if len(points) == 0:
+        return points
+    cells = np.floor(points / cell).astype(np.int64)
+    low = cells.min(axis=0)
+    span = cells.max(axis=0) - low + 1
+    keys = ((cells[:, 0] - low[0]) * span[1] + (cells[:, 1] - low[1])) * span[2] + (cells[:, 2] - low[2])
+    return points[~pd.Series(keys).duplicated().to_numpy()]
 
 
-def _visible(scene: Any, samples: np.ndarray, viewpoints: np.ndarray, config: CompletenessConfig) -> np.ndarray:
-    """A sample is visible when the ray from its nearest viewpoint (within range) reaches it unobstructed."""
+def _clock_offsets(bag_path: Path) -> dict[str, float]:
+    """Per lidar key the twin's clock offset (s, realistic preset): bag stamp = true time + offset."""
+    config = bag_path.parent / f"{bag_path.name.removesuffix('.bag')}.sim.json"
+    if not config.exists():
+        return {}
+    realism = json.loads(config.read_text())["derived"].get("realism", {})
+    return {k: float(v) for k, v in realism.get("clock_offset_s", {}).items()}
+
+
+def _truth_poses(truth: Any, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rotations (N, 3, 3), positions (N, 3)) of base_link at `times`, interpolated (slerp, linear)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t = np.clip(times, truth.stamps[0], truth.stamps[-1])
+    rot = Slerp(truth.stamps, Rotation.from_quat(truth.quaternions))(t).as_matrix()
+    pos = np.stack([np.interp(t, truth.stamps, truth.positions[:, k]) for k in range(3)], axis=1)
+    return rot, pos
+
+
+def _returns_in_world(bag_path: Path, sensors: list[str], truth: Any, cell: float) -> Iterator[np.ndarray]:
+    """Per lidar frame its returns at their exact-truth positions (truth pose at each point's own time, clock
+    offset removed, the twin's extrinsics), thinned to one per `cell` to bound memory."""
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.mapping.odometry import frame_xyz
+    from lidarbench.pipeline.mapping.sources import bag_extrinsics
+
+    offsets = _clock_offsets(bag_path)
+    with open_bag(bag_path) as bag:
+        manifest = bag.manifest
+        extrinsics = bag_extrinsics(bag_path, manifest, None)
+        for sensor in sensors:
+            ext = extrinsics.matrix(manifest, manifest.sensor(sensor).name)
+            offset = offsets.get(manifest.sensor(sensor).key, 0.0)
+            for frame in bag.frames([sensor]):
+                xyz, times = frame_xyz(frame.points)
+                if not len(xyz):
+                    continue
+                base = xyz @ ext[:3, :3].T + ext[:3, 3]
+                # per point its own time, rounded to 0.1 ms (a Livox stamps every point, an Ouster every column)
+                t, inverse = np.unique(np.round((float(frame.stamp) - offset + times) * 1e4), return_inverse=True)
+                rot, pos = _truth_poses(truth, t * 1e-4)
+                yield _first_per_cell(np.einsum("nij,nj->ni", rot[inverse], base) + pos[inverse], cell)
+
+
+def observed_surface(bag_path: Path, mesh_path: Path, truth: Any, sensors: list[str],
+                     config: CompletenessConfig | None = None) -> ObservedSurface:
+    """The part of the true surface the lidars observed: every return of `sensors` in the bag carried to the
+    world by the exact truth (trajectory, extrinsics, clock offsets); those within `on_surface_m` of the scene
+    mesh (not people, plants or glass ghosts) replaced by the mesh point nearest to them, which removes the range
+    noise; one such point kept per `sample_cell_m` cell."""
     import open3d as o3d
-    from scipy.spatial import cKDTree
-
-    dist, nearest = cKDTree(viewpoints).query(samples, k=1)
-    origin = viewpoints[nearest]
-    direction = (samples - origin) / np.maximum(dist, 1e-9)[:, None]
-    rays = np.concatenate([origin, direction], axis=1).astype(np.float32)
-    hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-    return (dist <= config.sensor_range_m) & (hit >= dist - 0.01)
-
-
-def map_completeness(points_world: np.ndarray, mesh_path: Path, truth_positions: np.ndarray,
-                     truth_stamps: np.ndarray, config: CompletenessConfig | None = None) -> dict[str, float]:
-    """Share of the true surface visible from the trajectory that has a map point within `within_m`."""
-    import open3d as o3d
-    from scipy.spatial import cKDTree
 
     config = config or CompletenessConfig()
     mesh = o3d.io.read_triangle_mesh(str(mesh_path))
-    vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    step = max(1, int(round(config.viewpoint_step_s / max(float(np.median(np.diff(truth_stamps))), 1e-6))))
-    viewpoints = truth_positions[::step] + np.array([0.0, 0.0, config.sensor_height_m])
-    samples = _sample_surface(vertices, triangles, config)
-    visible = samples[_visible(scene, samples, viewpoints, config)]
-    if not len(visible) or not len(points_world):
-        return {"visible_samples": int(len(visible)), "completeness": 0.0, "within_m": config.within_m}
-    d, _ = cKDTree(points_world).query(visible, k=1, distance_upper_bound=config.within_m)
-    return {"visible_samples": int(len(visible)), "completeness": float(np.mean(np.isfinite(d))),
-            "within_m": config.within_m}
+    chunks, returns, on_surface = [], 0, 0
+    batch: list[np.ndarray] = []
+
+    def flush() -> None:
+        nonlocal returns, on_surface
+        pts = np.concatenate(batch)
+        batch.clear()
+        returns += len(pts)
+        hit = scene.compute_closest_points(o3d.core.Tensor(pts.astype(np.float32)))["points"].numpy()
+        near = np.linalg.norm(hit - pts, axis=1) <= config.on_surface_m
+        on_surface += int(near.sum())
+        chunks.append(_first_per_cell(hit[near].astype(np.float64), config.sample_cell_m))
+
+    for pts in _returns_in_world(bag_path, sensors, truth, config.sample_cell_m):
+        batch.append(pts)
+        if sum(len(b) for b in batch) > 2_000_000:
+            flush()
+    if batch:
+        flush()
+    samples = _first_per_cell(np.concatenate(chunks), config.sample_cell_m) if chunks else np.empty((0, 3))
+    if len(samples) > config.max_samples:
+        keep = np.random.default_rng(config.seed).choice(len(samples), config.max_samples, replace=False)
+        samples = samples[np.sort(keep)]
+    return ObservedSurface(samples, returns, on_surface)
+
+
+def map_completeness(points_world: np.ndarray, observed: ObservedSurface, truth_positions: np.ndarray,
+                     config: CompletenessConfig | None = None) -> dict[str, Any]:
+    """Share of the observed true surface (`observed_surface`) that has a map point within `within_m`, overall
+    and for the samples within `near_m` of the path."""
+    from scipy.spatial import cKDTree
+
+    config = config or CompletenessConfig()
+    samples = observed.samples
+    out: dict[str, Any] = {
+        "definition": "share of the true-surface points hit by the lidars' returns (exact-truth positions, within "
+        f"{config.on_surface_m} m of the mesh, one per {config.sample_cell_m} m cell) with a map point within "
+        f"{config.within_m} m",
+        "observed_samples": int(len(samples)), "returns": observed.returns, "returns_on_surface": observed.on_surface,
+        "within_m": config.within_m, "completeness": 0.0, "near_m": config.near_m, "completeness_near": 0.0,
+    }  # fmt: skip
+    if not len(samples) or not len(points_world):
+        return out
+    d, _ = cKDTree(points_world).query(samples, k=1, distance_upper_bound=config.within_m, workers=-1)
+    mapped = np.isfinite(d)
+    near = cKDTree(truth_positions).query(samples, k=1, workers=-1)[0] <= config.near_m
+    out["completeness"] = float(mapped.mean())
+    out["completeness_near"] = float(mapped[near].mean()) if near.any() else 0.0
+    return out
