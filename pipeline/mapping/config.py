@@ -78,12 +78,33 @@ class MergeConfig:
 
 
 @dataclass
+class CarveConfig:
+    """Free-space carving of the filled map (mapping/carve.py): cells seen through by keyframes are removed."""
+
+    enabled: bool = True
+    cell_m: float = 0.05
+    az_bins: int = 1024  # an OS0's columns at 1024x10
+    el_bins: int = 128  # its beams
+    # a beam "passed" a cell when it returned this much beyond it: well over the 2 cm range noise and the
+    # spread of ranges within one bin on a surface seen at a slant
+    margin_m: float = 0.15
+    margin_per_m: float = 0.02
+    max_range_m: float = 40.0
+    min_free: int = 2
+
+
+@dataclass
 class FillConfig:
     """OS0 frames filling what the Avia never faced. On by default: a forward-looking Avia seen from a few
     still poses covers too little of a 360-degree OS0 scan for NDT to lock on to."""
 
     enabled: bool = True
-    stride: int = 5
+    stride: int = 5  # every stride-th OS0 frame is registered (a keyframe)
+    # frames from each kept keyframe on that take its correction and add their points (1: the keyframe only;
+    # stride: every frame). More frames fill more of the observed surface, but each carries its keyframe's
+    # registration error: corridor/301 (real, odometry off by 26 deg after the turn) 1 -> map mean 7 mm,
+    # completeness 0.35; 5 -> 18.5 mm, 0.40
+    frames_per_key: int = 1
     min_gap: float = 0.1  # only OS0 points farther than this from the Avia map are added
     voxel_resolution: float = 0.3  # VGICP voxel map the OS0 frames are registered against
     source_resolution: float = 0.1  # OS0 frame downsampling for registration
@@ -102,6 +123,14 @@ class FillConfig:
     # forest twin with the gates above: 6 mm, against 1353 mm before)
     consensus_voxel: float = 0.1
     min_views: int = 3
+    # a keyframe whose points near the Avia map (within residual_overlap_m) sit off it by more than
+    # max_residual_m in the median is misregistered, whatever VGICP's inlier count says (the Avia surfaces are
+    # the averaged, trusted part of the map); fewer than residual_min_points near it: no test
+    residual_overlap_m: float = 0.2
+    max_residual_m: float = 0.03
+    residual_min_points: int = 200
+    group_voxel: float = 0.01  # each kept keyframe's frames reduced to voxel means of this edge
+    carve: CarveConfig = field(default_factory=CarveConfig)
 
 
 @dataclass

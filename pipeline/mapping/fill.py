@@ -1,8 +1,12 @@
 """OS0 frames filling what the Avia never faced: deskewed, placed at the odometry pose corrected by the
 nearest submap's GICP correction, refined by VGICP against an incremental voxel map of everything placed
 so far, and only points in new space (farther than min_gap from the Avia map) added, so the Avia's
-denser, averaged surfaces stay as they are. A frame whose registration disagrees with its prior or matched
-too little is left out, and added points survive only where several kept frames agree."""
+denser, averaged surfaces stay as they are. Every `stride`-th frame is registered (a keyframe); the frames
+after it take its correction (the odometry is mm-exact over a few frames), so the map holds every frame's
+returns. A keyframe whose registration disagrees with its prior, matched too little, or whose points lie off
+the Avia surfaces it overlaps is left out with its frames; added points survive only where several
+independently registered keyframes agree, and where no keyframe's beams passed through them (carve.py:
+people, swaying plants)."""
 
 from __future__ import annotations
 
@@ -10,7 +14,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
 from lidarbench.pipeline.mapping.config import FillConfig, MergeConfig
+from lidarbench.pipeline.mapping.denoise import voxel_mean
 from lidarbench.pipeline.mapping.merge import MergedMap
 from lidarbench.pipeline.mapping.odometry import CloudFrame, Odometry, deskew, frame_xyz
 from lidarbench.pipeline.progress import Progress, silent
@@ -30,21 +36,34 @@ class FillCheck:
     inlier_fraction: float
     correction_m: float
     correction_deg: float
+    # keyframe points within residual_overlap_m of the Avia map (the one trusted surface: a residual against
+    # earlier OS0 keyframes let a chain of misregistered keyframes vouch for each other, corridor map mean 462 mm)
+    overlap: int = 0
+    residual_m: float = 0.0  # their median distance to it
 
     def accepted(self, config: FillConfig) -> bool:
+        """VGICP near its prior, matched enough, and (where it overlaps the Avia map) on the Avia surfaces. The
+        residual only rejects: in a corridor a keyframe slid along the axis sits on the walls as well as a right
+        one, so a low residual cannot vouch for a large correction (letting it do so: corridor map mean 878 mm)."""
+        residual_ok = self.overlap < config.residual_min_points or self.residual_m <= config.max_residual_m
         return (
             self.inlier_fraction >= config.min_inlier_fraction
             and self.correction_m <= config.max_correction_m
             and self.correction_deg <= config.max_correction_deg
+            and residual_ok
         )
 
 
-def check_registration(guess: np.ndarray, pose: np.ndarray, inliers: int, source_size: int) -> FillCheck:
+def check_registration(guess: np.ndarray, pose: np.ndarray, inliers: int, source_size: int,
+                       residuals: np.ndarray | None = None) -> FillCheck:  # fmt: skip
+    """`residuals`: distances of the registered keyframe's points to trusted surfaces, inf where none is near."""
     delta = np.linalg.inv(guess) @ pose
     cos = np.clip((np.trace(delta[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    near = residuals[np.isfinite(residuals)] if residuals is not None else np.empty(0)
     return FillCheck(
-        inliers / max(source_size, 1), float(np.linalg.norm(delta[:3, 3])), float(np.degrees(np.arccos(cos)))
-    )
+        inliers / max(source_size, 1), float(np.linalg.norm(delta[:3, 3])), float(np.degrees(np.arccos(cos))),
+        int(len(near)), float(np.median(near)) if len(near) else 0.0,
+    )  # fmt: skip
 
 
 def consensus(chunks: list[np.ndarray], voxel: float, min_views: int) -> np.ndarray:
@@ -71,13 +90,14 @@ def consensus(chunks: list[np.ndarray], voxel: float, min_views: int) -> np.ndar
     return points[pd.Index(good).get_indexer(own) >= 0]
 
 
-def _deskewed_base(frame: CloudFrame, odometry: Odometry, k: int, extrinsic: np.ndarray) -> np.ndarray:
+def _deskewed(frame: CloudFrame, odometry: Odometry, k: int, extrinsic: np.ndarray) -> np.ndarray:
+    """The frame's returns deskewed, in the sensor frame."""
     xyz, times = frame_xyz(frame.points)
     if k > 0:
         period = max(float(odometry.stamps[k] - odometry.stamps[k - 1]), 1e-3)
         motion = np.linalg.inv(odometry.poses[k - 1]) @ odometry.poses[k]
         xyz = deskew(xyz, times, np.linalg.inv(extrinsic) @ motion @ extrinsic, period)
-    return xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+    return xyz
 
 
 def fill_from_spinning(
@@ -100,38 +120,49 @@ def fill_from_spinning(
     voxels = small_gicp.GaussianVoxelMap(config.voxel_resolution)
     voxels.set_lru(horizon=1 << 30, clear_cycle=1 << 30)  # keep every voxel: this is a map, not odometry
     voxels.insert(target)
-    added: list[np.ndarray] = []
+    added: list[list[np.ndarray]] = []  # per accepted keyframe: its frames' new points
+    views: list[RangeImage] = []  # per accepted keyframe: its range image, for free-space carving
     used = rejected = 0
     correction: np.ndarray | None = None
+    key_correction: np.ndarray | None = None  # of the last keyframe, None when it was left out
     total = len(odometry.stamps)
     for i, frame in enumerate(frames):
-        if i % config.stride:
+        if i % config.stride >= config.frames_per_key or (i % config.stride and key_correction is None):
             continue
         k = int(np.argmin(np.abs(odometry.stamps - frame.stamp)))
-        base = _deskewed_base(frame, odometry, k, extrinsic)
-        source, _ = small_gicp.preprocess_points(base, config.source_resolution, num_threads=threads)
-        # the prior is the odometry increment since the last kept frame, so the check below measures
-        # how far VGICP moved the frame from what the odometry says, not the odometry's accumulated drift
-        if correction is None:
-            correction = _correction_at(float(frame.stamp), merged, submap_mids)
-        guess = correction @ odometry.poses[k]
-        result = small_gicp.align(voxels, source, guess, max_correspondence_distance=merge_config.fine_max_distance,
-                                  num_threads=threads, max_iterations=merge_config.max_iterations)  # fmt: skip
-        pose = np.asarray(result.T_target_source)
-        check = check_registration(guess, pose, int(result.num_inliers), source.size())
-        if not check.accepted(config):
-            progress.log(f"fill: frame {i} left out ({check})")
-            rejected += 1
-            continue
-        correction = pose @ np.linalg.inv(odometry.poses[k])
-        voxels.insert(source, pose)
+        xyz = _deskewed(frame, odometry, k, extrinsic)
+        base = xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+        if i % config.stride == 0:
+            key_correction = None
+            # the prior is the odometry increment since the last kept frame, so the check below measures
+            # how far VGICP moved the frame from what the odometry says, not the odometry's accumulated drift
+            if correction is None:
+                correction = _correction_at(float(frame.stamp), merged, submap_mids)
+            source, _ = small_gicp.preprocess_points(base, config.source_resolution, num_threads=threads)
+            guess = correction @ odometry.poses[k]
+            result = small_gicp.align(voxels, source, guess, max_correspondence_distance=merge_config.fine_max_distance,
+                                      num_threads=threads, max_iterations=merge_config.max_iterations)  # fmt: skip
+            pose = np.asarray(result.T_target_source)
+            moved = source.points()[:, :3] @ pose[:3, :3].T + pose[:3, 3]
+            residuals, _ = tree.query(moved, k=1, distance_upper_bound=config.residual_overlap_m, workers=-1)
+            check = check_registration(guess, pose, int(result.num_inliers), source.size(), residuals)
+            if not check.accepted(config):
+                progress.log(f"fill: keyframe {i} left out with its frames ({check})")
+                rejected += 1
+                continue
+            correction = key_correction = pose @ np.linalg.inv(odometry.poses[k])
+            voxels.insert(source, pose)
+            views.append(RangeImage.of(xyz, pose @ extrinsic, config.carve))
+            if added:  # the finished keyframe's frames, as 1 cm voxel means (memory: every frame is kept)
+                added[-1] = [voxel_mean(np.concatenate(added[-1]), config.group_voxel)] if added[-1] else []
+            added.append([])
+        pose = key_correction @ odometry.poses[k]
         world = base @ pose[:3, :3].T + pose[:3, 3]
         d, _ = tree.query(world, k=1, distance_upper_bound=config.min_gap, workers=-1)
-        added.append(world[~np.isfinite(d)])
+        added[-1].append(world[~np.isfinite(d)])
         used += 1
-        progress.update("fill", i / max(total, 1), f"OS0 frame {i + 1}/{total}, {rejected} left out")
-    progress.update("fill", 1.0, f"{used} OS0 frames, {rejected} left out (registration off its prior)")
-    extra = consensus(added, config.consensus_voxel, config.min_views)
-    if len(extra) == 0:
-        return merged.points, used
-    return np.concatenate([merged.points, extra]), used
+        progress.update("fill", i / max(total, 1), f"OS0 frame {i + 1}/{total}, {rejected} keyframes left out")
+    progress.update("fill", 1.0, f"{used} OS0 frames, {rejected} keyframes left out (registration off its prior)")
+    extra = consensus([np.concatenate(a) for a in added if a], config.consensus_voxel, config.min_views)
+    points = np.concatenate([merged.points, extra]) if len(extra) else merged.points
+    return carve_free_space(points, views, config.carve), used
