@@ -138,7 +138,10 @@ class DenoiseConfig:
     """Outlier removal, then each map point projected on the plane fitted to its neighbourhood (this is
     what averages the range noise of many frames away), then a voxel mean."""
 
-    nb_neighbors: int = 20
+    # 8 neighbours, not 20: the k-NN query of the 1 cm map was 12.8 of the 18.4 s of denoise on a 10 s indoor
+    # twin, and 8 removes the same stray returns (indoor_lab/302 real: map mean 2.98 -> 3.02 mm, completeness
+    # 0.622 -> 0.619)
+    nb_neighbors: int = 8
     std_ratio: float = 2.5
     surface_cell: float = 0.07  # plane-fit cell (m), fitted over its 3x3x3 block; 0 disables the projection
     surface_max_curvature: float = 0.1  # lambda_min / sum(lambda); above it a point is left as it is
