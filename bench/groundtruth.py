@@ -64,7 +64,9 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
         "still": f"{still['found']}/{still['of']}",
         "still_ok": still["found"] == still["of"],
         "poor_share": report["ndt_poor_matches"] / max(report["poses"], 1),
-        "x_duration": wall / args.duration,
+        # the report's twin-only scoring (every return read again for the completeness figure) is evaluation
+        "x_duration": (wall - truth.get("twin_checks_s", 0.0)) / args.duration,
+        "twin_checks_s": round(truth.get("twin_checks_s", 0.0), 1),
         "x_duration_cpu": cpu / args.duration,
         "stages_s": {k: round(v, 1) for k, v in report["timings_s"].items()},
         # imports, reading the bag's header and the report itself (the stages above do not include them)

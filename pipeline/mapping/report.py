@@ -5,6 +5,7 @@ bags the error against the exact truth (trajectory and map surface). JSON + PNG.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -174,7 +175,10 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         to_world = map_to_world(truth, traj)
         report["truth"]["map_to_world"] = to_world.tolist()
         report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1])
+        start = time.perf_counter()
         report["truth"].update(twin_only_checks(bag_path, gt, truth, to_world, truth_paths[1]))
+        # the twin-only scoring reads every return of the bag again; it is evaluation, not ground-truth making
+        report["truth"]["twin_checks_s"] = time.perf_counter() - start
     return report, series
 
 
