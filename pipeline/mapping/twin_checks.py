@@ -38,7 +38,7 @@ class ObservedSurface:
 
     samples: np.ndarray  # (N, 3) world frame, on the mesh
     returns: int  # returns read
-    on_surface: int  # of them, within on_surface_m of the mesh
+    on_surface: int  # of the returns put on the mesh (one per raw cell and batch), those within on_surface_m
 
 
 def sim_still_intervals(bag_path: Path) -> list[tuple[float, float]] | None:
@@ -95,9 +95,10 @@ def _truth_poses(truth: Any, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return rot, pos
 
 
-def _returns_in_world(bag_path: Path, sensors: list[str], truth: Any, cell: float) -> Iterator[np.ndarray]:
+def _returns_in_world(bag_path: Path, sensors: list[str], truth: Any,
+                      cell: float) -> Iterator[tuple[np.ndarray, int]]:  # fmt: skip
     """Per lidar frame its returns at their exact-truth positions (truth pose at each point's own time, clock
-    offset removed, the twin's extrinsics), thinned to one per `cell` to bound memory."""
+    offset removed, the twin's extrinsics), thinned to one per `cell` to bound memory, and how many it had."""
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.mapping.odometry import frame_xyz
     from lidarbench.pipeline.mapping.sources import bag_extrinsics
@@ -117,7 +118,7 @@ def _returns_in_world(bag_path: Path, sensors: list[str], truth: Any, cell: floa
                 # per point its own time, rounded to 0.1 ms (a Livox stamps every point, an Ouster every column)
                 t, inverse = np.unique(np.round((float(frame.stamp) - offset + times) * 1e4), return_inverse=True)
                 rot, pos = _truth_poses(truth, t * 1e-4)
-                yield _first_per_cell(np.einsum("nij,nj->ni", rot[inverse], base) + pos[inverse], cell)
+                yield _first_per_cell(np.einsum("nij,nj->ni", rot[inverse], base) + pos[inverse], cell), len(xyz)
 
 
 def observed_surface(bag_path: Path, mesh_path: Path, truth: Any, sensors: list[str],
@@ -139,15 +140,21 @@ def observed_surface(bag_path: Path, mesh_path: Path, truth: Any, sensors: list[
         nonlocal returns, on_surface
         pts = np.concatenate(batch)
         batch.clear()
-        returns += len(pts)
+        returns += counted[0]
+        counted[0] = 0
+        # consecutive frames hit the same cells: one representative per raw cell is put on the mesh (the
+        # closest-point query was 17 of 26 s on a 10 s indoor twin)
+        pts = _first_per_cell(pts, config.sample_cell_m)
         hit = scene.compute_closest_points(o3d.core.Tensor(pts.astype(np.float32)))["points"].numpy()
         near = np.linalg.norm(hit - pts, axis=1) <= config.on_surface_m
         on_surface += int(near.sum())
         chunks.append(_first_per_cell(hit[near].astype(np.float64), config.sample_cell_m))
 
-    for pts in _returns_in_world(bag_path, sensors, truth, config.sample_cell_m):
+    counted = [0]  # returns read since the last flush
+    for pts, read in _returns_in_world(bag_path, sensors, truth, config.sample_cell_m):
         batch.append(pts)
-        if sum(len(b) for b in batch) > 2_000_000:
+        counted[0] += read
+        if sum(len(b) for b in batch) > 4_000_000:
             flush()
     if batch:
         flush()
