@@ -31,6 +31,22 @@ def test_check_rejects_slides_turns_and_few_inliers() -> None:
     assert check_registration(guess, guess, 500, 1000).accepted(config)
 
 
+def test_check_rejects_a_keyframe_off_the_avia_surfaces_it_overlaps() -> None:
+    config = FillConfig()
+    guess = pose(1.0, 10.0)
+    rng = np.random.default_rng(4)
+    on = np.abs(rng.normal(0, 0.012, 2000))  # a keyframe on the Avia walls (2 cm noise, voxel-averaged)
+    off = on + 0.06  # the same keyframe 6 cm off them
+    far = np.full(2000, np.inf)  # nothing near the Avia map: no residual test
+    assert check_registration(guess, guess, 900, 1000, on).accepted(config)
+    check = check_registration(guess, guess, 900, 1000, off)
+    assert check.overlap == 2000 and abs(check.residual_m - np.median(off)) < 1e-12
+    assert not check.accepted(config)
+    assert check_registration(guess, guess, 900, 1000, far).accepted(config)
+    few = np.concatenate([off[:50], far[:1950]])  # too few points near the Avia map to judge
+    assert check_registration(guess, guess, 900, 1000, few).accepted(config)
+
+
 def test_consensus_drops_a_lone_frame_and_keeps_shared_surfaces() -> None:
     rng = np.random.default_rng(3)
     wall = np.column_stack([np.full(400, 5.1), rng.uniform(-2, 2, 400), rng.uniform(0, 2, 400)])
