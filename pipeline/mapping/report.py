@@ -5,6 +5,7 @@ bags the error against the exact truth (trajectory and map surface). JSON + PNG.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -175,21 +176,30 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         to_world = map_to_world(truth, traj)
         report["truth"]["map_to_world"] = to_world.tolist()
         report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1])
+        start = time.perf_counter()
         report["truth"].update(twin_only_checks(bag_path, gt, truth, to_world, truth_paths[1]))
+        # the twin-only scoring reads every return of the bag again; it is evaluation, not ground-truth making
+        report["truth"]["twin_checks_s"] = time.perf_counter() - start
     return report, series
 
 
 def twin_only_checks(bag_path: Path, gt: GroundTruthResult, truth: Trajectory, to_world: np.ndarray,
                      mesh_path: Path) -> dict[str, Any]:
-    """Still intervals found against the twin's own, and the map's completeness on the visible true surface."""
-    from lidarbench.pipeline.mapping.twin_checks import map_completeness, sim_still_intervals, still_interval_coverage
+    """Still intervals found against the twin's own, and the map's completeness on the observed true surface."""
+    from lidarbench.pipeline.mapping.twin_checks import (
+        map_completeness,
+        observed_surface,
+        sim_still_intervals,
+        still_interval_coverage,
+    )
 
     out: dict[str, Any] = {}
     intervals = sim_still_intervals(bag_path)
     if intervals is not None:
         out["still_intervals"] = still_interval_coverage(intervals, gt.map.periods)
     world = gt.map.points @ to_world[:3, :3].T + to_world[:3, 3]
-    out["map_completeness"] = map_completeness(world, mesh_path, truth.positions, truth.stamps)
+    observed = observed_surface(bag_path, mesh_path, truth, list(gt.map.extrinsics))
+    out["map_completeness"] = map_completeness(world, observed, truth.positions)
     return out
 
 
