@@ -67,11 +67,11 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
         # the report's twin-only scoring (every return read again for the completeness figure) is evaluation
         "x_duration": (wall - truth.get("twin_checks_s", 0.0)) / args.duration,
         "twin_checks_s": round(truth.get("twin_checks_s", 0.0), 1),
-        "x_duration_cpu": cpu / args.duration,
+        "x_duration_cpu": cpu / args.duration,  # all of the process, the twin-only scoring included
         "stages_s": {k: round(v, 1) for k, v in report["timings_s"].items()},
         "stages_cpu_s": {k: round(v, 1) for k, v in report.get("cpu_s", {}).items()},
-        # imports, reading the bag's header and the report itself (the stages above do not include them)
-        "other_s": round(wall - report["timings_s"].get("build-map", 0.0) - sum(
+        # imports, reading the bag's header and the report without the twin-only scoring (not in the stages above)
+        "other_s": round(wall - truth.get("twin_checks_s", 0.0) - report["timings_s"].get("build-map", 0.0) - sum(
             v for k, v in report["timings_s"].items() if k in ("ndt", "refine")), 1),
     }
 
