@@ -61,6 +61,9 @@ def test_groundtruth_on_a_short_twin_meets_the_targets(first_run):
     still = truth["still_intervals"]  # against the twin's own intervals (its *.sim.json)
     assert still["of"] >= 2 and still["found"] == still["of"], still
     assert 0.0 < truth["map_completeness"]["completeness"] <= 1.0
+    # wall and CPU seconds per stage (the CPU ones are what a loaded machine does not inflate)
+    assert {"odometry", "fill", "denoise", "build-map", "ndt"} <= set(report["cpu_s"]) <= set(report["timings_s"])
+    assert all(v >= 0.0 for v in report["cpu_s"].values()) and report["cpu_s"]["ndt"] > 0.0
 
 
 @pytest.mark.slow
