@@ -241,7 +241,7 @@ def test_map_view_recentred_with_ground_truth(world, tmp_path):
     tiles = {n: h for n, h in view.nodes.items() if n.startswith("tile/")}
     assert len(tiles) == len([t for t in view.shown if levels.levels[view.shown[t]].count(t)])
     assert all(h.precision == "float32" and float(np.abs(h.points).max()) < 100.0 for h in tiles.values())
-    assert sum(len(h.points) for h in tiles.values()) == view.points_shown <= int(view.budget.value)
+    assert sum(len(h.points) for h in tiles.values()) == view.points_shown <= view.budget_points
     # The lab's ceiling is found and left out by default, so the room shows from above.
     assert levels.ceiling is not None and view.hide_ceiling.visible and view.hide_ceiling.value
     assert max(float(h.points[:, 2].max()) for h in tiles.values()) <= levels.ceiling + 1e-4
@@ -252,7 +252,7 @@ def test_map_view_recentred_with_ground_truth(world, tmp_path):
     gt_first = s.context.track.positions[0] + s.context.track.origin - levels.centre
     assert np.allclose(view.nodes["gt"].points[0, 0], gt_first, atol=1e-3)
     # A small budget coarsens tiles; only the tiles that changed are sent again.
-    view.budget.value = 50_000
+    view.budget.value = 50
     until(lambda: 0 < view.points_shown <= 50_000, what="budget respected")
     assert sum(len(h.points) for n, h in view.nodes.items() if n.startswith("tile/")) == view.points_shown
     assert max(view.shown.values()) > 0

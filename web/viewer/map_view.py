@@ -188,13 +188,18 @@ class MapView(View):
         self._counts = {}
         self.levels = None
 
+    @property
+    def budget_points(self) -> int:
+        return int(self.budget.value) * 1000
+
     def build_gui(self) -> None:
         gui, ctx = self.client.gui, self.ctx
         assert ctx is not None
         self.info = gui.add_html("")
         self.colour_bar = gui.add_html("")
-        self.budget = gui.add_slider("Map point budget", min=50_000, max=5_000_000, step=50_000,
-                                     initial_value=DEFAULT_MAP_BUDGET)
+        # In thousands: the slider's number box is too narrow for seven digits.
+        self.budget = gui.add_slider("Map points (thousands)", min=50, max=5_000, step=50,
+                                     initial_value=DEFAULT_MAP_BUDGET // 1000)
         self.auto_lod = gui.add_checkbox("Detail by camera distance", True)
         self.point_size = gui.add_slider("Point size", min=0.005, max=0.1, step=0.005, initial_value=0.02)
         self.show_gt = gui.add_checkbox("Ground-truth trajectory", True, visible=not ctx.gt_hidden)
@@ -232,7 +237,7 @@ class MapView(View):
     def _plan(self) -> dict[Tile, int]:
         assert self.levels is not None
         camera = np.asarray(self.client.camera.position) if self.auto_lod.value else None
-        return self.levels.plan(camera, int(self.budget.value))
+        return self.levels.plan(camera, self.budget_points)
 
     @property
     def points_shown(self) -> int:
