@@ -5,9 +5,9 @@ Bounds, from the 8 s indoor_lab OS0 + Avia 512x10 run this test makes (seed 0, m
   * trajectory RMSE vs the twin truth: real 3.2-3.5 mm (two runs), ideal 3.6 mm -> bound 1 cm (the issue's target);
   * rotation RMSE: real 0.34-0.39 deg, ideal 0.57 deg. The issue's 0.2 deg is not met on this short twin by either
     preset (the pipeline's own error on 8 s, not a realism effect) -> bound 1 deg, about twice the ideal figure;
-  * map vs the static true surface: median real 1.5-1.8 mm -> bound 5 mm. The mean (real 35-36 mm, ideal
-    3.5 mm) is not bounded here: the realistic map holds the people and the mirrored glass ghosts, which the static
-    mesh does not, and removing them is the ground-truth pipeline's work (issue 16), not the twin's;
+  * map vs the static true surface: median real 1.5-1.8 mm -> bound 5 mm. The mean was 35-36 mm (ideal 3.5 mm)
+    while the people walking past were in the map; with free-space carving (mapping/carve.py) 8.4 mm, p95 10 mm
+    (what is left: 0.1 % of the points, mirrored glass ghosts ~6 m behind the walls) -> bound 15 mm;
   * still periods: the twin has two (0-2.5 s and 6.5-8 s, with the cart's sub-mm jitter); the pipeline found both
     in one run and only the first in the other (issue 16's still-detection miss, the ground-truth helper's part),
     so this test asks for at least one."""
@@ -43,4 +43,5 @@ def test_realistic_twin_through_lidarbench_groundtruth(tmp_path):
     assert truth["translation_rmse_m"] <= 0.01
     assert truth["rotation_rmse_deg"] <= 1.0
     assert truth["map_surface"]["median_m"] <= 0.005
+    assert truth["map_surface"]["mean_m"] <= 0.015  # people carved out of the map (35 mm with them)
     assert truth["coverage"] >= 0.9

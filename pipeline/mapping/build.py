@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from lidarbench.pipeline.errors import MappingError
+from lidarbench.pipeline.mapping.carve import carve_free_space
 from lidarbench.pipeline.mapping.config import MapConfig
 from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.mapping.fill import fill_from_spinning
@@ -90,12 +91,13 @@ def build_map(
         if config.fill.enabled:
             t = time.perf_counter()
             mids = np.array([0.5 * (s.period.start + s.period.stop) for s in submaps])
-            filled, used = fill_from_spinning(
+            filled, used, views = fill_from_spinning(
                 bag.frames([spin]), odometry, e_spin, merged, mids, config.fill, config.merge, _stage(progress, "fill")
             )
             extra = filled[len(merged.points) :]
             merged = retry_submaps(submaps, merged, extra, config.merge)
-            points = np.concatenate([merged.points, extra])
+            # every point, Avia submaps too: a person walking past a still platform is in its Avia submap
+            points = carve_free_space(np.concatenate([merged.points, extra]), views, config.fill.carve)
             timings["fill"] = time.perf_counter() - t
 
     t = time.perf_counter()

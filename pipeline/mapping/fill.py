@@ -14,7 +14,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
+from lidarbench.pipeline.mapping.carve import RangeImage
 from lidarbench.pipeline.mapping.config import FillConfig, MergeConfig
 from lidarbench.pipeline.mapping.denoise import voxel_mean
 from lidarbench.pipeline.mapping.merge import MergedMap
@@ -109,8 +109,9 @@ def fill_from_spinning(
     config: FillConfig,
     merge_config: MergeConfig,
     progress: Progress | None = None,
-) -> tuple[np.ndarray, int]:
-    """(map points plus the added ones, number of OS0 frames used)."""
+) -> tuple[np.ndarray, int, list[RangeImage]]:
+    """(map points plus the added ones, number of OS0 frames used, the kept keyframes' range images for
+    `carve_free_space` of the finished map)."""
     import small_gicp
 
     progress = progress or silent()
@@ -165,4 +166,4 @@ def fill_from_spinning(
     progress.update("fill", 1.0, f"{used} OS0 frames, {rejected} keyframes left out (registration off its prior)")
     extra = consensus([np.concatenate(a) for a in added if a], config.consensus_voxel, config.min_views)
     points = np.concatenate([merged.points, extra]) if len(extra) else merged.points
-    return carve_free_space(points, views, config.carve), used
+    return points, used, views
