@@ -19,7 +19,11 @@ class OdometryConfig:
     # then slides along the corridor even while the platform stands still
     max_range: float = 100.0
     voxel_size: float | None = None  # None: KISS-ICP's rule, max_range / 100
-    deskew: bool = True
+    # off: deskewing each frame by KISS-ICP's last increment fed its errors back and the odometry lost track in
+    # the turns of the 15 s realistic hall and road twins (seed 301, bench/odometry.py: APE 130 mm and 1.17 m
+    # deskewed, 25 mm and 59 mm not, at 0.7x and 0.2x the CPU time), although the same deskew with the true motion
+    # halves a frame's distance to the surface; these poses are only the rough ones (NDT deskews on its own)
+    deskew: bool = False
     max_points_per_voxel: int = 20
     # KISS-ICP's adaptive threshold starts at 2 m and grows with jerky hand-held motion, which makes
     # point-to-point ICP slow and biased indoors; a fixed correspondence threshold suits slow platforms.
@@ -28,6 +32,10 @@ class OdometryConfig:
     # one thread: KISS-ICP's parallel reduction sums in a run-dependent order (poses differ by ~6e-11 m after
     # 60 frames and the map by mm after a full run), and a second thread saved no CPU time on a 1024x10 OS0
     num_threads: int = 1
+    max_iterations: int = 500  # KISS-ICP's ICP iteration cap (its default)
+    # 1e-3 instead of KISS-ICP's 1e-4: on the hall twin (seed 301) 3.5x less CPU, and the odometry no longer
+    # diverged in the turn (APE 2.1 m -> 0.13 m, deskewed); the rough poses need cm, not 0.1 mm, increments
+    convergence: float = 1e-3
 
 
 @dataclass
@@ -78,12 +86,33 @@ class MergeConfig:
 
 
 @dataclass
+class CarveConfig:
+    """Free-space carving of the filled map (mapping/carve.py): cells seen through by keyframes are removed."""
+
+    enabled: bool = True
+    cell_m: float = 0.05
+    az_bins: int = 1024  # an OS0's columns at 1024x10
+    el_bins: int = 128  # its beams
+    # a beam "passed" a cell when it returned this much beyond it: well over the 2 cm range noise and the
+    # spread of ranges within one bin on a surface seen at a slant
+    margin_m: float = 0.15
+    margin_per_m: float = 0.02
+    max_range_m: float = 40.0
+    min_free: int = 2
+
+
+@dataclass
 class FillConfig:
     """OS0 frames filling what the Avia never faced. On by default: a forward-looking Avia seen from a few
     still poses covers too little of a 360-degree OS0 scan for NDT to lock on to."""
 
     enabled: bool = True
-    stride: int = 5
+    stride: int = 5  # every stride-th OS0 frame is registered (a keyframe)
+    # frames from each kept keyframe on that take its correction and add their points (1: the keyframe only;
+    # stride: every frame). More frames fill more of the observed surface, but each carries its keyframe's
+    # registration error: corridor/301 (real, odometry off by 26 deg after the turn) 1 -> map mean 7 mm,
+    # completeness 0.35; 5 -> 18.5 mm, 0.40
+    frames_per_key: int = 1
     min_gap: float = 0.1  # only OS0 points farther than this from the Avia map are added
     voxel_resolution: float = 0.3  # VGICP voxel map the OS0 frames are registered against
     source_resolution: float = 0.1  # OS0 frame downsampling for registration
@@ -102,6 +131,14 @@ class FillConfig:
     # forest twin with the gates above: 6 mm, against 1353 mm before)
     consensus_voxel: float = 0.1
     min_views: int = 3
+    # a keyframe whose points near the Avia map (within residual_overlap_m) sit off it by more than
+    # max_residual_m in the median is misregistered, whatever VGICP's inlier count says (the Avia surfaces are
+    # the averaged, trusted part of the map); fewer than residual_min_points near it: no test
+    residual_overlap_m: float = 0.2
+    max_residual_m: float = 0.03
+    residual_min_points: int = 200
+    group_voxel: float = 0.01  # each kept keyframe's frames reduced to voxel means of this edge
+    carve: CarveConfig = field(default_factory=CarveConfig)
 
 
 @dataclass
@@ -109,7 +146,10 @@ class DenoiseConfig:
     """Outlier removal, then each map point projected on the plane fitted to its neighbourhood (this is
     what averages the range noise of many frames away), then a voxel mean."""
 
-    nb_neighbors: int = 20
+    # 8 neighbours, not 20: the k-NN query of the 1 cm map was 12.8 of the 18.4 s of denoise on a 10 s indoor
+    # twin, and 8 removes the same stray returns (indoor_lab/302 real: map mean 2.98 -> 3.02 mm, completeness
+    # 0.622 -> 0.619)
+    nb_neighbors: int = 8
     std_ratio: float = 2.5
     surface_cell: float = 0.07  # plane-fit cell (m), fitted over its 3x3x3 block; 0 disables the projection
     surface_max_curvature: float = 0.1  # lambda_min / sum(lambda); above it a point is left as it is
