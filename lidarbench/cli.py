@@ -50,6 +50,18 @@ def _named_command(argv: list[str]) -> str | None:
     return name if name in command_names() else None
 
 
+def apply_start_environment(module_names: list[str]) -> None:
+    """Set the environment variables a command module asks for in its START_ENVIRONMENT (a dict), unless the
+    user set them. Only before numpy is imported: the variables are read when a library loads, and a process
+    that already has numpy (a test, a notebook calling main) must not hand them to its later children."""
+    if "numpy" in sys.modules:
+        return
+    for name in module_names:
+        module = sys.modules.get(f"lidarbench.commands.{name}")
+        for key, value in getattr(module, "START_ENVIRONMENT", {}).items():
+            os.environ.setdefault(key, value)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one sub-command. A LidarbenchError (what the user gave cannot be used) or an OSError (a file that
     cannot be read or written) becomes a one-line message and exit code 2; anything else is a programming
@@ -58,7 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     from lidarbench.pipeline.errors import LidarbenchError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser, names = _build(_named_command(argv))
+    named = _named_command(argv)
+    parser, names = _build(named)
+    if named:
+        apply_start_environment([named])
     if argv and argv[0] not in names:  # a module registering under another name than its file's
         parser = build_parser()
     args = parser.parse_args(argv)

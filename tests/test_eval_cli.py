@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -213,3 +214,45 @@ def test_ape_keeps_scipy_pydantic_and_pandas_out(extra: list[str]) -> None:
     top = {m.split(".")[0] for m in last["modules"]}
     assert last["code"] == 0 and not top & {"scipy", "pydantic", "pandas", "open3d", "viser", "rosbags"}
     assert "lidarbench.commands.fetch" not in last["modules"]  # only the named command's module is imported
+
+
+def test_cli_start_up_environment_keeps_evo_numbers_bit_for_bit(tmp_path: Path) -> None:
+    """`lidarbench ape` sets OPENBLAS_THREAD_TIMEOUT for a faster start (lidarbench/commands/ape.py); BLAS must
+    still run with evo's thread count. 6,000 UTM-scale poses: the dot product behind np.linalg.norm (Sim(3)'s
+    variance) is threaded above 10,000 values, and one thread instead of two moves every statistic by ~1e-10."""
+    from evo import main_ape
+    from evo.core import metrics as evo_metrics
+    from evo.core import sync as evo_sync
+    from evo.tools import file_interface
+
+    rng = np.random.default_rng(5)
+    n = 6000
+    stamps = 1.7e9 + np.arange(n) * 0.1
+    p = np.array([450123.25, 6712345.75, 112.0]) + np.cumsum(rng.normal(0, 0.3, (n, 3)), axis=0)
+    est_p = (p - p[0]) * 1.02 + p[0] + rng.normal(0, 0.03, p.shape)
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+    ref_path, est_path = tmp_path / "ref.tum", tmp_path / "est.tum"
+    for path, pos in ((ref_path, p), (est_path, est_p)):
+        np.savetxt(path, np.column_stack([stamps, pos, q]), fmt="%.6f %.4f %.4f %.4f %.1f %.1f %.1f %.1f")
+    mine = json.loads(_run("ape", ref_path, est_path, "--align", "sim3", "--json").stdout)
+    ref, est = evo_sync.associate_trajectories(file_interface.read_tum_trajectory_file(str(ref_path)),
+                                               file_interface.read_tum_trajectory_file(str(est_path)))
+    evo = main_ape.ape(ref, est, evo_metrics.PoseRelation.translation_part, align=True, correct_scale=True)
+    assert {k: mine[k] for k in evo.stats} == {k: float(v) for k, v in evo.stats.items()}
+
+
+@pytest.mark.parametrize(("given", "seen"), [(None, "4"), ("20", "20")])
+def test_ape_sets_the_blas_spin_timeout_unless_the_user_did(est_csv: Path, given: str | None, seen: str) -> None:
+    code = (
+        "import os\n"
+        "from lidarbench.cli import main\n"
+        f"main(['ape', {str(REF)!r}, {str(est_csv)!r}, '--json'])\n"
+        "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_THREAD_TIMEOUT"}
+    if given:
+        env["OPENBLAS_THREAD_TIMEOUT"] = given
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, env=env,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == seen

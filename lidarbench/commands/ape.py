@@ -29,6 +29,12 @@ RELATION_HELP = (
     "(evo full_transformation); point_distance: APE |p - q|, RPE the difference of the pair distances "
     "(m) (default: ApeConfig.pose_relation)"
 )
+# Read by lidarbench.cli before numpy loads. OpenBLAS's idle worker threads busy-wait 2**28 cycles (~0.1 s)
+# before they sleep, and they start when numpy is imported: on a 2-core machine that spin slows our own start-up
+# by 50-70 ms (measured: `import numpy` 0.17 s -> 0.12 s). Scoring makes a handful of BLAS calls, so the
+# workers may sleep at once (2**4 cycles). The number of threads stays the default, so every BLAS result (e.g.
+# the threaded dot product behind np.linalg.norm) is computed as in evo's process.
+START_ENVIRONMENT = {"OPENBLAS_THREAD_TIMEOUT": "4"}
 ALIGN_HELP = (
     "alignment of EST to REF before scoring: se3 = evo -a (default here, the paper's convention; evo's own "
     "default is none), sim3 = evo -as, scale = evo -s (scale correction only), origin = evo --align_origin, none"
