@@ -1,5 +1,5 @@
 import sys
 
-from lidarbench.cli import main
+from lidarbench.cli import entry
 
-sys.exit(main())
+sys.exit(entry())

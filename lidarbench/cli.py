@@ -7,9 +7,11 @@ command's imports would count); `lidarbench --help` and unknown names build the 
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import sys
+from types import ModuleType
 
 from lidarbench import commands
 
@@ -50,30 +52,43 @@ def _named_command(argv: list[str]) -> str | None:
     return name if name in command_names() else None
 
 
-def apply_start_environment(module_names: list[str]) -> None:
+def apply_start_environment(module: ModuleType | None) -> None:
     """Set the environment variables a command module asks for in its START_ENVIRONMENT (a dict), unless the
     user set them. Only before numpy is imported: the variables are read when a library loads, and a process
     that already has numpy (a test, a notebook calling main) must not hand them to its later children."""
     if "numpy" in sys.modules:
         return
-    for name in module_names:
-        module = sys.modules.get(f"lidarbench.commands.{name}")
-        for key, value in getattr(module, "START_ENVIRONMENT", {}).items():
-            os.environ.setdefault(key, value)
+    for key, value in getattr(module, "START_ENVIRONMENT", {}).items():
+        os.environ.setdefault(key, value)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one sub-command. A LidarbenchError (what the user gave cannot be used) or an OSError (a file that
     cannot be read or written) becomes a one-line message and exit code 2; anything else is a programming
-    error and raises with its traceback."""
+    error and raises with its traceback.
+
+    A command module with PAUSE_GC = True (a short run that makes few reference cycles, e.g. `ape`) runs with
+    the cyclic garbage collector paused: during its imports the collector would rescan every new module
+    object again and again. The collector's state is restored afterwards."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    named = _named_command(argv)
+    module = importlib.import_module(f"lidarbench.commands.{named}") if named else None
+    apply_start_environment(module)
+    pause = getattr(module, "PAUSE_GC", False) and gc.isenabled()
+    if pause:
+        gc.disable()
+    try:
+        return _run(argv, named)
+    finally:
+        if pause:
+            gc.enable()
+
+
+def _run(argv: list[str], named: str | None) -> int:
     from lidarbench.commands._common import describe_os_error, fail
     from lidarbench.pipeline.errors import LidarbenchError
 
-    argv = sys.argv[1:] if argv is None else list(argv)
-    named = _named_command(argv)
     parser, names = _build(named)
-    if named:
-        apply_start_environment([named])
     if argv and argv[0] not in names:  # a module registering under another name than its file's
         parser = build_parser()
     args = parser.parse_args(argv)
@@ -89,5 +104,17 @@ def main(argv: list[str] | None = None) -> int:
     return int(code or 0)
 
 
+def entry() -> int:
+    """The console script's (and `python -m lidarbench`'s) entry: `main`, after which the process ends.
+
+    Before the exit every object the cyclic collector tracks is frozen: the interpreter's last collection
+    would otherwise walk all of them (numpy's and every imported module's) only to free memory the operating
+    system takes back anyway (measured: 4 % of the instructions of `lidarbench ape` on GT_indoor06). Callers
+    that go on running (tests, notebooks) call `main`, which leaves the collector as it is."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -256,3 +256,23 @@ def test_ape_sets_the_blas_spin_timeout_unless_the_user_did(est_csv: Path, given
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == seen
+
+
+def test_ape_pauses_the_collector_only_while_it_runs(est_csv: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    import gc
+
+    from lidarbench.cli import main
+    from lidarbench.commands import ape
+
+    during: list[bool] = []
+    score = ape.execute
+
+    def recording(*args: object) -> int:
+        during.append(gc.isenabled())
+        return score(*args)
+
+    monkeypatch.setattr(ape, "execute", recording)
+    assert main(["ape", str(REF), str(est_csv), "--json"]) == 0
+    assert during == [False] and gc.isenabled()
+    assert json.loads(capsys.readouterr().out)["matched"] > 0

@@ -35,6 +35,9 @@ RELATION_HELP = (
 # workers may sleep at once (2**4 cycles). The number of threads stays the default, so every BLAS result (e.g.
 # the threaded dot product behind np.linalg.norm) is computed as in evo's process.
 START_ENVIRONMENT = {"OPENBLAS_THREAD_TIMEOUT": "4"}
+# Read by lidarbench.cli: the cyclic collector is paused while a score is computed (measured with
+# `valgrind --tool=callgrind`: 1 % fewer instructions on GT_indoor06, 2 % with the freeze at exit in cli.entry).
+PAUSE_GC = True
 ALIGN_HELP = (
     "alignment of EST to REF before scoring: se3 = evo -a (default here, the paper's convention; evo's own "
     "default is none), sim3 = evo -as, scale = evo -s (scale correction only), origin = evo --align_origin, none"

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import argparse
 
-from lidarbench.commands.ape import START_ENVIRONMENT, add_common_arguments, execute
+from lidarbench.commands.ape import PAUSE_GC, START_ENVIRONMENT, add_common_arguments, execute
 
-__all__ = ["START_ENVIRONMENT", "register", "run"]  # START_ENVIRONMENT: read by lidarbench.cli, as ape's
+__all__ = ["PAUSE_GC", "START_ENVIRONMENT", "register", "run"]  # the first two: read by lidarbench.cli, as ape's
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -43,6 +43,8 @@ from lidarbench.pipeline.trajectory.core import Trajectory
 
 @dataclass(frozen=True)
 class ApeConfig:
+    """How `evaluate_ape` associates, aligns and scores (the CLI's flags override these defaults)."""
+
     align: AlignMethod = AlignMethod.SE3
     pose_relation: PoseRelation = PoseRelation.TRANS
     max_diff: float = DEFAULT_MAX_DIFF
@@ -64,6 +66,8 @@ class ApeConfig:
 
 @dataclass(frozen=True)
 class RpeConfig(ApeConfig):
+    """ApeConfig plus the pose pairs of `evaluate_rpe`: ``delta`` frames or metres apart."""
+
     delta: float = 1.0
     delta_unit: DeltaUnit = DeltaUnit.FRAMES
     all_pairs: bool = False  # evo_rpe --all_pairs: a pair from every pose instead of consecutive pairs
@@ -89,6 +93,8 @@ class _Prepared:
 
 @dataclass
 class ApeResult:
+    """What `evaluate_ape` found: the statistics, the per-pose errors and how they were obtained."""
+
     pose_relation: PoseRelation
     unit: str
     stats: dict[str, float]
@@ -125,6 +131,8 @@ class ApeResult:
 
 @dataclass
 class RpeResult:
+    """What `evaluate_rpe` found: the statistics, the per-pair errors and how they were obtained."""
+
     pose_relation: PoseRelation
     unit: str
     delta: float

@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass
 
 @dataclass(frozen=True)
 class DivergedRule:
+    """The bounds of the module docstring; None disables one."""
+
     min_coverage: float | None = 0.5
     max_rmse: float | None = 5.0
     min_matched: int = 2

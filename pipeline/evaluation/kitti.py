@@ -19,6 +19,8 @@ KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 
 @dataclass(frozen=True)
 class KittiResult:
+    """The segment metric averaged over all segments, and per segment length."""
+
     translation_percent: float
     rotation_deg_per_100m: float
     segments: int

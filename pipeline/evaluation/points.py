@@ -19,6 +19,8 @@ HILTI_BANDS: tuple[tuple[float, int], ...] = ((0.005, 20), (0.01, 10), (0.03, 6)
 
 @dataclass(frozen=True)
 class PointsScore:
+    """The points earned by the checkpoints and the bands that gave them."""
+
     score_percent: float
     points: int
     max_points: int

@@ -51,6 +51,8 @@ def split_fields(line: str, comma: bool) -> list[str]:
 
 @dataclass(frozen=True)
 class _Head:
+    """The first data row of a file and what comes before it."""
+
     index: int  # 0-based line of the first data row
     content: str  # that row without comment and surrounding white space
     comments: list[str]  # comment lines before it

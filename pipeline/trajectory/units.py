@@ -16,6 +16,8 @@ _NAMES = {"ns": "nanoseconds", "us": "microseconds", "ms": "milliseconds"}
 
 @dataclass(frozen=True)
 class StampUnit:
+    """The unit a file's stamps were read in, and the note that tells the user."""
+
     unit: str  # "s", "ms", "us", "ns" or "index"
     note: str | None  # what was done, for the user; None when stamps were plain seconds
 
