@@ -140,9 +140,10 @@ def _expected() -> Trajectory:
         "\n".join("  " + "   ".join(ln.split()) + " " for ln in TUM_LINES) + "\n",
         "\n".join(ln + "  # inline note" for ln in TUM_LINES) + "\n",
         "\ufeff" + "\n".join(TUM_LINES) + "\n",
+        "\n".join([TUM_LINES[0], "  ".join(TUM_LINES[1].split()), TUM_LINES[2].replace(" ", "\t", 1) + " "]) + "\n",
     ],
     ids=["crlf", "comments-blank-lines", "comma", "comma-space-no-final-newline", "tabs", "many-spaces",
-         "inline-comments", "bom"],
+         "inline-comments", "bom", "single-spaces-then-other-spacing"],
 )  # fmt: skip
 @pytest.mark.parametrize("engine", ["numpy", "pandas", "python"])
 def test_tum_layout_variants(text, engine):
