@@ -7,6 +7,7 @@ command's imports would count); `lidarbench --help` and unknown names build the 
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import importlib
 import os
@@ -27,6 +28,30 @@ def command_names() -> list[str]:
     return sorted(names)
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, with the terminal width found without `shutil`: argparse imports shutil (and with it
+    bz2, lzma and zlib) for shutil.get_terminal_size when it makes a formatter, which it does for every
+    add_argument; ~3 ms of a `lidarbench ape` run. The width is shutil's: $COLUMNS, else stdout's terminal,
+    else 80 columns."""
+
+    def __init__(self, prog: str, indent_increment: int = 2, max_help_position: int = 24,
+                 width: int | None = None) -> None:
+        super().__init__(prog, indent_increment, max_help_position, terminal_columns() - 2 if width is None else width)
+
+
+def terminal_columns() -> int:
+    try:
+        columns = int(os.environ["COLUMNS"])
+    except (KeyError, ValueError):
+        columns = 0
+    if columns <= 0:
+        try:
+            columns = os.get_terminal_size(sys.__stdout__.fileno()).columns
+        except (AttributeError, ValueError, OSError):
+            columns = 0
+    return columns or 80
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return _build(only)[0]
 
@@ -36,8 +61,10 @@ def _build(only: str | None) -> tuple[argparse.ArgumentParser, set[str]]:
     parser = argparse.ArgumentParser(
         prog="lidarbench",
         description="Browse, regenerate ground truth for, and score SLAM on the TIERS multi-lidar dataset.",
+        formatter_class=HelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                                parser_class=functools.partial(argparse.ArgumentParser, formatter_class=HelpFormatter))
     for name in [only] if only else command_names():
         module = importlib.import_module(f"lidarbench.commands.{name}")
         module.register(sub)

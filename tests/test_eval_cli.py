@@ -276,3 +276,16 @@ def test_ape_pauses_the_collector_only_while_it_runs(est_csv: Path, monkeypatch:
     assert main(["ape", str(REF), str(est_csv), "--json"]) == 0
     assert during == [False] and gc.isenabled()
     assert json.loads(capsys.readouterr().out)["matched"] > 0
+
+
+@pytest.mark.parametrize("columns", [None, "60", "200", "0", "wide"])
+def test_help_width_is_shutils(columns: str | None, monkeypatch: pytest.MonkeyPatch) -> None:
+    """lidarbench.cli's formatter finds the terminal width without importing shutil (kept out of `ape`)."""
+    import shutil
+
+    from lidarbench.cli import terminal_columns
+
+    monkeypatch.delenv("COLUMNS", raising=False)
+    if columns is not None:
+        monkeypatch.setenv("COLUMNS", columns)
+    assert terminal_columns() == shutil.get_terminal_size().columns
