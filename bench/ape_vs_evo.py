@@ -9,7 +9,10 @@ Measurements (medians of --runs runs, ours and evo interleaved so both see the s
     reading, association, SE(3) Umeyama alignment, APE translation, output), and each process's peak
     resident memory (os.wait4). Both run with the same interpreter, after one untimed warm-up run
     each, with bytecode caching on (PYTHONDONTWRITEBYTECODE removed, as on a normal install: pip
-    compiles evo's modules, and without caching our editable checkout would recompile per run);
+    compiles evo's modules, and without caching our editable checkout would recompile per run).
+    Both get this script's environment; `lidarbench ape` itself then sets OPENBLAS_THREAD_TIMEOUT=4 for
+    its own process (lidarbench/commands/ape.py: the same BLAS threads, without their start-up spin),
+    pauses the garbage collector and freezes it before the exit (lidarbench/cli.py), as for any user;
   * in process: parse + score inside one Python process, imports done: read_trajectory x2 +
     evaluate_ape vs evo's file_interface.read_tum_trajectory_file x2 + sync.associate_trajectories +
     PoseTrajectory3D.align + metrics.APE.
