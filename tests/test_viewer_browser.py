@@ -313,6 +313,8 @@ def test_compare_gives_n_runs_n_colours_and_labels(world):
         label, sensor = o.candidate.label, sensors[int(key.split(":")[1])]
         assert f"· {sensor} ·" in label and "method" in label and ("m" in label.rsplit("·", 1)[1] or "N/A" in label)
         assert "(alice" not in label or label.count("(") == 1
+        # The checkbox names the run without its score (the narrow panel broke "0.058 m" in two).
+        assert view.checks[key].label == label.rsplit(" · ", 1)[0] and view.checks[key].hint == label
     assert all(label in view.legend.content for label in labels)
     page.close()
 

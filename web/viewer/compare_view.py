@@ -66,6 +66,8 @@ class Candidate:
     sensor: str | None = None
     frame: str | None = None
     published: dict[str, float | None] | None = None  # the leaderboard's figures (submissions only)
+    # The checkbox shows no score: the panel's narrow label breaks numbers; the legend table beside it has them.
+    toggle_label: str | None = None
 
 
 @dataclass
@@ -101,6 +103,7 @@ def submission_candidates(db_url: str, sequence: str) -> list[Candidate]:
 
     return [Candidate(f"sub:{s.id}", submission_label(s.id, s.method, s.user, s.sensor, s.ape_rmse),
                       submission_id=s.id, sensor=s.sensor, frame=s.frame,
+                      toggle_label=submission_label(s.id, s.method, s.user, s.sensor, None).removesuffix(" · N/A"),
                       published={"ape_mean": s.ape_mean, "ape_std": s.ape_std, "ape_rmse": s.ape_rmse,
                                  "coverage": s.coverage})
             for s in list_submissions(db_url, sequence)]
@@ -225,7 +228,7 @@ class CompareView(View):
         if not self.candidates:
             gui.add_html("<i>No submissions for this sequence yet.</i>")
         for key, c in self.candidates.items():
-            self.checks[key] = gui.add_checkbox(c.label, key in wanted)
+            self.checks[key] = gui.add_checkbox(c.toggle_label or c.label, key in wanted, hint=c.label)
             self.checks[key].on_update(lambda _: self._mark())
         self.legend = gui.add_html("")
         self.plot = self.align = self.by_error = self.error_scale = None
