@@ -1,11 +1,16 @@
-"""Still detection (IMU + odometry speed) and the odometry helpers it relies on."""
+"""Still detection (IMU against its own noise floor + odometry glide veto) and the odometry helpers it relies on;
+synthetic IMU series, and one short realistic-preset twin against its own still intervals."""
 
 import numpy as np
 import pytest
+from lidarbench.pipeline.bags.reader import open_bag
 from lidarbench.pipeline.errors import ConfigError
 from lidarbench.pipeline.mapping.config import MapConfig, StillConfig
-from lidarbench.pipeline.mapping.odometry import Odometry
-from lidarbench.pipeline.mapping.still import ImuSeries, detect_still, imu_quiet
+from lidarbench.pipeline.mapping.odometry import Odometry, run_odometry
+from lidarbench.pipeline.mapping.sources import bag_extrinsics, read_imu
+from lidarbench.pipeline.mapping.still import ImuSeries, detect_still, imu_quiet, imu_thresholds
+from lidarbench.pipeline.mapping.twin_checks import sim_still_intervals, still_interval_coverage
+from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig
 from mapping_synthetic import TWO_MOVES, imu_of, pose_at
 
 
@@ -41,9 +46,33 @@ def test_a_rotation_in_place_is_not_still():
 def test_imu_thresholds_are_settings():
     imu = imu_of([], 4.0, accel_sigma=0.02)
     assert imu_quiet(imu, StillConfig()).all()
-    assert not imu_quiet(imu, StillConfig(accel_threshold=0.001)).any()
+    assert not imu_quiet(imu, StillConfig(accel_threshold=0.001, noise_factor=0.0)).any()
     noisy_gyro = ImuSeries(imu.stamps, imu.angular_velocity + 0.05, imu.linear_acceleration)
-    assert not imu_quiet(noisy_gyro, StillConfig()).any()
+    assert not imu_quiet(noisy_gyro, StillConfig()).any()  # more than the largest bias taken off
+
+
+def test_thresholds_rise_to_the_imus_own_noise_floor():
+    imu = imu_of(TWO_MOVES, 9.0, accel_sigma=0.1, gyro_sigma=0.01)  # 5x the twin's white noise
+    found = imu_thresholds(imu, StillConfig())
+    assert found.accel_noise == pytest.approx(0.1, rel=0.15) and found.gyro_noise == pytest.approx(0.01, rel=0.15)
+    assert found.accel_deviation > StillConfig().accel_threshold
+    assert not imu_quiet(imu, StillConfig(noise_factor=0.0))[: 2 * 200].mean() > 0.5  # fixed thresholds: lost
+    periods = detect_still(imu, None, StillConfig())
+    assert len(periods) == 3  # the floor keeps every still period, and the moves are still seen
+    for p, (a, b) in zip(periods, [(0.0, 2.0), (3.5, 5.5), (7.0, 9.0)], strict=True):
+        assert a - 0.01 <= p.start and p.stop <= b + 0.01 and p.duration > 0.7 * (b - a)
+
+
+def test_a_constant_gyro_bias_is_taken_off():
+    imu = imu_of(TWO_MOVES, 9.0)
+    bias = np.array([0.018, -0.018, 0.018])  # |bias| 0.031 rad/s, over gyro_threshold
+    biased = ImuSeries(imu.stamps, imu.angular_velocity + bias, imu.linear_acceleration)
+    assert imu_thresholds(biased, StillConfig()).gyro_bias == pytest.approx(tuple(bias), abs=1e-3)
+    unbiased = detect_still(imu, None, StillConfig())
+    assert len(unbiased) == 3
+    ends = [t for p in detect_still(biased, None, StillConfig()) for t in (p.start, p.stop)]
+    assert ends == pytest.approx([t for p in unbiased for t in (p.start, p.stop)], abs=0.05)
+    assert detect_still(biased, None, StillConfig(max_gyro_bias=0.0)) == []
 
 
 def test_odometry_motion_vetoes_a_quiet_imu():
@@ -58,6 +87,18 @@ def test_odometry_motion_vetoes_a_quiet_imu():
     moved = [np.linalg.norm(pose_at(t, motion)[:3, 3] - pose_at(2.0 if t < 3 else 4.0, motion)[:3, 3])
              for t in (periods[0].stop, periods[1].start)]
     assert max(moved) < 0.05
+
+
+def test_an_odometry_oscillating_about_a_still_platform_does_not_veto():
+    # deskewed KISS-ICP on the 15 s realistic indoor twin (seed 301) swung +-1 m in z at up to 1.4 m/s while
+    # the cart stood and the IMU saw nothing; the speed-only veto cut that still interval to 75 %
+    imu = imu_of([], 6.0)
+    odo = truth_odometry([], 6.0)
+    swing = 0.02 * np.exp(odo.stamps) * np.sin(2 * np.pi * 1.3 * odo.stamps)  # growing to 8 m/s
+    odo.poses[:, 2, 3] += np.clip(swing, -1.0, 1.0)
+    assert odo.robust_speed(1.0, 5).max() > 1.0
+    periods = detect_still(imu, odo, StillConfig())
+    assert len(periods) == 1 and periods[0].duration > 5.5
 
 
 def test_scan_matching_jitter_of_a_still_platform_does_not_veto():
@@ -90,3 +131,34 @@ def test_config_round_trip_and_unknown_keys():
     assert again == config
     with pytest.raises(ConfigError, match="config: still: unknown setting 'acel_threshold'; StillConfig accepts: "):
         MapConfig.from_dict({"still": {"acel_threshold": 0.1}})
+
+
+# realism="real" (clock offsets, IMU bias random walk, a cart that vibrates while standing, people, glass): still
+# 2.2 s from the start and 2.2 s after a 2.5-2.8 s drive at 0.5 m/s, then moving again
+REAL_TWIN = SimConfig(
+    scene=SceneConfig("indoor_lab", seed=4), duration_s=9.0, seed=4, sensors=("OS0", "Avia"), resolution="512x10",
+    ouster_images=False, realism="real",
+    motion=MotionConfig(initial_still_s=2.2, stop_every_s=2.0, stop_duration_s=(2.2, 2.2), ramp_s=1.0, speed_mps=0.5),
+)  # fmt: skip
+
+
+def test_still_intervals_of_a_realistic_twin(twin_factory):
+    twin = twin_factory(REAL_TWIN)
+    config = MapConfig()
+    with open_bag(twin.bag) as bag:
+        manifest = bag.manifest
+        spin = manifest.sensor(config.spinning).name
+        extrinsic = bag_extrinsics(twin.bag, manifest, None).matrix(manifest, spin)
+        odometry = run_odometry(bag.frames([spin]), extrinsic, config.odometry, None, total=bag.count(spin))
+        imu = read_imu(bag, config.imu)
+    truth = sim_still_intervals(twin.bag)
+    assert [round(b - a, 2) for a, b in truth] == [2.2, 2.2]
+    periods = detect_still(imu, odometry, config.still)
+    cover = still_interval_coverage(truth, periods)
+    assert cover["found"] == 2, cover  # each at >= 90 % of its length
+    table = np.loadtxt(twin.trajectory)
+    for p in periods:
+        # never into the motion: at most the ramp's first 0.25 s (the IMU window), where the cart has moved < 1 mm
+        assert any(a - 0.01 <= p.start and p.stop <= b + 0.25 for a, b in truth), (p, truth)
+        inside = table[(table[:, 0] >= p.start) & (table[:, 0] <= p.stop), 1:4]
+        assert np.linalg.norm(inside - inside[0], axis=1).max() < 0.003

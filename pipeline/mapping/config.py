@@ -40,19 +40,35 @@ class OdometryConfig:
 
 @dataclass
 class StillConfig:
-    """When the platform is still: IMU quiet and odometry not moving, for long enough.
+    """When the platform is still: IMU quiet and odometry not gliding, for long enough.
 
-    The paper thresholds the Avia IMU acceleration at 0.01 m/s^2; a real BMI088 has a noise floor above
-    that per sample, so the test is on the acceleration smoothed over `smooth_s` and its spread over a
-    window of `window_s` around each sample."""
+    The paper thresholds the Avia IMU acceleration at 0.01 m/s^2 on all axes. A BMI088's white noise is about
+    0.02 m/s^2 per sample at 200 Hz, so no single sample passes that; here the acceleration is smoothed over
+    `smooth_s` and its spread over a window of `window_s` around each sample is tested, against the larger of
+    `accel_threshold` and `noise_factor` sigmas of the smoothed noise estimated from the recording itself (a
+    noisier IMU raises its own floor instead of losing every still period). A standing pushed cart sways
+    sub-millimetre at 0.3-0.8 Hz (about 5e-3 m/s^2), well under either; a rolling one vibrates at 0.2-1.7 m/s^2."""
 
-    gyro_threshold: float = 0.03  # rad/s, max |w| (smoothed) over the window; MEMS biases reach 0.01
+    gyro_threshold: float = 0.03  # rad/s, max |w - bias| (smoothed) over the window
+    # rad/s, max deviation of the smoothed rate from its window mean: rolling wheels shake the rate, standing
+    # does not (an ICM-20948/BMI088's 0.002 rad/s noise is 6e-4 smoothed over 10 samples)
+    gyro_deviation_threshold: float = 0.01
+    max_gyro_bias: float = 0.02  # rad/s, the largest bias taken off (MEMS turn-on biases reach ~0.01)
     accel_threshold: float = 0.04  # m/s^2, max deviation of smoothed acceleration from the window mean
-    # m/s, odometry speed over velocity_span_s from median-filtered positions: a still platform's scan-matching
-    # jitter stays under 0.2 m/s by that measure on corridor twins, a moving cart's 5th percentile is 0.55 m/s
+    # a threshold is at least this many sigmas of the smoothed white noise: the window maximum of 3 axes of
+    # Gaussian noise stays under 4 sigma
+    noise_factor: float = 5.0
+    noise_window_s: float = 0.5  # the white noise is the RMS of sample differences over such windows ...
+    noise_quantile: float = 0.1  # ... at this quantile (the quietest windows: motion only adds to it)
+    # m/s: the odometry vetoes where its positions (median of velocity_median_frames frames) over velocity_span_s
+    # fit a line of this speed whose displacement exceeds glide_fit_ratio times the fit's RMS residual. A still
+    # platform's scan-matching jitter stays under 0.2 m/s on corridor twins, a moving cart's 5th percentile is
+    # 0.55 m/s; an odometry oscillating about a standing platform (deskewed KISS-ICP on the 15 s realistic indoor
+    # twin, seed 301: +-1 m in z at 1.4 m/s while the IMU saw nothing) is no line and does not veto.
     velocity_threshold: float = 0.3
     velocity_span_s: float = 1.0
     velocity_median_frames: int = 5
+    glide_fit_ratio: float = 4.0
     smooth_s: float = 0.05
     # 0.25 s: the max-filter over this window ends a period ~0.13 s before the IMU sees motion; 0.3 s and a 0.1 s
     # margin found only 87 % of a 2.5 s still interval of the indoor twin (0.25 s: 94 %), while the slow start of
