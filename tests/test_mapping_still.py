@@ -101,6 +101,14 @@ def test_an_odometry_oscillating_about_a_still_platform_does_not_veto():
     assert len(periods) == 1 and periods[0].duration > 5.5
 
 
+def test_a_slow_glide_in_jittery_odometry_still_vetoes():
+    imu = imu_of([], 9.0)  # blind to the glide
+    motion = [(3.0, 6.0, np.array([1.2, 0.0, 0.0]), 0.0)]  # 0.4 m/s on average, 0.63 m/s at its peak
+    odo = truth_odometry(motion, 9.0, jitter=0.03)
+    periods = detect_still(imu, odo, StillConfig())
+    assert len(periods) == 2 and periods[0].stop < 3.6 and periods[1].start > 5.4
+
+
 def test_scan_matching_jitter_of_a_still_platform_does_not_veto():
     imu = imu_of([], 6.0)
     odo = truth_odometry([], 6.0, jitter=0.03)  # a corridor's along-track odometry noise while standing
