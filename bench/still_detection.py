@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lidarbench.pipeline.bags.frames import ImuSeries
 from lidarbench.pipeline.bags.reader import open_bag
 from lidarbench.pipeline.mapping.config import MapConfig, StillConfig
 from lidarbench.pipeline.mapping.odometry import Odometry, run_odometry
@@ -56,18 +57,27 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
-def _twin(scene: str, seed: int, preset: str, args: argparse.Namespace) -> Path:
+def _twin(scene: str, seed: int, preset: str, args: argparse.Namespace, map_config: MapConfig) -> Path:
+    """The run's bag path; once scored, only the IMU, odometry and truth files stay (a 15 s 1024x10 bag is ~1 GB,
+    60 runs would fill the shared disk), so a run is simulated again only when they are missing."""
     config = SimConfig(scene=SceneConfig(name=scene, seed=seed), seed=seed, duration_s=args.duration,  # type: ignore[arg-type]
                        sensors=("OS0", "Avia"), resolution=args.resolution, ouster_images=False,
                        realism=preset)  # type: ignore[arg-type]
     out = args.out / f"{scene}_{seed}_{preset}_{args.resolution}_{args.duration:g}s"
+    kept = sorted(out.glob("*.sim.json"))
+    if kept and (out / "imu.npz").exists() and (args.imu_only or _odometry_path(out, map_config).exists()):
+        return out / kept[0].name.replace(".sim.json", ".bag")
     return (cached(config, out) or simulate(config, out)).bag
+
+
+def _odometry_path(run_dir: Path, config: MapConfig) -> Path:
+    key = hashlib.sha1(json.dumps(config.odometry.__dict__, sort_keys=True, default=str).encode()).hexdigest()[:10]
+    return run_dir / f"odometry_{key}.npz"
 
 
 def _odometry(bag: Path, config: MapConfig) -> Odometry:
     """The OS0 odometry of the bag, computed once per odometry setting (it is the slow part, and not ours)."""
-    key = hashlib.sha1(json.dumps(config.odometry.__dict__, sort_keys=True, default=str).encode()).hexdigest()[:10]
-    path = bag.parent / f"odometry_{key}.npz"
+    path = _odometry_path(bag.parent, config)
     if path.exists():
         data = np.load(path)
         return Odometry(data["stamps"], data["poses"])
@@ -102,9 +112,20 @@ def _false_still(periods: list[StillPeriod], truth: list[tuple[float, float]]) -
     return total
 
 
-def score(run: str, bag: Path, still: StillConfig, map_config: MapConfig, imu_only: bool) -> RunScore:
+def _imu(bag: Path, config: MapConfig) -> ImuSeries:
+    path = bag.parent / "imu.npz"
+    if path.exists():
+        data = np.load(path)
+        return ImuSeries(data["stamps"], data["angular_velocity"], data["linear_acceleration"])
     with open_bag(bag) as b:
-        imu = read_imu(b, map_config.imu)
+        imu = read_imu(b, config.imu)
+    np.savez(path, stamps=imu.stamps, angular_velocity=imu.angular_velocity,
+             linear_acceleration=imu.linear_acceleration)
+    return imu
+
+
+def score(run: str, bag: Path, still: StillConfig, map_config: MapConfig, imu_only: bool) -> RunScore:
+    imu = _imu(bag, map_config)
     odometry = None if imu_only else _odometry(bag, map_config)
     periods = detect_still(imu, odometry, still)
     truth = sim_still_intervals(bag) or []
@@ -140,6 +161,7 @@ def main() -> None:
     parser.add_argument("--imu-only", action="store_true", help="no odometry veto (no OS0 odometry needed)")
     parser.add_argument("--config", type=Path, help="JSON of StillConfig settings to use instead of the defaults")
     parser.add_argument("--odometry", default="", help="odometry overrides, KEY=VALUE,... (values as JSON)")
+    parser.add_argument("--keep-bags", action="store_true", help="keep each run's bag and mesh (~1 GB per run)")
     parser.add_argument("--out", type=Path, default=Path("bench/out/still_detection"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -155,8 +177,11 @@ def main() -> None:
         for scene in args.scenes.split(","):
             for seed in _seeds(args.seeds):
                 start = time.perf_counter()
-                bag = _twin(scene, seed, preset, args)
+                bag = _twin(scene, seed, preset, args, map_config)
                 rows.append(score(f"{scene}/{seed}/{preset}", bag, still, map_config, args.imu_only))
+                if not args.keep_bags:
+                    for big in (bag, *bag.parent.glob("*.scene.ply")):
+                        big.unlink(missing_ok=True)
                 print(json.dumps(rows[-1].__dict__), f"({time.perf_counter() - start:.0f} s)", flush=True)
     _print(rows)
 
