@@ -88,6 +88,12 @@ class SyntheticScene:
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(self.mesh))
 
+    def cast(self, rays: np.ndarray) -> np.ndarray:
+        """Distance along each ray (N, 6: origin, unit direction) to the first hit, inf on a miss."""
+        import open3d as o3d
+
+        return self._scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy().astype(np.float64)
+
     def scan(
         self,
         pose: np.ndarray,

@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from lidarbench.pipeline.mapping.groundtruth import GroundTruthConfig
     from lidarbench.pipeline.mapping.result import MapResult
     from lidarbench.pipeline.ndt.config import NdtConfig
+    from lidarbench.pipeline.ndt.gyro import GyroRotations
     from lidarbench.pipeline.ndt.sequence import LocalizationResult
     from lidarbench.pipeline.trajectory import Trajectory
 
@@ -61,8 +62,9 @@ def plan_chunks(record_times: np.ndarray, pose_at: Callable[[float], np.ndarray]
 
 
 def localize_chunk(bag_path: str, sensor: str, points: np.ndarray, config: NdtConfig,
-                   chunk: Chunk) -> LocalizationResult:
-    """The NDT of one chunk's scans (a Dask task; the map points arrive scattered once per worker)."""
+                   chunk: Chunk, gyro: GyroRotations | None = None) -> LocalizationResult:
+    """The NDT of one chunk's scans (a Dask task; the map points arrive scattered once per worker); `gyro`: the
+    deskew's rotation source (pipeline.mapping.groundtruth.deskew_gyro)."""
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.ndt import NdtMap, localize_sequence
 
@@ -70,7 +72,7 @@ def localize_chunk(bag_path: str, sensor: str, points: np.ndarray, config: NdtCo
     with open_bag(bag_path) as bag:
         frames = bag.frames(sensors=[sensor], roles=("points",), start=chunk.start, stop=chunk.stop)
         scans = ((f.stamp, f.xyz(), f.points["time"].ravel()) if f.has_time else (f.stamp, f.xyz()) for f in frames)
-        return localize_sequence(ndt_map, scans, chunk.initial, config)
+        return localize_sequence(ndt_map, scans, chunk.initial, config, gyro=gyro)
 
 
 def join(chunks: list[Chunk], results: list[LocalizationResult]) -> LocalizationResult:
@@ -105,19 +107,23 @@ class ChunkedLocalizer:
                  progress: Progress) -> tuple[Trajectory, LocalizationResult]:
         from lidarbench.pipeline.bags.reader import open_bag
         from lidarbench.pipeline.geometry import invert
-        from lidarbench.pipeline.mapping.groundtruth import localize_scans
+        from lidarbench.pipeline.mapping.groundtruth import deskew_gyro, localize_scans
         from lidarbench.pipeline.mapping.write import poses_trajectory
 
         spin = next(iter(result.extrinsics))
         with open_bag(bag) as b:
             record_times = b.stamps(spin)
+            if not self.chunk_scans or len(record_times) <= self.chunk_scans:
+                gyro = None
+            else:
+                gyro = deskew_gyro(b, result, config.deskew, progress)
         if not self.chunk_scans or len(record_times) <= self.chunk_scans:
             self.chunks = 1
             return localize_scans(bag, result, config, progress)  # type: ignore[no-any-return]
         extrinsic = result.extrinsics[spin]
         chunks = plan_chunks(record_times, result.odometry.interpolate, extrinsic, self.chunk_scans)
         self.chunks = len(chunks)
-        parts = _run_chunks(str(bag), spin, result.points, config.ndt, chunks, self.scheduler, progress)
+        parts = _run_chunks(str(bag), spin, result.points, config.ndt, chunks, self.scheduler, progress, gyro)
         loc = join(chunks, parts)
         return poses_trajectory(loc.stamps, loc.poses @ invert(extrinsic), "ndt"), loc
 
@@ -134,7 +140,8 @@ def sequence_ground_truth(bag_path: str, out_dir: str, config: GroundTruthConfig
 
 
 def _run_chunks(bag: str, spin: str, points: np.ndarray, ndt: NdtConfig, chunks: list[Chunk],
-                scheduler: str | None, progress: Progress) -> list[LocalizationResult]:
+                scheduler: str | None, progress: Progress,
+                gyro: GyroRotations | None = None) -> list[LocalizationResult]:  # fmt: skip
     """The chunks as tasks of the cluster (on a worker, this task secedes while it waits), in plan order; the
     progress advances a chunk at a time (and a cancel stops waiting: the futures are released with the client)."""
     from distributed import Client, as_completed, get_worker, worker_client
@@ -148,12 +155,13 @@ def _run_chunks(bag: str, spin: str, points: np.ndarray, ndt: NdtConfig, chunks:
         out = []
         for c in chunks:
             progress.update("ndt", c.index / len(chunks), f"chunk {c.index + 1} of {len(chunks)} here")
-            out.append(localize_chunk(bag, spin, points, ndt, c))
+            out.append(localize_chunk(bag, spin, points, ndt, c, gyro))
         return out
     with cluster as client:
         progress.update("ndt", 0.0, f"{len(chunks)} chunks sent to the cluster")
         shared = client.scatter(points, broadcast=True)
-        futures = {client.submit(localize_chunk, bag, spin, shared, ndt, c, pure=False): c.index for c in chunks}
+        futures = {client.submit(localize_chunk, bag, spin, shared, ndt, c, gyro, pure=False): c.index
+                   for c in chunks}
         results: dict[int, LocalizationResult] = {}
         for future in as_completed(list(futures), loop=client.loop):  # a client that is not the default one
             results[futures[future]] = future.result()

@@ -19,6 +19,7 @@ from lidarbench.pipeline.mapping.result import GroundTruthResult, MapResult
 from lidarbench.pipeline.mapping.timing import StageClock
 from lidarbench.pipeline.mapping.write import poses_trajectory
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
+from lidarbench.pipeline.ndt.gyro import GyroRotations
 from lidarbench.pipeline.progress import Progress, silent
 from lidarbench.pipeline.trajectory import Trajectory, write_tum
 
@@ -35,10 +36,24 @@ def _ground_truth_ndt() -> NdtConfig:
 
 
 @dataclass
+class DeskewConfig:
+    """Where the NDT stage's deskew takes each scan's rotation within its sweep from. With `imu` (a sensor key
+    or name with an IMU stream; its frame is its lidar's), the gyro: its rate integrated over the sweep, its bias
+    the mean rate over the still periods; the velocity still comes from the poses. Empty: constant-velocity
+    deskew from the poses alone. The paper's Livox IMU, because the twin's hand-pushed cart sways at 1-3 Hz and
+    a rate taken from the poses lags and feeds NDT's errors back (hall/301 realistic, 15 s, the NDT stage on the
+    same map: 14.3 mm / 0.169 deg from the poses; 0.79 mm / 0.019 deg with the Avia gyro, 0.69 mm / 0.040 deg
+    with the OS0's ICM-20948; 0.63 mm / 0.039 deg deskewed with the exact truth)."""
+
+    imu: str = "Avia"
+
+
+@dataclass
 class GroundTruthConfig:
     map: MapConfig = field(default_factory=MapConfig)
     ndt: NdtConfig = field(default_factory=_ground_truth_ndt)
     refine: RefineConfig = field(default_factory=RefineConfig)
+    deskew: DeskewConfig = field(default_factory=DeskewConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return config_dict(self)
@@ -49,9 +64,9 @@ class GroundTruthConfig:
 
     @classmethod
     def load(cls, path: Path, overrides: Mapping[str, Any] | None = None) -> GroundTruthConfig:
-        """A JSON file with "map", "ndt" and/or "refine" sections, or a bare MapConfig object."""
+        """A JSON file with "map", "ndt", "refine" and/or "deskew" sections, or a bare MapConfig object."""
         data = read_json(Path(path))
-        if isinstance(data, dict) and not set(data) <= {"map", "ndt", "refine"}:
+        if isinstance(data, dict) and not set(data) <= {"map", "ndt", "refine", "deskew"}:
             data = {"map": data}
         return load_config(cls, data, overrides, where=str(path))
 
@@ -74,9 +89,35 @@ def localize_scans(
     ndt_map = NdtMap.build(result.points, ndt_config)
     initial = result.odometry.poses[0] @ extrinsic
     with open_bag(bag_path) as bag:
-        loc = localize_sequence(ndt_map, bag_scans(bag, spin), initial, ndt_config, progress, total=bag.count(spin))
+        gyro = deskew_gyro(bag, result, config.deskew, progress)
+        loc = localize_sequence(ndt_map, bag_scans(bag, spin), initial, ndt_config, progress, total=bag.count(spin),
+                                gyro=gyro)  # fmt: skip
     base = loc.poses @ invert(extrinsic)
     return poses_trajectory(loc.stamps, base, "ndt"), loc
+
+
+def deskew_gyro(bag: Any, result: MapResult, config: DeskewConfig, progress: Progress) -> GyroRotations | None:
+    """The spinning lidar's rotation within its sweeps from `config.imu`'s gyro (None when it is off, or the bag
+    has no such stream: then the poses' constant velocity, with a warning)."""
+    from lidarbench.pipeline.bags.imu import ImuError
+    from lidarbench.pipeline.mapping.sources import bag_extrinsics, read_imu
+
+    if not config.imu:
+        return None
+    try:
+        imu = read_imu(bag, config.imu)
+    except ImuError as exc:
+        progress.update("ndt", 0.0, f"warning: {exc}; the NDT deskew takes the rotation from the poses")
+        return None
+    spin = next(iter(result.extrinsics))
+    manifest = bag.manifest
+    name = manifest.sensor(config.imu).name
+    imu_lidar = result.extrinsics.get(name)  # the map's extrinsics when it used that lidar
+    if imu_lidar is None:
+        imu_lidar = bag_extrinsics(bag.path, manifest, None).matrix(manifest, name)
+    to_spin = invert(result.extrinsics[spin]) @ imu_lidar
+    still = [(p.start, p.stop) for p in result.periods]
+    return GyroRotations.from_imu(imu.stamps, imu.angular_velocity, to_spin[:3, :3], still)
 
 
 def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConfig,

@@ -323,17 +323,39 @@ def deskew(points: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.ndarr
     out = np.empty((n, 3))
     for i in prange(n):
         t = times[i]
-        ax, ay, az = twist[3] * t, twist[4] * t, twist[5] * t
-        theta = np.sqrt(ax * ax + ay * ay + az * az)
-        x0, x1, x2 = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
-        if theta > 1e-12:
-            kx, ky, kz = ax / theta, ay / theta, az / theta
-            c, s = np.cos(theta), np.sin(theta)
-            dot = kx * x0 + ky * x1 + kz * x2
-            cx, cy, cz = ky * x2 - kz * x1, kz * x0 - kx * x2, kx * x1 - ky * x0
-            x0, x1, x2 = (x0 * c + cx * s + kx * dot * (1 - c), x1 * c + cy * s + ky * dot * (1 - c),
-                          x2 * c + cz * s + kz * dot * (1 - c))
-        out[i, 0] = x0 + twist[0] * t
-        out[i, 1] = x1 + twist[1] * t
-        out[i, 2] = x2 + twist[2] * t
+        _deskew_one(points, out, i, twist[3] * t, twist[4] * t, twist[5] * t, twist[0] * t, twist[1] * t,
+                    twist[2] * t)
     return out
+
+
+@njit(cache=True, parallel=True)
+def deskew_rotations(points: np.ndarray, times: np.ndarray, rotvecs: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """As deskew, with each point's own rotation (N, 3) rotation vectors, e.g. integrated from a gyro, and a
+    constant velocity: x' = exp([r_i]) x + v t."""
+    n = points.shape[0]
+    out = np.empty((n, 3))
+    for i in prange(n):
+        t = times[i]
+        _deskew_one(points, out, i, rotvecs[i, 0], rotvecs[i, 1], rotvecs[i, 2], velocity[0] * t, velocity[1] * t,
+                    velocity[2] * t)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _deskew_one(points: np.ndarray, out: np.ndarray, i: int, ax: float, ay: float, az: float, tx: float, ty: float,
+                tz: float) -> None:  # fmt: skip
+    x0, x1, x2 = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
+    if x0 == 0.0 and x1 == 0.0 and x2 == 0.0:  # an organised cloud's "no return": it must stay one
+        out[i, 0], out[i, 1], out[i, 2] = 0.0, 0.0, 0.0
+        return
+    theta = np.sqrt(ax * ax + ay * ay + az * az)
+    if theta > 1e-12:
+        kx, ky, kz = ax / theta, ay / theta, az / theta
+        c, s = np.cos(theta), np.sin(theta)
+        dot = kx * x0 + ky * x1 + kz * x2
+        cx, cy, cz = ky * x2 - kz * x1, kz * x0 - kx * x2, kx * x1 - ky * x0
+        x0, x1, x2 = (x0 * c + cx * s + kx * dot * (1 - c), x1 * c + cy * s + ky * dot * (1 - c),
+                      x2 * c + cz * s + kz * dot * (1 - c))
+    out[i, 0] = x0 + tx
+    out[i, 1] = x1 + ty
+    out[i, 2] = x2 + tz

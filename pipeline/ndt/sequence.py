@@ -13,6 +13,7 @@ import numpy as np
 from lidarbench.pipeline.errors import LocalizationError
 from lidarbench.pipeline.ndt import _kernels
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
+from lidarbench.pipeline.ndt.gyro import GyroRotations
 from lidarbench.pipeline.ndt.registration import NdtResult, preprocess_scan, register
 from lidarbench.pipeline.ndt.voxel_map import NdtMap
 from lidarbench.pipeline.progress import Progress
@@ -196,6 +197,7 @@ def localize_sequence(
     config: NdtConfig | None = None,
     progress: Progress | None = None,
     total: int | None = None,
+    gyro: GyroRotations | None = None,
 ) -> LocalizationResult:
     """Localise scans (stamp, xyz in the sensor frame[, per-point times]) in order, the first from
     `initial` (4x4), each next one from the constant-velocity prediction; with per-point times and
@@ -203,7 +205,9 @@ def localize_sequence(
     A poor match (fitness below config.min_fitness, no convergence, or further from the prediction than max_*_jump) is
     re-tried when config.retry_poor, then flagged in `poor`/`warnings`; it reports the prediction
     (config.poor_pose == "prediction") or the match, and never updates the motion model.
-    `total` (the number of scans, when `scans` has no len) scales the progress."""
+    `total` (the number of scans, when `scans` has no len) scales the progress. With `gyro` (the lidar's rotation
+    from a gyro, stamps on the scans' clock), each point's rotation comes from it and only the velocity from the
+    poses."""
     config = config or NdtConfig()
     total = total if total is not None else (len(scans) if isinstance(scans, Sequence) else None)
     model: _MotionModel | None = None
@@ -212,16 +216,18 @@ def localize_sequence(
         _report(progress, index, total, rows)
         start = time.perf_counter()
         stamp, xyz, times = _unpack(item)
-        moving = config.deskew and times is not None and model is not None and model.twist.any()
-        points = preprocess_scan(deskew_points(xyz, times, model.twist) if moving else xyz, config)
+        twist = model.twist if model is not None else np.zeros(6)
+        moving = config.deskew and times is not None and (gyro is not None or bool(twist.any()))
+        points = preprocess_scan(_deskewed(xyz, times, stamp, twist, gyro) if moving else xyz, config)
         prediction = model.predict(stamp) if model else np.asarray(initial, dtype=np.float64)
         fallback = model.pose if model is not None and model.twist.any() else None
         res, reason, retried = _first_match(ndt_map, points, prediction, fallback, prediction if model else None,
                                             config)
-        deskews = config.deskew_passes - 1 if moving else 0
+        deskews = config.deskew_passes - 1 if moving and model is not None else 0
         for k in range(0 if reason else max(deskews, int(config.coarse_stride > 1))):
             if k < deskews:  # the motion over this sweep is better told by this match than by the previous two
-                points = preprocess_scan(deskew_points(xyz, times, model.twist_to(res.transform, stamp)), config)
+                twist = model.twist_to(res.transform, stamp)  # type: ignore[union-attr]
+                points = preprocess_scan(_deskewed(xyz, times, stamp, twist, gyro), config)
             again = register(ndt_map, points, res.transform, config, preprocessed=True)
             if not judge(again, prediction, config):
                 res = again
@@ -278,6 +284,18 @@ def deskew_points(xyz: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.n
     Rotation 18 ms)."""
     pts = np.ascontiguousarray(np.asarray(xyz)[:, :3], dtype=np.float64)
     return _kernels.deskew(pts, np.ascontiguousarray(times, dtype=np.float64).ravel(), twist)
+
+
+def _deskewed(xyz: np.ndarray, times: np.ndarray, stamp: float, twist: np.ndarray,
+              gyro: GyroRotations | None) -> np.ndarray:  # fmt: skip
+    """The scan in the sensor frame at `stamp`: rotation from the gyro where it covers the sweep, else from
+    `twist`; translation from `twist`."""
+    times = np.ascontiguousarray(times, dtype=np.float64).ravel()
+    if gyro is None or not len(times) or not gyro.covers(stamp + float(times.min()), stamp + float(times.max())):
+        return deskew_points(xyz, times, twist)
+    pts = np.ascontiguousarray(np.asarray(xyz)[:, :3], dtype=np.float64)
+    velocity = np.ascontiguousarray(twist[:3], dtype=np.float64)
+    return _kernels.deskew_rotations(pts, times, gyro.rotvecs(stamp, times), velocity)
 
 
 def _unpack(item: Scan) -> tuple[float, np.ndarray, np.ndarray | None]:
