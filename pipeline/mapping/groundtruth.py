@@ -99,6 +99,13 @@ def localize_scans(
 def deskew_gyro(bag: Any, result: MapResult, config: DeskewConfig, progress: Progress) -> GyroRotations | None:
     """The spinning lidar's rotation within its sweeps from `config.imu`'s gyro (None when it is off, or the bag
     has no such stream: then the poses' constant velocity, with a warning)."""
+    spin = next(iter(result.extrinsics))
+    return gyro_for(bag, result.extrinsics, spin, [(p.start, p.stop) for p in result.periods], config, progress)
+
+
+def gyro_for(bag: Any, extrinsics: Mapping[str, np.ndarray], spin: str, still: list[tuple[float, float]],
+             config: DeskewConfig, progress: Progress) -> GyroRotations | None:  # fmt: skip
+    """deskew_gyro from its parts: sensor name -> sensor->base_link, the spinning lidar, the still periods."""
     from lidarbench.pipeline.bags.imu import ImuError
     from lidarbench.pipeline.mapping.sources import bag_extrinsics, read_imu
 
@@ -109,14 +116,12 @@ def deskew_gyro(bag: Any, result: MapResult, config: DeskewConfig, progress: Pro
     except ImuError as exc:
         progress.update("ndt", 0.0, f"warning: {exc}; the NDT deskew takes the rotation from the poses")
         return None
-    spin = next(iter(result.extrinsics))
     manifest = bag.manifest
     name = manifest.sensor(config.imu).name
-    imu_lidar = result.extrinsics.get(name)  # the map's extrinsics when it used that lidar
+    imu_lidar = extrinsics.get(name)  # the map's extrinsics when it used that lidar
     if imu_lidar is None:
         imu_lidar = bag_extrinsics(bag.path, manifest, None).matrix(manifest, name)
-    to_spin = invert(result.extrinsics[spin]) @ imu_lidar
-    still = [(p.start, p.stop) for p in result.periods]
+    to_spin = invert(extrinsics[spin]) @ imu_lidar
     return GyroRotations.from_imu(imu.stamps, imu.angular_velocity, to_spin[:3, :3], still)
 
 
