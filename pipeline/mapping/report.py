@@ -67,12 +67,16 @@ def twin_truth_paths(bag_path: Path) -> tuple[Path, Path] | None:
     return (tum, mesh) if tum.exists() and mesh.exists() else None
 
 
-def compare(ref: Trajectory, est: Trajectory) -> tuple[dict[str, Any], Any]:
-    """APE of `est` against `ref` after an SE(3) fit (positions interpolated in time): translation
-    RMSE/max/mean (m), z difference, and rotation RMSE/max (deg) when both have orientations."""
+def compare(ref: Trajectory, est: Trajectory, to_ref: np.ndarray | None = None) -> tuple[dict[str, Any], Any]:
+    """APE of `est` against `ref` (positions interpolated in time) after an SE(3) fit, or carried by the given
+    `to_ref` (4x4, est frame -> ref frame) without a fit: translation RMSE/max/mean (m), z difference, and
+    rotation RMSE/max (deg) when both have orientations."""
     from lidarbench.pipeline.evaluation import ApeConfig, evaluate_ape
 
-    trans = evaluate_ape(ref, est, ApeConfig(interpolate=True, max_diff=0.02))
+    align = "se3"
+    if to_ref is not None:
+        est, align = transformed(est, to_ref), "none"
+    trans = evaluate_ape(ref, est, ApeConfig(interpolate=True, max_diff=0.02, align=align))
     dz = trans.est_positions[:, 2] - trans.ref_positions[:, 2]
     out: dict[str, Any] = {
         "matched": trans.matched,
@@ -84,7 +88,7 @@ def compare(ref: Trajectory, est: Trajectory) -> tuple[dict[str, Any], Any]:
         "z_rmse_m": float(np.sqrt(np.mean(dz**2))),
     }
     if ref.has_orientation and est.has_orientation:
-        rot = evaluate_ape(ref, est, ApeConfig(interpolate=True, max_diff=0.02, pose_relation="rot"))
+        rot = evaluate_ape(ref, est, ApeConfig(interpolate=True, max_diff=0.02, pose_relation="rot", align=align))
         out.update(rotation_rmse_deg=rot.stats["rmse"], rotation_max_deg=rot.stats["max"])
     return out, trans
 
@@ -109,20 +113,32 @@ def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path)
 
 
 def map_to_world(truth: Trajectory, est: Trajectory) -> np.ndarray:
-    """World <- map from whole poses: the mean over time of truth_i @ inv(est_i). Unlike a position-only
-    (Umeyama) fit it stays defined on a straight path, where rotation about the path is free."""
+    """World <- map from whole poses: the mean over time of truth_i @ inv(est_i), the truth interpolated to the
+    estimate's stamps (the nearest of a 200 Hz truth is up to 2.5 ms off, 2 mm at a cart's 0.8 m/s). Unlike a
+    position-only (Umeyama) fit it stays defined on a straight path, where rotation about the path is free."""
     from lidarbench.pipeline.geometry import pose_matrices
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import Rotation, Slerp
 
-    i = np.clip(np.searchsorted(truth.stamps, est.stamps), 1, len(truth) - 1)
-    i = np.where(np.abs(truth.stamps[i - 1] - est.stamps) < np.abs(truth.stamps[i] - est.stamps), i - 1, i)
-    each = pose_matrices(truth.positions[i], truth.quaternions[i]) @ np.linalg.inv(
-        pose_matrices(est.positions, est.quaternions)
-    )
+    t = np.clip(est.stamps, truth.stamps[0], truth.stamps[-1])
+    rot = Slerp(truth.stamps, Rotation.from_quat(truth.quaternions))(t)
+    pos = np.stack([np.interp(t, truth.stamps, truth.positions[:, k]) for k in range(3)], axis=1)
+    each = pose_matrices(pos, rot.as_quat()) @ np.linalg.inv(pose_matrices(est.positions, est.quaternions))
     m = np.eye(4)
     m[:3, :3] = Rotation.from_matrix(each[:, :3, :3]).mean().as_matrix()
-    m[:3, 3] = each[:, :3, 3].mean(axis=0)
+    # the translation that goes with that rotation: the mean of truth_i - R est_i
+    m[:3, 3] = (pos - est.positions @ m[:3, :3].T).mean(axis=0)
     return m
+
+
+def transformed(traj: Trajectory, m: np.ndarray) -> Trajectory:
+    """`traj` carried by the rigid transform `m` (4x4)."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_matrix(m[:3, :3])
+    return replace(traj, positions=traj.positions @ m[:3, :3].T + m[:3, 3],
+                   quaternions=(rot * Rotation.from_quat(traj.quaternions)).as_quat(), rotations=None)
 
 
 def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -163,17 +179,23 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         from lidarbench.pipeline.trajectory import read_trajectory
 
         truth = read_trajectory(truth_paths[0], "tum").trajectory
+        # one world <- map transform for the trajectory and the map, from whole poses: a position-only SE(3)
+        # fit leaves the rotation about a straight path free and fits it to mm noise (short indoor twin, gyro
+        # deskew: 1.2 mm, 0.255 deg that way against 0.007 deg from whole poses), the evo-style figures stay
+        # beside it as "se3_aligned"
+        to_world = map_to_world(truth, traj)
         try:
-            report["truth"], ape = compare(truth, traj)
+            report["truth"], ape = compare(truth, traj, to_world)
+            report["truth"]["alignment"] = "map_to_world (whole poses)"
+            report["truth"]["se3_aligned"] = compare(truth, traj)[0]
             series["truth"] = ("truth", ape)
         except EvaluationError as exc:
             report["truth"] = {"error": str(exc)}
         if gt.ndt_trajectory is not None:
             try:
-                report["truth"]["ndt_only"] = compare(truth, gt.ndt_trajectory)[0]
+                report["truth"]["ndt_only"] = compare(truth, gt.ndt_trajectory, to_world)[0]
             except EvaluationError as exc:
                 report["truth"]["ndt_only"] = {"error": str(exc)}
-        to_world = map_to_world(truth, traj)
         report["truth"]["map_to_world"] = to_world.tolist()
         report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1])
         start = time.perf_counter()
