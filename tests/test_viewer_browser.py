@@ -18,7 +18,7 @@ from lidarbench.pipeline.twin import SceneConfig, SimConfig
 from lidarbench.web.viewer.app import ViewerApp
 from lidarbench.web.viewer.data import ViewerSettings
 from lidarbench.web.viewer.links import viewer_link
-from viewer_support import open_tab, until
+from viewer_support import open_tab, until, write_camera_bag
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 SEQ = "Twin01"
@@ -51,27 +51,6 @@ def _write_map(seq_dir: Path, truth: Trajectory) -> Path:
     shifted = Trajectory(truth.stamps, truth.positions + np.array([4.0e5, 6.6e6, 30.0]), truth.quaternions)
     (seq_dir / "groundtruth.tum").write_text(format_trajectory(shifted, "tum"))
     return path
-
-
-def _write_camera_bag(seq_dir: Path) -> None:
-    """A short bag with the cameras the twin does not simulate: L515 colour, T265 fisheye, plus
-    one VLP-16 cloud stream so there is something to play."""
-    from lidarbench.pipeline.bags.layouts import VELODYNE_DTYPE
-    from lidarbench.pipeline.bags.writer import BagWriter
-
-    seq_dir.mkdir(parents=True)
-    rng = np.random.default_rng(5)
-    with BagWriter(seq_dir / "cams.bag") as bag:
-        for i in range(10):
-            t = 1_700_000_000.0 + i * 0.1
-            cloud = np.zeros(2000, VELODYNE_DTYPE)
-            cloud["x"], cloud["y"], cloud["z"] = rng.uniform(-5, 5, (3, 2000))
-            bag.pointcloud2("Velo", t, cloud)
-            colour = np.zeros((48, 64, 3), np.uint8)
-            colour[:, :, 0] = np.linspace(0, 255, 64, dtype=np.uint8)
-            colour[:, :, 1] = i * 20
-            bag.image("L515", "color_image", t, colour, "rgb8")
-            bag.image("T265", "fisheye1_image", t, rng.integers(0, 255, (80, 80), dtype=np.uint8), "mono8")
 
 
 def _make_db(url: str, gt: Trajectory, sequence: str = SEQ, count: int = 2) -> list[int]:
@@ -108,7 +87,7 @@ def world(tmp_path_factory, place_twin):
     place_twin(SHORT_TWIN, seq_dir)
     truth = read_trajectory(next(seq_dir.glob("*.base_link.tum"))).trajectory
     _write_map(seq_dir, truth)
-    _write_camera_bag(data / "sequences" / "Cams01")
+    write_camera_bag(data / "sequences" / "Cams01")
     other = data / "sequences" / OTHER
     place_twin(OTHER_TWIN, other)
     other_truth = read_trajectory(next(other.glob("*.base_link.tum"))).trajectory
@@ -122,8 +101,6 @@ def world(tmp_path_factory, place_twin):
         yield {"app": app, "browser": browser, "ids": ids[:2], "more_ids": ids[2:], "other_ids": other_ids,
                "data": data}
     app.stop()
-
-
 
 
 def _not_blank(page, path: Path) -> float:

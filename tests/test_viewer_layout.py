@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,32 +16,15 @@ from lidarbench.web.viewer.data import ViewerSettings
 from lidarbench.web.viewer.layout import STORAGE_KEY, Layout
 from lidarbench.web.viewer.links import viewer_link
 from lidarbench.web.viewer.timeline import cursor_percent
-from viewer_support import until
+from viewer_support import until, write_camera_bag
 
 SEQ = "Cams01"
-
-
-def _write_bag(seq_dir: Path) -> None:
-    """A second of VLP-16 clouds and L515 images: enough for Browse's side panel."""
-    from lidarbench.pipeline.bags.layouts import VELODYNE_DTYPE
-    from lidarbench.pipeline.bags.writer import BagWriter
-
-    seq_dir.mkdir(parents=True)
-    rng = np.random.default_rng(5)
-    with BagWriter(seq_dir / "cams.bag") as bag:
-        for i in range(10):
-            t = 1_700_000_000.0 + i * 0.1
-            cloud = np.zeros(2000, VELODYNE_DTYPE)
-            cloud["x"], cloud["y"], cloud["z"] = rng.uniform(-5, 5, (3, 2000))
-            cloud["intensity"] = rng.uniform(0, 100, 2000)
-            bag.pointcloud2("Velo", t, cloud)
-            bag.image("L515", "color_image", t, np.full((48, 64, 3), i * 20, np.uint8), "rgb8")
 
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory, browser):
     data = tmp_path_factory.mktemp("layout") / "data"
-    _write_bag(data / "sequences" / SEQ)
+    write_camera_bag(data / "sequences" / SEQ, fisheye=False)
     app = ViewerApp(ViewerSettings(data_dir=data, port=0))
     yield {"app": app, "browser": browser}
     app.stop()
