@@ -68,6 +68,16 @@ def rows(out: Path) -> list[dict[str, str]]:
         return list(reader)
 
 
+def _running_cell(cluster, run):
+    """The first cell's (worker name, pipeline process) once one runs; fails after 2 minutes."""
+    deadline, found = time.monotonic() + 120, None
+    while found is None and time.monotonic() < deadline and run.poll() is None:
+        found = _cell_child(cluster)
+        time.sleep(0.1)
+    assert found, "no cell started"
+    return found
+
+
 def test_a_bad_config_is_rejected_before_any_task(cluster, data, tmp_path):
     before = transitions(cluster)
     cases = {"sensors: [OS0, OS9]\nsequences: [TwinA]\n" + SWEEP % (0.5, 1.0): ("unknown sensor 'OS9'", "OS0"),
@@ -133,11 +143,7 @@ def test_a_worker_lost_mid_cell_is_retried_and_gives_one_row(cluster, data, tmp_
     config.write_text("sequences: [TwinA]\nsensors: [OS0]\n" + SWEEP % (0.6, 1.2))
     addresses = cluster.worker_addresses()
     run = benchmark(cluster, data, config, tmp_path / "out", wait=False)
-    deadline, found = time.monotonic() + 120, None
-    while found is None and time.monotonic() < deadline and run.poll() is None:
-        found = _cell_child(cluster)
-        time.sleep(0.1)
-    assert found, "no cell started"
+    found = _running_cell(cluster, run)
     victim, pipeline = found
     cluster.kill_worker(victim)
     stdout, stderr = run.communicate(timeout=300)
@@ -155,11 +161,7 @@ def test_ctrl_c_cancels_the_running_cells(cluster, data, tmp_path):
     config = tmp_path / "stop.yaml"
     config.write_text("sequences: [TwinB]\nsensors: [OS0]\n" + SWEEP % (0.7, 1.3))
     run = benchmark(cluster, data, config, tmp_path / "out", wait=False)
-    deadline, found = time.monotonic() + 120, None
-    while found is None and time.monotonic() < deadline and run.poll() is None:
-        found = _cell_child(cluster)
-        time.sleep(0.1)
-    assert found, "no cell started"
+    found = _running_cell(cluster, run)
     run.send_signal(signal.SIGINT)
     _, stderr = run.communicate(timeout=60)
     assert run.returncode == 130 and "rerun the same command" in stderr, stderr
