@@ -28,13 +28,13 @@ from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from lidarbench.pipeline.bags.kinds import BAG_SUFFIXES
 from lidarbench.pipeline.manifest import Manifest
 
 if TYPE_CHECKING:
     from lidarbench.pipeline.calibration.extrinsics import ExtrinsicSet
     from lidarbench.pipeline.trajectory.core import Trajectory
 
-BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 CLOUD_SUFFIXES = (".pcd", ".ply")
 GROUND_TRUTH_PREFIXES = ("groundtruth", "ground_truth", "gt")
 SCANS_FOLDER = "scans"

@@ -206,9 +206,10 @@ def read_sources(args: argparse.Namespace) -> tuple[Source, Source]:
 
 
 def _source(path: str, topic: str | None, fmt: str | None, name: str, flag: str, repair: bool) -> Source:
+    from lidarbench.pipeline.bags.kinds import is_bag
     from lidarbench.pipeline.evaluation import EvaluationError
 
-    if _is_bag(path):
+    if is_bag(path):
         if not topic:
             from lidarbench.pipeline.bags.poses import pose_topics
 
@@ -226,20 +227,6 @@ def _source(path: str, topic: str | None, fmt: str | None, name: str, flag: str,
 
     f = read_trajectory(path, fmt, repair_rotations=repair)
     return Source(path, f.trajectory, f.format, f.time_unit, list(f.findings))
-
-
-def _is_bag(path: str) -> bool:
-    # Decided without importing the bag reader (rosbags) for the usual text files.
-    from pathlib import Path
-
-    p = Path(path)
-    if p.is_dir() or p.suffix in (".bag", ".db3", ".mcap"):
-        return True
-    try:
-        with p.open("rb") as f:
-            return f.read(13) == b"#ROSBAG V2.0\n"
-    except OSError:
-        return False
 
 
 def _extrinsic(sensor: str, kind: str) -> Any:

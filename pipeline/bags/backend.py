@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lidarbench.pipeline.bags.kinds import ROS1_MAGIC
 from lidarbench.pipeline.bags.typestore import Format
 from lidarbench.pipeline.diagnostics import InputError
 from lidarbench.pipeline.errors import BagError
@@ -84,7 +85,7 @@ class Backend:
         is_ros1 = path.is_file() and path.suffix == ".bag"
         if path.is_file() and not is_ros1:
             with path.open("rb") as f:
-                is_ros1 = f.read(13) == b"#ROSBAG V2.0\n"
+                is_ros1 = f.read(len(ROS1_MAGIC)) == ROS1_MAGIC
         if is_ros1:
             return self._open_ros1()
         return self._open_ros2()

@@ -35,7 +35,6 @@ POSE_TYPES = (
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 # rosbags' ROS1 store lacks tf2_msgs; a bag that does not embed the definition still decodes with it
 TF_DEFINITION = "geometry_msgs/TransformStamped[] transforms"
-BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 
 
 class PoseTopicError(BagError):
@@ -47,20 +46,6 @@ class PoseTopic:
     spec: str  # what to pass as --ref-topic / --est-topic
     msgtype: str
     count: int
-
-
-def is_bag(path: str | Path) -> bool:
-    """True for a ROS1 .bag, a ROS2 .db3/.mcap file or a ROS2 bag directory."""
-    p = Path(path)
-    if p.is_dir():
-        return (p / "metadata.yaml").exists()
-    if p.suffix in BAG_SUFFIXES:
-        return True
-    try:
-        with p.open("rb") as f:
-            return f.read(13) == b"#ROSBAG V2.0\n"
-    except OSError:
-        return False
 
 
 class _PoseBag:

@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
+from lidarbench.pipeline.bags.kinds import BAG_SUFFIXES
 from lidarbench.pipeline.errors import BenchmarkError, LidarbenchError
-from lidarbench.pipeline.sequence import BAG_SUFFIXES
 
 TOP_KEYS = ("sequences", "sensors", "pipelines", "retries", "timeout_s", "locality")
 ENTRY_KEYS = ("name", "label", "params", "sweep")

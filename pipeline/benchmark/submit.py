@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lidarbench.pipeline.benchmark.matrix import BAG_SUFFIXES
+from lidarbench.pipeline.bags.kinds import BAG_SUFFIXES
 from lidarbench.pipeline.benchmark.results import row_key
 from lidarbench.pipeline.errors import BenchmarkError
 

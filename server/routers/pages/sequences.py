@@ -7,7 +7,7 @@ from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse, HTMLResponse
-from lidarbench.pipeline.sequence import BAG_SUFFIXES
+from lidarbench.pipeline.bags.kinds import BAG_SUFFIXES
 from lidarbench.server.catalog import hidden_sequences
 from lidarbench.server.deps import CatalogDep, SessionDep, SettingsDep
 from lidarbench.server.page_deps import PageUser
