@@ -9,6 +9,7 @@ half a 0.1 s sweep, which smears their returns no more than a real sweep would."
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from lidarbench.pipeline.twin.meshkit import MeshBuilder
@@ -63,10 +64,51 @@ class SwayingPlant:
 
     def add_to(self, b: MeshBuilder, t: float) -> None:
         a = self.amplitude_rad * np.sin(2 * np.pi * self.frequency_hz * t + self.phase)
-        tilt = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])  # about local y
+        tilt = _tilt(a)
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ tilt
         b.rotated_box(self.base + rot @ np.array([0, 0, self.size[2] / 2]), self.size, self.yaw, LEAF, tilt)
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> SwayingPlant:
+        """The plant of one `Dynamics.describe` entry (a .sim.json written before the phase was recorded gets
+        phase 0: its sway range, all that `nearest_on_plants` uses, is complete without it)."""
+        return cls(np.asarray(record["base"], dtype=np.float64), np.asarray(record["size_m"], dtype=np.float64),
+                   float(record["yaw"]), float(np.radians(record["amplitude_deg"])), float(record["frequency_hz"]),
+                   float(record.get("phase", 0.0)))  # fmt: skip
+
+    @property
+    def reach_m(self) -> float:
+        """Radius about the hinge of a sphere holding the panel at any tilt."""
+        return float(np.linalg.norm([self.size[0] / 2, self.size[1] / 2, self.size[2]]))
+
+    def nearest_in_sway(self, points: np.ndarray, max_error_m: float = 0.001) -> tuple[np.ndarray, np.ndarray]:
+        """(distance, closest surface point) of each of `points` (N, 3) to this panel at the tilt within its sway
+        range (+-amplitude) that brings it closest. The range is sampled finely enough that the distance exceeds
+        the exact minimum by at most `max_error_m`: a point at r from the hinge moves at most r * da when the
+        panel turns by da, so the nearest sample (da <= step / 2) is within r * step / 2 of the optimum."""
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        yaw = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        local = (points - self.base) @ yaw  # panel frame at rest: hinge at the origin, tilt about y
+        # points far beyond the panel's reach are far from it at any tilt: their error, r * step / 2, is the same
+        # small share of their distance, so the step is set by the near ones
+        r = min(float(np.linalg.norm(local, axis=1).max(initial=0.0)), self.reach_m + 0.5)
+        steps = max(2, int(np.ceil(2 * self.amplitude_rad * r / (2 * max_error_m))) + 1)
+        half = self.size / 2
+        centre = np.array([0.0, 0.0, half[2]])
+        best_d = np.full(len(points), np.inf)
+        best_q = np.zeros_like(local)
+        best_a = np.zeros(len(points))
+        for a in np.linspace(-self.amplitude_rad, self.amplitude_rad, steps):
+            q = local @ _tilt(a) - centre  # the point in the frame of the panel tilted by a
+            d = _box_surface_distance(q, half)
+            better = d < best_d
+            best_d[better], best_q[better], best_a[better] = d[better], q[better], a
+        closest = np.empty_like(local)
+        for a in np.unique(best_a):
+            sel = best_a == a
+            closest[sel] = (_box_surface_point(best_q[sel], half) + centre) @ _tilt(a).T
+        return best_d, closest @ yaw.T + self.base
 
 
 @dataclass(frozen=True)
@@ -104,10 +146,68 @@ class Dynamics:
             people.append({"speed_mps": abs(p.speed_mps), "height_m": p.height_m, "width_m": p.width_m,
                            "track_t_x_y_heading": track})  # fmt: skip
         plants = [{"base": pl.base.tolist(), "size_m": pl.size.tolist(), "yaw": pl.yaw,
-                   "amplitude_deg": float(np.degrees(pl.amplitude_rad)), "frequency_hz": pl.frequency_hz}
-                  for pl in self.plants]  # fmt: skip
+                   "amplitude_deg": float(np.degrees(pl.amplitude_rad)), "frequency_hz": pl.frequency_hz,
+                   "phase": pl.phase} for pl in self.plants]  # fmt: skip
         return {"people": people, "swaying_plants": plants,
+                "plant_geometry": "panel of size_m (thickness, width, height) turned by yaw about z, hinged at the "
+                "middle of its bottom edge (base), tilted about its width axis by amplitude_deg * sin(2 pi "
+                "frequency_hz t + phase)",
                 "note": "not in the scene mesh; cast per frame at the frame's middle time"}  # fmt: skip
+
+
+def plants_of_run(sim_json: dict[str, Any]) -> tuple[SwayingPlant, ...]:
+    """The swaying plants a twin run recorded in its .sim.json (none for other scenes or the ideal preset)."""
+    dynamics = sim_json.get("derived", {}).get("realism", {}).get("dynamics") or {}
+    return tuple(SwayingPlant.from_record(r) for r in dynamics.get("swaying_plants", []))
+
+
+def nearest_on_plants(points: np.ndarray, plants: tuple[SwayingPlant, ...], upper: np.ndarray | None = None,
+                      max_error_m: float = 0.001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """(distance, closest point, plant index) of each of `points` (N, 3) to the nearest plant at its nearest
+    pose within its sway range (`SwayingPlant.nearest_in_sway`); inf and -1 where no plant is nearer than
+    `upper` (per point, e.g. its distance to the static mesh), which bounds the work to the points near a plant."""
+    points = np.asarray(points, dtype=np.float64)
+    best = np.full(len(points), np.inf) if upper is None else np.asarray(upper, dtype=np.float64).copy()
+    closest = np.full_like(points, np.nan)
+    index = np.full(len(points), -1, dtype=np.int64)
+    for i, plant in enumerate(plants):
+        # the panel lies within reach_m of its hinge, so no point farther than that plus its bound can be nearer
+        sel = np.flatnonzero(np.linalg.norm(points - plant.base, axis=1) - plant.reach_m < best)
+        if not len(sel):
+            continue
+        d, c = plant.nearest_in_sway(points[sel], max_error_m)
+        nearer = d < best[sel]
+        hit = sel[nearer]
+        best[hit], closest[hit], index[hit] = d[nearer], c[nearer], i
+    best[index < 0] = np.inf
+    return best, closest, index
+
+
+def _tilt(a: float) -> np.ndarray:
+    """Rotation by `a` about the panel's local y axis (its width)."""
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def _box_surface_distance(q: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Unsigned distance of points `q` (box frame, centred) to the surface of the box of half sizes `half`."""
+    excess = np.abs(q) - half
+    outside = np.linalg.norm(np.maximum(excess, 0.0), axis=1)
+    return np.where(outside > 0, outside, -excess.max(axis=1))
+
+
+def _box_surface_point(q: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """The point of the box surface nearest to each of `q` (box frame): clamped when outside, pushed out along
+    the axis of the nearest face when inside."""
+    out = np.clip(q, -half, half)
+    inside = np.all(np.abs(q) < half, axis=1)
+    if inside.any():
+        qi = q[inside]
+        axis = np.argmax(np.abs(qi) - half, axis=1)  # the face with the smallest margin
+        rows = np.arange(len(qi))
+        pushed = qi.copy()
+        pushed[rows, axis] = np.where(qi[rows, axis] >= 0, 1.0, -1.0) * half[axis]
+        out[inside] = pushed
+    return out
 
 
 def build_dynamics(scene: Scene, people: int, speed_mps: float, plants: int, sway_deg: float,
