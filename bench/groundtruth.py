@@ -1,8 +1,9 @@
 """The ground-truth pipeline on twin runs the tests never see: every scene x several seeds, each simulated
 (OS0 + Avia, 1024x10, the realistic preset when the simulator has it) and run through `lidarbench
 groundtruth`. Prints per run and as medians / worst: trajectory and rotation RMSE against the twin's exact
-truth, map mean and p95 distance to the true surface, map completeness, still intervals found, NDT
-poor-match share, stage times and the wall time as a multiple of the recording's duration, with the
+truth, map mean and p95 distance to the true surface (the forest's swaying plants included; beside it the
+static-mesh-only mean of the points not on a plant and the share on plants), map completeness, still intervals
+found, NDT poor-match share, stage times and the wall time as a multiple of the recording's duration, with the
 issue's targets beside them.
 
     .venv/bin/python bench/groundtruth.py [--scenes indoor_lab,corridor] [--seeds 101,102,103]
@@ -58,8 +59,12 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
         "run": f"{scene}/{seed}",
         "trajectory_mm": 1000 * truth["translation_rmse_m"],
         "rotation_deg": truth["rotation_rmse_deg"],
+        # against the true surface (static mesh + the forest's swaying plants, each at its nearest pose in its sway
+        # range); beside it the points nearest the static mesh against the mesh alone, and the share on plants
         "map_mean_mm": 1000 * truth["map_surface"]["mean_m"],
         "map_p95_mm": 1000 * truth["map_surface"]["p95_m"],
+        "map_static_mm": 1000 * truth["map_surface"].get("static_only", truth["map_surface"])["mean_m"],
+        "on_plants": truth["map_surface"].get("on_plants_share", 0.0),
         "completeness": truth["map_completeness"]["completeness"],
         "still": f"{still['found']}/{still['of']}",
         "still_ok": still["found"] == still["of"],
@@ -77,8 +82,8 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
 
 
 def _table(rows: list[dict[str, object]]) -> None:
-    cols = ("trajectory_mm", "rotation_deg", "map_mean_mm", "map_p95_mm", "completeness", "poor_share",
-            "x_duration", "x_duration_cpu")
+    cols = ("trajectory_mm", "rotation_deg", "map_mean_mm", "map_p95_mm", "map_static_mm", "on_plants",
+            "completeness", "poor_share", "x_duration", "x_duration_cpu")
     print("| run | " + " | ".join(cols) + " | still | stages (s) |")
     print("|---" * (len(cols) + 3) + "|")
     for r in rows:

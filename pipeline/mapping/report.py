@@ -93,15 +93,9 @@ def compare(ref: Trajectory, est: Trajectory, to_ref: np.ndarray | None = None) 
     return out, trans
 
 
-def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path) -> dict[str, float]:
-    """Distance (m) from each map point, carried into the world frame, to the true scene surface."""
-    import open3d as o3d
-
-    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    world = points @ to_world[:3, :3].T + to_world[:3, 3]
-    d = scene.compute_distance(o3d.core.Tensor(world.astype(np.float32))).numpy().astype(np.float64)
+def _distance_stats(d: np.ndarray) -> dict[str, float]:
+    if not len(d):
+        return {"points": 0}
     return {
         "points": int(len(d)),
         "mean_m": float(d.mean()),
@@ -109,6 +103,41 @@ def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path)
         "p95_m": float(np.percentile(d, 95)),
         "rmse_m": float(np.sqrt(np.mean(d**2))),
         "within_1cm": float(np.mean(d <= 0.01)),
+    }
+
+
+def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path,
+                      plants: tuple[Any, ...] = ()) -> dict[str, Any]:  # fmt: skip
+    """Distance (m) from each map point, carried into the world frame, to the true surface: the static scene
+    mesh and, on a twin with swaying plants (pipeline.twin.dynamic), each plant at the pose within its sway range
+    nearest to the point. The plants are part of the world a ground-truth map holds (a forest's bushes), unlike
+    walking people, which stay out of the truth. Beside the headline figures: the share of points nearest a
+    plant, the points nearest the static mesh scored against it alone, and every point against the mesh alone
+    (the figure before the plants were in the truth), so the plants hide nothing."""
+    import open3d as o3d
+    from lidarbench.pipeline.twin.dynamic import nearest_on_plants
+
+    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    world = points @ to_world[:3, :3].T + to_world[:3, 3]
+    d_mesh = scene.compute_distance(o3d.core.Tensor(world.astype(np.float32))).numpy().astype(np.float64)
+    on_plant = np.zeros(len(d_mesh), dtype=bool)
+    d = d_mesh
+    if plants:
+        d_plant, _, index = nearest_on_plants(world, plants, upper=d_mesh)
+        on_plant = index >= 0
+        d = np.where(on_plant, d_plant, d_mesh)
+    out: dict[str, Any] = _distance_stats(d)
+    if not plants:
+        return {**out, "truth": "static scene mesh"}
+    return {
+        **out,
+        "truth": "static scene mesh + swaying plants (each at its nearest pose within its sway range)",
+        "plants": len(plants),
+        "on_plants_share": float(on_plant.mean()) if len(d) else 0.0,
+        "static_only": {**_distance_stats(d_mesh[~on_plant]), "points_of": "the points nearest the static mesh"},
+        "all_to_mesh": {**_distance_stats(d_mesh), "points_of": "every point, scored against the mesh alone"},
     }
 
 
@@ -197,7 +226,10 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
             except EvaluationError as exc:
                 report["truth"]["ndt_only"] = {"error": str(exc)}
         report["truth"]["map_to_world"] = to_world.tolist()
-        report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1])
+        from lidarbench.pipeline.mapping.twin_checks import sim_plants
+
+        plants = sim_plants(bag_path)
+        report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1], plants)
         start = time.perf_counter()
         report["truth"].update(twin_only_checks(bag_path, gt, truth, to_world, truth_paths[1]))
         # the twin-only scoring reads every return of the bag again; it is evaluation, not ground-truth making
@@ -211,6 +243,7 @@ def twin_only_checks(bag_path: Path, gt: GroundTruthResult, truth: Trajectory, t
     from lidarbench.pipeline.mapping.twin_checks import (
         map_completeness,
         observed_surface,
+        sim_plants,
         sim_still_intervals,
         still_interval_coverage,
     )
@@ -220,7 +253,7 @@ def twin_only_checks(bag_path: Path, gt: GroundTruthResult, truth: Trajectory, t
     if intervals is not None:
         out["still_intervals"] = still_interval_coverage(intervals, gt.map.periods)
     world = gt.map.points @ to_world[:3, :3].T + to_world[:3, 3]
-    observed = observed_surface(bag_path, mesh_path, truth, list(gt.map.extrinsics))
+    observed = observed_surface(bag_path, mesh_path, truth, list(gt.map.extrinsics), plants=sim_plants(bag_path))
     out["map_completeness"] = map_completeness(world, observed, truth.positions)
     return out
 

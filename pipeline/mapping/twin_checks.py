@@ -3,8 +3,8 @@ beside its bag: still intervals found against the twin's own, and how much of th
 the map covers (the map-to-surface distance scores closeness only, a map of one wall would score perfectly).
 
 "Observed" is what the recording actually hit: each return of the mapping lidars carried to the world with the
-exact truth and put on the mesh, so the lidars' fields of view, range limits, occlusions and frame rate decide it,
-not a guess of what a viewpoint could see."""
+exact truth and put on the true surface (the mesh, or a swaying plant), so the lidars' fields of view, range
+limits, occlusions and frame rate decide it, not a guess of what a viewpoint could see."""
 
 from __future__ import annotations
 
@@ -24,8 +24,10 @@ class CompletenessConfig:
     # observed samples: one per occupied cell of this edge (about area-uniform); a map voxelised at 1 cm reaches
     # every such cell within 2 cm, so the figure asks for the surface, not for a resolution the map cannot have
     sample_cell_m: float = 0.02
-    # a return is of the static surface when its exact-truth position is this close to the mesh: 3 sigma of the
-    # twin's 2 cm range noise; farther ones are people, swaying plants or glass ghosts, which the map must not hold
+    # a return is of the true surface when its exact-truth position is this close to the mesh or to a swaying plant
+    # (at its nearest pose in its sway range): 3 sigma of the twin's 2 cm range noise; farther ones are people or
+    # glass ghosts, which the map must not hold. The plants are counted: a forest's bushes are part of the world
+    # a ground-truth map holds (and of the truth its distance is scored against, report.map_surface_error)
     on_surface_m: float = 0.06
     max_samples: int = 400_000
     near_m: float = 10.0  # also reported: completeness of the samples within this distance of the path
@@ -36,9 +38,11 @@ class CompletenessConfig:
 class ObservedSurface:
     """Points on the true surface that the lidars hit, one per sample cell, and where they were seen from."""
 
-    samples: np.ndarray  # (N, 3) world frame, on the mesh
+    samples: np.ndarray  # (N, 3) world frame, on the mesh or on a swaying plant
     returns: int  # returns read
     on_surface: int  # of the returns put on the mesh (one per raw cell and batch), those within on_surface_m
+    on_plant: np.ndarray | None = None  # (N,) bool: the sample is on a swaying plant (None: no plants)
+    on_plants: int = 0  # of the returns put on the truth, those within on_surface_m of a plant and not the mesh
 
 
 def sim_still_intervals(bag_path: Path) -> list[tuple[float, float]] | None:
@@ -49,6 +53,15 @@ def sim_still_intervals(bag_path: Path) -> list[tuple[float, float]] | None:
     derived = json.loads(config.read_text())["derived"]
     t0 = float(derived["start_time"])
     return [(t0 + a, t0 + b) for a, b in derived["still_intervals_s"]]
+
+
+def sim_plants(bag_path: Path) -> tuple[Any, ...]:
+    """The swaying plants of a twin run (pipeline.twin.dynamic.SwayingPlant), from its .sim.json; () when the
+    bag is no twin run or its scene has none."""
+    from lidarbench.pipeline.twin.dynamic import plants_of_run
+
+    config = bag_path.parent / f"{bag_path.name.removesuffix('.bag')}.sim.json"
+    return plants_of_run(json.loads(config.read_text())) if config.exists() else ()
 
 
 def still_interval_coverage(truth: list[tuple[float, float]], found: list[StillPeriod],
@@ -65,15 +78,19 @@ def still_interval_coverage(truth: list[tuple[float, float]], found: list[StillP
 
 def _first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
     """The first point of each occupied cell of edge `cell` (deterministic; exact positions, no averaging)."""
+    return points[_first_per_cell_mask(points, cell)]
+
+
+def _first_per_cell_mask(points: np.ndarray, cell: float) -> np.ndarray:
     import pandas as pd
 
     if len(points) == 0:
-        return points
+        return np.zeros(0, dtype=bool)
     cells = np.floor(points / cell).astype(np.int64)
     low = cells.min(axis=0)
     span = cells.max(axis=0) - low + 1
     keys = ((cells[:, 0] - low[0]) * span[1] + (cells[:, 1] - low[1])) * span[2] + (cells[:, 2] - low[2])
-    return points[~pd.Series(keys).duplicated().to_numpy()]
+    return ~pd.Series(keys).duplicated().to_numpy()
 
 
 def _clock_offsets(bag_path: Path) -> dict[str, float]:
@@ -122,22 +139,26 @@ def _returns_in_world(bag_path: Path, sensors: list[str], truth: Any,
 
 
 def observed_surface(bag_path: Path, mesh_path: Path, truth: Any, sensors: list[str],
-                     config: CompletenessConfig | None = None) -> ObservedSurface:
+                     config: CompletenessConfig | None = None, plants: tuple[Any, ...] = ()) -> ObservedSurface:
     """The part of the true surface the lidars observed: every return of `sensors` in the bag carried to the
     world by the exact truth (trajectory, extrinsics, clock offsets); those within `on_surface_m` of the scene
-    mesh (not people, plants or glass ghosts) replaced by the mesh point nearest to them, which removes the range
-    noise; one such point kept per `sample_cell_m` cell."""
+    mesh replaced by the mesh point nearest to them, which removes the range noise; of the others, those within
+    `on_surface_m` of a swaying plant (`plants`, at its nearest pose within its sway range: the true surface the
+    map is scored against) put on that plant; people and glass ghosts left out. One point kept per
+    `sample_cell_m` cell. A return inside a plant's swept volume is its own sample (the nearest pose passes
+    through it), so plant samples keep their range noise."""
     import open3d as o3d
+    from lidarbench.pipeline.twin.dynamic import nearest_on_plants
 
     config = config or CompletenessConfig()
     mesh = o3d.io.read_triangle_mesh(str(mesh_path))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    chunks, returns, on_surface = [], 0, 0
+    chunks, flags, returns, on_surface, on_plants = [], [], 0, 0, 0
     batch: list[np.ndarray] = []
 
     def flush() -> None:
-        nonlocal returns, on_surface
+        nonlocal returns, on_surface, on_plants
         pts = np.concatenate(batch)
         batch.clear()
         returns += counted[0]
@@ -148,7 +169,16 @@ def observed_surface(bag_path: Path, mesh_path: Path, truth: Any, sensors: list[
         hit = scene.compute_closest_points(o3d.core.Tensor(pts.astype(np.float32)))["points"].numpy()
         near = np.linalg.norm(hit - pts, axis=1) <= config.on_surface_m
         on_surface += int(near.sum())
-        chunks.append(_first_per_cell(hit[near].astype(np.float64), config.sample_cell_m))
+        hit = hit[near].astype(np.float64)
+        if plants:
+            _, on_plant, index = nearest_on_plants(pts[~near], plants, np.full(int((~near).sum()), config.on_surface_m))
+            on_plant = on_plant[index >= 0]
+            on_plants += len(on_plant)
+            hit = np.concatenate([hit, on_plant])
+        flag = np.arange(len(hit)) >= int(near.sum())
+        keep = _first_per_cell_mask(hit, config.sample_cell_m)
+        chunks.append(hit[keep])
+        flags.append(flag[keep])
 
     counted = [0]  # returns read since the last flush
     for pts, read in _returns_in_world(bag_path, sensors, truth, config.sample_cell_m):
@@ -158,11 +188,14 @@ def observed_surface(bag_path: Path, mesh_path: Path, truth: Any, sensors: list[
             flush()
     if batch:
         flush()
-    samples = _first_per_cell(np.concatenate(chunks), config.sample_cell_m) if chunks else np.empty((0, 3))
+    samples = np.concatenate(chunks) if chunks else np.empty((0, 3))
+    plant = np.concatenate(flags) if flags else np.zeros(0, dtype=bool)
+    keep = _first_per_cell_mask(samples, config.sample_cell_m)
+    samples, plant = samples[keep], plant[keep]
     if len(samples) > config.max_samples:
-        keep = np.random.default_rng(config.seed).choice(len(samples), config.max_samples, replace=False)
-        samples = samples[np.sort(keep)]
-    return ObservedSurface(samples, returns, on_surface)
+        keep = np.sort(np.random.default_rng(config.seed).choice(len(samples), config.max_samples, replace=False))
+        samples, plant = samples[keep], plant[keep]
+    return ObservedSurface(samples, returns, on_surface, plant if plants else None, on_plants)
 
 
 def map_completeness(points_world: np.ndarray, observed: ObservedSurface, truth_positions: np.ndarray,
@@ -173,13 +206,16 @@ def map_completeness(points_world: np.ndarray, observed: ObservedSurface, truth_
 
     config = config or CompletenessConfig()
     samples = observed.samples
+    truth = "the mesh" if observed.on_plant is None else "the mesh or of a swaying plant in its sway range"
     out: dict[str, Any] = {
         "definition": "share of the true-surface points hit by the lidars' returns (exact-truth positions, within "
-        f"{config.on_surface_m} m of the mesh, one per {config.sample_cell_m} m cell) with a map point within "
+        f"{config.on_surface_m} m of {truth}, one per {config.sample_cell_m} m cell) with a map point within "
         f"{config.within_m} m",
         "observed_samples": int(len(samples)), "returns": observed.returns, "returns_on_surface": observed.on_surface,
         "within_m": config.within_m, "completeness": 0.0, "near_m": config.near_m, "completeness_near": 0.0,
     }  # fmt: skip
+    if observed.on_plant is not None:
+        out["returns_on_plants"] = observed.on_plants
     if not len(samples) or not len(points_world):
         return out
     d, _ = cKDTree(points_world).query(samples, k=1, distance_upper_bound=config.within_m, workers=-1)
@@ -187,4 +223,9 @@ def map_completeness(points_world: np.ndarray, observed: ObservedSurface, truth_
     near = cKDTree(truth_positions).query(samples, k=1, workers=-1)[0] <= config.near_m
     out["completeness"] = float(mapped.mean())
     out["completeness_near"] = float(mapped[near].mean()) if near.any() else 0.0
+    if observed.on_plant is not None:  # the split, so the plants neither hide nor carry the static figure
+        plant = observed.on_plant
+        out["plant_samples_share"] = float(plant.mean())
+        out["completeness_static"] = float(mapped[~plant].mean()) if (~plant).any() else 0.0
+        out["completeness_plants"] = float(mapped[plant].mean()) if plant.any() else 0.0
     return out
