@@ -134,6 +134,9 @@ def map_surface_error(points: np.ndarray, to_world: np.ndarray, mesh_path: Path,
     return {
         **out,
         "truth": "static scene mesh + swaying plants (each at its nearest pose within its sway range)",
+        # a map point keeps no time, so which pose it saw is unknown: its distance to the nearest one is a lower
+        # bound of its error (on_plants_share says how much of the map that bound applies to)
+        "plant_pose": "nearest within the sway range, sampled to within 1 mm of the exact minimum",
         "plants": len(plants),
         "on_plants_share": float(on_plant.mean()) if len(d) else 0.0,
         "static_only": {**_distance_stats(d_mesh[~on_plant]), "points_of": "the points nearest the static mesh"},
