@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from lidarbench.pipeline.ndt import _kernels
 
 
 @dataclass(frozen=True)
@@ -52,3 +53,11 @@ class GyroRotations:
         unique, inverse = np.unique(times, return_inverse=True)  # an Ouster has one time per column
         rel = self._at(stamp + unique) - self._at(np.array([stamp]))
         return np.ascontiguousarray(rel[inverse])
+
+    def rotate(self, xyz: np.ndarray, stamp: float, times: np.ndarray) -> np.ndarray:
+        """Points (N, >=3) measured at `stamp + times` rotated into the lidar's frame at `stamp` by the rotations
+        of `rotvecs` (compiled, one rotation per distinct time: ~1 ms for a 131k-point OS0 frame against ~20 ms
+        for rotvecs' sort of the times and a per-point Rodrigues)."""
+        pts = np.asarray(xyz)[:, :3]
+        times = np.ascontiguousarray(times, dtype=np.float64).ravel()
+        return _kernels.gyro_rotate(pts, times, float(stamp), self.stamps, np.ascontiguousarray(self.integral))

@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from lidarbench.pipeline.ndt import _kernels
-from lidarbench.pipeline.ndt.angles import rotation_derivatives
 from lidarbench.pipeline.ndt.config import NdtConfig
 from lidarbench.pipeline.ndt.line_search import LineSearchResult, more_thuente
+from lidarbench.pipeline.ndt.neighbourhood import Neighbourhood
 from lidarbench.pipeline.ndt.voxel_map import NdtMap
 
 # Mahalanobis distance (squared) below which a scan point counts as explained by a map cell:
@@ -46,19 +46,52 @@ class _Eval:
     score: float
     gradient: np.ndarray
     hessian: np.ndarray
+    inliers: float  # scan points within sqrt(INLIER_M2) Mahalanobis distance of a neighbour cell
+    plane_sq: float  # sum of their squared point-to-plane distances
 
 
 def preprocess_scan(scan_xyz: np.ndarray, config: NdtConfig) -> np.ndarray:
     """Range-filtered and (when scan_voxel > 0) voxel-downsampled scan, float64 (n, 3)."""
+    pts = _xyz(scan_xyz)
+    min_r2, max_r2 = _range2(config)
+    if config.scan_voxel > 0:
+        return _kernels.voxel_downsample(pts, float(config.scan_voxel), min_r2, max_r2)
+    return _kernels.filter_range(np.ascontiguousarray(pts, dtype=np.float64), min_r2, max_r2)
+
+
+@dataclass(frozen=True)
+class ScanVoxels:
+    """A scan's voxel filter with each cell's mean point time kept, so that the cells' centroids can be moved by
+    a velocity (a deskew's translation, velocity * time, is linear in time) without filtering the scan again."""
+
+    sums: np.ndarray  # (M, 5): sums of x, y, z, time; count
+
+    @classmethod
+    def of(cls, scan_xyz: np.ndarray, times: np.ndarray, config: NdtConfig) -> ScanVoxels:
+        """Cells of side config.scan_voxel (> 0) of the range-filtered scan, times (N,) s after the stamp."""
+        pts = _xyz(scan_xyz)
+        times = np.ascontiguousarray(times, dtype=np.float64).ravel()
+        if len(times) != len(pts):
+            raise ValueError(f"{len(times)} point times for {len(pts)} points")
+        min_r2, max_r2 = _range2(config)
+        return cls(_kernels.voxel_sums(pts, times, float(config.scan_voxel), min_r2, max_r2))
+
+    def centroids(self, velocity: np.ndarray) -> np.ndarray:
+        """Each cell's centroid after its points moved by velocity (3,) * their time: the filtered scan."""
+        s = self.sums
+        return np.ascontiguousarray((s[:, :3] + np.asarray(velocity, dtype=np.float64)[None, :3] * s[:, 3:4])
+                                    / s[:, 4:5])
+
+
+def _xyz(scan_xyz: np.ndarray) -> np.ndarray:
     pts = np.asarray(scan_xyz)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"expected scan points of shape (N, 3), got {pts.shape}")
-    pts = np.ascontiguousarray(pts[:, :3], dtype=np.float64)
-    min_r2 = config.min_range**2
-    max_r2 = config.max_range**2 if np.isfinite(config.max_range) else np.inf
-    if config.scan_voxel > 0:
-        return _kernels.voxel_downsample(pts, float(config.scan_voxel), min_r2, max_r2)
-    return _kernels.filter_range(pts, min_r2, max_r2)
+    return pts[:, :3]
+
+
+def _range2(config: NdtConfig) -> tuple[float, float]:
+    return config.min_range**2, (config.max_range**2 if np.isfinite(config.max_range) else np.inf)
 
 
 class _Problem:
@@ -69,48 +102,35 @@ class _Problem:
         self.map = ndt_map
         self.points = points
         self.base_rot = np.ascontiguousarray(base[:3, :3], dtype=np.float64)
-        self.base_trans = np.asarray(base[:3, 3], dtype=np.float64)
+        self.base_trans = np.ascontiguousarray(base[:3, 3], dtype=np.float64)
         self.d1, self.d2 = config.gaussian_constants()
         self.near = ndt_map.neighbourhood(config.neighbor_search)
 
-    def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        rot, d_rot, dd_rot = rotation_derivatives(p[3:])
-        world = self.base_rot @ rot
-        return (
-            np.ascontiguousarray(world),
-            self.base_trans + p[:3],
-            np.ascontiguousarray(np.einsum("ab,kbc->kac", self.base_rot, d_rot)),
-            np.ascontiguousarray(np.einsum("ab,kbc->kac", self.base_rot, dd_rot)),
-        )
-
     def matrix(self, p: np.ndarray) -> np.ndarray:
-        rot, trans, _, _ = self.pose(p)
+        rot, _, _ = _kernels.pose_derivatives(self.base_rot, np.ascontiguousarray(p[3:], dtype=np.float64))
         m = np.eye(4)
-        m[:3, :3], m[:3, 3] = rot, trans
+        m[:3, :3], m[:3, 3] = rot, self.base_trans + p[:3]
         return m
 
     def evaluate(self, p: np.ndarray, hessian: bool = True) -> _Eval:
-        rot, trans, d_rot, dd_rot = self.pose(p)
-        m = self.map
-        rows = _kernels.derivatives(
-            self.points, rot, trans, d_rot, dd_rot, self.near.keys, self.near.values, self.near.starts,
-            self.near.members, m.means, m.icovs, 1.0 / m.resolution, self.near.radius2, self.d1, self.d2, hessian,
-        )
-        total = rows.sum(axis=0)
-        h = total[7:].reshape(6, 6)
-        h = np.triu(h) + np.triu(h, 1).T
-        return _Eval(float(total[0]), total[1:7].copy(), h)
+        m, near = self.map, self.near
+        with _kernels.threads_for(len(self.points)):
+            out = self._terms(m, near, p, hessian)
+        row = _kernels.ROW
+        return _Eval(float(out[0]), out[1:7], out[7:row].reshape(6, 6), float(out[row]), float(out[row + 1]))
 
-    def fitness(self, p: np.ndarray) -> tuple[float, float]:
-        rot, trans, _, _ = self.pose(p)
-        m = self.map
-        stats = _kernels.fitness_stats(
-            self.points, rot, trans, self.near.keys, self.near.values, self.near.starts, self.near.members,
-            m.means, m.icovs, m.normals, 1.0 / m.resolution, self.near.radius2, INLIER_M2,
-        ).sum(axis=0)
+    def _terms(self, m: NdtMap, near: Neighbourhood, p: np.ndarray, hessian: bool) -> np.ndarray:
+        return _kernels.score_terms(
+            self.points, self.base_rot, self.base_trans, np.ascontiguousarray(p, dtype=np.float64), near.keys,
+            near.values, near.starts, near.members, m.packed(), 1.0 / m.resolution, near.radius2, self.d1, self.d2,
+            INLIER_M2, hessian,
+        )  # fmt: skip
+
+    def fitness(self, at: _Eval) -> tuple[float, float]:
+        """Share of the points that are inliers, and their RMS point-to-plane distance, at an evaluation."""
         n = len(self.points)
-        inliers = stats[0]
-        return (inliers / n if n else 0.0), (float(np.sqrt(stats[1] / inliers)) if inliers else float("inf"))
+        rmse = float(np.sqrt(at.plane_sq / at.inliers)) if at.inliers else float("inf")
+        return (at.inliers / n if n else 0.0), rmse
 
 
 def newton_direction(gradient: np.ndarray, hessian: np.ndarray) -> np.ndarray:
@@ -145,7 +165,7 @@ def register(
         return NdtResult(base.copy(), 0.0, 0.0, float("inf"), 0, False, 0)
     problem = _Problem(ndt_map, points, base, config)
     p, current, iterations, converged = _newton(problem, config)
-    fitness, rmse = problem.fitness(p)
+    fitness, rmse = problem.fitness(current)
     covariance = None
     if config.compute_covariance:
         covariance = np.linalg.pinv(-current.hessian)

@@ -14,7 +14,7 @@ from lidarbench.pipeline.errors import LocalizationError
 from lidarbench.pipeline.ndt import _kernels
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
 from lidarbench.pipeline.ndt.gyro import GyroRotations
-from lidarbench.pipeline.ndt.registration import NdtResult, preprocess_scan, register
+from lidarbench.pipeline.ndt.registration import NdtResult, ScanVoxels, preprocess_scan, register
 from lidarbench.pipeline.ndt.voxel_map import NdtMap
 from lidarbench.pipeline.progress import Progress
 from lidarbench.pipeline.trajectory.core import Trajectory
@@ -112,10 +112,15 @@ class _MotionModel:
     stamp: float
     twist: np.ndarray = field(default_factory=lambda: np.zeros(6))  # (v, omega) per second
 
-    def predict(self, stamp: float) -> np.ndarray:
+    def predict(self, stamp: float, gyro: GyroRotations | None = None) -> np.ndarray:
+        """The pose at `stamp`: the rotation since the last accepted pose from `gyro` where it covers the
+        interval (a pushed cart's sway changes its rate from scan to scan), else from the constant rate."""
         dt = stamp - self.stamp
         step = np.eye(4)
-        step[:3, :3] = Rotation.from_rotvec(self.twist[3:] * dt).as_matrix()
+        rotvec = self.twist[3:] * dt
+        if gyro is not None and dt > 0 and gyro.covers(self.stamp, stamp):
+            rotvec = gyro.rotvecs(self.stamp, np.array([dt]))[0]
+        step[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
         step[:3, 3] = self.twist[:3] * dt
         return self.pose @ step
 
@@ -218,8 +223,9 @@ def localize_sequence(
         stamp, xyz, times = _unpack(item)
         twist = model.twist if model is not None else np.zeros(6)
         moving = config.deskew and times is not None and (gyro is not None or bool(twist.any()))
-        points = preprocess_scan(_deskewed(xyz, times, stamp, twist, gyro) if moving else xyz, config)
-        prediction = model.predict(stamp) if model else np.asarray(initial, dtype=np.float64)
+        sweep = _Sweep(xyz, times, stamp, gyro if moving else None)
+        points = sweep.filtered(twist, config) if moving else preprocess_scan(xyz, config)
+        prediction = model.predict(stamp, gyro) if model else np.asarray(initial, dtype=np.float64)
         fallback = model.pose if model is not None and model.twist.any() else None
         res, reason, retried = _first_match(ndt_map, points, prediction, fallback, prediction if model else None,
                                             config)
@@ -227,7 +233,7 @@ def localize_sequence(
         for k in range(0 if reason else max(deskews, int(config.coarse_stride > 1))):
             if k < deskews:  # the motion over this sweep is better told by this match than by the previous two
                 twist = model.twist_to(res.transform, stamp)  # type: ignore[union-attr]
-                points = preprocess_scan(_deskewed(xyz, times, stamp, twist, gyro), config)
+                points = sweep.filtered(twist, config)
             again = register(ndt_map, points, res.transform, config, preprocessed=True)
             if not judge(again, prediction, config):
                 res = again
@@ -286,16 +292,38 @@ def deskew_points(xyz: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.n
     return _kernels.deskew(pts, np.ascontiguousarray(times, dtype=np.float64).ravel(), twist)
 
 
-def _deskewed(xyz: np.ndarray, times: np.ndarray, stamp: float, twist: np.ndarray,
-              gyro: GyroRotations | None) -> np.ndarray:  # fmt: skip
-    """The scan in the sensor frame at `stamp`: rotation from the gyro where it covers the sweep, else from
-    `twist`; translation from `twist`."""
-    times = np.ascontiguousarray(times, dtype=np.float64).ravel()
-    if gyro is None or not len(times) or not gyro.covers(stamp + float(times.min()), stamp + float(times.max())):
-        return deskew_points(xyz, times, twist)
-    pts = np.ascontiguousarray(np.asarray(xyz)[:, :3], dtype=np.float64)
-    velocity = np.ascontiguousarray(twist[:3], dtype=np.float64)
-    return _kernels.deskew_rotations(pts, times, gyro.rotvecs(stamp, times), velocity)
+@dataclass
+class _Sweep:
+    """One scan's points with their times, deskewed to its stamp and filtered, possibly several times with
+    different velocities. Where the gyro covers the sweep its rotations are the same for every pass: the scan
+    is rotated and voxel-filtered once, keeping each cell's mean time, and a pass only moves the cells'
+    centroids by its velocity (the cells are those of the rotated points; a sweep's translation is centimetres)."""
+
+    xyz: np.ndarray
+    times: np.ndarray
+    stamp: float
+    gyro: GyroRotations | None
+    voxels: ScanVoxels | None = None
+
+    def __post_init__(self) -> None:
+        self.times = np.ascontiguousarray(self.times, dtype=np.float64).ravel()
+        t = self.times
+        if self.gyro is not None and not (len(t) and self.gyro.covers(self.stamp + float(t.min()),
+                                                                      self.stamp + float(t.max()))):
+            self.gyro = None
+
+    def filtered(self, twist: np.ndarray, config: NdtConfig) -> np.ndarray:
+        """The scan in the sensor frame at the stamp, preprocessed: rotation from the gyro where it covers the
+        sweep, else from `twist`; translation from `twist`."""
+        if self.gyro is None or config.scan_voxel <= 0:
+            if self.gyro is None:
+                return preprocess_scan(deskew_points(self.xyz, self.times, twist), config)
+            rotated = self.gyro.rotate(self.xyz, self.stamp, self.times)
+            moved = np.where((rotated == 0).all(axis=1)[:, None], 0.0, rotated + twist[None, :3] * self.times[:, None])
+            return preprocess_scan(moved, config)
+        if self.voxels is None:
+            self.voxels = ScanVoxels.of(self.gyro.rotate(self.xyz, self.stamp, self.times), self.times, config)
+        return self.voxels.centroids(twist[:3])
 
 
 def _unpack(item: Scan) -> tuple[float, np.ndarray, np.ndarray | None]:

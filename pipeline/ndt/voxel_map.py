@@ -30,17 +30,25 @@ class NdtMap:
     table_keys: np.ndarray
     table_values: np.ndarray
     n_points: int
-    # per neighbour-search method, built on first use (an instance-level memo)
-    _neighbourhoods: dict = field(default_factory=dict, compare=False, repr=False)
+    # per neighbour-search method, built on first use, and the packed cells (an instance-level memo)
+    _memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __len__(self) -> int:
         return len(self.means)
 
     def neighbourhood(self, method: NeighborSearch) -> Neighbourhood:
         method = NeighborSearch(method)
-        if method not in self._neighbourhoods:
-            self._neighbourhoods[method] = build_neighbourhood(self.cells, self.means, self.resolution, method)
-        return self._neighbourhoods[method]
+        if method not in self._memo:
+            self._memo[method] = build_neighbourhood(self.cells, self.means, self.resolution, method)
+        return self._memo[method]
+
+    def packed(self) -> np.ndarray:
+        """(M, 12) per cell: mean, inverse covariance (upper triangle 00 01 02 11 12 22), normal: what the score
+        kernel reads of a cell, in one row (one or two cache lines instead of three arrays' worth)."""
+        if "packed" not in self._memo:
+            upper = self.icovs[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+            self._memo["packed"] = np.ascontiguousarray(np.concatenate([self.means, upper, self.normals], axis=1))
+        return self._memo["packed"]
 
     @classmethod
     def build(cls, points: np.ndarray, config: NdtConfig | None = None) -> NdtMap:

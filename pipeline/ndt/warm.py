@@ -8,7 +8,9 @@ import time
 
 import numpy as np
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
+from lidarbench.pipeline.ndt.gyro import GyroRotations
 from lidarbench.pipeline.ndt.registration import register
+from lidarbench.pipeline.ndt.sequence import localize_sequence
 from lidarbench.pipeline.ndt.voxel_map import NdtMap
 
 
@@ -29,6 +31,15 @@ def warm() -> float:
         for voxel in (0.0, 0.3):
             config = NdtConfig(neighbor_search=search, scan_voxel=voxel, compute_covariance=True)
             register(NdtMap.build(points, config), points[::7], guess, config)
+    # a bag's float32 scans with per-point times, deskewed by a gyro and by the poses (the ground truth's path)
+    config = NdtConfig(neighbor_search=NeighborSearch.RADIUS, coarse_stride=4)
+    scan = points[::3].astype(np.float32)
+    times = np.linspace(0.0, 0.1, len(scan))
+    scans = [(0.1 * k, scan, times) for k in range(3)]
+    gyro = GyroRotations.from_imu(np.linspace(-1.0, 2.0, 601), np.zeros((601, 3)), np.eye(3))
+    ndt_map = NdtMap.build(points, config)
+    localize_sequence(ndt_map, scans, guess, config, gyro=gyro)
+    localize_sequence(ndt_map, scans, guess, config)
     return time.perf_counter() - start
 
 
