@@ -90,6 +90,74 @@ def build_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return keys, values
 
 
+@njit(cache=True)
+def group_cells(points: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """np.unique of the points' packed cell keys with return_inverse and return_counts, by hashing (a sort of
+    millions of keys took a second): the cells' keys in increasing order, each point's cell row, points per cell.
+    Keys pack floor(point / resolution) + 2**20 per axis in 21 bits; the caller checks the range."""
+    n = points.shape[0]
+    size = table_size(n)
+    mask = size - 1
+    table = np.full((size, 2), -1, dtype=np.int64)
+    row_keys = np.empty(n, dtype=np.int64)
+    inverse = np.empty(n, dtype=np.int64)
+    rows = 0
+    off = 1 << 20
+    for i in range(n):
+        cx = int(np.floor(points[i, 0] / resolution)) + off
+        cy = int(np.floor(points[i, 1] / resolution)) + off
+        cz = int(np.floor(points[i, 2] / resolution)) + off
+        key = (cx << 42) | (cy << 21) | cz
+        s = _slot(cx, cy, cz, mask)
+        while table[s, 0] != -1 and table[s, 0] != key:
+            s = (s + 1) & mask
+        if table[s, 0] == -1:
+            table[s, 0] = key
+            table[s, 1] = rows
+            row_keys[rows] = key
+            rows += 1
+        inverse[i] = table[s, 1]
+    order = np.argsort(row_keys[:rows])
+    rank = np.empty(rows, dtype=np.int64)
+    for r in range(rows):
+        rank[order[r]] = r
+    counts = np.zeros(rows, dtype=np.int64)
+    for i in range(n):
+        inverse[i] = rank[inverse[i]]
+        counts[inverse[i]] += 1
+    return row_keys[:rows][order], inverse, counts
+
+
+@njit(cache=True)
+def grouped_sums(points: np.ndarray, inverse: np.ndarray, rows: int) -> np.ndarray:
+    """Per group (rows, 3) the sum of its points, added in point order (as np.bincount with weights)."""
+    out = np.zeros((rows, 3))
+    for i in range(points.shape[0]):
+        r = inverse[i]
+        out[r, 0] += points[i, 0]
+        out[r, 1] += points[i, 1]
+        out[r, 2] += points[i, 2]
+    return out
+
+
+@njit(cache=True)
+def grouped_moments(points: np.ndarray, inverse: np.ndarray, means: np.ndarray) -> np.ndarray:
+    """Per group (rows, 3, 3) the sum of (p - mean)(p - mean)^T, added in point order."""
+    out = np.zeros((means.shape[0], 3, 3))
+    for i in range(points.shape[0]):
+        r = inverse[i]
+        e0, e1, e2 = points[i, 0] - means[r, 0], points[i, 1] - means[r, 1], points[i, 2] - means[r, 2]
+        out[r, 0, 0] += e0 * e0
+        out[r, 0, 1] += e0 * e1
+        out[r, 0, 2] += e0 * e2
+        out[r, 1, 1] += e1 * e1
+        out[r, 1, 2] += e1 * e2
+        out[r, 2, 2] += e2 * e2
+    for r in range(means.shape[0]):
+        out[r, 1, 0], out[r, 2, 0], out[r, 2, 1] = out[r, 0, 1], out[r, 0, 2], out[r, 1, 2]
+    return out
+
+
 @njit(cache=True, inline="always")
 def lookup(keys: np.ndarray, values: np.ndarray, ix: int, iy: int, iz: int) -> int:
     if not _in_range(ix, iy, iz):
@@ -162,6 +230,16 @@ def voxel_sums(points: np.ndarray, times: np.ndarray, leaf: float, min_r2: float
             acc[r, 3] += float(times[i])
         acc[r, 4] += 1.0
     return acc[:rows].copy()
+
+
+@njit(cache=True)
+def moved_centroids(sums: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """(M, 3) centroids of voxel_sums' cells after their points moved by velocity * time."""
+    out = np.empty((sums.shape[0], 3))
+    for r in range(sums.shape[0]):
+        for k in range(3):
+            out[r, k] = (sums[r, k] + velocity[k] * sums[r, 3]) / sums[r, 4]
+    return out
 
 
 @njit(cache=True)

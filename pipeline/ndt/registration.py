@@ -12,6 +12,9 @@ from lidarbench.pipeline.ndt.line_search import LineSearchResult, more_thuente
 from lidarbench.pipeline.ndt.neighbourhood import Neighbourhood
 from lidarbench.pipeline.ndt.voxel_map import NdtMap
 
+# Newton steps shorter than this fraction of config.step_size (a 6-vector of metres and radians) are taken by
+# backtracking instead of a More-Thuente line search
+ENDGAME = 0.1
 # Mahalanobis distance (squared) below which a scan point counts as explained by a map cell:
 # the 99 % quantile of chi-square with 3 degrees of freedom.
 INLIER_M2 = 11.34
@@ -78,9 +81,7 @@ class ScanVoxels:
 
     def centroids(self, velocity: np.ndarray) -> np.ndarray:
         """Each cell's centroid after its points moved by velocity (3,) * their time: the filtered scan."""
-        s = self.sums
-        return np.ascontiguousarray((s[:, :3] + np.asarray(velocity, dtype=np.float64)[None, :3] * s[:, 3:4])
-                                    / s[:, 4:5])
+        return _kernels.moved_centroids(self.sums, np.ascontiguousarray(velocity[:3], dtype=np.float64))
 
 
 def _xyz(scan_xyz: np.ndarray) -> np.ndarray:
@@ -190,6 +191,17 @@ def _newton(problem: _Problem, config: NdtConfig) -> tuple[np.ndarray, _Eval, in
             p = p + delta
             current = problem.evaluate(p)
             continue
+        if norm < ENDGAME * config.step_size:
+            # near the optimum the score's cell-boundary discontinuities break the Wolfe conditions a More-Thuente
+            # search insists on (it then took 10 evaluations for a step of ~1e-5, and 10 more up the gradient):
+            # take the Newton step, or half of it, where it raises the score, else stop here
+            step, trial = _backtrack(problem, p, current, delta)
+            if trial is None:
+                return p, current, iteration, True
+            p, current = p + step, trial
+            if _small(step, config):
+                return p, current, iteration, True
+            continue
         direction = delta / norm
         found = _line_search(problem, p, current, direction, min(norm, config.step_size), config)
         if found.payload is None:
@@ -204,6 +216,18 @@ def _newton(problem: _Problem, config: NdtConfig) -> tuple[np.ndarray, _Eval, in
         if _small(step, config):
             return p, current, iteration, True
     return p, current, config.max_iterations, False
+
+
+def _backtrack(problem: _Problem, p: np.ndarray, current: _Eval, delta: np.ndarray,
+               halvings: int = 2) -> tuple[np.ndarray, _Eval | None]:  # fmt: skip
+    """The first of delta, delta / 2, ... (`halvings` times) that raises the score, with its evaluation."""
+    step = delta
+    for _ in range(halvings + 1):
+        trial = problem.evaluate(p + step)
+        if trial.score > current.score:
+            return step, trial
+        step = 0.5 * step
+    return step, None
 
 
 def _line_search(

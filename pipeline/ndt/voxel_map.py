@@ -58,6 +58,7 @@ class NdtMap:
         pts = _finite_xyz(points)
         if len(pts) == 0:
             raise LocalizationError("cannot build an NDT map from an empty point cloud")
+        pts = np.ascontiguousarray(pts)
         cells, inverse, counts = _cells_of(pts, config.resolution)
         keep = counts >= config.min_points_per_voxel
         means = _grouped_mean(pts, inverse, counts)
@@ -96,41 +97,32 @@ def _finite_xyz(points: np.ndarray) -> np.ndarray:
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"expected points of shape (N, 3), got {pts.shape}")
     pts = pts[:, :3]
-    return pts[np.isfinite(pts).all(axis=1)]
+    finite = np.isfinite(pts).all(axis=1)
+    return pts if finite.all() else pts[finite]
 
 
 def _cells_of(pts: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unique integer cells (M, 3), each point's cell row, and points per cell; 1-D unique on
-    packed keys (much faster than a row-wise unique on millions of points)."""
-    cell_of = np.floor(pts / resolution).astype(np.int64)
+    """Unique integer cells (M, 3) in increasing packed-key order, each point's cell row, and points per cell."""
     offset = 1 << 20
-    if np.abs(cell_of).max(initial=0) >= offset:
+    lo, hi = np.floor(pts.min(axis=0) / resolution), np.floor(pts.max(axis=0) / resolution)
+    if max(np.abs(lo).max(), np.abs(hi).max()) >= offset:
         raise LocalizationError(
             f"map extends beyond {offset * resolution:.0f} m from the origin at {resolution} m cells")
-    c = cell_of + offset
-    keys = (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
-    unique, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    unique, inverse, counts = _kernels.group_cells(pts, float(resolution))
     mask = (1 << 21) - 1
     cells = np.stack([unique >> 42, (unique >> 21) & mask, unique & mask], axis=1) - offset
-    return cells, inverse.ravel(), counts
+    return cells, inverse, counts
 
 
 def _grouped_mean(pts: np.ndarray, inverse: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    sums = np.stack([np.bincount(inverse, weights=pts[:, a], minlength=len(counts)) for a in range(3)], axis=1)
-    return sums / counts[:, None]
+    return _kernels.grouped_sums(pts, inverse, len(counts)) / counts[:, None]
 
 
 def _grouped_covariance(
     pts: np.ndarray, inverse: np.ndarray, counts: np.ndarray, means: np.ndarray
 ) -> np.ndarray:
     # centred second moments: numerically safe far from the origin (UTM-sized coordinates)
-    centred = pts - means[inverse]
-    covs = np.empty((len(counts), 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            s = np.bincount(inverse, weights=centred[:, a] * centred[:, b], minlength=len(counts))
-            covs[:, a, b] = covs[:, b, a] = s / np.maximum(counts - 1, 1)
-    return covs
+    return _kernels.grouped_moments(pts, inverse, means) / np.maximum(counts - 1, 1)[:, None, None]
 
 
 def _regularised_inverse(covs: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
