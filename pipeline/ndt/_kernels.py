@@ -201,28 +201,31 @@ def voxel_sums(points: np.ndarray, times: np.ndarray, leaf: float, min_r2: float
     table = np.full((size, 2), -1, dtype=np.int64)
     acc = np.empty((n, 5))
     rows = 0
+    last_key, last_row = -1, -1
     inv = 1.0 / leaf
     for i in range(n):
         x, y, z = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
-            continue
         r2 = x * x + y * y + z * z
-        if r2 < min_r2 or r2 > max_r2 or r2 < 1e-12:
+        if not (r2 >= min_r2 and r2 <= max_r2 and r2 >= 1e-12 and r2 < np.inf):  # false for NaN and inf too
             continue
         ix, iy, iz = int(np.floor(x * inv)), int(np.floor(y * inv)), int(np.floor(z * inv))
         if not _in_range(ix, iy, iz):
             continue
         key = _pack(ix, iy, iz)
-        s = _slot(ix, iy, iz, mask)
-        while table[s, 0] != -1 and table[s, 0] != key:
-            s = (s + 1) & mask
-        if table[s, 0] == -1:
-            table[s, 0] = key
-            table[s, 1] = rows
-            for k in range(5):
-                acc[rows, k] = 0.0
-            rows += 1
-        r = table[s, 1]
+        if key == last_key:  # a lidar's consecutive points often share a cell
+            r = last_row
+        else:
+            s = _slot(ix, iy, iz, mask)
+            while table[s, 0] != -1 and table[s, 0] != key:
+                s = (s + 1) & mask
+            if table[s, 0] == -1:
+                table[s, 0] = key
+                table[s, 1] = rows
+                for k in range(5):
+                    acc[rows, k] = 0.0
+                rows += 1
+            r = table[s, 1]
+            last_key, last_row = key, r
         acc[r, 0] += x
         acc[r, 1] += y
         acc[r, 2] += z
@@ -230,6 +233,17 @@ def voxel_sums(points: np.ndarray, times: np.ndarray, leaf: float, min_r2: float
             acc[r, 3] += float(times[i])
         acc[r, 4] += 1.0
     return acc[:rows].copy()
+
+
+@njit(cache=True)
+def newton_direction(gradient: np.ndarray, hessian: np.ndarray) -> np.ndarray:
+    """Solution d of (-H) d = g with the eigenvalues of -H replaced by their magnitudes, floored at 1e-9 of the
+    largest (registration.newton_direction)."""
+    eigval, eigvec = np.linalg.eigh(-hessian)
+    mags = np.abs(eigval)
+    floor = max(mags.max(), 1e-12) * 1e-9
+    coef = (eigvec.T @ gradient) / np.maximum(mags, floor)
+    return eigvec @ coef
 
 
 @njit(cache=True)

@@ -3,6 +3,7 @@ search (Magnusson 2009, Algorithm 2)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -137,10 +138,8 @@ class _Problem:
 def newton_direction(gradient: np.ndarray, hessian: np.ndarray) -> np.ndarray:
     """Ascent direction solving (-H) d = g, with the eigenvalues of -H replaced by their magnitudes
     (floored) so that a saddle or a badly conditioned Hessian never points the step downhill."""
-    eigval, eigvec = np.linalg.eigh(-hessian)
-    mags = np.abs(eigval)
-    floor = max(mags.max(), 1e-12) * 1e-9
-    return eigvec @ ((eigvec.T @ gradient) / np.maximum(mags, floor))
+    return _kernels.newton_direction(np.ascontiguousarray(gradient, dtype=np.float64),
+                                     np.ascontiguousarray(hessian, dtype=np.float64))
 
 
 def register(
@@ -244,7 +243,6 @@ def _line_search(
 
 
 def _small(increment: np.ndarray, config: NdtConfig, factor: float = 1.0) -> bool:
-    return bool(
-        np.linalg.norm(increment[:3]) < factor * config.translation_tolerance
-        and np.linalg.norm(increment[3:]) < factor * config.rotation_tolerance
-    )
+    t0, t1, t2, r0, r1, r2 = (float(v) for v in increment)
+    return (math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) < factor * config.translation_tolerance
+            and math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) < factor * config.rotation_tolerance)
