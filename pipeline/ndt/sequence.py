@@ -223,8 +223,8 @@ def localize_sequence(
         stamp, xyz, times = _unpack(item)
         twist = model.twist if model is not None else np.zeros(6)
         moving = config.deskew and times is not None and (gyro is not None or bool(twist.any()))
-        sweep = _Sweep(xyz, times, stamp, gyro if moving else None)
-        points = sweep.filtered(twist, config) if moving else preprocess_scan(xyz, config)
+        sweep = _Sweep(xyz, times, stamp, gyro) if moving else None
+        points = sweep.filtered(twist, config) if sweep is not None else preprocess_scan(xyz, config)
         prediction = model.predict(stamp, gyro) if model else np.asarray(initial, dtype=np.float64)
         fallback = model.pose if model is not None and model.twist.any() else None
         res, reason, retried = _first_match(ndt_map, points, prediction, fallback, prediction if model else None,
@@ -233,7 +233,7 @@ def localize_sequence(
         for k in range(0 if reason else max(deskews, int(config.coarse_stride > 1))):
             if k < deskews:  # the motion over this sweep is better told by this match than by the previous two
                 twist = model.twist_to(res.transform, stamp)  # type: ignore[union-attr]
-                points = sweep.filtered(twist, config)
+                points = sweep.filtered(twist, config)  # type: ignore[union-attr]
             again = register(ndt_map, points, res.transform, config, preprocessed=True)
             if not judge(again, prediction, config):
                 res = again
@@ -315,12 +315,12 @@ class _Sweep:
     def filtered(self, twist: np.ndarray, config: NdtConfig) -> np.ndarray:
         """The scan in the sensor frame at the stamp, preprocessed: rotation from the gyro where it covers the
         sweep, else from `twist`; translation from `twist`."""
-        if self.gyro is None or config.scan_voxel <= 0:
-            if self.gyro is None:
-                return preprocess_scan(deskew_points(self.xyz, self.times, twist), config)
+        if self.gyro is None:
+            return preprocess_scan(deskew_points(self.xyz, self.times, twist), config)
+        if config.scan_voxel <= 0:  # no cells to move: every point is
             rotated = self.gyro.rotate(self.xyz, self.stamp, self.times)
-            moved = np.where((rotated == 0).all(axis=1)[:, None], 0.0, rotated + twist[None, :3] * self.times[:, None])
-            return preprocess_scan(moved, config)
+            missed = (rotated == 0).all(axis=1)[:, None]
+            return preprocess_scan(np.where(missed, 0.0, rotated + twist[None, :3] * self.times[:, None]), config)
         if self.voxels is None:
             self.voxels = ScanVoxels.of(self.gyro.rotate(self.xyz, self.stamp, self.times), self.times, config)
         return self.voxels.centroids(twist[:3])
