@@ -3,7 +3,9 @@ and the files it writes (map PCD/PLY, submap poses TUM, per-submap fitness CSV/J
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from lidarbench.pipeline.errors import MappingError
@@ -35,6 +37,20 @@ STAGES = {
 def _stage(progress: Progress, name: str) -> Progress:
     start, end = STAGES[name]
     return progress.sub(name, start, end)
+
+
+@dataclass(frozen=True)
+class _BagFrames:
+    """A sensor's frames of an open bag by index, each decoded when asked for."""
+
+    bag: Any
+    sensor: str
+
+    def __len__(self) -> int:
+        return self.bag.count(self.sensor)
+
+    def __getitem__(self, index: int) -> Any:
+        return self.bag.frame(self.sensor, index)
 
 
 def build_map(
@@ -92,7 +108,8 @@ def build_map(
             clock.start()
             mids = np.array([0.5 * (s.period.start + s.period.stop) for s in submaps])
             filled, used, views = fill_from_spinning(
-                bag.frames([spin]), odometry, e_spin, merged, mids, config.fill, config.merge, _stage(progress, "fill")
+                _BagFrames(bag, spin), odometry, e_spin, merged, mids, config.fill, config.merge,
+                _stage(progress, "fill"),
             )
             extra = filled[len(merged.points) :]
             merged = retry_submaps(submaps, merged, extra, config.merge)

@@ -26,34 +26,19 @@ class RangeImage:
     @classmethod
     def of(cls, xyz: np.ndarray, sensor_pose: np.ndarray, config: CarveConfig) -> RangeImage:
         """From a scan's returns in the sensor frame and the sensor's pose in the map."""
-        r, az, el = _spherical(xyz)
-        low, high = (float(el.min()), float(el.max())) if len(el) else (-0.1, 0.1)
-        step = max(high - low, 1e-6) / config.el_bins
-        rows, cols = _bins(az, el, low, step, config)
-        image = np.full((config.el_bins, config.az_bins), np.inf, dtype=np.float32)
-        np.minimum.at(image, (np.minimum(rows, config.el_bins - 1), cols), r.astype(np.float32))
-        return cls(sensor_pose[:3, 3].copy(), sensor_pose[:3, :3].copy(), image, low, step)
+        from lidarbench.pipeline.mapping.kernels import range_image
 
-    def votes(self, points: np.ndarray, config: CarveConfig) -> tuple[np.ndarray, np.ndarray]:
-        """Per map point: (seen through by this scan, a surface seen there by this scan)."""
-        r, az, el = _spherical((points - self.origin) @ self.rotation)
-        rows, cols = _bins(az, el, self.el_low, self.el_step, config)
-        inside = (el >= self.el_low) & (rows < config.el_bins) & (r <= config.max_range_m)
-        measured = np.where(inside, self.ranges[np.minimum(rows, config.el_bins - 1), cols], np.inf)
-        margin = config.margin_m + config.margin_per_m * r
-        seen = np.isfinite(measured)
-        return seen & (measured > r + margin), seen & (np.abs(measured - r) <= margin)
+        points = np.ascontiguousarray(xyz, dtype=np.float64).reshape(-1, 3)
+        image, low, step = range_image(points, config.el_bins, config.az_bins)
+        return cls(sensor_pose[:3, 3].copy(), sensor_pose[:3, :3].copy(), image, float(low), float(step))
 
+    def add_votes(self, points: np.ndarray, config: CarveConfig, free: np.ndarray, hit: np.ndarray) -> None:
+        """Adds per map point (C-contiguous float64 (N, 3)) whether this scan saw through it (`free`) and whether
+        it saw a surface there (`hit`)."""
+        from lidarbench.pipeline.mapping.kernels import carve_votes
 
-def _spherical(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
-    return np.linalg.norm(xyz, axis=1), np.arctan2(xyz[:, 1], xyz[:, 0]), np.arctan2(xyz[:, 2], horizontal)
-
-
-def _bins(az: np.ndarray, el: np.ndarray, low: float, step: float, config: CarveConfig) -> tuple[np.ndarray, ...]:
-    cols = np.floor((az + np.pi) / (2 * np.pi) * config.az_bins).astype(np.int64) % config.az_bins
-    rows = np.clip(np.floor((el - low) / step).astype(np.int64), 0, None)
-    return np.minimum(rows, config.el_bins), cols
+        carve_votes(points, self.origin, self.rotation, self.ranges, self.el_low, self.el_step, config.margin_m,
+                    config.margin_per_m, config.max_range_m, free, hit)  # fmt: skip
 
 
 def carve_free_space(points: np.ndarray, views: list[RangeImage], config: CarveConfig) -> np.ndarray:
@@ -67,14 +52,13 @@ def carve_free_space(points: np.ndarray, views: list[RangeImage], config: CarveC
     span = cells.max(axis=0) - low + 1
     keys = ((cells[:, 0] - low[0]) * span[1] + (cells[:, 1] - low[1])) * span[2] + (cells[:, 2] - low[2])
     inverse, uniques = pd.factorize(keys)
-    centres = np.zeros((len(uniques), 3))
-    np.add.at(centres, inverse, points)  # cell means: where the cell's points actually are
-    centres /= np.bincount(inverse, minlength=len(uniques))[:, None]
+    counts = np.bincount(inverse, minlength=len(uniques))
+    # cell means: where the cell's points actually are
+    centres = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(uniques)) for k in range(3)], axis=1)
+    centres /= counts[:, None]
     free = np.zeros(len(uniques), dtype=np.int32)
     hit = np.zeros(len(uniques), dtype=np.int32)
     for view in views:
-        f, h = view.votes(centres, config)
-        free += f
-        hit += h
+        view.add_votes(centres, config, free, hit)
     gone = (free >= config.min_free) & (free > hit)
     return points[~gone[inverse]]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 from lidarbench.pipeline.mapping.config import DenoiseConfig
 from lidarbench.pipeline.progress import Progress, silent
-from scipy.spatial import cKDTree
 
 
 def _group(keys: np.ndarray, with_keys: bool = False) -> tuple[np.ndarray, ...]:
@@ -33,14 +32,18 @@ def voxel_mean(points: np.ndarray, voxel: float) -> np.ndarray:
 
 def remove_statistical_outliers(points: np.ndarray, nb_neighbors: int, std_ratio: float) -> np.ndarray:
     """Points whose mean distance to their neighbours is within `std_ratio` std of the global mean."""
+    import small_gicp
+
     if len(points) <= nb_neighbors or nb_neighbors <= 0:
         return points
-    distances, _ = cKDTree(points).query(points, k=nb_neighbors + 1, workers=-1)
-    mean = distances[:, 1:].mean(axis=1)
+    # small_gicp's k-d tree: 3.7 s of CPU on a 2.9M-point map against scipy's 5.7 s, and each query is answered
+    # alone, so 2 threads give the same neighbours as one
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    tree = small_gicp.KdTree(points, num_threads=2)
+    _, squared = tree.batch_knn_search(points, nb_neighbors + 1, num_threads=2)
+    mean = np.sqrt(np.asarray(squared)[:, 1:]).mean(axis=1)
     return points[mean <= mean.mean() + std_ratio * mean.std()]
 
-
-_OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
 
 
 class _Grid:
@@ -77,34 +80,22 @@ def _cell_moments(points: np.ndarray, cell: float) -> tuple[_Grid, np.ndarray, n
     return grid, keys, inverse, np.column_stack([counts.astype(np.float64), s1]), s2
 
 
-def _block_planes(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per point: (centre, normal, curvature, count) of the plane fitted to the points of the 3x3x3
+def _block_planes(points: np.ndarray, cell: float) -> tuple[np.ndarray, ...]:
+    """Per occupied cell (centre, normal, curvature, count) of the plane fitted to the points of the 3x3x3
     block of cells around its own. The block reaches at least one cell beyond the point on every side,
     so the range noise is not cut off along the normal (a single grid cell would cut it at its faces and
-    pull the fit towards the cell's middle)."""
+    pull the fit towards the cell's middle); and per point its cell."""
+    from lidarbench.pipeline.mapping.kernels import block_sums
+
     grid, keys, inverse, first, s2 = _cell_moments(points, cell)
     occupied = grid.cells(keys)
-    n = np.zeros(len(keys))
-    s1 = np.zeros((len(keys), 3))
-    ss = np.zeros((len(keys), 3, 3))
-    for offset in _OFFSETS:
-        nb = grid.key(occupied + offset)
-        at = np.clip(np.searchsorted(keys, nb), 0, len(keys) - 1)
-        hit = keys[at] == nb
-        j = at[hit]
-        d = (offset * cell)[None, :]  # neighbour centre relative to this cell's centre
-        cnt, t1 = first[j, 0], first[j, 1:]
-        n[hit] += cnt
-        s1[hit] += t1 + cnt[:, None] * d
-        ss[hit] += (
-            s2[j] + t1[:, :, None] * d[:, None, :] + d[:, :, None] * t1[:, None, :] + cnt[:, None, None] * (d.T @ d)
-        )
+    n, s1, ss = block_sums(keys, occupied - grid.base, first, s2, cell, grid.span)
     mean = s1 / n[:, None]
     cov = ss / n[:, None, None] - mean[:, :, None] * mean[:, None, :]
     values, vectors = np.linalg.eigh(cov)
     curvature = values[:, 0] / np.maximum(values.sum(axis=1), 1e-12)
     centre = mean + (occupied + 0.5) * cell
-    return centre[inverse], vectors[inverse, :, 0], curvature[inverse], n[inverse]
+    return centre, vectors[:, :, 0], curvature, n, inverse
 
 
 def project_to_surfaces(points: np.ndarray, cell: float, max_curvature: float, min_points: int = 10) -> np.ndarray:
@@ -114,12 +105,11 @@ def project_to_surfaces(points: np.ndarray, cell: float, max_curvature: float, m
     `cell` should be at least ~2.5x the range noise so the block holds the noise's full depth."""
     if len(points) == 0 or cell <= 0:
         return points
-    centre, normal, curvature, count = _block_planes(points, cell)
+    from lidarbench.pipeline.mapping.kernels import project
+
+    centre, normal, curvature, count, inverse = _block_planes(points, cell)
     use = (curvature <= max_curvature) & (count >= min_points)
-    out = points.copy()
-    offset = np.einsum("ni,ni->n", points[use] - centre[use], normal[use])
-    out[use] = points[use] - offset[:, None] * normal[use]
-    return out
+    return project(np.ascontiguousarray(points, dtype=np.float64), inverse, centre, np.ascontiguousarray(normal), use)
 
 
 def denoise(points: np.ndarray, config: DenoiseConfig, progress: Progress | None = None) -> np.ndarray:

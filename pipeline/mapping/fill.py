@@ -10,17 +10,27 @@ people, swaying plants)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 from lidarbench.pipeline.mapping.carve import RangeImage
 from lidarbench.pipeline.mapping.config import FillConfig, MergeConfig
 from lidarbench.pipeline.mapping.denoise import voxel_mean
+from lidarbench.pipeline.mapping.kernels import PointGrid, transform
 from lidarbench.pipeline.mapping.merge import MergedMap
 from lidarbench.pipeline.mapping.odometry import CloudFrame, Odometry, deskew, frame_xyz
 from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial import cKDTree
+
+
+class FrameSource(Protocol):
+    """The spinning lidar's frames by index (a list, or a bag read on demand: only the frames the fill uses are
+    decoded, a fifth of them at stride 5)."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, index: int) -> CloudFrame: ...
 
 
 def _correction_at(t: float, merged: MergedMap, mids: np.ndarray) -> np.ndarray:
@@ -100,8 +110,18 @@ def _deskewed(frame: CloudFrame, odometry: Odometry, k: int, extrinsic: np.ndarr
     return xyz
 
 
+def _preprocess(points: np.ndarray, resolution: float) -> Any:
+    """small_gicp's downsampling (one thread: with more its output order varies run to run) and per-point
+    covariances (2 threads: each point's from its own neighbours, identical with any number of threads)."""
+    import small_gicp
+
+    cloud = small_gicp.voxelgrid_sampling(points, resolution, num_threads=1)
+    small_gicp.estimate_covariances(cloud, num_neighbors=10, num_threads=2)
+    return cloud
+
+
 def fill_from_spinning(
-    frames: Iterable[CloudFrame],
+    frames: FrameSource,
     odometry: Odometry,
     extrinsic: np.ndarray,
     merged: MergedMap,
@@ -117,7 +137,9 @@ def fill_from_spinning(
     progress = progress or silent()
     threads = merge_config.num_threads
     tree = cKDTree(merged.points)
-    target, _ = small_gicp.preprocess_points(merged.points, merge_config.fine_resolution, num_threads=threads)
+    # "is any map point closer than min_gap" of every return on a cell grid: exact, a third of the k-d tree's CPU
+    near_map = PointGrid.of(merged.points, config.min_gap)
+    target = _preprocess(merged.points, merge_config.fine_resolution)
     voxels = small_gicp.GaussianVoxelMap(config.voxel_resolution)
     voxels.set_lru(horizon=1 << 30, clear_cycle=1 << 30)  # keep every voxel: this is a map, not odometry
     voxels.insert(target)
@@ -127,25 +149,27 @@ def fill_from_spinning(
     correction: np.ndarray | None = None
     key_correction: np.ndarray | None = None  # of the last keyframe, None when it was left out
     total = len(odometry.stamps)
-    for i, frame in enumerate(frames):
+    for i in range(len(frames)):
         if i % config.stride >= config.frames_per_key or (i % config.stride and key_correction is None):
             continue
+        frame = frames[i]
         k = int(np.argmin(np.abs(odometry.stamps - frame.stamp)))
         xyz = _deskewed(frame, odometry, k, extrinsic)
-        base = xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+        base = transform(xyz, extrinsic)
         if i % config.stride == 0:
             key_correction = None
             # the prior is the odometry increment since the last kept frame, so the check below measures
             # how far VGICP moved the frame from what the odometry says, not the odometry's accumulated drift
             if correction is None:
                 correction = _correction_at(float(frame.stamp), merged, submap_mids)
-            source, _ = small_gicp.preprocess_points(base, config.source_resolution, num_threads=threads)
+            source = _preprocess(base, config.source_resolution)
             guess = correction @ odometry.poses[k]
             result = small_gicp.align(voxels, source, guess, max_correspondence_distance=merge_config.fine_max_distance,
                                       num_threads=threads, max_iterations=merge_config.max_iterations)  # fmt: skip
             pose = np.asarray(result.T_target_source)
-            moved = source.points()[:, :3] @ pose[:3, :3].T + pose[:3, 3]
-            residuals, _ = tree.query(moved, k=1, distance_upper_bound=config.residual_overlap_m, workers=-1)
+            moved = transform(np.ascontiguousarray(source.points()[:, :3]), pose)
+            # 2 threads: each query is answered alone, so the result does not depend on them
+            residuals, _ = tree.query(moved, k=1, distance_upper_bound=config.residual_overlap_m, workers=2)
             check = check_registration(guess, pose, int(result.num_inliers), source.size(), residuals)
             if not check.accepted(config):
                 progress.log(f"fill: keyframe {i} left out with its frames ({check})")
@@ -158,9 +182,8 @@ def fill_from_spinning(
                 added[-1] = [voxel_mean(np.concatenate(added[-1]), config.group_voxel)] if added[-1] else []
             added.append([])
         pose = key_correction @ odometry.poses[k]
-        world = base @ pose[:3, :3].T + pose[:3, 3]
-        d, _ = tree.query(world, k=1, distance_upper_bound=config.min_gap, workers=-1)
-        added[-1].append(world[~np.isfinite(d)])
+        world = transform(base, pose)
+        added[-1].append(world[~near_map.any_within(world, config.min_gap)])
         used += 1
         progress.update("fill", i / max(total, 1), f"OS0 frame {i + 1}/{total}, {rejected} keyframes left out")
     progress.update("fill", 1.0, f"{used} OS0 frames, {rejected} keyframes left out (registration off its prior)")

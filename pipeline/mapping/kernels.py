@@ -1,0 +1,225 @@
+"""Compiled inner loops of the prior-map stages (numba, cache=True: compiled once per machine, one thread, so
+results do not depend on scheduling).
+
+`PointGrid` answers "is a point of the set closer than r" (r <= its cell edge) exactly, as a k-d tree would, on
+cells sorted by one packed int64 key: the 3x3x3 cells around a query are found by binary search, and since
+neighbouring cells along z have consecutive keys, the 3 of one (x, y) column by one search. (A nearest-distance or
+k-nearest search on such a grid was slower than scipy's k-d tree on these maps, whose density varies by orders of
+magnitude between Avia surfaces and distant OS0 returns.)"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+
+@dataclass(frozen=True)
+class PointGrid:
+    """`points` sorted by cell; the points of cell `keys[i]` are points[starts[i]:starts[i + 1]]."""
+
+    cell: float
+    base: np.ndarray  # (3,) int64, the lowest cell minus a one-cell margin
+    span: np.ndarray  # (3,) int64, cells per axis (margins included)
+    keys: np.ndarray  # (M,) int64, sorted, one per occupied cell
+    starts: np.ndarray  # (M + 1,) int64
+    points: np.ndarray  # (N, 3) float64
+    order: np.ndarray  # (N,) int64, points[i] is the input's point order[i]
+
+    @classmethod
+    def of(cls, points: np.ndarray, cell: float) -> PointGrid:
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(points) == 0:
+            empty = np.zeros(0, dtype=np.int64)
+            return cls(cell, np.zeros(3, np.int64), np.ones(3, np.int64), empty, np.zeros(1, np.int64), points, empty)
+        cells = np.floor(points / cell).astype(np.int64)
+        base = cells.min(axis=0) - 1
+        span = cells.max(axis=0) - base + 2
+        c = cells - base
+        keys = (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+        order = np.argsort(keys, kind="stable")
+        keys = keys[order]
+        first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        starts = np.append(first, len(keys)).astype(np.int64)
+        return cls(cell, base, span, keys[first], starts, np.ascontiguousarray(points[order]), order)
+
+    def any_within(self, queries: np.ndarray, radius: float) -> np.ndarray:
+        """Per query: is some point closer than `radius` (<= the cell edge)?"""
+        return _any_within(*self._args(queries), radius)
+
+    def _args(self, queries: np.ndarray) -> tuple[np.ndarray, ...]:
+        q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+        return q, self.points, self.keys, self.starts, self.base, self.span, np.float64(self.cell)
+
+
+@njit(cache=True, inline="always")
+def _cell_of(q: np.ndarray, cell: float, base: np.ndarray) -> tuple[int, int, int]:
+    return (int(np.floor(q[0] / cell)) - base[0], int(np.floor(q[1] / cell)) - base[1],
+            int(np.floor(q[2] / cell)) - base[2])  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _column(keys: np.ndarray, span: np.ndarray, x: int, y: int, z0: int, z1: int) -> tuple[int, int]:
+    """Index range into `keys` of the occupied cells (x, y, z0..z1), empty outside the grid."""
+    if x < 0 or y < 0 or x >= span[0] or y >= span[1]:
+        return 0, 0
+    z0 = max(z0, 0)
+    z1 = min(z1, span[2] - 1)
+    if z0 > z1:
+        return 0, 0
+    head = (x * span[1] + y) * span[2]
+    a = np.searchsorted(keys, head + z0)
+    b = a
+    while b < len(keys) and keys[b] <= head + z1:
+        b += 1
+    return a, b
+
+
+@njit(cache=True, inline="always")
+def _close(q: np.ndarray, points: np.ndarray, start: int, stop: int, r2: float) -> bool:
+    for p in range(start, stop):
+        ex, ey, ez = points[p, 0] - q[0], points[p, 1] - q[1], points[p, 2] - q[2]
+        if ex * ex + ey * ey + ez * ez < r2:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _any_within(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, starts: np.ndarray, base: np.ndarray,
+                span: np.ndarray, cell: float, radius: float) -> np.ndarray:  # fmt: skip
+    out = np.zeros(len(queries), dtype=np.bool_)
+    r2 = radius * radius
+    for i in range(len(queries)):
+        cx, cy, cz = _cell_of(queries[i], cell, base)
+        found = False
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                if not found:
+                    a, b = _column(keys, span, cx + dx, cy + dy, cz - 1, cz + 1)
+                    if b > a:
+                        found = _close(queries[i], points, starts[a], starts[b], r2)
+        out[i] = found
+    return out
+
+
+@njit(cache=True)
+def block_sums(keys: np.ndarray, cells: np.ndarray, first: np.ndarray, second: np.ndarray, cell: float,
+               span: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Per occupied cell (sorted `keys`, integer `cells` in the keys' frame) the count, sum of offsets and sum of
+    outer products of the points of its 3x3x3 block, relative to its own centre, from the per-cell moments
+    `first` ([count, sum of offsets from the cell centre]) and `second` (sum of their outer products)."""
+    m = len(keys)
+    n = np.zeros(m)
+    s1 = np.zeros((m, 3))
+    ss = np.zeros((m, 3, 3))
+    d = np.empty(3)
+    for i in range(m):
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                for oz in range(-1, 2):
+                    x, y, z = cells[i, 0] + ox, cells[i, 1] + oy, cells[i, 2] + oz
+                    if x < 0 or y < 0 or z < 0 or x >= span[0] or y >= span[1] or z >= span[2]:
+                        continue
+                    key = (x * span[1] + y) * span[2] + z
+                    j = np.searchsorted(keys, key)
+                    if j >= m or keys[j] != key:
+                        continue
+                    d[0], d[1], d[2] = ox * cell, oy * cell, oz * cell
+                    cnt = first[j, 0]
+                    n[i] += cnt
+                    for a in range(3):
+                        s1[i, a] += first[j, 1 + a] + cnt * d[a]
+                    for a in range(3):
+                        for b in range(3):
+                            ss[i, a, b] += (second[j, a, b] + first[j, 1 + a] * d[b] + d[a] * first[j, 1 + b]
+                                            + cnt * (d[a] * d[b]))  # fmt: skip
+    return n, s1, ss
+
+
+@njit(cache=True)
+def project(points: np.ndarray, inverse: np.ndarray, centre: np.ndarray, normal: np.ndarray,
+            use: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Each point moved along its cell's normal onto its cell's plane where the cell is `use`d."""
+    out = points.copy()
+    for p in range(len(points)):
+        c = inverse[p]
+        if not use[c]:
+            continue
+        offset = 0.0
+        for a in range(3):
+            offset += (points[p, a] - centre[c, a]) * normal[c, a]
+        for a in range(3):
+            out[p, a] = points[p, a] - offset * normal[c, a]
+    return out
+
+
+@njit(cache=True)
+def range_image(xyz: np.ndarray, el_bins: int, az_bins: int) -> tuple[np.ndarray, float, float]:
+    """Nearest range per (elevation, azimuth) bin of a scan in its sensor frame, the lowest elevation and the
+    elevation step (the returns' elevation span over `el_bins`)."""
+    n = len(xyz)
+    r = np.empty(n)
+    az = np.empty(n)
+    el = np.empty(n)
+    for i in range(n):
+        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+        r[i] = np.sqrt(x * x + y * y + z * z)
+        az[i] = np.arctan2(y, x)
+        el[i] = np.arctan2(z, np.hypot(x, y))
+    low, high = (el.min(), el.max()) if n else (-0.1, 0.1)
+    step = max(high - low, 1e-6) / el_bins
+    image = np.full((el_bins, az_bins), np.inf, dtype=np.float32)
+    for i in range(n):
+        row, col = _bin(az[i], el[i], low, step, el_bins, az_bins)
+        value = np.float32(r[i])
+        if value < image[min(row, el_bins - 1), col]:
+            image[min(row, el_bins - 1), col] = value
+    return image, low, step
+
+
+@njit(cache=True, inline="always")
+def _bin(az: float, el: float, low: float, step: float, el_bins: int, az_bins: int) -> tuple[int, int]:
+    col = int(np.floor((az + np.pi) / (2 * np.pi) * az_bins)) % az_bins
+    row = max(int(np.floor((el - low) / step)), 0)
+    return min(row, el_bins), col
+
+
+@njit(cache=True)
+def carve_votes(centres: np.ndarray, origin: np.ndarray, rotation: np.ndarray, image: np.ndarray, el_low: float,
+                el_step: float, margin_m: float, margin_per_m: float, max_range: float, free: np.ndarray,
+                hit: np.ndarray) -> None:  # fmt: skip
+    """Adds one range image's votes per cell centre: seen through (`free`), a surface seen there (`hit`)."""
+    el_bins, az_bins = image.shape
+    for i in range(len(centres)):
+        px, py, pz = centres[i, 0] - origin[0], centres[i, 1] - origin[1], centres[i, 2] - origin[2]
+        x = px * rotation[0, 0] + py * rotation[1, 0] + pz * rotation[2, 0]
+        y = px * rotation[0, 1] + py * rotation[1, 1] + pz * rotation[2, 1]
+        z = px * rotation[0, 2] + py * rotation[1, 2] + pz * rotation[2, 2]
+        r = np.sqrt(x * x + y * y + z * z)
+        el = np.arctan2(z, np.hypot(x, y))
+        if el < el_low or r > max_range:
+            continue
+        row, col = _bin(np.arctan2(y, x), el, el_low, el_step, el_bins, az_bins)
+        if row >= el_bins:
+            continue
+        measured = np.float64(image[row, col])
+        if not np.isfinite(measured):
+            continue
+        margin = margin_m + margin_per_m * r
+        if measured > r + margin:
+            free[i] += 1
+        if abs(measured - r) <= margin:
+            hit[i] += 1
+
+
+@njit(cache=True)
+def transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """`points` (N, 3) carried by the 4x4 `pose` (numpy's matmul of an (N, 3) by a 3x3 took 12 ms of CPU for an
+    OS0 frame, mostly BLAS threads)."""
+    out = np.empty((len(points), 3))
+    for i in range(len(points)):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for a in range(3):
+            out[i, a] = pose[a, 0] * x + pose[a, 1] * y + pose[a, 2] * z + pose[a, 3]
+    return out
