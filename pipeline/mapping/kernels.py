@@ -1,5 +1,5 @@
-"""Compiled inner loops of the prior-map stages (numba, cache=True: compiled once per machine, one thread, so
-results do not depend on scheduling).
+"""Compiled inner loops of the prior-map stages (numba, cache=True: compiled once per machine). The parallel
+loops give each point its own answer, so results do not depend on the number of threads.
 
 `PointGrid` answers "is a point of the set closer than r" (r <= its cell edge) exactly, as a k-d tree would, on
 cells sorted by one packed int64 key: the 3x3x3 cells around a query are found by binary search, and since
@@ -9,10 +9,14 @@ magnitude between Avia surfaces and distant OS0 returns.)"""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
-import numpy as np
-from numba import njit
+# as in pipeline.ndt._kernels: idle OpenMP threads sleep instead of spinning on a shared machine
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -85,12 +89,12 @@ def _close(q: np.ndarray, points: np.ndarray, start: int, stop: int, r2: float) 
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _any_within(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, starts: np.ndarray, base: np.ndarray,
                 span: np.ndarray, cell: float, radius: float) -> np.ndarray:  # fmt: skip
     out = np.zeros(len(queries), dtype=np.bool_)
     r2 = radius * radius
-    for i in range(len(queries)):
+    for i in prange(len(queries)):
         cx, cy, cz = _cell_of(queries[i], cell, base)
         found = False
         for dx in range(-1, 2):
@@ -185,13 +189,13 @@ def _bin(az: float, el: float, low: float, step: float, el_bins: int, az_bins: i
     return min(row, el_bins), col
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def carve_votes(centres: np.ndarray, origin: np.ndarray, rotation: np.ndarray, image: np.ndarray, el_low: float,
                 el_step: float, margin_m: float, margin_per_m: float, max_range: float, free: np.ndarray,
                 hit: np.ndarray) -> None:  # fmt: skip
     """Adds one range image's votes per cell centre: seen through (`free`), a surface seen there (`hit`)."""
     el_bins, az_bins = image.shape
-    for i in range(len(centres)):
+    for i in prange(len(centres)):
         px, py, pz = centres[i, 0] - origin[0], centres[i, 1] - origin[1], centres[i, 2] - origin[2]
         x = px * rotation[0, 0] + py * rotation[1, 0] + pz * rotation[2, 0]
         y = px * rotation[0, 1] + py * rotation[1, 1] + pz * rotation[2, 1]
@@ -223,3 +227,25 @@ def transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
         for a in range(3):
             out[i, a] = pose[a, 0] * x + pose[a, 1] * y + pose[a, 2] * z + pose[a, 3]
     return out
+
+
+@njit(cache=True)
+def finite_returns(x: np.ndarray, y: np.ndarray, z: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) float64 coordinates and (N,) float64 times of the returns that are finite and not all zero, from a
+    cloud's (strided) field arrays, in one pass instead of numpy's six."""
+    n = len(x)
+    keep = np.empty(n, dtype=np.bool_)
+    count = 0
+    for i in range(n):
+        a, b, c = np.float64(x[i]), np.float64(y[i]), np.float64(z[i])
+        keep[i] = np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and abs(a) + abs(b) + abs(c) > 0
+        count += keep[i]
+    xyz = np.empty((count, 3))
+    times = np.empty(count)
+    j = 0
+    for i in range(n):
+        if keep[i]:
+            xyz[j, 0], xyz[j, 1], xyz[j, 2] = x[i], y[i], z[i]
+            times[j] = t[i]
+            j += 1
+    return xyz, times

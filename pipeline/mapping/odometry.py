@@ -90,11 +90,11 @@ def deskew(xyz: np.ndarray, times: np.ndarray, delta: np.ndarray, period: float)
 
 def frame_xyz(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) float64 coordinates and (N,) float64 time offsets, without non-finite or zero returns."""
-    xyz = np.stack([points["x"], points["y"], points["z"]], axis=1).astype(np.float64)
+    from lidarbench.pipeline.mapping.kernels import finite_returns
+
     names = points.dtype.names or ()
-    times = points["time"].astype(np.float64) if "time" in names else np.zeros(len(points))
-    keep = np.isfinite(xyz).all(axis=1) & (np.abs(xyz).sum(axis=1) > 0)
-    return xyz[keep], times[keep]
+    times = points["time"] if "time" in names else np.zeros(len(points))
+    return finite_returns(points["x"], points["y"], points["z"], times)
 
 
 class SpinningOdometry:
