@@ -8,12 +8,14 @@ With `--quality` on a twin bag: the map's mean / p95 distance to the true surfac
 map frame (no NDT stage needed; `bench/groundtruth.py` scores the same map through the NDT trajectory instead).
 
     .venv/bin/python bench/build_map_stages.py BAG [--repeats 3] [--quality] [--save-map OUT.npy]
+        [--set fill.source_resolution=0.15 ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import statistics
 import sys
 import time
@@ -49,13 +51,17 @@ def _quality(bag: Path, result: object) -> str:
 def main() -> int:
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.mapping.build import build_map
+    from lidarbench.pipeline.mapping.config import MapConfig
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bag", type=Path)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quality", action="store_true")
     ap.add_argument("--save-map", type=Path)
+    ap.add_argument("--set", nargs="*", default=[], help="MapConfig overrides, dotted key=JSON value")
     args = ap.parse_args()
+    overrides = {key: json.loads(value) for key, value in (item.split("=", 1) for item in args.set)}
+    config = MapConfig.from_dict({}, overrides)
 
     with open_bag(args.bag) as bag:
         duration = bag.duration
@@ -65,7 +71,7 @@ def main() -> int:
     result = None
     for run in range(args.repeats):
         start, start_cpu = time.perf_counter(), time.process_time()
-        result = build_map(args.bag)
+        result = build_map(args.bag, config=config)
         total, total_cpu = time.perf_counter() - start, time.process_time() - start_cpu
         for stage, seconds in [*result.timings.items(), ("build_map", total)]:
             walls.setdefault(stage, []).append(seconds)

@@ -67,17 +67,14 @@ class _Grid:
 def _cell_moments(points: np.ndarray, cell: float) -> tuple[_Grid, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The grid, sorted cell keys (M,), per point its cell index, and per cell: [count, sum of offsets
     from the cell centre] (M, 4) and the sum of their outer products (M, 3, 3)."""
+    from lidarbench.pipeline.mapping.kernels import cell_moments
+
     cells = np.floor(points / cell).astype(np.int64)
     grid = _Grid(cells)
-    inverse, counts, keys = _group(grid.key(cells), with_keys=True)
-    m = len(counts)
-    local = points - (grid.cells(keys)[inverse] + 0.5) * cell
-    s1 = np.stack([np.bincount(inverse, weights=local[:, k], minlength=m) for k in range(3)], axis=1)
-    s2 = np.empty((m, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            s2[:, i, j] = s2[:, j, i] = np.bincount(inverse, weights=local[:, i] * local[:, j], minlength=m)
-    return grid, keys, inverse, np.column_stack([counts.astype(np.float64), s1]), s2
+    inverse, _, keys = _group(grid.key(cells), with_keys=True)
+    centres = (grid.cells(keys) + 0.5) * cell
+    first, s2 = cell_moments(np.ascontiguousarray(points, dtype=np.float64), inverse, centres)
+    return grid, keys, inverse, first, s2
 
 
 def _block_planes(points: np.ndarray, cell: float) -> tuple[np.ndarray, ...]:

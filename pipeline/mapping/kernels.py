@@ -249,3 +249,26 @@ def finite_returns(x: np.ndarray, y: np.ndarray, z: np.ndarray, t: np.ndarray) -
             times[j] = t[i]
             j += 1
     return xyz, times
+
+
+@njit(cache=True)
+def cell_moments(points: np.ndarray, inverse: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell ([count, sum of offsets from its centre] (M, 4), sum of their outer products (M, 3, 3)) of the
+    points, each in cell inverse[i] with centre centres[inverse[i]]; summed in point order, as np.bincount."""
+    m = len(centres)
+    first = np.zeros((m, 4))
+    second = np.zeros((m, 3, 3))
+    local = np.empty(3)
+    for i in range(len(points)):
+        c = inverse[i]
+        for a in range(3):
+            local[a] = points[i, a] - centres[c, a]
+        first[c, 0] += 1.0
+        for a in range(3):
+            first[c, 1 + a] += local[a]
+            for b in range(a, 3):
+                second[c, a, b] += local[a] * local[b]
+    for a in range(3):
+        for b in range(a):
+            second[:, a, b] = second[:, b, a]
+    return first, second
