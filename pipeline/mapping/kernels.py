@@ -52,6 +52,11 @@ class PointGrid:
         """Per query: is some point closer than `radius` (<= the cell edge)?"""
         return _any_within(*self._args(queries), radius)
 
+    def touches(self, queries: np.ndarray) -> np.ndarray:
+        """Per query: does its cell or one of the 26 around it hold a point? (True for every query closer than
+        one cell edge to a point, and for some up to 2 * sqrt(3) edges away: no distances computed.)"""
+        return _touches(*self._args(queries))
+
     def _args(self, queries: np.ndarray) -> tuple[np.ndarray, ...]:
         q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
         return q, self.points, self.keys, self.starts, self.base, self.span, np.float64(self.cell)
@@ -87,6 +92,22 @@ def _close(q: np.ndarray, points: np.ndarray, start: int, stop: int, r2: float) 
         if ex * ex + ey * ey + ez * ez < r2:
             return True
     return False
+
+
+@njit(cache=True, parallel=True)
+def _touches(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, starts: np.ndarray, base: np.ndarray,
+             span: np.ndarray, cell: float) -> np.ndarray:  # fmt: skip
+    out = np.zeros(len(queries), dtype=np.bool_)
+    for i in prange(len(queries)):
+        cx, cy, cz = _cell_of(queries[i], cell, base)
+        found = False
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                if not found:
+                    a, b = _column(keys, span, cx + dx, cy + dy, cz - 1, cz + 1)
+                    found = b > a
+        out[i] = found
+    return out
 
 
 @njit(cache=True, parallel=True)

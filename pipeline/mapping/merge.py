@@ -72,16 +72,17 @@ def gicp(target: np.ndarray, source: np.ndarray, init: np.ndarray, config: Merge
 
 
 def _near_target(source: np.ndarray, target: np.ndarray, pose: np.ndarray, margin: float) -> np.ndarray:
-    """The source points within `margin` of the target at `pose`. The others cannot find a correspondence
-    unless GICP moves the submap by more than the margin less the correspondence distance, and small_gicp's
-    k-d tree is slow for queries far from every point: a corridor submap that barely overlaps the map took 6.2 s of
-    CPU in the fine stage whole, 0.1 s cropped (1 m beyond the correspondence distance; pose 0.3 mm apart)."""
+    """The source points at `pose` in or next to a cell (edge `margin`) holding target points: all those within
+    `margin` of the target. The others cannot find a correspondence unless GICP moves the submap by more than the
+    margin less the correspondence distance, and small_gicp's k-d tree is slow for queries far from every point:
+    a corridor submap that barely overlaps the map took 6.2 s of CPU in the fine stage whole, 0.1 s cropped (1 m
+    beyond the correspondence distance; pose 0.3 mm apart)."""
     from lidarbench.pipeline.mapping.kernels import PointGrid
     from lidarbench.pipeline.mapping.kernels import transform as carry
 
     if len(source) == 0 or len(target) == 0:
         return source[:0]
-    return source[PointGrid.of(target, margin).any_within(carry(np.ascontiguousarray(source), pose), margin)]
+    return source[PointGrid.of(target, margin).touches(carry(np.ascontiguousarray(source), pose))]
 
 
 def fitness(target_tree: cKDTree, source: np.ndarray, distance: float) -> tuple[float, float]:
@@ -95,7 +96,9 @@ def fitness(target_tree: cKDTree, source: np.ndarray, distance: float) -> tuple[
 
 
 def _transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    return points @ pose[:3, :3].T + pose[:3, 3]
+    from lidarbench.pipeline.mapping.kernels import transform
+
+    return transform(np.ascontiguousarray(points, dtype=np.float64), pose)
 
 
 def _sample(points: np.ndarray, resolution: float) -> np.ndarray:
