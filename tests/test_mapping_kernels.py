@@ -1,0 +1,51 @@
+"""The compiled mapping kernels (pipeline/mapping/kernels.py) against the numpy / scipy answers they replace."""
+
+from __future__ import annotations
+
+import numpy as np
+from lidarbench.pipeline.mapping.kernels import PointGrid, finite_returns, transform
+from scipy.spatial import cKDTree
+
+
+def _surface_and_queries(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A noisy 6 x 4 m wall with a dense patch (points of very different density, as an Avia map), and queries
+    near it, far from it and outside its bounding box."""
+    wall = np.column_stack([rng.uniform(0, 6, 20_000), rng.uniform(0, 4, 20_000), rng.normal(0, 0.01, 20_000)])
+    patch = np.column_stack([rng.uniform(1, 1.5, 20_000), rng.uniform(1, 1.5, 20_000), rng.normal(0, 0.01, 20_000)])
+    queries = np.column_stack([rng.uniform(-1, 7, 30_000), rng.uniform(-1, 5, 30_000), rng.uniform(-0.4, 0.4, 30_000)])
+    return np.concatenate([wall, patch]), queries
+
+
+def test_any_within_is_the_k_d_tree_answer() -> None:
+    points, queries = _surface_and_queries(np.random.default_rng(3))
+    d, _ = cKDTree(points).query(queries, k=1, distance_upper_bound=0.1)
+    for cell in (0.1, 0.25):  # the radius may be smaller than the cell
+        near = PointGrid.of(points, cell).any_within(queries, 0.1)
+        assert np.array_equal(near, np.isfinite(d))
+    assert 0.05 < np.isfinite(d).mean() < 0.95  # both answers occur
+    assert not PointGrid.of(np.empty((0, 3)), 0.1).any_within(queries[:5], 0.1).any()
+
+
+def test_touches_keeps_every_query_within_a_cell_of_a_point() -> None:
+    points, queries = _surface_and_queries(np.random.default_rng(4))
+    d, _ = cKDTree(points).query(queries, k=1)
+    touched = PointGrid.of(points, 0.2).touches(queries)
+    assert touched[d < 0.2].all()
+    assert not touched[d > 0.2 * 2 * np.sqrt(3)].any()
+
+
+def test_transform_and_finite_returns_match_numpy() -> None:
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(0, 10, (1000, 3))
+    pose = np.eye(4)
+    pose[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    pose[:3, 3] = [1.0, -2.0, 0.5]
+    assert np.allclose(transform(xyz, pose), xyz @ pose[:3, :3].T + pose[:3, 3], atol=1e-12)
+
+    cloud = np.zeros(6, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("time", "<f4")])
+    cloud["x"] = [1.0, np.nan, 0.0, 2.0, np.inf, -3.0]
+    cloud["y"] = [0.5, 1.0, 0.0, 0.0, 1.0, 0.0]
+    cloud["time"] = [0.0, 0.01, 0.02, 0.03, 0.04, 0.05]
+    out, times = finite_returns(cloud["x"], cloud["y"], cloud["z"], cloud["time"])
+    assert out.dtype == np.float64 and out.tolist() == [[1.0, 0.5, 0.0], [2.0, 0.0, 0.0], [-3.0, 0.0, 0.0]]
+    assert np.allclose(times, [0.0, 0.03, 0.05])
