@@ -10,7 +10,6 @@ only what is 10 cm or more from the Avia map (bench/completeness_diagnosis.py)."
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,9 +20,6 @@ from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig
 from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial.transform import Rotation
-
-_BITS = 21  # per axis of a packed voxel key: +-2^20 voxels, 10 km at 1 cm
-_HALF = 1 << (_BITS - 1)
 
 
 @dataclass
@@ -36,11 +32,23 @@ class DenseConfig:
     solid_state: str = "Avia"
     min_range: float = 0.5  # m, nearer returns are the platform and its operator
     max_range: float = 100.0
-    voxel: float = 0.01  # m, edge of the running-mean accumulator
-    flush_points: int = 4_000_000  # points buffered before they are reduced to voxel means (bounds memory)
-    carve_every: int = 5  # every n-th spinning-lidar scan's range image votes in the free-space carving
+    # m, edge of the running-mean accumulator: 2 cm, not the map's 1 cm, because the 2 cm range noise spreads a
+    # surface's returns over a shell of ~8 cm and most 1 cm voxels of it held one return (hall/303: 12 M voxels,
+    # 52 s of CPU for the whole stage); the surface projection puts the 2 cm means back on the surface
+    voxel: float = 0.02
+    # s: points are carried to the map with the pose at their time rounded to this (an OS0 column is 98 us at
+    # 1024x10; 25 us at 1 m/s is 0.03 mm)
+    time_bin_s: float = 5e-5
+    # every n-th spinning-lidar scan's range image votes in the free-space carving (1 s apart at 10 Hz: a walking
+    # person is metres on; the cost grows with views x map cells)
+    carve_every: int = 10
     carve: CarveConfig = field(default_factory=CarveConfig)
-    denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
+    # voxels in a sparse_cell_m cell with fewer than sparse_min_voxels voxels are dropped: mirror ghosts behind
+    # glass and strays (hall/303: 0.09 % of the points, 2-20 m off the surface, made 9 of a 11.7 mm map mean); a
+    # statistical k-NN outlier test of the ~6 M points did the same at 30 s and also dropped the far sparse surface
+    sparse_cell_m: float = 0.2
+    sparse_min_voxels: int = 6
+    denoise: DenoiseConfig = field(default_factory=lambda: DenoiseConfig(nb_neighbors=0))
 
 
 @dataclass(frozen=True)
@@ -62,64 +70,26 @@ class ScanPoses:
         return np.einsum("nji,nj->ni", self.poses[:, :3, :3], world)
 
 
-class VoxelAccumulator:
-    """Running means of points per voxel: buffered chunks reduced to (key, count, sum) once they hold
-    `flush_points`, all reductions merged at the end (memory grows with the map, not with the returns)."""
-
-    def __init__(self, voxel: float, flush_points: int) -> None:
-        self.voxel = voxel
-        self.flush_points = flush_points
-        self._pending: list[np.ndarray] = []
-        self._pending_n = 0
-        self._reduced: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-
-    def add(self, points: np.ndarray) -> None:
-        if len(points):
-            self._pending.append(points)
-            self._pending_n += len(points)
-        if self._pending_n >= self.flush_points:
-            self._flush()
-
-    def _flush(self) -> None:
-        if not self._pending:
-            return
-        points = np.concatenate(self._pending)
-        self._pending, self._pending_n = [], 0
-        cells = np.floor(points / self.voxel).astype(np.int64) + _HALF
-        keys = (cells[:, 0] << (2 * _BITS)) | (cells[:, 1] << _BITS) | cells[:, 2]
-        self._reduced.append(_reduce(keys, np.ones(len(keys)), points))
-
-    def means(self) -> tuple[np.ndarray, np.ndarray]:
-        """(M, 3) voxel means and (M,) counts."""
-        self._flush()
-        if not self._reduced:
-            return np.empty((0, 3)), np.empty(0)
-        keys, counts, sums = (np.concatenate(x) for x in zip(*self._reduced, strict=True))
-        self._reduced = []
-        keys, counts, sums = _reduce(keys, counts, sums)
-        return sums / counts[:, None], counts
-
-
-def _reduce(keys: np.ndarray, weights: np.ndarray, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    import pandas as pd
-
-    inverse, uniques = pd.factorize(keys)
-    m = len(uniques)
-    total = np.bincount(inverse, weights=weights, minlength=m)
-    s = np.stack([np.bincount(inverse, weights=sums[:, k], minlength=m) for k in range(3)], axis=1)
-    return np.asarray(uniques), total, s
-
-
-def _cropped(xyz: np.ndarray, times: np.ndarray, config: DenseConfig) -> tuple[np.ndarray, np.ndarray]:
-    r2 = np.einsum("ij,ij->i", xyz, xyz)
-    keep = (r2 >= config.min_range**2) & (r2 <= config.max_range**2)
-    return xyz[keep], times[keep]
+def _frame_points(frame: Any, config: DenseConfig) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+    """(x, y, z) of a cloud, which returns to use (finite, not an organised cloud's zero, within range) and per
+    point its time bin (config.time_bin_s after the earliest time) and the bins' offsets from the stamp."""
+    p = frame.points
+    x, y, z = p["x"], p["y"], p["z"]
+    r2 = x * x + y * y + z * z
+    valid = np.isfinite(r2) & (r2 >= config.min_range**2) & (r2 <= config.max_range**2)
+    times = p["time"].astype(np.float64) if "time" in (p.dtype.names or ()) else np.zeros(len(p))
+    if not valid.any():
+        return (x, y, z), valid, np.zeros(len(p), dtype=np.int64), np.zeros(1)
+    first = float(times[valid].min())
+    bins = np.clip(np.rint((times - first) / config.time_bin_s), 0, None).astype(np.int64)
+    bins[~valid] = 0
+    return (x, y, z), valid, bins, first + config.time_bin_s * np.arange(int(bins.max()) + 1)
 
 
 def _column_transforms(rotvecs: np.ndarray, offsets: np.ndarray, velocity: np.ndarray,
                        pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Per distinct point time: rotation (K, 3, 3) and translation (K, 3) from the sensor at that time to the map,
-    for the sensor's rotation since `pose`'s stamp (`rotvecs`), velocity in its frame and time offsets."""
+    """Per time bin: rotation (K, 3, 3) and translation (K, 3) from the sensor at that time to the map, for its
+    rotation since `pose`'s stamp (`rotvecs`), its velocity in its own frame and the times since the stamp."""
     rot = pose[:3, :3] @ Rotation.from_rotvec(rotvecs).as_matrix()
     trans = pose[:3, 3] + (offsets[:, None] * velocity[None, :]) @ pose[:3, :3].T
     return rot, trans
@@ -139,58 +109,61 @@ def _motion_rotvecs(gyro: Any, stamp: float, offsets: np.ndarray, poses: ScanPos
     return offsets[:, None] * rate[None, :]
 
 
-def _to_map(xyz: np.ndarray, times: np.ndarray, stamp: float, poses: ScanPoses, i: int, velocity: np.ndarray,
-            gyro: Any, mount: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
-    """Points of a frame (sensor frame, per-point `times` after `stamp`) in the map, for the spinning lidar's scan
-    i; `mount` (4x4, this sensor -> the spinning lidar) for another lidar on the same platform."""
-    offsets, inverse = np.unique(stamp + times - poses.stamps[i], return_inverse=True)
-    rot, trans = _column_transforms(_motion_rotvecs(gyro, poses.stamps[i], offsets, poses, i), offsets,
-                                    velocity, poses.poses[i])  # fmt: skip
+def _bin_transforms(offsets: np.ndarray, stamp: float, poses: ScanPoses, i: int, velocity: np.ndarray, gyro: Any,
+                    mount: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Rotation (K, 3, 3) and translation (K, 3) to the map of a sensor measuring at `stamp + offsets`, for the
+    spinning lidar's scan i; `mount` (4x4, this sensor -> the spinning lidar) for another lidar on the platform."""
+    since = stamp + offsets - poses.stamps[i]
+    rot, trans = _column_transforms(_motion_rotvecs(gyro, poses.stamps[i], since, poses, i), since, velocity,
+                                    poses.poses[i])  # fmt: skip
     if mount is not None:
         trans = trans + rot @ mount[:3, 3]
         rot = rot @ mount[:3, :3]
-    return np.einsum("nij,nj->ni", rot[inverse], xyz) + trans[inverse]
+    return rot, trans
 
 
 def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndarray, gyro: Any,
                config: DenseConfig, progress: Progress) -> tuple[np.ndarray, np.ndarray, list[RangeImage]]:  # fmt: skip
     """Voxel means (M, 3), their counts and the carving range images of every localised scan of `spin` and,
     when `solid`, every frame of it (`mount`: solid -> spin)."""
-    from lidarbench.pipeline.mapping.odometry import frame_xyz
+    from lidarbench.pipeline.mapping.voxel_hash import VoxelHash
 
-    acc = VoxelAccumulator(config.voxel, config.flush_points)
+    table = VoxelHash(config.voxel)
     velocities = poses.velocities()
     views: list[RangeImage] = []
     sensors = [spin] + ([solid] if solid else [])
     total = sum(bag.count(s) for s in sensors)
-    for done, (sensor, frame) in enumerate(_frames(bag, sensors)):
-        progress.update("dense map", done / max(total, 1), f"{sensor} frame {done + 1}/{total}")
-        xyz, times = _cropped(*frame_xyz(frame.points), config)
-        if not len(xyz):
+    for done, frame in enumerate(bag.frames(sensors)):
+        progress.update("dense map", done / max(total, 1), f"{frame.sensor} frame {done + 1}/{total}")
+        xyz, valid, bins, offsets = _frame_points(frame, config)
+        if not valid.any():
             continue
         stamp = float(frame.stamp)
-        if sensor == spin:
-            i = int(np.searchsorted(poses.stamps, stamp))
+        if frame.sensor == spin:
+            i = int(np.searchsorted(poses.stamps, stamp - 1e-6))
             if i >= len(poses.stamps) or abs(poses.stamps[i] - stamp) > 1e-6 or not poses.usable[i]:
                 continue  # a scan NDT did not localise (flagged poor) adds nothing
-            world = _to_map(xyz, times, stamp, poses, i, velocities[i], gyro)
+            rot, trans = _bin_transforms(offsets, stamp, poses, i, velocities[i], gyro)
             if config.carve.enabled and i % max(config.carve_every, 1) == 0:
-                local = (world - poses.poses[i, :3, 3]) @ poses.poses[i, :3, :3]
-                views.append(RangeImage.of(local, poses.poses[i], config.carve))
+                views.append(_range_image(xyz, valid, bins, rot, trans, poses.poses[i], config.carve))
         else:
-            i = _nearest_usable(poses, stamp + float(np.median(times)))
+            i = _nearest_usable(poses, stamp + float(offsets[len(offsets) // 2]))
             if i < 0:
                 continue
-            world = _to_map(xyz, times, stamp, poses, i, velocities[i], gyro, mount)
-        acc.add(world)
-    means, counts = acc.means()
+            rot, trans = _bin_transforms(offsets, stamp, poses, i, velocities[i], gyro, mount)
+        table.add(xyz, valid, bins, rot, trans)
+    means, counts = table.means()
     progress.update("dense map", 1.0, f"{len(means)} voxels")
     return means, counts, views
 
 
-def _frames(bag: Any, sensors: list[str]) -> Iterator[tuple[str, Any]]:
-    for frame in bag.frames(sensors):
-        yield frame.sensor, frame
+def _range_image(xyz: tuple[np.ndarray, ...], valid: np.ndarray, bins: np.ndarray, rot: np.ndarray,
+                 trans: np.ndarray, pose: np.ndarray, config: CarveConfig) -> RangeImage:  # fmt: skip
+    """The deskewed scan's range image (in the sensor frame at its stamp) for the free-space carving."""
+    local = np.stack([c[valid] for c in xyz], axis=1).astype(np.float64)
+    b = bins[valid]
+    world = np.einsum("nij,nj->ni", rot[b], local) + trans[b]
+    return RangeImage.of((world - pose[:3, 3]) @ pose[:3, :3], pose, config)
 
 
 def _nearest_usable(poses: ScanPoses, t: float) -> int:
@@ -201,6 +174,19 @@ def _nearest_usable(poses: ScanPoses, t: float) -> int:
     j = int(np.argmin(np.abs(poses.stamps[good] - t)))
     period = float(np.median(np.diff(poses.stamps))) if len(poses.stamps) > 1 else 0.1
     return int(good[j]) if abs(poses.stamps[good[j]] - t) <= period else -1
+
+
+def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
+    """`points` without those in cells of edge `cell` holding fewer than `min_points` of them."""
+    import pandas as pd
+
+    if min_points <= 1 or not len(points):
+        return points
+    cells = np.floor(points / cell).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    inverse, _ = pd.factorize((cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2])
+    return points[np.bincount(inverse)[inverse] >= min_points]
 
 
 def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray], spin: str, gyro: Any,
@@ -223,6 +209,7 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
                 e_solid = bag_extrinsics(bag.path, bag.manifest, None).matrix(bag.manifest, solid)
             mount = invert(extrinsics[spin]) @ e_solid
         means, _, views = accumulate(bag, spin, solid, poses, mount, gyro, config, progress)
+    means = drop_sparse(means, config.sparse_cell_m, config.sparse_min_voxels)
     progress.update("dense map", 1.0, f"carving {len(means)} voxels with {len(views)} scans")
     carved = carve_free_space(means, views, config.carve)
     progress.update("dense map", 1.0, f"denoising {len(carved)} voxels")

@@ -14,10 +14,11 @@ from lidarbench.pipeline.config import config_dict, load_config, read_json
 from lidarbench.pipeline.geometry import invert
 from lidarbench.pipeline.mapping.build import build_map
 from lidarbench.pipeline.mapping.config import MapConfig
+from lidarbench.pipeline.mapping.densify import DenseConfig
 from lidarbench.pipeline.mapping.refine import RefineConfig
 from lidarbench.pipeline.mapping.result import GroundTruthResult, MapResult
 from lidarbench.pipeline.mapping.timing import StageClock
-from lidarbench.pipeline.mapping.write import poses_trajectory
+from lidarbench.pipeline.mapping.write import poses_trajectory, write_dense_map
 from lidarbench.pipeline.ndt.config import NdtConfig, NeighborSearch
 from lidarbench.pipeline.ndt.gyro import GyroRotations
 from lidarbench.pipeline.progress import Progress, silent
@@ -54,6 +55,7 @@ class GroundTruthConfig:
     ndt: NdtConfig = field(default_factory=_ground_truth_ndt)
     refine: RefineConfig = field(default_factory=RefineConfig)
     deskew: DeskewConfig = field(default_factory=DeskewConfig)
+    dense: DenseConfig = field(default_factory=DenseConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return config_dict(self)
@@ -64,9 +66,9 @@ class GroundTruthConfig:
 
     @classmethod
     def load(cls, path: Path, overrides: Mapping[str, Any] | None = None) -> GroundTruthConfig:
-        """A JSON file with "map", "ndt", "refine" and/or "deskew" sections, or a bare MapConfig object."""
+        """A JSON file with "map", "ndt", "refine", "deskew" and/or "dense" sections, or a bare MapConfig object."""
         data = read_json(Path(path))
-        if isinstance(data, dict) and not set(data) <= {"map", "ndt", "refine", "deskew"}:
+        if isinstance(data, dict) and not set(data) <= {"map", "ndt", "refine", "deskew", "dense"}:
             data = {"map": data}
         return load_config(cls, data, overrides, where=str(path))
 
@@ -139,6 +141,22 @@ def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConf
     return poses_trajectory(loc.stamps, poses @ invert(extrinsic), "ndt+gicp"), accepted
 
 
+def densify_scans(bag_path: Path, result: MapResult, trajectory: Trajectory, loc: Any, config: GroundTruthConfig,
+                  progress: Progress) -> np.ndarray:  # fmt: skip
+    """The dense final map (pipeline.mapping.densify) from the localised scans: the ground truth's base_link
+    poses carried to the spinning lidar, the scans NDT flagged poor left out, deskewed by `config.deskew`'s gyro."""
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.geometry import pose_matrices
+    from lidarbench.pipeline.mapping.densify import ScanPoses, dense_map
+
+    spin = next(iter(result.extrinsics))
+    base = np.asarray(pose_matrices(trajectory.positions, trajectory.quaternions)).reshape(-1, 4, 4)
+    poses = ScanPoses(trajectory.stamps, base @ result.extrinsics[spin], ~np.asarray(loc.poor, dtype=bool))
+    with open_bag(bag_path) as bag:
+        gyro = deskew_gyro(bag, result, config.deskew, progress)
+    return dense_map(bag_path, poses, result.extrinsics, spin, gyro, config.dense, progress)
+
+
 # The NDT stage: (bag, prior map, config, progress) -> (base_link trajectory, LocalizationResult). One piece here
 # (localize_scans); chunks of scans across a Dask cluster in lidarbench.pipeline.benchmark.groundtruth.
 Localizer = Callable[[Path, MapResult, "GroundTruthConfig", Progress], tuple[Trajectory, Any]]
@@ -151,8 +169,8 @@ def generate_ground_truth(
     progress: Progress | None = None,
     localize: Localizer | None = None,
 ) -> GroundTruthResult:
-    """build-map then localize (`localize`, default localize_scans); writes map files, groundtruth.tum,
-    ndt_fitness.csv and the report."""
+    """build-map then localize (`localize`, default localize_scans), then (config.dense) the dense final map from
+    every localised scan; writes map files, groundtruth.tum, ndt_fitness.csv, map_dense.pcd and the report."""
     from lidarbench.pipeline.mapping.report import write_report
 
     config = config or GroundTruthConfig()
@@ -170,13 +188,19 @@ def generate_ground_truth(
     if config.refine.enabled:
         clock.start()
         ndt_trajectory = trajectory
-        trajectory, refined = refine_scans(bag_path, result, loc, config.refine, progress.sub("refine", 0.8, 0.95))
+        trajectory, refined = refine_scans(bag_path, result, loc, config.refine, progress.sub("refine", 0.8, 0.88))
         clock.stop("refine")
         files["ndt_tum"] = out_dir / "groundtruth_ndt.tum"
         write_tum(files["ndt_tum"], ndt_trajectory)
     write_tum(files["groundtruth_tum"], trajectory)
     loc.write_fitness_csv(files["ndt_fitness_csv"])
-    gt = GroundTruthResult(result, trajectory, loc, clock.wall, files, ndt_trajectory, refined, clock.cpu)
+    dense = None
+    if config.dense.enabled:
+        clock.start()
+        dense = densify_scans(bag_path, result, trajectory, loc, config, progress.sub("dense map", 0.88, 0.95))
+        files["map_dense_pcd"] = write_dense_map(out_dir, dense)
+        clock.stop("dense map")
+    gt = GroundTruthResult(result, trajectory, loc, clock.wall, files, ndt_trajectory, refined, clock.cpu, dense)
     progress.update("report", 0.95, "report")
     files.update(write_report(bag_path, gt, out_dir))
     progress.update("report", 1.0, "done")

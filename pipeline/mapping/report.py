@@ -192,7 +192,8 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
             {"index": s.index, "fitness": s.fitness, "inlier_rmse": s.inlier_rmse, "poor": s.poor}
             for s in gt.map.submaps
         ],
-        "map_points": len(gt.map.points),
+        "map_points": len(gt.final_points),
+        "prior_map_points": len(gt.map.points),
         "timings_s": {**gt.map.timings, **gt.timings},
         "cpu_s": {**gt.map.cpu_timings, **gt.cpu_timings},
     }
@@ -232,9 +233,15 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         from lidarbench.pipeline.mapping.twin_checks import sim_plants
 
         plants = sim_plants(bag_path)
-        report["truth"]["map_surface"] = map_surface_error(gt.map.points, to_world, truth_paths[1], plants)
+        # the ground truth's map (the dense one when built); the prior map's figures under "prior_map"
+        report["truth"]["map_surface"] = map_surface_error(gt.final_points, to_world, truth_paths[1], plants)
         start = time.perf_counter()
         report["truth"].update(twin_only_checks(bag_path, gt, truth, to_world, truth_paths[1]))
+        if gt.dense_points is not None:
+            report["truth"]["prior_map"] = {
+                "map_surface": map_surface_error(gt.map.points, to_world, truth_paths[1], plants),
+                "map_completeness": report["truth"].pop("prior_map_completeness"),
+            }
         # the twin-only scoring reads every return of the bag again; it is evaluation, not ground-truth making
         report["truth"]["twin_checks_s"] = time.perf_counter() - start
     return report, series
@@ -255,9 +262,12 @@ def twin_only_checks(bag_path: Path, gt: GroundTruthResult, truth: Trajectory, t
     intervals = sim_still_intervals(bag_path)
     if intervals is not None:
         out["still_intervals"] = still_interval_coverage(intervals, gt.map.periods)
-    world = gt.map.points @ to_world[:3, :3].T + to_world[:3, 3]
     observed = observed_surface(bag_path, mesh_path, truth, list(gt.map.extrinsics), plants=sim_plants(bag_path))
-    out["map_completeness"] = map_completeness(world, observed, truth.positions)
+    maps = {"map_completeness": gt.final_points}
+    if gt.dense_points is not None:
+        maps["prior_map_completeness"] = gt.map.points
+    for key, points in maps.items():
+        out[key] = map_completeness(points @ to_world[:3, :3].T + to_world[:3, 3], observed, truth.positions)
     return out
 
 

@@ -58,6 +58,13 @@ class GroundTruthResult:
     ndt_trajectory: Trajectory | None = None  # before the GICP refinement, when there was one
     refined: np.ndarray | None = None  # per scan: refinement accepted
     cpu_timings: dict[str, float] = field(default_factory=dict)
+    # the dense final map (map frame) from every localised scan (pipeline.mapping.densify), when it was built
+    dense_points: np.ndarray | None = None
+
+    @property
+    def final_points(self) -> np.ndarray:
+        """The ground truth's map: the dense one when it was built, else the prior map."""
+        return self.map.points if self.dense_points is None else self.dense_points
 
 
 def summary(result: MapResult) -> dict[str, object]:

@@ -78,3 +78,12 @@ def write_map_outputs(result: MapResult, out_dir: Path, config: MapConfig, bag_p
     }
     files["json"].write_text(json.dumps(doc, indent=2) + "\n")
     return files
+
+
+def write_dense_map(out_dir: Path, points: np.ndarray) -> Path:
+    """The ground truth's dense final map (map frame, the prior map's): map_dense.pcd (binary; no PLY copy, a
+    dense map of a 15 s run holds ~6 M points)."""
+    path = Path(out_dir) / "map_dense.pcd"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_points(path, points)
+    return path

@@ -1,0 +1,105 @@
+"""Running means of points per voxel in an open-addressing hash table (compiled): a dense map gathers every
+return of a recording (23 M on a 15 s OS0 + Avia run) and sorting or factorising them in batches took 17 of the
+dense map's 32 s of accumulation (pandas.factorize, hall/303); a hash insert touches each return once."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_BITS = 21  # per axis of a packed voxel key: +-2^20 voxels, 10 km at 1 cm
+_HALF = 1 << (_BITS - 1)
+_EMPTY = -1
+_GOLDEN = np.uint64(11400714819323198485)  # Fibonacci hashing: spreads the packed keys over the table
+
+
+@njit(cache=True, inline="always")
+def _slot(key: np.int64, shift: np.uint64) -> np.int64:
+    return np.int64((np.uint64(key) * _GOLDEN) >> shift)
+
+
+@njit(cache=True)
+def _insert(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, used: int, shift: np.uint64,
+            x: np.ndarray, y: np.ndarray, z: np.ndarray, valid: np.ndarray, inverse: np.ndarray, rot: np.ndarray,
+            trans: np.ndarray, voxel: float) -> int:  # fmt: skip
+    """Each valid point i carried by (rot[inverse[i]], trans[inverse[i]]) into the table; the number of used
+    slots after."""
+    mask = len(keys) - 1
+    for i in range(x.shape[0]):
+        if not valid[i]:
+            continue
+        j = inverse[i]
+        x0, x1, x2 = float(x[i]), float(y[i]), float(z[i])
+        p0 = rot[j, 0, 0] * x0 + rot[j, 0, 1] * x1 + rot[j, 0, 2] * x2 + trans[j, 0]
+        p1 = rot[j, 1, 0] * x0 + rot[j, 1, 1] * x1 + rot[j, 1, 2] * x2 + trans[j, 1]
+        p2 = rot[j, 2, 0] * x0 + rot[j, 2, 1] * x1 + rot[j, 2, 2] * x2 + trans[j, 2]
+        c0 = np.int64(np.floor(p0 / voxel)) + _HALF
+        c1 = np.int64(np.floor(p1 / voxel)) + _HALF
+        c2 = np.int64(np.floor(p2 / voxel)) + _HALF
+        key = (c0 << (2 * _BITS)) | (c1 << _BITS) | c2
+        h = _slot(key, shift)
+        while keys[h] != key and keys[h] != _EMPTY:
+            h = (h + 1) & mask
+        if keys[h] == _EMPTY:
+            keys[h] = key
+            used += 1
+        counts[h] += 1
+        sums[h, 0] += p0
+        sums[h, 1] += p1
+        sums[h, 2] += p2
+    return used
+
+
+@njit(cache=True)
+def _rehash(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, new_keys: np.ndarray, new_counts: np.ndarray,
+            new_sums: np.ndarray, shift: np.uint64) -> None:  # fmt: skip
+    mask = len(new_keys) - 1
+    for i in range(len(keys)):
+        key = keys[i]
+        if key == _EMPTY:
+            continue
+        h = _slot(key, shift)
+        while new_keys[h] != _EMPTY:
+            h = (h + 1) & mask
+        new_keys[h] = key
+        new_counts[h] = counts[i]
+        new_sums[h] = sums[i]
+
+
+class VoxelHash:
+    """Per voxel of edge `voxel`: the number of points and their sum (the table doubles at half load)."""
+
+    def __init__(self, voxel: float, capacity_bits: int = 20) -> None:
+        self.voxel = float(voxel)
+        self._bits = capacity_bits
+        self._keys = np.full(1 << capacity_bits, _EMPTY, dtype=np.int64)
+        self._counts = np.zeros(1 << capacity_bits, dtype=np.int32)
+        self._sums = np.zeros((1 << capacity_bits, 3))
+        self.used = 0
+
+    def _grow_for(self, n: int) -> None:
+        while 2 * (self.used + n) > len(self._keys):
+            self._bits += 1
+            size = 1 << self._bits
+            keys = np.full(size, _EMPTY, dtype=np.int64)
+            counts, sums = np.zeros(size, dtype=np.int32), np.zeros((size, 3))
+            _rehash(self._keys, self._counts, self._sums, keys, counts, sums, np.uint64(64 - self._bits))
+            self._keys, self._counts, self._sums = keys, counts, sums
+
+    def add(self, xyz: tuple[np.ndarray, np.ndarray, np.ndarray], valid: np.ndarray, inverse: np.ndarray,
+            rot: np.ndarray, trans: np.ndarray) -> None:  # fmt: skip
+        """Points (x, y, z arrays of N, sensor frame, e.g. a cloud's fields) where `valid`, each carried into the
+        map by the rotation (K, 3, 3) and translation (K, 3) of its group `inverse` (N,) (e.g. its time bin)."""
+        self._grow_for(int(np.count_nonzero(valid)))
+        x, y, z = (np.ascontiguousarray(c) for c in xyz)
+        self.used = _insert(self._keys, self._counts, self._sums, self.used, np.uint64(64 - self._bits),
+                            x, y, z, np.ascontiguousarray(valid),
+                            np.ascontiguousarray(inverse, dtype=np.int64), np.ascontiguousarray(rot, dtype=np.float64),
+                            np.ascontiguousarray(trans, dtype=np.float64), self.voxel)  # fmt: skip
+
+    def means(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 3) voxel means and (M,) counts, in voxel-key order (deterministic for the same inputs)."""
+        full = np.flatnonzero(self._keys != _EMPTY)
+        order = full[np.argsort(self._keys[full], kind="stable")]
+        counts = self._counts[order]
+        return self._sums[order] / counts[:, None], counts
