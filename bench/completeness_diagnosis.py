@@ -106,7 +106,6 @@ def table(data: dict[str, np.ndarray], maps: dict[str, np.ndarray], mesh: Path) 
             groups[f"{sensor} {'still' if still else 'moving'}"] = (data["sensor"] == code) & (data["still"] == still)
     for a, b in RANGES:
         groups[f"union, {a:.0f}-{b:.0f} m from path"] = data["union"] & (data["path"] >= a) & (data["path"] < b)
-    only_moving = data["union"].copy()
     print("| group | samples | " + " | ".join(maps) + " |")
     print("|---|---|" + "---|" * len(maps))
     cover = {name: covered(pts, data["xyz"]) for name, pts in maps.items()}
@@ -114,9 +113,9 @@ def table(data: dict[str, np.ndarray], maps: dict[str, np.ndarray], mesh: Path) 
         cells = " | ".join(f"{cover[m][mask].mean():.3f}" for m in maps)
         print(f"| {g} | {int(mask.sum())} | {cells} |")
     errors = [map_surface_error(pts, np.eye(4), mesh) for pts in maps.values()]
-    print(f"| map mean / p95 mm | | " + " | ".join(f"{1e3 * e['mean_m']:.2f} / {1e3 * e['p95_m']:.1f}" for e in errors) + " |")
-    print(f"| map points | | " + " | ".join(str(e["points"]) for e in errors) + " |")
-    del only_moving
+    means = " | ".join(f"{1e3 * e['mean_m']:.2f} / {1e3 * e['p95_m']:.1f}" for e in errors)
+    print(f"| map mean / p95 mm | | {means} |")
+    print("| map points | | " + " | ".join(str(e["points"]) for e in errors) + " |")
 
 
 def main() -> int:

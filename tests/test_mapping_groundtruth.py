@@ -61,8 +61,14 @@ def test_groundtruth_on_a_short_twin_meets_the_targets(first_run):
     still = truth["still_intervals"]  # against the twin's own intervals (its *.sim.json)
     assert still["of"] >= 2 and still["found"] == still["of"], still
     assert 0.0 < truth["map_completeness"]["completeness"] <= 1.0
+    # the report scores the dense final map and keeps the prior map's figures beside it
+    assert result.files["map_dense_pcd"].stat().st_size > 0 and report["map_points"] == len(result.dense_points)
+    prior = truth["prior_map"]
+    assert prior["map_surface"]["points"] == report["prior_map_points"] == len(result.map.points)
+    assert truth["map_completeness"]["completeness"] >= prior["map_completeness"]["completeness"]
     # wall and CPU seconds per stage (the CPU ones are what a loaded machine does not inflate)
-    assert {"odometry", "fill", "denoise", "build-map", "ndt"} <= set(report["cpu_s"]) <= set(report["timings_s"])
+    stages = {"odometry", "fill", "denoise", "build-map", "ndt", "dense map", "dense carve"}
+    assert stages <= set(report["cpu_s"]) <= set(report["timings_s"])
     assert all(v >= 0.0 for v in report["cpu_s"].values()) and report["cpu_s"]["ndt"] > 0.0
 
 
@@ -73,6 +79,7 @@ def test_the_same_bag_gives_bit_identical_ground_truth(twin, first_run, tmp_path
     assert again.files["groundtruth_tum"].read_bytes() == first.files["groundtruth_tum"].read_bytes()
     for key in ("pcd", "submaps_tum"):
         assert again.map.files[key].read_bytes() == first.map.files[key].read_bytes(), key
+    assert again.files["map_dense_pcd"].read_bytes() == first.files["map_dense_pcd"].read_bytes()
     timing_free = [line.rsplit(",", 1)[0] for line in first.files["ndt_fitness_csv"].read_text().splitlines()]
     assert [line.rsplit(",", 1)[0] for line in again.files["ndt_fitness_csv"].read_text().splitlines()] == timing_free
 

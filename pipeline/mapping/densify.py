@@ -18,6 +18,7 @@ import numpy as np
 from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
 from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig
 from lidarbench.pipeline.mapping.denoise import denoise
+from lidarbench.pipeline.mapping.timing import StageClock
 from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial.transform import Rotation
 
@@ -190,14 +191,18 @@ def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
 
 
 def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray], spin: str, gyro: Any,
-              config: DenseConfig, progress: Progress | None = None) -> np.ndarray:  # fmt: skip
+              config: DenseConfig, progress: Progress | None = None,
+              clock: StageClock | None = None) -> np.ndarray:  # fmt: skip
     """The dense final map (map frame) of a bag from its localised spinning-lidar scans (`extrinsics`: sensor
-    name -> base_link, `gyro`: pipeline.ndt.gyro.GyroRotations in the spinning lidar's frame, or None)."""
+    name -> base_link, `gyro`: pipeline.ndt.gyro.GyroRotations in the spinning lidar's frame, or None); `clock`
+    gets the seconds of its parts ("dense accumulate", "dense carve", "dense denoise")."""
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.geometry import invert
     from lidarbench.pipeline.mapping.sources import bag_extrinsics
 
     progress = progress or silent()
+    clock = clock or StageClock()
+    clock.start()
     with open_bag(bag_path) as bag:
         solid = ""
         if config.solid_state and bag.has(config.solid_state, "points"):
@@ -210,7 +215,13 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
             mount = invert(extrinsics[spin]) @ e_solid
         means, _, views = accumulate(bag, spin, solid, poses, mount, gyro, config, progress)
     means = drop_sparse(means, config.sparse_cell_m, config.sparse_min_voxels)
+    clock.stop("dense accumulate")
     progress.update("dense map", 1.0, f"carving {len(means)} voxels with {len(views)} scans")
+    clock.start()
     carved = carve_free_space(means, views, config.carve)
+    clock.stop("dense carve")
     progress.update("dense map", 1.0, f"denoising {len(carved)} voxels")
-    return denoise(carved, config.denoise)
+    clock.start()
+    points = denoise(carved, config.denoise)
+    clock.stop("dense denoise")
+    return points

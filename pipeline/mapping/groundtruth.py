@@ -142,7 +142,7 @@ def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConf
 
 
 def densify_scans(bag_path: Path, result: MapResult, trajectory: Trajectory, loc: Any, config: GroundTruthConfig,
-                  progress: Progress) -> np.ndarray:  # fmt: skip
+                  progress: Progress, clock: StageClock | None = None) -> np.ndarray:  # fmt: skip
     """The dense final map (pipeline.mapping.densify) from the localised scans: the ground truth's base_link
     poses carried to the spinning lidar, the scans NDT flagged poor left out, deskewed by `config.deskew`'s gyro."""
     from lidarbench.pipeline.bags.reader import open_bag
@@ -154,7 +154,7 @@ def densify_scans(bag_path: Path, result: MapResult, trajectory: Trajectory, loc
     poses = ScanPoses(trajectory.stamps, base @ result.extrinsics[spin], ~np.asarray(loc.poor, dtype=bool))
     with open_bag(bag_path) as bag:
         gyro = deskew_gyro(bag, result, config.deskew, progress)
-    return dense_map(bag_path, poses, result.extrinsics, spin, gyro, config.dense, progress)
+    return dense_map(bag_path, poses, result.extrinsics, spin, gyro, config.dense, progress, clock)
 
 
 # The NDT stage: (bag, prior map, config, progress) -> (base_link trajectory, LocalizationResult). One piece here
@@ -196,10 +196,13 @@ def generate_ground_truth(
     loc.write_fitness_csv(files["ndt_fitness_csv"])
     dense = None
     if config.dense.enabled:
+        parts = StageClock()
         clock.start()
-        dense = densify_scans(bag_path, result, trajectory, loc, config, progress.sub("dense map", 0.88, 0.95))
+        dense = densify_scans(bag_path, result, trajectory, loc, config, progress.sub("dense map", 0.88, 0.95), parts)
         files["map_dense_pcd"] = write_dense_map(out_dir, dense)
         clock.stop("dense map")
+        clock.wall.update(parts.wall)
+        clock.cpu.update(parts.cpu)
     gt = GroundTruthResult(result, trajectory, loc, clock.wall, files, ndt_trajectory, refined, clock.cpu, dense)
     progress.update("report", 0.95, "report")
     files.update(write_report(bag_path, gt, out_dir))

@@ -234,15 +234,16 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
 
         plants = sim_plants(bag_path)
         # the ground truth's map (the dense one when built); the prior map's figures under "prior_map"
-        report["truth"]["map_surface"] = map_surface_error(gt.final_points, to_world, truth_paths[1], plants)
         start = time.perf_counter()
+        report["truth"]["map_surface"] = map_surface_error(gt.final_points, to_world, truth_paths[1], plants)
         report["truth"].update(twin_only_checks(bag_path, gt, truth, to_world, truth_paths[1]))
         if gt.dense_points is not None:
             report["truth"]["prior_map"] = {
                 "map_surface": map_surface_error(gt.map.points, to_world, truth_paths[1], plants),
                 "map_completeness": report["truth"].pop("prior_map_completeness"),
             }
-        # the twin-only scoring reads every return of the bag again; it is evaluation, not ground-truth making
+        # the twin-only scoring (every return of the bag read again, the maps against the mesh) is evaluation, not
+        # ground-truth making
         report["truth"]["twin_checks_s"] = time.perf_counter() - start
     return report, series
 

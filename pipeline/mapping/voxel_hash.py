@@ -69,7 +69,7 @@ def _rehash(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, new_keys: np
 class VoxelHash:
     """Per voxel of edge `voxel`: the number of points and their sum (the table doubles at half load)."""
 
-    def __init__(self, voxel: float, capacity_bits: int = 20) -> None:
+    def __init__(self, voxel: float, capacity_bits: int = 22) -> None:
         self.voxel = float(voxel)
         self._bits = capacity_bits
         self._keys = np.full(1 << capacity_bits, _EMPTY, dtype=np.int64)
@@ -98,8 +98,8 @@ class VoxelHash:
                             np.ascontiguousarray(trans, dtype=np.float64), self.voxel)  # fmt: skip
 
     def means(self) -> tuple[np.ndarray, np.ndarray]:
-        """(M, 3) voxel means and (M,) counts, in voxel-key order (deterministic for the same inputs)."""
+        """(M, 3) voxel means and (M,) counts, in table order: the same points added in the same order give the
+        same table, so this is deterministic without sorting the keys (6 s of a loaded machine for 16 M slots)."""
         full = np.flatnonzero(self._keys != _EMPTY)
-        order = full[np.argsort(self._keys[full], kind="stable")]
-        counts = self._counts[order]
-        return self._sums[order] / counts[:, None], counts
+        counts = self._counts[full]
+        return self._sums[full] / counts[:, None], counts

@@ -1,0 +1,80 @@
+"""The ground truth's dense final map (pipeline.mapping.densify): the compiled voxel accumulator against the
+numpy voxel mean, the scan velocities, the sparse-cell filter, and the whole stage on the shared short twin (ideal
+preset) from its exact poses: close to the true surface and covering what the lidars hit."""
+
+import numpy as np
+from lidarbench.pipeline.mapping.denoise import voxel_mean
+from lidarbench.pipeline.mapping.densify import DenseConfig, ScanPoses, dense_map, drop_sparse
+from lidarbench.pipeline.mapping.voxel_hash import VoxelHash
+from scipy.spatial.transform import Rotation
+
+
+def test_voxel_hash_gives_the_voxel_means_of_the_transformed_points():
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-2, 2, (20_000, 3)).astype(np.float32)
+    groups = rng.integers(0, 4, len(xyz))
+    rot = Rotation.from_rotvec(rng.normal(0, 0.3, (4, 3))).as_matrix()
+    trans = rng.normal(0, 1, (4, 3))
+    valid = rng.random(len(xyz)) > 0.1
+    table = VoxelHash(0.1, capacity_bits=4)  # from 16 slots: the table grows several times
+    for part in np.array_split(np.arange(len(xyz)), 3):
+        table.add(tuple(xyz[part, k] for k in range(3)), valid[part], groups[part], rot, trans)
+    means, counts = table.means()
+
+    moved = np.einsum("nij,nj->ni", rot[groups], xyz.astype(np.float64)) + trans[groups]
+    expected = voxel_mean(moved[valid], 0.1)
+    assert counts.sum() == valid.sum() and len(means) == len(expected)
+    order = np.lexsort(means.T)
+    assert np.allclose(means[order], expected[np.lexsort(expected.T)], atol=1e-9)
+
+
+def test_scan_velocities_are_in_each_scans_own_frame():
+    stamps = np.arange(5) * 0.1
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    poses[:, :3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()  # sensor x is world y
+    poses[:, 1, 3] = 0.8 * stamps  # moving 0.8 m/s along world y
+    v = ScanPoses(stamps, poses, np.ones(5, dtype=bool)).velocities()
+    assert np.allclose(v, [0.8, 0.0, 0.0])
+
+
+def test_drop_sparse_keeps_dense_cells_only():
+    rng = np.random.default_rng(1)
+    wall = np.c_[rng.uniform(0, 1, 5000), rng.uniform(0, 1, 5000), np.zeros(5000)]
+    strays = np.array([[5.0, 5.0, 5.0], [9.0, 1.0, 2.0]])
+    kept = drop_sparse(np.concatenate([wall, strays]), 0.2, 6)
+    assert len(kept) == len(wall) and np.all(kept[:, 2] == 0.0)
+
+
+def test_dense_map_of_a_short_twin_from_its_exact_poses(short_twin):
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.geometry import pose_matrices
+    from lidarbench.pipeline.mapping.groundtruth import DeskewConfig, gyro_for
+    from lidarbench.pipeline.mapping.report import map_surface_error
+    from lidarbench.pipeline.mapping.sources import bag_extrinsics
+    from lidarbench.pipeline.mapping.twin_checks import map_completeness, observed_surface, sim_still_intervals
+    from lidarbench.pipeline.progress import silent
+    from lidarbench.pipeline.trajectory import read_trajectory
+
+    truth = read_trajectory(short_twin.trajectory, "tum").trajectory
+    with open_bag(short_twin.bag) as bag:
+        manifest = bag.manifest
+        spin, solid = manifest.sensor("OS0").name, manifest.sensor("Avia").name
+        published = bag_extrinsics(short_twin.bag, manifest, None)
+        extrinsics = {s: published.matrix(manifest, s) for s in (spin, solid)}
+        stamps = bag.stamps(spin)
+        gyro = gyro_for(bag, extrinsics, spin, sim_still_intervals(short_twin.bag) or [], DeskewConfig(), silent())
+    rot = Rotation.from_quat(truth.quaternions)
+    from scipy.spatial.transform import Slerp
+
+    at = np.clip(stamps, truth.stamps[0], truth.stamps[-1])
+    quats = Slerp(truth.stamps, rot)(at).as_quat()
+    positions = np.stack([np.interp(at, truth.stamps, truth.positions[:, k]) for k in range(3)], axis=1)
+    poses = ScanPoses(stamps, pose_matrices(positions, quats) @ extrinsics[spin], np.ones(len(stamps), dtype=bool))
+
+    points = dense_map(short_twin.bag, poses, extrinsics, spin, gyro, DenseConfig())
+    surface = map_surface_error(points, np.eye(4), short_twin.mesh)
+    observed = observed_surface(short_twin.bag, short_twin.mesh, truth, [spin, solid])
+    covered = map_completeness(points, observed, truth.positions)
+    print(surface, {k: covered[k] for k in ("completeness", "completeness_near", "observed_samples")})
+    assert surface["mean_m"] <= 0.01
+    assert covered["completeness"] >= 0.9
