@@ -78,3 +78,13 @@ def test_dense_map_of_a_short_twin_from_its_exact_poses(short_twin):
     print(surface, {k: covered[k] for k in ("completeness", "completeness_near", "observed_samples")})
     assert surface["mean_m"] <= 0.01
     assert covered["completeness"] >= 0.9
+
+
+def test_near_support_keeps_the_block_around_the_prior_map():
+    from lidarbench.pipeline.mapping.densify import near_support
+
+    rng = np.random.default_rng(2)
+    floor = np.c_[rng.uniform(0, 1, 1000), rng.uniform(0, 1, 1000), np.zeros(1000)]
+    points = np.array([[0.5, 0.5, 0.1], [0.5, 0.5, 0.2], [0.5, 0.5, 0.5], [3.0, 3.0, 0.0], [-0.1, 0.5, 0.0]])
+    kept = near_support(points, floor, 0.15)
+    assert kept.tolist() == points[[0, 1, 4]].tolist()

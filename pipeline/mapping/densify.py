@@ -49,6 +49,12 @@ class DenseConfig:
     # statistical k-NN outlier test of the ~6 M points did the same at 30 s and also dropped the far sparse surface
     sparse_cell_m: float = 0.2
     sparse_min_voxels: int = 6
+    # kept only within the 3x3x3 block of support_cell_m cells around a prior-map point (0: no such test): the
+    # prior map's consensus and outlier tests have kept out what is not static structure, which the dense map's
+    # carving misses where no later scan saw through it (returns through glass from outside the room, people
+    # walking with the cart): indoor_lab/302 realistic 83.6 mm map mean without, 6.8 mm within 0.25 m (completeness
+    # 0.984 -> 0.978); road/302 73.0 -> 9.8 mm (0.866 -> 0.783, its far facades lose most)
+    support_cell_m: float = 0.15
     denoise: DenoiseConfig = field(default_factory=lambda: DenoiseConfig(nb_neighbors=0))
 
 
@@ -177,6 +183,25 @@ def _nearest_usable(poses: ScanPoses, t: float) -> int:
     return int(good[j]) if abs(poses.stamps[good[j]] - t) <= period else -1
 
 
+def _cell_keys(points: np.ndarray, cell: float, low: np.ndarray, span: np.ndarray) -> np.ndarray:
+    c = np.floor(points / cell).astype(np.int64) - low
+    return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+
+def near_support(points: np.ndarray, support: np.ndarray, cell: float) -> np.ndarray:
+    """`points` in the 3x3x3 block of cells (edge `cell`) around a cell holding a point of `support`."""
+    if cell <= 0 or not len(points) or not len(support):
+        return points if cell <= 0 else points[:0]
+    both = np.floor(np.concatenate([points.min(axis=0, keepdims=True), support.min(axis=0, keepdims=True),
+                                    points.max(axis=0, keepdims=True), support.max(axis=0, keepdims=True)]) / cell)
+    low = both[:2].min(axis=0).astype(np.int64) - 1
+    span = both[2:].max(axis=0).astype(np.int64) - low + 2
+    occupied = np.unique(np.floor(support / cell).astype(np.int64), axis=0)
+    offsets = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
+    block = np.unique(_cell_keys((occupied[:, None, :] + offsets[None]).reshape(-1, 3) + 0.5, 1.0, low, span))
+    return points[np.isin(_cell_keys(points, cell, low, span), block, assume_unique=False)]
+
+
 def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
     """`points` without those in cells of edge `cell` holding fewer than `min_points` of them."""
     import pandas as pd
@@ -191,11 +216,12 @@ def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
 
 
 def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray], spin: str, gyro: Any,
-              config: DenseConfig, progress: Progress | None = None,
-              clock: StageClock | None = None) -> np.ndarray:  # fmt: skip
+              config: DenseConfig, progress: Progress | None = None, clock: StageClock | None = None,
+              support: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """The dense final map (map frame) of a bag from its localised spinning-lidar scans (`extrinsics`: sensor
-    name -> base_link, `gyro`: pipeline.ndt.gyro.GyroRotations in the spinning lidar's frame, or None); `clock`
-    gets the seconds of its parts ("dense accumulate", "dense carve", "dense denoise")."""
+    name -> base_link, `gyro`: pipeline.ndt.gyro.GyroRotations in the spinning lidar's frame, or None), near
+    `support` (the prior map, config.support_cell_m); `clock` gets the seconds of its parts ("dense
+    accumulate", "dense carve", "dense denoise")."""
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.geometry import invert
     from lidarbench.pipeline.mapping.sources import bag_extrinsics
@@ -215,6 +241,8 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
             mount = invert(extrinsics[spin]) @ e_solid
         means, _, views = accumulate(bag, spin, solid, poses, mount, gyro, config, progress)
     means = drop_sparse(means, config.sparse_cell_m, config.sparse_min_voxels)
+    if support is not None:
+        means = near_support(means, support, config.support_cell_m)
     clock.stop("dense accumulate")
     progress.update("dense map", 1.0, f"carving {len(means)} voxels with {len(views)} scans")
     clock.start()

@@ -144,7 +144,8 @@ def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConf
 def densify_scans(bag_path: Path, result: MapResult, trajectory: Trajectory, loc: Any, config: GroundTruthConfig,
                   progress: Progress, clock: StageClock | None = None) -> np.ndarray:  # fmt: skip
     """The dense final map (pipeline.mapping.densify) from the localised scans: the ground truth's base_link
-    poses carried to the spinning lidar, the scans NDT flagged poor left out, deskewed by `config.deskew`'s gyro."""
+    poses carried to the spinning lidar, the scans NDT flagged poor left out, deskewed by `config.deskew`'s gyro,
+    kept near the prior map."""
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.geometry import pose_matrices
     from lidarbench.pipeline.mapping.densify import ScanPoses, dense_map
@@ -154,7 +155,7 @@ def densify_scans(bag_path: Path, result: MapResult, trajectory: Trajectory, loc
     poses = ScanPoses(trajectory.stamps, base @ result.extrinsics[spin], ~np.asarray(loc.poor, dtype=bool))
     with open_bag(bag_path) as bag:
         gyro = deskew_gyro(bag, result, config.deskew, progress)
-    return dense_map(bag_path, poses, result.extrinsics, spin, gyro, config.dense, progress, clock)
+    return dense_map(bag_path, poses, result.extrinsics, spin, gyro, config.dense, progress, clock, result.points)
 
 
 # The NDT stage: (bag, prior map, config, progress) -> (base_link trajectory, LocalizationResult). One piece here
