@@ -183,23 +183,26 @@ def _nearest_usable(poses: ScanPoses, t: float) -> int:
     return int(good[j]) if abs(poses.stamps[good[j]] - t) <= period else -1
 
 
-def _cell_keys(points: np.ndarray, cell: float, low: np.ndarray, span: np.ndarray) -> np.ndarray:
-    c = np.floor(points / cell).astype(np.int64) - low
-    return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
-
-
 def near_support(points: np.ndarray, support: np.ndarray, cell: float) -> np.ndarray:
     """`points` in the 3x3x3 block of cells (edge `cell`) around a cell holding a point of `support`."""
-    if cell <= 0 or not len(points) or not len(support):
-        return points if cell <= 0 else points[:0]
-    both = np.floor(np.concatenate([points.min(axis=0, keepdims=True), support.min(axis=0, keepdims=True),
-                                    points.max(axis=0, keepdims=True), support.max(axis=0, keepdims=True)]) / cell)
-    low = both[:2].min(axis=0).astype(np.int64) - 1
-    span = both[2:].max(axis=0).astype(np.int64) - low + 2
-    occupied = np.unique(np.floor(support / cell).astype(np.int64), axis=0)
-    offsets = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
-    block = np.unique(_cell_keys((occupied[:, None, :] + offsets[None]).reshape(-1, 3) + 0.5, 1.0, low, span))
-    return points[np.isin(_cell_keys(points, cell, low, span), block, assume_unique=False)]
+    if cell <= 0:
+        return points
+    if not len(points) or not len(support):
+        return points[:0]
+    c_points, c_support = np.floor(points / cell).astype(np.int64), np.floor(support / cell).astype(np.int64)
+    low = np.minimum(c_points.min(axis=0), c_support.min(axis=0)) - 1
+    span = np.maximum(c_points.max(axis=0), c_support.max(axis=0)) - low + 2
+
+    def key(c: np.ndarray) -> np.ndarray:  # one int64 per cell; a neighbour is a fixed key offset
+        c = c - low
+        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    offsets = key(np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]) + low)
+    occupied = np.unique(key(c_support))
+    block = np.unique((occupied[:, None] + offsets[None, :]).ravel())
+    keys = key(c_points)
+    at = np.minimum(np.searchsorted(block, keys), len(block) - 1)
+    return points[block[at] == keys]
 
 
 def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
