@@ -52,9 +52,10 @@ class DenseConfig:
     # kept only within the 3x3x3 block of support_cell_m cells around a prior-map point (0: no such test): the
     # prior map's consensus and outlier tests have kept out what is not static structure, which the dense map's
     # carving misses where no later scan saw through it (returns through glass from outside the room, people
-    # walking with the cart): indoor_lab/302 realistic 83.6 mm map mean without, 6.8 mm within 0.25 m (completeness
-    # 0.984 -> 0.978); road/302 73.0 -> 9.8 mm (0.866 -> 0.783, its far facades lose most)
-    support_cell_m: float = 0.15
+    # walking with the cart). Realistic 15 s twins, map mean / completeness without, then 0.15 / 0.25 / 0.3 m:
+    # indoor_lab/302 83.6 mm / 0.984, 7.7 / 0.980, 9.2 / 0.983, 9.8 / 0.983; hall/303 3.5 mm / 0.972, 2.0 / 0.870,
+    # 2.0 / 0.896 (0.4 m: 2.1 / 0.914); road/302 73.0 / 0.866, 11.9 / 0.792 (the prior map's own 11.2 mm)
+    support_cell_m: float = 0.25
     denoise: DenoiseConfig = field(default_factory=lambda: DenoiseConfig(nb_neighbors=0))
 
 
