@@ -1,0 +1,259 @@
+"""The ground truth's dense final map: every spinning-lidar scan at its localised (NDT) pose, and the solid-state
+lidar's frames at the pose of the spinning lidar at each point's time, each deskewed by the gyro, accumulated as
+voxel means, then free-space carving (people walking past go) and the denoise surface projection (which averages
+the 2 cm range noise of many scans to a few mm).
+
+The prior map (Algorithm 1: Avia still submaps and an OS0 fill from keyframes) only has to be good enough for NDT to
+lock on to; once every scan has a mm-accurate pose, the whole recording is the map. On hall/303 (15 s realistic
+twin) the prior map held 53 % of the true surface the lidars hit: its OS0 fill registers every 5th frame and adds
+only what is 10 cm or more from the Avia map (bench/completeness_diagnosis.py)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
+from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig
+from lidarbench.pipeline.mapping.denoise import denoise
+from lidarbench.pipeline.mapping.timing import StageClock
+from lidarbench.pipeline.progress import Progress, silent
+from scipy.spatial.transform import Rotation
+
+
+@dataclass
+class DenseConfig:
+    """Which scans make the dense map and how they are cleaned."""
+
+    enabled: bool = True
+    # the solid-state lidar's frames too, moving ones included, at the spinning lidar's pose at each point's time
+    # ('' for the spinning lidar alone)
+    solid_state: str = "Avia"
+    min_range: float = 0.5  # m, nearer returns are the platform and its operator
+    max_range: float = 100.0
+    # m, edge of the running-mean accumulator: 2 cm, not the map's 1 cm, because the 2 cm range noise spreads a
+    # surface's returns over a shell of ~8 cm and most 1 cm voxels of it held one return (hall/303: 12 M voxels,
+    # 52 s of CPU for the whole stage); the surface projection puts the 2 cm means back on the surface
+    voxel: float = 0.02
+    # s: points are carried to the map with the pose at their time rounded to this (an OS0 column is 98 us at
+    # 1024x10; 25 us at 1 m/s is 0.03 mm)
+    time_bin_s: float = 5e-5
+    # every n-th spinning-lidar scan's range image votes in the free-space carving (1 s apart at 10 Hz: a walking
+    # person is metres on; the cost grows with views x map cells)
+    carve_every: int = 10
+    carve: CarveConfig = field(default_factory=CarveConfig)
+    # voxels in a sparse_cell_m cell with fewer than sparse_min_voxels voxels are dropped: mirror ghosts behind
+    # glass and strays (hall/303: 0.09 % of the points, 2-20 m off the surface, made 9 of a 11.7 mm map mean); a
+    # statistical k-NN outlier test of the ~6 M points did the same at 30 s and also dropped the far sparse surface
+    sparse_cell_m: float = 0.2
+    sparse_min_voxels: int = 6
+    # kept only within the 3x3x3 block of support_cell_m cells around a prior-map point (0: no such test): the
+    # prior map's consensus and outlier tests have kept out what is not static structure, which the dense map's
+    # carving misses where no later scan saw through it (returns through glass from outside the room, people
+    # walking with the cart). Realistic 15 s twins, map mean / completeness without, then 0.15 / 0.25 / 0.3 m:
+    # indoor_lab/302 83.6 mm / 0.984, 7.7 / 0.980, 9.2 / 0.983, 9.8 / 0.983; hall/303 3.5 mm / 0.972, 2.0 / 0.870,
+    # 2.0 / 0.896 (0.4 m: 2.1 / 0.914); road/302 73.0 / 0.866, 11.9 / 0.792 (the prior map's own 11.2 mm)
+    support_cell_m: float = 0.25
+    denoise: DenoiseConfig = field(default_factory=lambda: DenoiseConfig(nb_neighbors=0))
+
+
+@dataclass(frozen=True)
+class ScanPoses:
+    """Localised spinning-lidar scans: stamps (N,), sensor -> map poses (N, 4, 4), and which ones to use."""
+
+    stamps: np.ndarray
+    poses: np.ndarray
+    usable: np.ndarray
+
+    def velocities(self) -> np.ndarray:
+        """(N, 3) velocity of each scan's sensor in its own frame, by central differences of the positions."""
+        n = len(self.stamps)
+        if n < 2:
+            return np.zeros((n, 3))
+        lo, hi = np.clip(np.arange(n) - 1, 0, n - 1), np.clip(np.arange(n) + 1, 0, n - 1)
+        dt = np.maximum(self.stamps[hi] - self.stamps[lo], 1e-6)[:, None]
+        world = (self.poses[hi, :3, 3] - self.poses[lo, :3, 3]) / dt
+        return np.einsum("nji,nj->ni", self.poses[:, :3, :3], world)
+
+
+def _frame_points(frame: Any, config: DenseConfig) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+    """(x, y, z) of a cloud, which returns to use (finite, not an organised cloud's zero, within range) and per
+    point its time bin (config.time_bin_s after the earliest time) and the bins' offsets from the stamp."""
+    p = frame.points
+    x, y, z = p["x"], p["y"], p["z"]
+    r2 = x * x + y * y + z * z
+    valid = np.isfinite(r2) & (r2 >= config.min_range**2) & (r2 <= config.max_range**2)
+    times = p["time"].astype(np.float64) if "time" in (p.dtype.names or ()) else np.zeros(len(p))
+    if not valid.any():
+        return (x, y, z), valid, np.zeros(len(p), dtype=np.int64), np.zeros(1)
+    first = float(times[valid].min())
+    bins = np.clip(np.rint((times - first) / config.time_bin_s), 0, None).astype(np.int64)
+    bins[~valid] = 0
+    return (x, y, z), valid, bins, first + config.time_bin_s * np.arange(int(bins.max()) + 1)
+
+
+def _column_transforms(rotvecs: np.ndarray, offsets: np.ndarray, velocity: np.ndarray,
+                       pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per time bin: rotation (K, 3, 3) and translation (K, 3) from the sensor at that time to the map, for its
+    rotation since `pose`'s stamp (`rotvecs`), its velocity in its own frame and the times since the stamp."""
+    rot = pose[:3, :3] @ Rotation.from_rotvec(rotvecs).as_matrix()
+    trans = pose[:3, 3] + (offsets[:, None] * velocity[None, :]) @ pose[:3, :3].T
+    return rot, trans
+
+
+def _motion_rotvecs(gyro: Any, stamp: float, offsets: np.ndarray, poses: ScanPoses, i: int) -> np.ndarray:
+    """Rotation vectors of the spinning lidar at `stamp + offsets` relative to scan i's pose: the gyro where it
+    covers them, else the constant rotation rate between the neighbouring scans."""
+    if gyro is not None and len(offsets) and gyro.covers(stamp + float(offsets.min()), stamp + float(offsets.max())):
+        return gyro.rotvecs(stamp, offsets)
+    n = len(poses.stamps)
+    lo, hi = max(i - 1, 0), min(i + 1, n - 1)
+    if hi == lo:
+        return np.zeros((len(offsets), 3))
+    rel = poses.poses[lo, :3, :3].T @ poses.poses[hi, :3, :3]
+    rate = Rotation.from_matrix(rel).as_rotvec() / max(poses.stamps[hi] - poses.stamps[lo], 1e-6)
+    return offsets[:, None] * rate[None, :]
+
+
+def _bin_transforms(offsets: np.ndarray, stamp: float, poses: ScanPoses, i: int, velocity: np.ndarray, gyro: Any,
+                    mount: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Rotation (K, 3, 3) and translation (K, 3) to the map of a sensor measuring at `stamp + offsets`, for the
+    spinning lidar's scan i; `mount` (4x4, this sensor -> the spinning lidar) for another lidar on the platform."""
+    since = stamp + offsets - poses.stamps[i]
+    rot, trans = _column_transforms(_motion_rotvecs(gyro, poses.stamps[i], since, poses, i), since, velocity,
+                                    poses.poses[i])  # fmt: skip
+    if mount is not None:
+        trans = trans + rot @ mount[:3, 3]
+        rot = rot @ mount[:3, :3]
+    return rot, trans
+
+
+def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndarray, gyro: Any,
+               config: DenseConfig, progress: Progress) -> tuple[np.ndarray, np.ndarray, list[RangeImage]]:  # fmt: skip
+    """Voxel means (M, 3), their counts and the carving range images of every localised scan of `spin` and,
+    when `solid`, every frame of it (`mount`: solid -> spin)."""
+    from lidarbench.pipeline.mapping.voxel_hash import VoxelHash
+
+    table = VoxelHash(config.voxel)
+    velocities = poses.velocities()
+    views: list[RangeImage] = []
+    sensors = [spin] + ([solid] if solid else [])
+    total = sum(bag.count(s) for s in sensors)
+    for done, frame in enumerate(bag.frames(sensors)):
+        progress.update("dense map", done / max(total, 1), f"{frame.sensor} frame {done + 1}/{total}")
+        xyz, valid, bins, offsets = _frame_points(frame, config)
+        if not valid.any():
+            continue
+        stamp = float(frame.stamp)
+        if frame.sensor == spin:
+            i = int(np.searchsorted(poses.stamps, stamp - 1e-6))
+            if i >= len(poses.stamps) or abs(poses.stamps[i] - stamp) > 1e-6 or not poses.usable[i]:
+                continue  # a scan NDT did not localise (flagged poor) adds nothing
+            rot, trans = _bin_transforms(offsets, stamp, poses, i, velocities[i], gyro)
+            if config.carve.enabled and i % max(config.carve_every, 1) == 0:
+                views.append(_range_image(xyz, valid, bins, rot, trans, poses.poses[i], config.carve))
+        else:
+            i = _nearest_usable(poses, stamp + float(offsets[len(offsets) // 2]))
+            if i < 0:
+                continue
+            rot, trans = _bin_transforms(offsets, stamp, poses, i, velocities[i], gyro, mount)
+        table.add(xyz, valid, bins, rot, trans)
+    means, counts = table.means()
+    progress.update("dense map", 1.0, f"{len(means)} voxels")
+    return means, counts, views
+
+
+def _range_image(xyz: tuple[np.ndarray, ...], valid: np.ndarray, bins: np.ndarray, rot: np.ndarray,
+                 trans: np.ndarray, pose: np.ndarray, config: CarveConfig) -> RangeImage:  # fmt: skip
+    """The deskewed scan's range image (in the sensor frame at its stamp) for the free-space carving."""
+    local = np.stack([c[valid] for c in xyz], axis=1).astype(np.float64)
+    b = bins[valid]
+    world = np.einsum("nij,nj->ni", rot[b], local) + trans[b]
+    return RangeImage.of((world - pose[:3, 3]) @ pose[:3, :3], pose, config)
+
+
+def _nearest_usable(poses: ScanPoses, t: float) -> int:
+    """The usable scan nearest in time to `t` within one scan period, -1 when there is none."""
+    good = np.flatnonzero(poses.usable)
+    if not len(good):
+        return -1
+    j = int(np.argmin(np.abs(poses.stamps[good] - t)))
+    period = float(np.median(np.diff(poses.stamps))) if len(poses.stamps) > 1 else 0.1
+    return int(good[j]) if abs(poses.stamps[good[j]] - t) <= period else -1
+
+
+def near_support(points: np.ndarray, support: np.ndarray, cell: float) -> np.ndarray:
+    """`points` in the 3x3x3 block of cells (edge `cell`) around a cell holding a point of `support`."""
+    if cell <= 0:
+        return points
+    if not len(points) or not len(support):
+        return points[:0]
+    c_points, c_support = np.floor(points / cell).astype(np.int64), np.floor(support / cell).astype(np.int64)
+    low = np.minimum(c_points.min(axis=0), c_support.min(axis=0)) - 1
+    span = np.maximum(c_points.max(axis=0), c_support.max(axis=0)) - low + 2
+
+    def key(c: np.ndarray) -> np.ndarray:  # one int64 per cell; a neighbour is a fixed key offset
+        c = c - low
+        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    offsets = key(np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]) + low)
+    occupied = np.unique(key(c_support))
+    block = np.unique((occupied[:, None] + offsets[None, :]).ravel())
+    keys = key(c_points)
+    at = np.minimum(np.searchsorted(block, keys), len(block) - 1)
+    return points[block[at] == keys]
+
+
+def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
+    """`points` without those in cells of edge `cell` holding fewer than `min_points` of them."""
+    import pandas as pd
+
+    if min_points <= 1 or not len(points):
+        return points
+    cells = np.floor(points / cell).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    inverse, _ = pd.factorize((cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2])
+    return points[np.bincount(inverse)[inverse] >= min_points]
+
+
+def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray], spin: str, gyro: Any,
+              config: DenseConfig, progress: Progress | None = None, clock: StageClock | None = None,
+              support: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """The dense final map (map frame) of a bag from its localised spinning-lidar scans (`extrinsics`: sensor
+    name -> base_link, `gyro`: pipeline.ndt.gyro.GyroRotations in the spinning lidar's frame, or None), near
+    `support` (the prior map, config.support_cell_m); `clock` gets the seconds of its parts ("dense
+    accumulate", "dense carve", "dense denoise")."""
+    from lidarbench.pipeline.bags.reader import open_bag
+    from lidarbench.pipeline.geometry import invert
+    from lidarbench.pipeline.mapping.sources import bag_extrinsics
+
+    progress = progress or silent()
+    clock = clock or StageClock()
+    clock.start()
+    with open_bag(bag_path) as bag:
+        solid = ""
+        if config.solid_state and bag.has(config.solid_state, "points"):
+            solid = bag.manifest.sensor(config.solid_state).name
+        mount = np.eye(4)
+        if solid:
+            e_solid = extrinsics.get(solid)
+            if e_solid is None:
+                e_solid = bag_extrinsics(bag.path, bag.manifest, None).matrix(bag.manifest, solid)
+            mount = invert(extrinsics[spin]) @ e_solid
+        means, _, views = accumulate(bag, spin, solid, poses, mount, gyro, config, progress)
+    means = drop_sparse(means, config.sparse_cell_m, config.sparse_min_voxels)
+    if support is not None:
+        means = near_support(means, support, config.support_cell_m)
+    clock.stop("dense accumulate")
+    progress.update("dense map", 1.0, f"carving {len(means)} voxels with {len(views)} scans")
+    clock.start()
+    carved = carve_free_space(means, views, config.carve)
+    clock.stop("dense carve")
+    progress.update("dense map", 1.0, f"denoising {len(carved)} voxels")
+    clock.start()
+    points = denoise(carved, config.denoise)
+    clock.stop("dense denoise")
+    return points
