@@ -24,6 +24,10 @@ def short_twin(out_dir):
     return simulate(config, out_dir)
 
 
+# the dense final map is opt-in (`--dense`); these tests run it so its files and figures are checked too
+DENSE = GroundTruthConfig.from_dict({"dense": {"enabled": True}})
+
+
 @pytest.fixture(scope="module")
 def twin(tmp_path_factory):
     return short_twin(tmp_path_factory.mktemp("twin"))
@@ -33,7 +37,7 @@ def twin(tmp_path_factory):
 def first_run(twin, tmp_path_factory):
     stages: list[str] = []
     progress = Progress(report=lambda stage, fraction, message: stages.append(stage))
-    return generate_ground_truth(twin.bag, tmp_path_factory.mktemp("gt"), GroundTruthConfig(), progress), stages
+    return generate_ground_truth(twin.bag, tmp_path_factory.mktemp("gt"), DENSE, progress), stages
 
 
 @pytest.mark.slow
@@ -74,7 +78,7 @@ def test_groundtruth_on_a_short_twin_meets_the_targets(first_run):
 
 @pytest.mark.slow
 def test_the_same_bag_gives_bit_identical_ground_truth(twin, first_run, tmp_path):
-    again = generate_ground_truth(twin.bag, tmp_path / "again", GroundTruthConfig())
+    again = generate_ground_truth(twin.bag, tmp_path / "again", DENSE)
     first = first_run[0]
     assert again.files["groundtruth_tum"].read_bytes() == first.files["groundtruth_tum"].read_bytes()
     for key in ("pcd", "submaps_tum"):

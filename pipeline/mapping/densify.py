@@ -27,7 +27,11 @@ from scipy.spatial.transform import Rotation
 class DenseConfig:
     """Which scans make the dense map and how they are cleaned."""
 
-    enabled: bool = True
+    # off by default (`lidarbench groundtruth --dense`): on the 15 s realistic twins it raised completeness from
+    # 0.45-0.87 to 0.79-0.98 but cost 15-71 s of CPU (hall/313: 71 s, accumulate 19 / carve 19 / denoise 32) for
+    # 15 s of data, past the pipeline's 3x-real-time budget, and its prior-map support filter trades completeness
+    # for map mean (corridor/313 at 0.15 m cells: 15.9 mm); the prior map stays the ground truth's map until then
+    enabled: bool = False
     # the solid-state lidar's frames too, moving ones included, at the spinning lidar's pose at each point's time
     # ('' for the spinning lidar alone)
     solid_state: str = "Avia"
