@@ -19,6 +19,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test,baselines]'
 	$(PY) -m lidarbench.pipeline.ndt.warm  # numba kernels compiled once here, not in a user's first localize
+	$(PY) -m lidarbench.pipeline.mapping.warm  # and the map stages' kernels, not in a first groundtruth
 	touch $(STAMP)
 
 demo: setup
