@@ -50,12 +50,12 @@ class PointGrid:
 
     def any_within(self, queries: np.ndarray, radius: float) -> np.ndarray:
         """Per query: is some point closer than `radius` (<= the cell edge)?"""
-        return _any_within(*self._args(queries), radius)
+        return _near(*self._args(queries), radius, True)
 
     def touches(self, queries: np.ndarray) -> np.ndarray:
         """Per query: does its cell or one of the 26 around it hold a point? (True for every query closer than
         one cell edge to a point, and for some up to 2 * sqrt(3) edges away: no distances computed.)"""
-        return _touches(*self._args(queries))
+        return _near(*self._args(queries), 0.0, False)
 
     def _args(self, queries: np.ndarray) -> tuple[np.ndarray, ...]:
         q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
@@ -95,24 +95,9 @@ def _close(q: np.ndarray, points: np.ndarray, start: int, stop: int, r2: float) 
 
 
 @njit(cache=True, parallel=True)
-def _touches(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, starts: np.ndarray, base: np.ndarray,
-             span: np.ndarray, cell: float) -> np.ndarray:  # fmt: skip
-    out = np.zeros(len(queries), dtype=np.bool_)
-    for i in prange(len(queries)):
-        cx, cy, cz = _cell_of(queries[i], cell, base)
-        found = False
-        for dx in range(-1, 2):
-            for dy in range(-1, 2):
-                if not found:
-                    a, b = _column(keys, span, cx + dx, cy + dy, cz - 1, cz + 1)
-                    found = b > a
-        out[i] = found
-    return out
-
-
-@njit(cache=True, parallel=True)
-def _any_within(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, starts: np.ndarray, base: np.ndarray,
-                span: np.ndarray, cell: float, radius: float) -> np.ndarray:  # fmt: skip
+def _near(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, starts: np.ndarray, base: np.ndarray,
+          span: np.ndarray, cell: float, radius: float, exact: bool) -> np.ndarray:  # fmt: skip
+    """Per query: a point closer than `radius` (`exact`), or merely an occupied cell among the 27 around it."""
     out = np.zeros(len(queries), dtype=np.bool_)
     r2 = radius * radius
     for i in prange(len(queries)):
@@ -123,7 +108,7 @@ def _any_within(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, start
                 if not found:
                     a, b = _column(keys, span, cx + dx, cy + dy, cz - 1, cz + 1)
                     if b > a:
-                        found = _close(queries[i], points, starts[a], starts[b], r2)
+                        found = not exact or _close(queries[i], points, starts[a], starts[b], r2)
         out[i] = found
     return out
 
