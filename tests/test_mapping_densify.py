@@ -88,3 +88,35 @@ def test_near_support_keeps_the_block_around_the_prior_map():
     points = np.array([[0.5, 0.5, 0.1], [0.5, 0.5, 0.2], [0.5, 0.5, 0.5], [3.0, 3.0, 0.0], [-0.1, 0.5, 0.0]])
     kept = near_support(points, floor, 0.15)
     assert kept.tolist() == points[[0, 1, 4]].tolist()
+
+
+def _cell_keys(points: np.ndarray, cell: float) -> list[tuple[int, int, int]]:
+    return [tuple(c) for c in np.floor(points / cell).astype(np.int64)]
+
+
+def test_compiled_cell_tests_match_plain_python_counting():
+    """The hash-table cell tests (dense map support and sparse cells, the fill's view consensus) against counting
+    cells in Python, on points either side of zero and on cell faces."""
+    from collections import Counter
+
+    from lidarbench.pipeline.mapping.voxel_hash import cell_point_counts, near_cells, views_per_point
+
+    rng = np.random.default_rng(3)
+    points = np.round(rng.uniform(-1.0, 1.0, (3000, 3)), 1)  # many exactly on cell faces (0.2 m cells)
+    points[::3] += rng.normal(0, 0.03, (1000, 3))
+    keys = _cell_keys(points, 0.2)
+    per_cell = Counter(keys)
+    assert list(cell_point_counts(points, 0.2)) == [per_cell[k] for k in keys]
+
+    support = rng.uniform(-0.6, 0.4, (40, 3))
+    occupied = set(_cell_keys(support, 0.2))
+    expected = [any((k[0] + i, k[1] + j, k[2] + m) in occupied for i in (-1, 0, 1) for j in (-1, 0, 1)
+                    for m in (-1, 0, 1)) for k in keys]  # fmt: skip
+    near = near_cells(points, support, 0.2)
+    assert list(near) == expected and 0 < near.sum() < len(points)
+
+    chunks = [points[:1000], points[1000:2000], points[500:1500], points[2000:]]
+    stacked, views = views_per_point(chunks, 0.2)
+    reach = Counter(k for c in chunks for k in set(_cell_keys(c, 0.2)))
+    assert np.array_equal(stacked, np.concatenate(chunks))
+    assert list(views) == [reach[k] for k in _cell_keys(stacked, 0.2)]

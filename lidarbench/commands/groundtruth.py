@@ -23,8 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", type=float, help="NDT cell size in metres (default: GroundTruthConfig ndt)")
     p.add_argument("--refine", action="store_const", const=True,
                    help="refine each NDT pose by GICP on the dense map (sets refine.enabled)")
-    p.add_argument("--dense", action="store_const", const=True,
-                   help="also build the dense final map from every localised scan (map_dense.pcd; sets dense.enabled)")
+    p.add_argument("--dense", action=argparse.BooleanOptionalAction, default=None,
+                   help="the dense final map from every localised scan (map_dense.pcd; default on; --no-dense keeps "
+                   "the prior map alone and sets dense.enabled false)")
     p.add_argument("more", nargs="*", type=Path, metavar="BAG",
                    help="further bags: the sequences run as a matrix on Dask, each into OUT/<bag name>/")
     p.add_argument("--scheduler", help="run on the Dask cluster of this scheduler (tcp://HOST:PORT); default with "

@@ -27,10 +27,11 @@ from scipy.spatial.transform import Rotation
 class DenseConfig:
     """Which scans make the dense map and how they are cleaned."""
 
-    # off by default (`lidarbench groundtruth --dense`): on the 15 s realistic twins it raised completeness from
-    # 0.45-0.87 to 0.79-0.98 but cost 15-71 s of CPU (hall/313: 71 s, accumulate 19 / carve 19 / denoise 32) for
-    # 15 s of data, past the pipeline's 3x-real-time budget, and its prior-map support filter trades completeness
-    # for map mean (corridor/313 at 0.15 m cells: 15.9 mm); the prior map stays the ground truth's map until then
+    # off by default (`lidarbench groundtruth --dense`). The prior map held 0.44-0.89 of the observed true surface
+    # on the 15 s realistic twins; this map holds 0.87-0.97 (seed 304: hall 0.957 at 2.2 mm, road 0.882 at 3.0 mm,
+    # indoor_lab 0.99) but in a corridor its mean distance to the surface is 19.7 mm (corridor/304; the prior map
+    # 3.9 mm, p95 27 mm: a tail of points far off the walls that neither the carving nor the support cells
+    # remove), past the 1 cm the ground truth promises, and it adds ~10-17 s per 15 s of data
     enabled: bool = False
     # the solid-state lidar's frames too, moving ones included, at the spinning lidar's pose at each point's time
     # ('' for the spinning lidar alone)
@@ -60,7 +61,10 @@ class DenseConfig:
     # indoor_lab/302 83.6 mm / 0.984, 7.7 / 0.980, 9.2 / 0.983, 9.8 / 0.983; hall/303 3.5 mm / 0.972, 2.0 / 0.870,
     # 2.0 / 0.896 (0.4 m: 2.1 / 0.914); road/302 73.0 / 0.866, 11.9 / 0.792 (the prior map's own 11.2 mm)
     support_cell_m: float = 0.25
-    denoise: DenoiseConfig = field(default_factory=lambda: DenoiseConfig(nb_neighbors=0))
+    # no k-NN outlier test and no 1 cm re-voxelisation of the projected 2 cm means: the sparse and support cells
+    # drop the strays, and the 1 cm voxel mean merged next to nothing (hall/304: 3.39 -> 3.17 mm, completeness
+    # 0.9666 -> 0.9667, 4 s less)
+    denoise: DenoiseConfig = field(default_factory=lambda: DenoiseConfig(nb_neighbors=0, voxel=0.0))
 
 
 @dataclass(frozen=True)
@@ -190,37 +194,22 @@ def _nearest_usable(poses: ScanPoses, t: float) -> int:
 
 def near_support(points: np.ndarray, support: np.ndarray, cell: float) -> np.ndarray:
     """`points` in the 3x3x3 block of cells (edge `cell`) around a cell holding a point of `support`."""
+    from lidarbench.pipeline.mapping.voxel_hash import near_cells
+
     if cell <= 0:
         return points
     if not len(points) or not len(support):
         return points[:0]
-    c_points, c_support = np.floor(points / cell).astype(np.int64), np.floor(support / cell).astype(np.int64)
-    low = np.minimum(c_points.min(axis=0), c_support.min(axis=0)) - 1
-    span = np.maximum(c_points.max(axis=0), c_support.max(axis=0)) - low + 2
-
-    def key(c: np.ndarray) -> np.ndarray:  # one int64 per cell; a neighbour is a fixed key offset
-        c = c - low
-        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
-
-    offsets = key(np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]) + low)
-    occupied = np.unique(key(c_support))
-    block = np.unique((occupied[:, None] + offsets[None, :]).ravel())
-    keys = key(c_points)
-    at = np.minimum(np.searchsorted(block, keys), len(block) - 1)
-    return points[block[at] == keys]
+    return points[near_cells(points, support, cell)]
 
 
 def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
     """`points` without those in cells of edge `cell` holding fewer than `min_points` of them."""
-    import pandas as pd
+    from lidarbench.pipeline.mapping.voxel_hash import cell_point_counts
 
     if min_points <= 1 or not len(points):
         return points
-    cells = np.floor(points / cell).astype(np.int64)
-    cells -= cells.min(axis=0)
-    span = cells.max(axis=0) + 1
-    inverse, _ = pd.factorize((cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2])
-    return points[np.bincount(inverse)[inverse] >= min_points]
+    return points[cell_point_counts(points, cell) >= min_points]
 
 
 def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray], spin: str, gyro: Any,

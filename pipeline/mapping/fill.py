@@ -78,26 +78,15 @@ def check_registration(guess: np.ndarray, pose: np.ndarray, inliers: int, source
 
 def consensus(chunks: list[np.ndarray], voxel: float, min_views: int) -> np.ndarray:
     """Points of `chunks` (one per frame) in voxels that at least `min_views` chunks reach."""
+    from lidarbench.pipeline.mapping.voxel_hash import views_per_point
+
     if not chunks:
         return np.empty((0, 3))
-    points = np.concatenate(chunks)
-    if min_views <= 1 or len(points) == 0:
-        return points
-    import pandas as pd
-
-    # one packed int64 key per voxel and pandas' hash tables: row-wise np.unique(axis=0) and np.isin over
-    # structured views took 27 s of a 10 s twin's 240 s map build
-    cells = np.floor(points / voxel).astype(np.int64)
-    low = cells.min(axis=0)
-    span = cells.max(axis=0) - low + 1
-    own = ((cells[:, 0] - low[0]) * span[1] + (cells[:, 1] - low[1])) * span[2] + (cells[:, 2] - low[2])
-    bounds = np.cumsum([0] + [len(c) for c in chunks])
-    per_chunk = np.concatenate([pd.unique(own[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
-    views = pd.Series(per_chunk).value_counts()
-    good = views.index[views.to_numpy() >= min_views]
-    if len(good) == 0:
-        return np.empty((0, 3))
-    return points[pd.Index(good).get_indexer(own) >= 0]
+    if min_views <= 1:
+        return np.concatenate(chunks)
+    # one compiled hash pass (pandas' unique per chunk and value_counts: 4.4 of the fill's 30 s, hall/304)
+    points, views = views_per_point(chunks, voxel)
+    return points[views >= min_views]
 
 
 def _deskewed(frame: CloudFrame, odometry: Odometry, k: int, extrinsic: np.ndarray) -> np.ndarray:

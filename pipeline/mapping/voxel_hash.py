@@ -1,6 +1,9 @@
 """Running means of points per voxel in an open-addressing hash table (compiled): a dense map gathers every
 return of a recording (23 M on a 15 s OS0 + Avia run) and sorting or factorising them in batches took 17 of the
-dense map's 32 s of accumulation (pandas.factorize, hall/303); a hash insert touches each return once."""
+dense map's 32 s of accumulation (pandas.factorize, hall/303); a hash insert touches each return once.
+
+The same table serves the cell tests of the dense map and the fill (points per cell, cells near a support, views
+per cell): pandas' factorisation of millions of packed keys took 1-4 s each (hall/304)."""
 
 from __future__ import annotations
 
@@ -103,3 +106,119 @@ class VoxelHash:
         full = np.flatnonzero(self._keys != _EMPTY)
         counts = self._counts[full]
         return self._sums[full] / counts[:, None], counts
+
+
+@njit(cache=True, inline="always")
+def _cell_key(x: float, y: float, z: float, cell: float) -> np.int64:
+    c0 = np.int64(np.floor(x / cell)) + _HALF
+    c1 = np.int64(np.floor(y / cell)) + _HALF
+    c2 = np.int64(np.floor(z / cell)) + _HALF
+    return (c0 << (2 * _BITS)) | (c1 << _BITS) | c2
+
+
+@njit(cache=True, inline="always")
+def _find(keys: np.ndarray, key: np.int64, shift: np.uint64) -> np.int64:
+    """The slot holding `key`, or the empty slot where it would go."""
+    mask = len(keys) - 1
+    h = _slot(key, shift)
+    while keys[h] != key and keys[h] != _EMPTY:
+        h = (h + 1) & mask
+    return h
+
+
+@njit(cache=True)
+def _cell_point_counts(points: np.ndarray, cell: float, bits: int) -> np.ndarray:
+    """Per point the number of points in its cell of edge `cell` (a table of 2^bits slots, at least 2x the points)."""
+    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    counts = np.zeros(1 << bits, dtype=np.int64)
+    shift = np.uint64(64 - bits)
+    slots = np.empty(points.shape[0], dtype=np.int64)
+    for i in range(points.shape[0]):
+        key = _cell_key(points[i, 0], points[i, 1], points[i, 2], cell)
+        h = _find(keys, key, shift)
+        keys[h] = key
+        counts[h] += 1
+        slots[i] = h
+    return counts[slots]
+
+
+@njit(cache=True)
+def _unique_cell_keys(points: np.ndarray, cell: float, bits: int) -> np.ndarray:
+    """The packed keys of the cells of edge `cell` holding `points`, in first-seen order."""
+    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    shift = np.uint64(64 - bits)
+    out = np.empty(points.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(points.shape[0]):
+        key = _cell_key(points[i, 0], points[i, 1], points[i, 2], cell)
+        h = _find(keys, key, shift)
+        if keys[h] != key:
+            keys[h] = key
+            out[n] = key
+            n += 1
+    return out[:n]
+
+
+@njit(cache=True)
+def _near_cells(points: np.ndarray, occupied: np.ndarray, cell: float, bits: int) -> np.ndarray:
+    """Per point whether its cell is one of the `occupied` cells (packed keys) or one of the 26 around one:
+    those cells dilated once into a table of 2^bits slots, then one look-up per point."""
+    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    shift = np.uint64(64 - bits)
+    for centre in occupied:
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    key = centre + (dx << (2 * _BITS)) + (dy << _BITS) + dz
+                    keys[_find(keys, key, shift)] = key
+    near = np.empty(points.shape[0], dtype=np.bool_)
+    for i in range(points.shape[0]):
+        key = _cell_key(points[i, 0], points[i, 1], points[i, 2], cell)
+        near[i] = keys[_find(keys, key, shift)] == key
+    return near
+
+
+def _table_bits(n: int) -> int:
+    return max(4, int(np.ceil(np.log2(max(2 * n, 16)))))
+
+
+def cell_point_counts(points: np.ndarray, cell: float) -> np.ndarray:
+    """(N,) the number of `points` ((N, 3)) in each point's cell of edge `cell`."""
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    return _cell_point_counts(pts, float(cell), _table_bits(len(pts)))
+
+
+def near_cells(points: np.ndarray, support: np.ndarray, cell: float) -> np.ndarray:
+    """(N,) bool: a point of `support` is in the 3x3x3 block of cells (edge `cell`) around each of `points`."""
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    sup = np.ascontiguousarray(support, dtype=np.float64).reshape(-1, 3)
+    occupied = _unique_cell_keys(sup, float(cell), _table_bits(len(sup)))
+    return _near_cells(pts, occupied, float(cell), _table_bits(27 * len(occupied)))
+
+
+@njit(cache=True)
+def _views_per_point(points: np.ndarray, bounds: np.ndarray, cell: float, bits: int) -> np.ndarray:
+    """Per point the number of chunks (rows bounds[k]:bounds[k+1]) with a point in its cell: each cell counts a
+    chunk once, the first time that chunk reaches it."""
+    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    last = np.full(1 << bits, -1, dtype=np.int64)
+    views = np.zeros(1 << bits, dtype=np.int64)
+    shift = np.uint64(64 - bits)
+    slots = np.empty(points.shape[0], dtype=np.int64)
+    for k in range(len(bounds) - 1):
+        for i in range(bounds[k], bounds[k + 1]):
+            key = _cell_key(points[i, 0], points[i, 1], points[i, 2], cell)
+            h = _find(keys, key, shift)
+            keys[h] = key
+            if last[h] != k:
+                last[h] = k
+                views[h] += 1
+            slots[i] = h
+    return views[slots]
+
+
+def views_per_point(chunks: list[np.ndarray], cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """(the chunks' points stacked (N, 3), per point how many chunks reach its cell of edge `cell`)."""
+    points = np.ascontiguousarray(np.concatenate(chunks), dtype=np.float64).reshape(-1, 3)
+    bounds = np.cumsum([0] + [len(c) for c in chunks]).astype(np.int64)
+    return points, _views_per_point(points, bounds, float(cell), _table_bits(len(points)))
