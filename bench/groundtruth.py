@@ -7,7 +7,7 @@ found, NDT poor-match share, stage times and the wall time as a multiple of the 
 issue's targets beside them.
 
     .venv/bin/python bench/groundtruth.py [--scenes indoor_lab,corridor] [--seeds 101,102,103]
-        [--duration 25] [--resolution 1024x10] [--realism real] [--out bench/out/groundtruth]
+        [--duration 25] [--resolution 1024x10] [--realism real] [--out bench/out/groundtruth] [--dense]
 """
 
 from __future__ import annotations
@@ -43,8 +43,9 @@ def _simulate(scene: str, seed: int, args: argparse.Namespace) -> Path:
 def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
     bag = _simulate(scene, seed, args)
     gt_dir = args.out / f"{scene}_{seed}_gt"
+    flags = [] if args.dense is None else ["--dense" if args.dense else "--no-dense"]
     start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-    proc = subprocess.run(_cli("groundtruth", str(bag), "--out", str(gt_dir), "--json"), capture_output=True,
+    proc = subprocess.run(_cli("groundtruth", str(bag), "--out", str(gt_dir), "--json", *flags), capture_output=True,
                           text=True)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -115,6 +116,8 @@ def main() -> None:
     parser.add_argument("--resolution", default="1024x10")
     parser.add_argument("--realism", default="real", help="twin preset ('' for a simulator without presets)")
     parser.add_argument("--out", type=Path, default=Path("bench/out/groundtruth"))
+    parser.add_argument("--dense", action=argparse.BooleanOptionalAction, default=None,
+                        help="pass --dense / --no-dense to lidarbench groundtruth (default: its own default)")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -49,3 +49,27 @@ def test_transform_and_finite_returns_match_numpy() -> None:
     out, times = finite_returns(cloud["x"], cloud["y"], cloud["z"], cloud["time"])
     assert out.dtype == np.float64 and out.tolist() == [[1.0, 0.5, 0.0], [2.0, 0.0, 0.0], [-3.0, 0.0, 0.0]]
     assert np.allclose(times, [0.0, 0.03, 0.05])
+
+
+def test_behind_neighbours_finds_returns_behind_a_pane_not_at_depth_edges() -> None:
+    """One beam row of 40 columns: a wall at 3 m with a far return at column 10 (a mirror ghost, its neighbours on
+    the wall), a step to a far wall from column 25 on (a depth edge: the far side has far neighbours) and a
+    drop-out at column 5; the row wraps around (column 0 neighbours column 39)."""
+    from lidarbench.pipeline.mapping.kernels import behind_neighbours
+
+    ranges = np.full(40, 3.0)
+    ranges[10] = 5.0  # ghost
+    ranges[25:] = 8.0  # depth edge: 25..39 far, their left neighbours near
+    ranges[0] = 8.2  # wrapped: its left neighbours (36..39) on the far wall, its right ones near
+    valid = np.ones(40, dtype=bool)
+    valid[5] = False
+    r2 = ranges**2
+    # all but 3 of the (up to 8) valid returns within 4 columns nearer by 0.3 m + 3 %
+    behind = behind_neighbours(r2, valid, 1, 40, 4, 0.3, 0.03, 5, 3)
+    assert list(np.flatnonzero(behind)) == [10]
+    # every neighbour nearer (none may be farther): the ghost only, with a ghost next to it no longer
+    assert list(np.flatnonzero(behind_neighbours(r2, valid, 1, 40, 2, 0.3, 0.03, 2, 0))) == [10]
+    two = r2.copy()
+    two[11] = 5.0**2
+    assert not behind_neighbours(two, valid, 1, 40, 2, 0.3, 0.03, 2, 0)[10:12].any()
+    assert list(np.flatnonzero(behind_neighbours(two, valid, 1, 40, 4, 0.3, 0.03, 5, 3))) == [10, 11]

@@ -61,6 +61,17 @@ class DenseConfig:
     # indoor_lab/302 83.6 mm / 0.984, 7.7 / 0.980, 9.2 / 0.983, 9.8 / 0.983; hall/303 3.5 mm / 0.972, 2.0 / 0.870,
     # 2.0 / 0.896 (0.4 m: 2.1 / 0.914); road/302 73.0 / 0.866, 11.9 / 0.792 (the prior map's own 11.2 mm)
     support_cell_m: float = 0.25
+    # a return of an organised scan is left out when all but ghost_max_farther of the returns within ghost_reach
+    # columns on its own beam row (at least ghost_min_neighbours of them) are nearer by more than ghost_margin_m +
+    # ghost_margin_per_m * its range: mirror ghosts behind glass panes appear behind the wall the pane is mounted
+    # on, where no beam can look, so neither the carving nor the support cells remove them (corridor/304: 1.5 % of
+    # the map, 0.5-2 m behind the walls, 71 % of a 17.1 mm map mean). Every neighbour nearer, 2 columns: 10.0 mm;
+    # all but 2 of 6: 6.3 mm; all but 3 of 8: 5.5 mm, completeness 0.873 each time; 0 columns: no test
+    ghost_reach: int = 4
+    ghost_min_neighbours: int = 5
+    ghost_max_farther: int = 3
+    ghost_margin_m: float = 0.3
+    ghost_margin_per_m: float = 0.03
     # no k-NN outlier test and no 1 cm re-voxelisation of the projected 2 cm means: the sparse and support cells
     # drop the strays, and the 1 cm voxel mean merged next to nothing (hall/304: 3.39 -> 3.17 mm, completeness
     # 0.9666 -> 0.9667, 4 s less)
@@ -96,6 +107,13 @@ def _frame_points(frame: Any, config: DenseConfig) -> tuple[tuple[np.ndarray, ..
     times = p["time"].astype(np.float64) if "time" in (p.dtype.names or ()) else np.zeros(len(p))
     if not valid.any():
         return (x, y, z), valid, np.zeros(len(p), dtype=np.int64), np.zeros(1)
+    if config.ghost_reach > 0 and frame.height > 1 and frame.height * frame.width == len(p):
+        from lidarbench.pipeline.mapping.kernels import behind_neighbours
+
+        valid &= ~behind_neighbours(np.ascontiguousarray(r2, dtype=np.float64).ravel(), valid.ravel(), frame.height,
+                                    frame.width, config.ghost_reach, config.ghost_margin_m, config.ghost_margin_per_m,
+                                    config.ghost_min_neighbours,
+                                    config.ghost_max_farther).reshape(valid.shape)  # fmt: skip
     first = float(times[valid].min())
     bins = np.clip(np.rint((times - first) / config.time_bin_s), 0, None).astype(np.int64)
     bins[~valid] = 0

@@ -278,3 +278,34 @@ def cell_moments(points: np.ndarray, inverse: np.ndarray, centres: np.ndarray) -
         for b in range(a):
             second[:, a, b] = second[:, b, a]
     return first, second
+
+
+@njit(cache=True)
+def behind_neighbours(r2: np.ndarray, valid: np.ndarray, height: int, width: int, reach: int, margin_m: float,
+                      margin_per_m: float, min_neighbours: int, max_farther: int) -> np.ndarray:  # fmt: skip
+    """Per return of an organised scan (`r2`: squared ranges, row-major height x width) whether all but
+    `max_farther` of the valid returns within `reach` columns of it on its own row (the same beam, the next
+    azimuths; at least `min_neighbours` of them) are nearer by more than margin_m + margin_per_m * range: a return
+    behind what the beams beside it hit, as a mirror ghost behind a glass pane (the pane and the wall behind it
+    all around it, now and then another ghost)."""
+    behind = np.zeros(height * width, dtype=np.bool_)
+    for row in range(height):
+        base = row * width
+        for col in range(width):
+            i = base + col
+            if not valid[i]:
+                continue
+            r = np.sqrt(r2[i])
+            limit = r - margin_m - margin_per_m * r
+            seen = 0
+            nearer = 0
+            for dc in range(-reach, reach + 1):
+                c = (col + dc) % width  # a spinning lidar's row wraps around
+                j = base + c
+                if dc == 0 or not valid[j]:
+                    continue
+                seen += 1
+                if np.sqrt(r2[j]) < limit:
+                    nearer += 1
+            behind[i] = seen >= min_neighbours and nearer >= seen - max_farther
+    return behind
