@@ -60,7 +60,10 @@ class DenseConfig:
     # walking with the cart). Realistic 15 s twins, map mean / completeness without, then 0.15 / 0.25 / 0.3 m:
     # indoor_lab/302 83.6 mm / 0.984, 7.7 / 0.980, 9.2 / 0.983, 9.8 / 0.983; hall/303 3.5 mm / 0.972, 2.0 / 0.870,
     # 2.0 / 0.896 (0.4 m: 2.1 / 0.914); road/302 73.0 / 0.866, 11.9 / 0.792 (the prior map's own 11.2 mm)
-    support_cell_m: float = 0.25
+    # 0 since the ghost test below: what the support cells caught were mirror ghosts, which the ghost test removes
+    # without tying the map to the prior map's reach (seed 304 with / without them: corridor 0.873 / 0.904 at 5.5 /
+    # 5.9 mm, hall 0.955 / 0.970 at 2.1 / 2.1 mm, road 0.879 / 0.896 at 2.9 / 3.4 mm, indoor_lab 0.985 / 0.985)
+    support_cell_m: float = 0.0
     # a return of an organised scan is left out when all but ghost_max_farther of the returns within ghost_reach
     # columns on its own beam row (at least ghost_min_neighbours of them) are nearer by more than ghost_margin_m +
     # ghost_margin_per_m * its range: mirror ghosts behind glass panes appear behind the wall the pane is mounted
