@@ -53,8 +53,9 @@ def test_transform_and_finite_returns_match_numpy() -> None:
 
 def test_behind_neighbours_finds_returns_behind_a_pane_not_at_depth_edges() -> None:
     """One beam row of 40 columns: a wall at 3 m with a far return at column 10 (a mirror ghost, its neighbours on
-    the wall), a step to a far wall from column 25 on (a depth edge: the far side has far neighbours) and a
-    drop-out at column 5; the row wraps around (column 0 neighbours column 39)."""
+    the wall), a step to a far wall from column 25 on (a depth edge: half the neighbours there are far) and a
+    drop-out at column 5; the row wraps around (column 0 neighbours column 39). Then a window: only the pane
+    and a ghost return, every other beam goes through to nothing."""
     from lidarbench.pipeline.mapping.kernels import behind_neighbours
 
     ranges = np.full(40, 3.0)
@@ -64,12 +65,26 @@ def test_behind_neighbours_finds_returns_behind_a_pane_not_at_depth_edges() -> N
     valid = np.ones(40, dtype=bool)
     valid[5] = False
     r2 = ranges**2
-    # all but 3 of the (up to 8) valid returns within 4 columns nearer by 0.3 m + 3 %
-    behind = behind_neighbours(r2, valid, 1, 40, 4, 0.3, 0.03, 5, 3)
-    assert list(np.flatnonzero(behind)) == [10]
-    # every neighbour nearer (none may be farther): the ghost only, with a ghost next to it no longer
-    assert list(np.flatnonzero(behind_neighbours(r2, valid, 1, 40, 2, 0.3, 0.03, 2, 0))) == [10]
+    # at least 60 % of the valid returns within 4 columns nearer by 0.3 m + 3 %
+    assert list(np.flatnonzero(behind_neighbours(r2, valid, 1, 40, 4, 0.3, 0.03, 0.6))) == [10]
     two = r2.copy()
-    two[11] = 5.0**2
-    assert not behind_neighbours(two, valid, 1, 40, 2, 0.3, 0.03, 2, 0)[10:12].any()
-    assert list(np.flatnonzero(behind_neighbours(two, valid, 1, 40, 4, 0.3, 0.03, 5, 3))) == [10, 11]
+    two[11] = 5.0**2  # a second ghost beside the first: 7 of 8 neighbours still nearer
+    assert list(np.flatnonzero(behind_neighbours(two, valid, 1, 40, 4, 0.3, 0.03, 0.6))) == [10, 11]
+    assert not behind_neighbours(two, valid, 1, 40, 2, 0.3, 0.03, 1.0)[10:12].any()  # "every neighbour": no longer
+
+    window = np.zeros(40, dtype=bool)
+    window[[20, 22, 24]] = True  # pane, ghost, pane
+    far = np.where(np.arange(40) == 22, 9.0, 3.0) ** 2
+    assert list(np.flatnonzero(behind_neighbours(far, window, 1, 40, 2, 0.3, 0.03, 0.6))) == [22]
+
+
+def test_behind_image_finds_points_behind_what_another_lidar_saw() -> None:
+    """A range image of a wall 4 m in front of the lidar along +x with a window (no returns) in it: a point 6 m
+    out through the wall is behind it, one 6 m out through the window and one on the wall are not."""
+    from lidarbench.pipeline.mapping.kernels import behind_image
+
+    image = np.full((16, 64), 4.0, dtype=np.float32)
+    image[6:10, 30:34] = np.inf  # the window, straight ahead (azimuth 0 is column 32)
+    points = np.array([[6.0 * np.cos(0.5), 6.0 * np.sin(0.5), 0.0], [6.0, 0.0, 0.0], [4.0, 0.0, 0.0]])
+    behind = behind_image(points, np.zeros(3), np.eye(3), image, -0.8, 0.1, 1, 0.3, 0.03, 0.6)
+    assert list(behind) == [True, False, False]

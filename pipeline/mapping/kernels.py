@@ -282,12 +282,12 @@ def cell_moments(points: np.ndarray, inverse: np.ndarray, centres: np.ndarray) -
 
 @njit(cache=True)
 def behind_neighbours(r2: np.ndarray, valid: np.ndarray, height: int, width: int, reach: int, margin_m: float,
-                      margin_per_m: float, min_neighbours: int, max_farther: int) -> np.ndarray:  # fmt: skip
-    """Per return of an organised scan (`r2`: squared ranges, row-major height x width) whether all but
-    `max_farther` of the valid returns within `reach` columns of it on its own row (the same beam, the next
-    azimuths; at least `min_neighbours` of them) are nearer by more than margin_m + margin_per_m * range: a return
-    behind what the beams beside it hit, as a mirror ghost behind a glass pane (the pane and the wall behind it
-    all around it, now and then another ghost)."""
+                      margin_per_m: float, nearer_share: float) -> np.ndarray:  # fmt: skip
+    """Per return of an organised scan (`r2`: squared ranges, row-major height x width) whether at least
+    `nearer_share` of the valid returns within `reach` columns of it on its own row (the same beam, the next
+    azimuths; at least one) are nearer by more than margin_m + margin_per_m * range: a return behind what the
+    beams beside it hit, as a mirror ghost behind a glass pane (the pane and the wall behind it all around it, now
+    and then another ghost; at a window to nothing only the pane and other ghosts return)."""
     behind = np.zeros(height * width, dtype=np.bool_)
     for row in range(height):
         base = row * width
@@ -300,12 +300,86 @@ def behind_neighbours(r2: np.ndarray, valid: np.ndarray, height: int, width: int
             seen = 0
             nearer = 0
             for dc in range(-reach, reach + 1):
-                c = (col + dc) % width  # a spinning lidar's row wraps around
-                j = base + c
+                j = base + (col + dc) % width  # a spinning lidar's row wraps around
                 if dc == 0 or not valid[j]:
                     continue
                 seen += 1
                 if np.sqrt(r2[j]) < limit:
                     nearer += 1
-            behind[i] = seen >= min_neighbours and nearer >= seen - max_farther
+            behind[i] = nearer > 0 and nearer >= nearer_share * seen
     return behind
+
+
+@njit(cache=True)
+def behind_image(points: np.ndarray, origin: np.ndarray, rotation: np.ndarray, image: np.ndarray, el_low: float,
+                 el_step: float, reach: int, margin_m: float, margin_per_m: float,
+                 nearer_share: float) -> np.ndarray:  # fmt: skip
+    """Per map point whether at least `nearer_share` of the returns of a range image (another lidar's scan, see
+    range_image) in the (2 reach + 1)^2 bins around its direction (at least one) are nearer to that lidar than
+    the point by margin_m + margin_per_m * its range: a point behind what the other lidar saw all around it."""
+    el_bins, az_bins = image.shape
+    behind = np.zeros(len(points), dtype=np.bool_)
+    for i in range(len(points)):
+        px, py, pz = points[i, 0] - origin[0], points[i, 1] - origin[1], points[i, 2] - origin[2]
+        x = px * rotation[0, 0] + py * rotation[1, 0] + pz * rotation[2, 0]
+        y = px * rotation[0, 1] + py * rotation[1, 1] + pz * rotation[2, 1]
+        z = px * rotation[0, 2] + py * rotation[1, 2] + pz * rotation[2, 2]
+        r = np.sqrt(x * x + y * y + z * z)
+        el = np.arctan2(z, np.hypot(x, y))
+        if el < el_low:
+            continue
+        row, col = _bin(np.arctan2(y, x), el, el_low, el_step, el_bins, az_bins)
+        limit = r - margin_m - margin_per_m * r
+        seen = 0
+        nearer = 0
+        for dr in range(-reach, reach + 1):
+            rr = row + dr
+            if rr < 0 or rr >= el_bins:
+                continue
+            for dc in range(-reach, reach + 1):
+                measured = image[rr, (col + dc) % az_bins]
+                if not np.isfinite(measured):
+                    continue
+                seen += 1
+                if measured < limit:
+                    nearer += 1
+        behind[i] = nearer > 0 and nearer >= nearer_share * seen
+    return behind
+
+
+@njit(cache=True)
+def deskewed_range_image(x: np.ndarray, y: np.ndarray, z: np.ndarray, valid: np.ndarray, bins: np.ndarray,
+                         rot: np.ndarray, trans: np.ndarray, pose: np.ndarray, el_bins: int,
+                         az_bins: int) -> tuple[np.ndarray, float, float]:  # fmt: skip
+    """range_image of a scan's valid returns carried to the map by their time bin's transform (rot[bins[i]],
+    trans[bins[i]]) and back into the sensor frame of `pose` (sensor -> map at the stamp): the deskewed scan, in
+    one pass (numpy's per-point (N, 3, 3) gather and the transforms took 20 ms of a 131k-point OS0 frame)."""
+    n = x.shape[0]
+    r = np.empty(n)
+    az = np.empty(n)
+    el = np.empty(n)
+    used = 0
+    for i in range(n):
+        if not valid[i]:
+            continue
+        j = bins[i]
+        x0, x1, x2 = float(x[i]), float(y[i]), float(z[i])
+        w = np.empty(3)
+        for a in range(3):
+            w[a] = rot[j, a, 0] * x0 + rot[j, a, 1] * x1 + rot[j, a, 2] * x2 + trans[j, a] - pose[a, 3]
+        sx = pose[0, 0] * w[0] + pose[1, 0] * w[1] + pose[2, 0] * w[2]
+        sy = pose[0, 1] * w[0] + pose[1, 1] * w[1] + pose[2, 1] * w[2]
+        sz = pose[0, 2] * w[0] + pose[1, 2] * w[1] + pose[2, 2] * w[2]
+        r[used] = np.sqrt(sx * sx + sy * sy + sz * sz)
+        az[used] = np.arctan2(sy, sx)
+        el[used] = np.arctan2(sz, np.hypot(sx, sy))
+        used += 1
+    low, high = (el[:used].min(), el[:used].max()) if used else (-0.1, 0.1)
+    step = max(high - low, 1e-6) / el_bins
+    image = np.full((el_bins, az_bins), np.inf, dtype=np.float32)
+    for i in range(used):
+        row, col = _bin(az[i], el[i], low, step, el_bins, az_bins)
+        value = np.float32(r[i])
+        if value < image[min(row, el_bins - 1), col]:
+            image[min(row, el_bins - 1), col] = value
+    return image, low, step
