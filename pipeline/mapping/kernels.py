@@ -177,6 +177,14 @@ def range_image(xyz: np.ndarray, el_bins: int, az_bins: int) -> tuple[np.ndarray
         r[i] = np.sqrt(x * x + y * y + z * z)
         az[i] = np.arctan2(y, x)
         el[i] = np.arctan2(z, np.hypot(x, y))
+    return _nearest_per_bin(r, az, el, el_bins, az_bins)
+
+
+@njit(cache=True)
+def _nearest_per_bin(r: np.ndarray, az: np.ndarray, el: np.ndarray, el_bins: int,
+                     az_bins: int) -> tuple[np.ndarray, float, float]:  # fmt: skip
+    """The nearest range per bin of returns at (range, azimuth, elevation), the bins spanning their elevations."""
+    n = len(r)
     low, high = (el.min(), el.max()) if n else (-0.1, 0.1)
     step = max(high - low, 1e-6) / el_bins
     image = np.full((el_bins, az_bins), np.inf, dtype=np.float32)
@@ -374,12 +382,4 @@ def deskewed_range_image(x: np.ndarray, y: np.ndarray, z: np.ndarray, valid: np.
         az[used] = np.arctan2(sy, sx)
         el[used] = np.arctan2(sz, np.hypot(sx, sy))
         used += 1
-    low, high = (el[:used].min(), el[:used].max()) if used else (-0.1, 0.1)
-    step = max(high - low, 1e-6) / el_bins
-    image = np.full((el_bins, az_bins), np.inf, dtype=np.float32)
-    for i in range(used):
-        row, col = _bin(az[i], el[i], low, step, el_bins, az_bins)
-        value = np.float32(r[i])
-        if value < image[min(row, el_bins - 1), col]:
-            image[min(row, el_bins - 1), col] = value
-    return image, low, step
+    return _nearest_per_bin(r[:used], az[:used], el[:used], el_bins, az_bins)
