@@ -203,6 +203,21 @@ def _bin(az: float, el: float, low: float, step: float, el_bins: int, az_bins: i
     return min(row, el_bins), col
 
 
+@njit(cache=True, inline="always")
+def _in_view(px: float, py: float, pz: float, origin: np.ndarray, rotation: np.ndarray, el_low: float,
+             el_step: float, el_bins: int, az_bins: int) -> tuple[float, float, int, int]:  # fmt: skip
+    """A map point's range and elevation from a range image's sensor (origin, rotation: sensor -> map) and its
+    (row, col) bin (row el_bins when above the image)."""
+    px, py, pz = px - origin[0], py - origin[1], pz - origin[2]
+    x = px * rotation[0, 0] + py * rotation[1, 0] + pz * rotation[2, 0]
+    y = px * rotation[0, 1] + py * rotation[1, 1] + pz * rotation[2, 1]
+    z = px * rotation[0, 2] + py * rotation[1, 2] + pz * rotation[2, 2]
+    r = np.sqrt(x * x + y * y + z * z)
+    el = np.arctan2(z, np.hypot(x, y))
+    row, col = _bin(np.arctan2(y, x), el, el_low, el_step, el_bins, az_bins)
+    return r, el, row, col
+
+
 @njit(cache=True, parallel=True)
 def carve_votes(centres: np.ndarray, origin: np.ndarray, rotation: np.ndarray, image: np.ndarray, el_low: float,
                 el_step: float, margin_m: float, margin_per_m: float, max_range: float, free: np.ndarray,
@@ -210,15 +225,10 @@ def carve_votes(centres: np.ndarray, origin: np.ndarray, rotation: np.ndarray, i
     """Adds one range image's votes per cell centre: seen through (`free`), a surface seen there (`hit`)."""
     el_bins, az_bins = image.shape
     for i in prange(len(centres)):
-        px, py, pz = centres[i, 0] - origin[0], centres[i, 1] - origin[1], centres[i, 2] - origin[2]
-        x = px * rotation[0, 0] + py * rotation[1, 0] + pz * rotation[2, 0]
-        y = px * rotation[0, 1] + py * rotation[1, 1] + pz * rotation[2, 1]
-        z = px * rotation[0, 2] + py * rotation[1, 2] + pz * rotation[2, 2]
-        r = np.sqrt(x * x + y * y + z * z)
-        el = np.arctan2(z, np.hypot(x, y))
+        r, el, row, col = _in_view(centres[i, 0], centres[i, 1], centres[i, 2], origin, rotation, el_low, el_step,
+                                   el_bins, az_bins)  # fmt: skip
         if el < el_low or r > max_range:
             continue
-        row, col = _bin(np.arctan2(y, x), el, el_low, el_step, el_bins, az_bins)
         if row >= el_bins:
             continue
         measured = np.float64(image[row, col])
@@ -328,15 +338,10 @@ def behind_image(points: np.ndarray, origin: np.ndarray, rotation: np.ndarray, i
     el_bins, az_bins = image.shape
     behind = np.zeros(len(points), dtype=np.bool_)
     for i in range(len(points)):
-        px, py, pz = points[i, 0] - origin[0], points[i, 1] - origin[1], points[i, 2] - origin[2]
-        x = px * rotation[0, 0] + py * rotation[1, 0] + pz * rotation[2, 0]
-        y = px * rotation[0, 1] + py * rotation[1, 1] + pz * rotation[2, 1]
-        z = px * rotation[0, 2] + py * rotation[1, 2] + pz * rotation[2, 2]
-        r = np.sqrt(x * x + y * y + z * z)
-        el = np.arctan2(z, np.hypot(x, y))
+        r, el, row, col = _in_view(points[i, 0], points[i, 1], points[i, 2], origin, rotation, el_low, el_step,
+                                   el_bins, az_bins)  # fmt: skip
         if el < el_low:
             continue
-        row, col = _bin(np.arctan2(y, x), el, el_low, el_step, el_bins, az_bins)
         limit = r - margin_m - margin_per_m * r
         seen = 0
         nearer = 0
