@@ -28,9 +28,9 @@ class DenseConfig:
     """Which scans make the dense map and how they are cleaned."""
 
     # off by default (`lidarbench groundtruth --dense`): on the held-out realistic twins (5 scenes x seeds 311-313,
-    # 15 s, without the prior-map support cells) it held 0.82-0.98 of the observed true surface (the prior map
-    # 0.44-0.89) at 1.8-6.2 mm (road 12.8-13.0 mm), but took 1.7-4.9x the recording's duration in all (hall:
-    # 20-28 s of dense map on top of a 36-40 s prior map), past the 3x the ground truth promises
+    # 15 s) it held 0.77-0.98 of the observed true surface (median 0.85; the prior map 0.44-0.89) at 1.8-6.2 mm,
+    # but the whole run took 2.0-4.6x the recording's duration (hall: 19-24 s of dense map on top of a 33-40 s
+    # prior map), past the 3x the ground truth promises
     enabled: bool = False
     # the solid-state lidar's frames too, moving ones included, at the spinning lidar's pose at each point's time
     # ('' for the spinning lidar alone)
@@ -77,7 +77,7 @@ class DenseConfig:
     # 27 mm map mean (3.1 mm with the test). It costs completeness where grazing floor and walls share bins with far
     # surfaces (corridor/304 0.904 -> 0.867, road/304 0.896 -> 0.879, hall/304 0.970 -> 0.966), and dropping the
     # Avia costs more (corridor 0.79); keeping Avia voxels only near OS0 ones (0.5 m) kept the window ghosts
-    ghost_view_reach: int = 2
+    ghost_view_reach: int = 2  # both ghost tests are off with ghost_reach 0
     ghost_margin_m: float = 0.3
     ghost_margin_per_m: float = 0.03
     # no k-NN outlier test and no 1 cm re-voxelisation of the projected 2 cm means: the sparse and support cells
