@@ -27,7 +27,6 @@ def _insert(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, used: int, s
             trans: np.ndarray, voxel: float) -> int:  # fmt: skip
     """Each valid point i carried by (rot[inverse[i]], trans[inverse[i]]) into the table; the number of used
     slots after."""
-    mask = len(keys) - 1
     for i in range(x.shape[0]):
         if not valid[i]:
             continue
@@ -36,13 +35,8 @@ def _insert(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, used: int, s
         p0 = rot[j, 0, 0] * x0 + rot[j, 0, 1] * x1 + rot[j, 0, 2] * x2 + trans[j, 0]
         p1 = rot[j, 1, 0] * x0 + rot[j, 1, 1] * x1 + rot[j, 1, 2] * x2 + trans[j, 1]
         p2 = rot[j, 2, 0] * x0 + rot[j, 2, 1] * x1 + rot[j, 2, 2] * x2 + trans[j, 2]
-        c0 = np.int64(np.floor(p0 / voxel)) + _HALF
-        c1 = np.int64(np.floor(p1 / voxel)) + _HALF
-        c2 = np.int64(np.floor(p2 / voxel)) + _HALF
-        key = (c0 << (2 * _BITS)) | (c1 << _BITS) | c2
-        h = _slot(key, shift)
-        while keys[h] != key and keys[h] != _EMPTY:
-            h = (h + 1) & mask
+        key = _cell_key(p0, p1, p2, voxel)
+        h = _find(keys, key, shift)
         if keys[h] == _EMPTY:
             keys[h] = key
             used += 1
