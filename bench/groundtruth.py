@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 SCENES = ("indoor_lab", "corridor", "hall", "forest", "road")
 TARGETS = {"trajectory_mm": 10.0, "rotation_deg": 0.2, "map_mean_mm": 10.0, "completeness": 0.9,
@@ -67,6 +68,10 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
         "map_static_mm": 1000 * truth["map_surface"].get("static_only", truth["map_surface"])["mean_m"],
         "on_plants": truth["map_surface"].get("on_plants_share", 0.0),
         "completeness": truth["map_completeness"]["completeness"],
+        # beside the target figure: the samples within 40 m of the path, where 2 cm is not below what the poses'
+        # rotation error alone moves a point (report: completeness per range band)
+        "completeness_40m": _within(truth["map_completeness"], 40.0),
+        "beyond_40m": 1.0 - _share_within(truth["map_completeness"], 40.0),
         "still": f"{still['found']}/{still['of']}",
         "still_ok": still["found"] == still["of"],
         "poor_share": report["ndt_poor_matches"] / max(report["poses"], 1),
@@ -78,13 +83,27 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
         "stages_cpu_s": {k: round(v, 1) for k, v in report.get("cpu_s", {}).items()},
         # imports, reading the bag's header and the report without the twin-only scoring (not in the stages above)
         "other_s": round(wall - truth.get("twin_checks_s", 0.0) - report["timings_s"].get("build-map", 0.0) - sum(
-            v for k, v in report["timings_s"].items() if k in ("ndt", "refine")), 1),
+            v for k, v in report["timings_s"].items() if k in ("ndt", "refine", "dense map")), 1),
     }
+
+
+def _band_to(completeness: dict[str, Any], far_m: float) -> dict[str, Any] | None:
+    return next((b for b in completeness.get("by_range", []) if b["to_m"] == far_m), None)
+
+
+def _within(completeness: dict[str, Any], far_m: float) -> float:
+    band = _band_to(completeness, far_m)
+    return float("nan") if band is None or band["completeness_within"] is None else band["completeness_within"]
+
+
+def _share_within(completeness: dict[str, Any], far_m: float) -> float:
+    bands = completeness.get("by_range", [])
+    return sum(b["share"] for b in bands if b["to_m"] is not None and b["to_m"] <= far_m) if bands else float("nan")
 
 
 def _table(rows: list[dict[str, object]]) -> None:
     cols = ("trajectory_mm", "rotation_deg", "map_mean_mm", "map_p95_mm", "map_static_mm", "on_plants",
-            "completeness", "poor_share", "x_duration", "x_duration_cpu")
+            "completeness", "completeness_40m", "beyond_40m", "poor_share", "x_duration", "x_duration_cpu")
     print("| run | " + " | ".join(cols) + " | still | stages (s) |")
     print("|---" * (len(cols) + 3) + "|")
     for r in rows:
@@ -97,7 +116,7 @@ def _table(rows: list[dict[str, object]]) -> None:
     good = [r for r in rows if "error" not in r]
     if not good:
         return
-    worst = {c: (min if c == "completeness" else max)(float(r[c]) for r in good) for c in cols}  # type: ignore[arg-type]
+    worst = {c: (min if c.startswith("completeness") else max)(float(r[c]) for r in good) for c in cols}  # type: ignore[arg-type]
     median = {c: statistics.median(float(r[c]) for r in good) for c in cols}  # type: ignore[arg-type]
     print("| median | " + " | ".join(f"{median[c]:.3g}" for c in cols) + " | | |")
     print("| worst | " + " | ".join(f"{worst[c]:.3g}" for c in cols) + " | | |")

@@ -64,9 +64,11 @@ class TqdmProgress:
         bar.refresh()  # type: ignore[attr-defined]
 
     def _log(self, line: str) -> None:
+        import sys
+
         from tqdm import tqdm
 
-        tqdm.write(line)
+        tqdm.write(line, file=sys.stderr)  # beside the bar: stdout carries a command's --json output alone
 
     def close(self) -> None:
         if self._bar is not None:

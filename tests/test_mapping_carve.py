@@ -52,3 +52,34 @@ def test_completeness_is_the_share_of_observed_samples_with_a_map_point_within_2
     assert abs(out["completeness"] - np.mean(samples[:, 0] < 5)) < 1e-9
     assert out["observed_samples"] == 5000 and "definition" in out
     assert out["completeness_near"] == 1.0  # the samples within 10 m of the path (x < 5) are the mapped half
+    bands = {band["from_m"]: band for band in out["by_range"]}
+    assert bands[0.0]["completeness"] == 1.0 and bands[10.0]["completeness"] < 0.01  # x >= 5: all beyond 10 m
+    assert bands[20.0]["share"] == 0.0 and bands[20.0]["completeness"] is None
+    assert abs(bands[10.0]["completeness_within"] - out["completeness"]) < 1e-9
+
+
+def _corridor_scan(origin: np.ndarray, yaw: float, rng: np.random.Generator) -> np.ndarray:
+    """An OS0-like scan (64 beams, 1024 columns turned by `yaw`) of the walls y = +-1.5 m of a corridor."""
+    az, el = np.meshgrid(np.linspace(-np.pi, np.pi, 1024, endpoint=False) + yaw, np.radians(np.linspace(-20, 20, 64)))
+    across = np.where(np.sin(az) >= 0, 1.5 - origin[1], -1.5 - origin[1])
+    with np.errstate(divide="ignore"):
+        r = (across / (np.cos(el) * np.sin(az))).reshape(-1) + rng.normal(0, 0.01, az.size)
+    rays = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
+    ok = np.isfinite(r) & (r > 0) & (r < 30)
+    return rays[ok] * r[ok, None]
+
+
+def test_walls_seen_at_a_grazing_angle_are_not_carved_when_the_neighbouring_bins_are_looked_at() -> None:
+    rng = np.random.default_rng(3)
+    origins = [np.array([x, 0.1 * np.sin(x), 0.0]) for x in (0.0, 0.35, 0.7, 1.05)]
+    scans = [_corridor_scan(o, yaw, rng) for o, yaw in zip(origins, (0.0011, 0.0047, 0.0023, 0.0039), strict=True)]
+    world = np.concatenate([s + o for s, o in zip(scans, origins, strict=True)])
+    far = np.abs(world[:, 0]) > 10  # where one azimuth bin spans tens of cm of wall
+    kept_far = {}
+    for reach in (0, 1):
+        config = CarveConfig(reach_bins=reach)
+        views = [_scan(s + o, o, config) for s, o in zip(scans, origins, strict=True)]
+        kept = carve_free_space(world, views, config)
+        kept_far[reach] = np.sum(np.abs(kept[:, 0]) > 10) / far.sum()
+    assert kept_far[0] < 0.995  # a cell's own bin's return, from farther along the wall, voted it free
+    assert kept_far[1] == 1.0

@@ -71,7 +71,7 @@ def test_dense_map_of_a_short_twin_from_its_exact_poses(short_twin):
     positions = np.stack([np.interp(at, truth.stamps, truth.positions[:, k]) for k in range(3)], axis=1)
     poses = ScanPoses(stamps, pose_matrices(positions, quats) @ extrinsics[spin], np.ones(len(stamps), dtype=bool))
 
-    points = dense_map(short_twin.bag, poses, extrinsics, spin, gyro, DenseConfig())
+    points = dense_map(short_twin.bag, poses, extrinsics, spin, gyro, DenseConfig()).points
     surface = map_surface_error(points, np.eye(4), short_twin.mesh)
     observed = observed_surface(short_twin.bag, short_twin.mesh, truth, [spin, solid])
     covered = map_completeness(points, observed, truth.positions)

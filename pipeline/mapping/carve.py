@@ -37,8 +37,17 @@ class RangeImage:
         it saw a surface there (`hit`)."""
         from lidarbench.pipeline.mapping.kernels import carve_votes
 
-        carve_votes(points, self.origin, self.rotation, self.ranges, self.el_low, self.el_step, config.margin_m,
-                    config.margin_per_m, config.max_range_m, free, hit)  # fmt: skip
+        carve_votes(points, self.origin, self.rotation, self.ranges, self.nearest_around(config.reach_bins),
+                    self.el_low, self.el_step, config.margin_m, config.margin_per_m, config.max_range_m, free,
+                    hit)  # fmt: skip
+
+    def nearest_around(self, reach: int) -> np.ndarray:
+        """Per bin the nearest return within `reach` rows and columns of it (columns wrap around the scan)."""
+        from scipy.ndimage import minimum_filter
+
+        if reach <= 0:
+            return self.ranges
+        return minimum_filter(self.ranges, size=2 * reach + 1, mode=("nearest", "wrap"))
 
 
 def carve_free_space(points: np.ndarray, views: list[RangeImage], config: CarveConfig) -> np.ndarray:

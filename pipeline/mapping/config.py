@@ -115,6 +115,10 @@ class CarveConfig:
     margin_per_m: float = 0.02
     max_range_m: float = 40.0
     min_free: int = 2
+    # a beam passed a cell only when the nearest return in every bin within reach_bins of its direction was beyond
+    # it: on a wall seen at a grazing angle one bin spans a metre of range, and the cell's computed bin against the
+    # bin beside it (farther along the wall) voted the wall away
+    reach_bins: int = 0
 
 
 @dataclass

@@ -77,22 +77,27 @@ def _cell_moments(points: np.ndarray, cell: float) -> tuple[_Grid, np.ndarray, n
     return grid, keys, inverse, first, s2
 
 
-def _block_planes(points: np.ndarray, cell: float) -> tuple[np.ndarray, ...]:
+def _block_planes(points: np.ndarray, cell: float, min_points: int = 0) -> tuple[np.ndarray, ...]:
     """Per occupied cell (centre, normal, curvature, count) of the plane fitted to the points of the 3x3x3
-    block of cells around its own. The block reaches at least one cell beyond the point on every side,
-    so the range noise is not cut off along the normal (a single grid cell would cut it at its faces and
-    pull the fit towards the cell's middle); and per point its cell."""
+    block of cells around its own (blocks of fewer than `min_points` points: no fit, curvature inf). The block
+    reaches at least one cell beyond the point on every side, so the range noise is not cut off along the normal
+    (a single grid cell would cut it at its faces and pull the fit towards the cell's middle); and per point its
+    cell."""
     from lidarbench.pipeline.mapping.kernels import block_sums
 
     grid, keys, inverse, first, s2 = _cell_moments(points, cell)
     occupied = grid.cells(keys)
     n, s1, ss = block_sums(keys, occupied - grid.base, first, s2, cell, grid.span)
     mean = s1 / n[:, None]
-    cov = ss / n[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    fit = np.flatnonzero(n >= max(min_points, 1))  # numpy's eigh solves each matrix alone: a subset changes none
+    cov = ss[fit] / n[fit, None, None] - mean[fit, :, None] * mean[fit, None, :]
     values, vectors = np.linalg.eigh(cov)
-    curvature = values[:, 0] / np.maximum(values.sum(axis=1), 1e-12)
+    curvature = np.full(len(n), np.inf)
+    curvature[fit] = values[:, 0] / np.maximum(values.sum(axis=1), 1e-12)
+    normal = np.zeros((len(n), 3))
+    normal[fit] = vectors[:, :, 0]
     centre = mean + (occupied + 0.5) * cell
-    return centre, vectors[:, :, 0], curvature, n, inverse
+    return centre, normal, curvature, n, inverse
 
 
 def project_to_surfaces(points: np.ndarray, cell: float, max_curvature: float, min_points: int = 10) -> np.ndarray:
@@ -104,7 +109,7 @@ def project_to_surfaces(points: np.ndarray, cell: float, max_curvature: float, m
         return points
     from lidarbench.pipeline.mapping.kernels import project
 
-    centre, normal, curvature, count, inverse = _block_planes(points, cell)
+    centre, normal, curvature, count, inverse = _block_planes(points, cell, min_points)
     use = (curvature <= max_curvature) & (count >= min_points)
     return project(np.ascontiguousarray(points, dtype=np.float64), inverse, centre, np.ascontiguousarray(normal), use)
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
+from lidarbench.pipeline.mapping.clock import ClockConfig, ClockOffset, estimate_offset, fixed_offset
 from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig
 from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.mapping.timing import StageClock
@@ -27,16 +28,26 @@ from scipy.spatial.transform import Rotation
 class DenseConfig:
     """Which scans make the dense map and how they are cleaned."""
 
-    # off by default (`lidarbench groundtruth --dense`): on the held-out realistic twins (5 scenes x seeds 311-313,
-    # 15 s) it held 0.77-0.98 of the observed true surface (median 0.85; the prior map 0.44-0.89) at 1.8-6.2 mm,
-    # but the whole run took 2.0-4.6x the recording's duration (hall: 19-24 s of dense map on top of a 33-40 s
-    # prior map), past the 3x the ground truth promises
-    enabled: bool = False
+    # on by default (`lidarbench groundtruth --no-dense` keeps the prior map as the final map): the prior map held
+    # 0.44-0.89 of the observed true surface on the held-out realistic twins (5 scenes x seeds 311-313, 15 s); the
+    # figures of the shipped settings are in the README
+    enabled: bool = True
     # the solid-state lidar's frames too, moving ones included, at the spinning lidar's pose at each point's time
     # ('' for the spinning lidar alone)
     solid_state: str = "Avia"
     min_range: float = 0.5  # m, nearer returns are the platform and its operator
     max_range: float = 100.0
+    # every n-th localised spinning-lidar scan goes into the map: 2 saved a quarter of the stage and cost a tenth
+    # of the completeness (hall/305 0.979 -> 0.878, road/306 0.898 -> 0.804), the far surfaces' voxels falling
+    # under the sparse-cell and plane-fit counts
+    spin_every: int = 1
+    # the prior map then only has to be good enough for NDT to lock on to, support the dense map's cells and fit
+    # its clock offset: every prior_fill_stride-th OS0 frame fills it and no k-NN outlier test runs (0 / None:
+    # the map config's own). Seeds 305-306 (15 s realistic), build-map then trajectory RMSE, the map config's own
+    # against these: hall 28.9 -> 16.3 s, 1.36 -> 1.37 mm; corridor 16.1 -> 7.7 s, 3.07 -> 2.86 mm; road 28.0 ->
+    # 17.3 s, 0.91 -> 0.78 mm
+    prior_fill_stride: int = 10
+    prior_outlier_neighbors: int | None = 0
     # m, edge of the running-mean accumulator: 2 cm, not the map's 1 cm, because the 2 cm range noise spreads a
     # surface's returns over a shell of ~8 cm and most 1 cm voxels of it held one return (hall/303: 12 M voxels,
     # 52 s of CPU for the whole stage); the surface projection puts the 2 cm means back on the surface
@@ -46,8 +57,12 @@ class DenseConfig:
     time_bin_s: float = 5e-5
     # every n-th spinning-lidar scan's range image votes in the free-space carving (1 s apart at 10 Hz: a walking
     # person is metres on; the cost grows with views x map cells)
-    carve_every: int = 10
-    carve: CarveConfig = field(default_factory=CarveConfig)
+    carve_every: int = 15
+    # the nearest return in the 3x3 bins around a cell's direction decides "seen through": a corridor's walls seen
+    # at a grazing angle were carved by the farther return of their own bin (corridor/305, 10-20 m from the path:
+    # completeness 0.64 with the bin alone, 0.84 without carving; no support cells: 0.912 overall at 4.6 mm with
+    # reach 1, 5.6 mm with reach 2)
+    carve: CarveConfig = field(default_factory=lambda: CarveConfig(reach_bins=1))
     # voxels in a sparse_cell_m cell with fewer than sparse_min_voxels voxels are dropped: mirror ghosts behind
     # glass and strays (hall/303: 0.09 % of the points, 2-20 m off the surface, made 9 of a 11.7 mm map mean); a
     # statistical k-NN outlier test of the ~6 M points did the same at 30 s and also dropped the far sparse surface
@@ -55,14 +70,13 @@ class DenseConfig:
     sparse_min_voxels: int = 6
     # kept only within the 3x3x3 block of support_cell_m cells around a prior-map point (0: no such test): the
     # prior map's consensus and outlier tests have kept out what is not static structure, which the dense map's
-    # carving misses where no later scan saw through it (returns through glass from outside the room, people
-    # walking with the cart). Realistic 15 s twins, map mean / completeness without, then 0.15 / 0.25 / 0.3 m:
-    # indoor_lab/302 83.6 mm / 0.984, 7.7 / 0.980, 9.2 / 0.983, 9.8 / 0.983; hall/303 3.5 mm / 0.972, 2.0 / 0.870,
-    # 2.0 / 0.896 (0.4 m: 2.1 / 0.914); road/302 73.0 / 0.866, 11.9 / 0.792 (the prior map's own 11.2 mm)
-    # without them (0) the ghost tests below leave the road's glass facades' ghosts in: held-out road/312 and 313
-    # 12.8 / 13.0 mm at completeness 0.88 / 0.82 (seed 304, with / without: corridor 0.873 / 0.904 at 5.5 / 5.9 mm,
-    # hall 0.955 / 0.970, road 0.879 / 0.896 at 2.9 / 3.4 mm)
-    support_cell_m: float = 0.25
+    # carving misses where no later scan saw through it (mirror ghosts behind the road's glass facades, returns
+    # through glass from outside a room). 2 m, because the prior map lacks most far surfaces (a corridor's walls
+    # 10-20 m on) while the ghosts that matter are metres from anything real. Realistic 15 s twins (seeds
+    # 305-307), map mean / completeness without, then 0.25 / 1 / 2 m (carving reach 1): road/306 13.3 mm / 0.905,
+    # 2.3 / 0.858, 3.1 / 0.895, 3.9 / 0.898; road/307 5.0 / 0.894, 2.9 / 0.823, 3.2 / 0.869, 3.5 / 0.879;
+    # corridor/305 4.6 / 0.912, - / 0.811, 4.6 / 0.884, 4.7 / 0.900; hall/305 1.95 / 0.981, 1 m: 2.0 / 0.972
+    support_cell_m: float = 2.0
     # a return of an organised scan is left out when at least ghost_nearer_share of the returns within ghost_reach
     # columns on its own beam row are nearer by more than ghost_margin_m + ghost_margin_per_m * its range: mirror
     # ghosts behind glass appear behind the wall the pane is mounted on, or outside a window, where no beam looks,
@@ -78,8 +92,15 @@ class DenseConfig:
     # surfaces (corridor/304 0.904 -> 0.867, road/304 0.896 -> 0.879, hall/304 0.970 -> 0.966), and dropping the
     # Avia costs more (corridor 0.79); keeping Avia voxels only near OS0 ones (0.5 m) kept the window ghosts
     ghost_view_reach: int = 2  # both ghost tests are off with ghost_reach 0
+    # every n-th spinning-lidar scan is the view the solid-state frames are tested against until the next one:
+    # its range image is 8-16 ms of CPU a scan, and 0.1 s more of platform motion only moves the view's origin
+    ghost_view_every: int = 2
     ghost_margin_m: float = 0.3
     ghost_margin_per_m: float = 0.03
+    # s added to the solid-state lidar's stamps to put them on the spinning lidar's clock; None: estimated from the
+    # moving frames against the prior map (pipeline.mapping.clock)
+    solid_clock_offset_s: float | None = None
+    clock: ClockConfig = field(default_factory=ClockConfig)
     # no k-NN outlier test and no 1 cm re-voxelisation of the projected 2 cm means: the sparse and support cells
     # drop the strays, and the 1 cm voxel mean merged next to nothing (hall/304: 3.39 -> 3.17 mm, completeness
     # 0.9666 -> 0.9667, 4 s less)
@@ -103,6 +124,16 @@ class ScanPoses:
         dt = np.maximum(self.stamps[hi] - self.stamps[lo], 1e-6)[:, None]
         world = (self.poses[hi, :3, 3] - self.poses[lo, :3, 3]) / dt
         return np.einsum("nji,nj->ni", self.poses[:, :3, :3], world)
+
+    def angular_speeds(self) -> np.ndarray:
+        """(N,) rad/s of each scan, from the rotation between its neighbouring scans."""
+        n = len(self.stamps)
+        if n < 2:
+            return np.zeros(n)
+        lo, hi = np.clip(np.arange(n) - 1, 0, n - 1), np.clip(np.arange(n) + 1, 0, n - 1)
+        rel = np.einsum("nji,njk->nik", self.poses[lo, :3, :3], self.poses[hi, :3, :3])
+        angle = np.linalg.norm(Rotation.from_matrix(rel).as_rotvec(), axis=1)
+        return angle / np.maximum(self.stamps[hi] - self.stamps[lo], 1e-6)
 
 
 def _frame_points(frame: Any, config: DenseConfig) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
@@ -163,10 +194,43 @@ def _bin_transforms(offsets: np.ndarray, stamp: float, poses: ScanPoses, i: int,
     return rot, trans
 
 
-def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndarray, gyro: Any,
-               config: DenseConfig, progress: Progress) -> tuple[np.ndarray, np.ndarray, list[RangeImage]]:  # fmt: skip
-    """Voxel means (M, 3), their counts and the carving range images of every localised scan of `spin` and,
-    when `solid`, every frame of it (`mount`: solid -> spin)."""
+@dataclass(frozen=True)
+class Accumulated:
+    """Voxel means (M, 3) and their counts, the carving's range images and the solid-state clock offset used."""
+
+    means: np.ndarray
+    counts: np.ndarray
+    views: list[RangeImage]
+    clock: ClockOffset | None
+
+
+@dataclass(frozen=True)
+class DenseMap:
+    """The dense final map (map frame) and the solid-state lidar's clock offset it used (None: no such lidar)."""
+
+    points: np.ndarray
+    solid_clock: ClockOffset | None = None
+
+    def notes(self) -> dict[str, Any]:
+        """Plain data for the report."""
+        return {"solid_state_clock": None if self.solid_clock is None else self.solid_clock.to_dict()}
+
+
+@dataclass(frozen=True)
+class _Held:
+    """A solid-state frame's usable returns (sensor frame), their time bins and the bins' offsets from its stamp:
+    placed once the clock offset is known."""
+
+    xyz: tuple[np.ndarray, ...]
+    bins: np.ndarray
+    offsets: np.ndarray
+    stamp: float
+
+
+def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndarray, gyro: Any, config: DenseConfig,
+               progress: Progress, reference: np.ndarray | None = None) -> Accumulated:  # fmt: skip
+    """The voxel means of every localised scan of `spin` and, when `solid`, every frame of it (`mount`: solid ->
+    spin), its clock offset estimated against `reference` (the prior map) unless config gives one."""
     from lidarbench.pipeline.mapping.voxel_hash import VoxelHash
 
     velocities = poses.velocities()
@@ -174,34 +238,100 @@ def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndar
     sensors = [spin] + ([solid] if solid else [])
     table = VoxelHash(config.voxel)
     last: RangeImage | None = None  # the latest spinning-lidar scan, the solid-state frames' ghost test
+    held: list[_Held] = []
     total = sum(bag.count(s) for s in sensors)
     for done, frame in enumerate(bag.frames(sensors)):
         progress.update("dense map", done / max(total, 1), f"{frame.sensor} frame {done + 1}/{total}")
-        xyz, valid, bins, offsets = _frame_points(frame, config)
-        if not valid.any():
-            continue
         stamp = float(frame.stamp)
         if frame.sensor == spin:
-            i = int(np.searchsorted(poses.stamps, stamp - 1e-6))
-            if i >= len(poses.stamps) or abs(poses.stamps[i] - stamp) > 1e-6 or not poses.usable[i]:
+            i = _scan_index(poses, stamp)
+            if i < 0:
                 continue  # a scan NDT did not localise (flagged poor) adds nothing
-            rot, trans = _bin_transforms(offsets, stamp, poses, i, velocities[i], gyro)
+            add = i % max(config.spin_every, 1) == 0
             carve = config.carve.enabled and i % max(config.carve_every, 1) == 0
-            if carve or (solid and config.ghost_reach > 0):
+            view = carve or (solid and config.ghost_reach > 0 and i % max(config.ghost_view_every, 1) == 0)
+            if not (add or view):
+                continue
+            xyz, valid, bins, offsets = _frame_points(frame, config)
+            if not valid.any():
+                continue
+            rot, trans = _bin_transforms(offsets, stamp, poses, i, velocities[i], gyro)
+            if view:
                 last = _range_image(xyz, valid, bins, rot, trans, poses.poses[i], config.carve)
             if carve:
                 views.append(last)  # type: ignore[arg-type]
-        else:
-            i = _nearest_usable(poses, stamp + float(offsets[len(offsets) // 2]))
-            if i < 0:
-                continue
+            if add:
+                table.add(xyz, valid, bins, rot, trans)
+            continue
+        xyz, valid, bins, offsets = _frame_points(frame, config)
+        if not valid.any():
+            continue
+        i = _nearest_usable(poses, stamp + float(offsets[len(offsets) // 2]))
+        if i < 0:
+            continue
+        if last is not None and config.ghost_reach > 0:  # a few ms of clock offset move nothing by 0.3 m
             rot, trans = _bin_transforms(offsets, stamp, poses, i, velocities[i], gyro, mount)
-            if last is not None and config.ghost_reach > 0:
-                valid = valid & ~_behind_view(xyz, valid, bins, rot, trans, last, config)
-        table.add(xyz, valid, bins, rot, trans)
+            valid = valid & ~_behind_view(xyz, valid, bins, rot, trans, last, config)
+        held.append(_Held(tuple(c[valid] for c in xyz), bins[valid], offsets, stamp))
+    clock = None
+    if solid:
+        progress.update("dense map", 1.0, f"{solid} clock offset")
+        clock = _solid_clock(held, poses, velocities, gyro, mount, reference, config)
+        progress.log(f"dense map: {solid} clock offset {1e3 * clock.offset_s:+.2f} ms"
+                     + (f" ({clock.note})" if clock.note else ""))  # fmt: skip
+        for h in held:
+            _add_held(table, h, clock.offset_s, poses, velocities, gyro, mount)
     means, counts = table.means()
     progress.update("dense map", 1.0, f"{len(means)} voxels")
-    return means, counts, views
+    return Accumulated(means, counts, views, clock)
+
+
+def _place_held(h: _Held, offset_s: float, poses: ScanPoses, velocities: np.ndarray, gyro: Any,
+                mount: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:  # fmt: skip
+    """Rotation and translation per time bin of a held frame with its stamp shifted by `offset_s` (None when no
+    usable scan is near it)."""
+    stamp = h.stamp + offset_s
+    i = _nearest_usable(poses, stamp + float(h.offsets[len(h.offsets) // 2]))
+    if i < 0:
+        return None
+    return _bin_transforms(h.offsets, stamp, poses, i, velocities[i], gyro, mount)
+
+
+def _add_held(table: Any, h: _Held, offset_s: float, poses: ScanPoses, velocities: np.ndarray, gyro: Any,
+              mount: np.ndarray) -> None:  # fmt: skip
+    placed = _place_held(h, offset_s, poses, velocities, gyro, mount)
+    if placed is not None:
+        table.add(h.xyz, np.ones(len(h.bins), dtype=bool), h.bins, *placed)
+
+
+def _solid_clock(held: list[_Held], poses: ScanPoses, velocities: np.ndarray, gyro: Any, mount: np.ndarray,
+                 reference: np.ndarray | None, config: DenseConfig) -> ClockOffset:  # fmt: skip
+    """The configured offset, else the one at which the held frames fit `reference` best."""
+    if config.solid_clock_offset_s is not None:
+        return fixed_offset(config.solid_clock_offset_s)
+    if not config.clock.enabled or reference is None:
+        return fixed_offset(0.0)
+    rates, speeds = poses.angular_speeds(), np.linalg.norm(velocities, axis=1)
+    motion, samples = [], []
+    for h in held:
+        i = _nearest_usable(poses, h.stamp + float(h.offsets[len(h.offsets) // 2]))
+        take = np.linspace(0, len(h.bins) - 1, min(len(h.bins), config.clock.points_per_frame)).astype(np.int64)
+        local = np.stack([c[take] for c in h.xyz], axis=1).astype(np.float64)
+        # only the sampled points' time bins are placed at each trial offset
+        used, inverse = np.unique(h.bins[take], return_inverse=True)
+        samples.append((local, _Held(h.xyz, h.bins, h.offsets[used], h.stamp), inverse))
+        reach = float(np.median(np.linalg.norm(local, axis=1))) if len(local) else 0.0
+        motion.append(0.0 if i < 0 else rates[i] * reach + speeds[i])  # m/s: mm per ms of offset
+
+    def place(k: int, offset_s: float) -> np.ndarray:
+        local, frame, inverse = samples[k]
+        placed = _place_held(frame, offset_s, poses, velocities, gyro, mount)
+        if placed is None:
+            return np.empty((0, 3))
+        rot, trans = placed
+        return np.einsum("nij,nj->ni", rot[inverse], local) + trans[inverse]
+
+    return estimate_offset(motion, place, reference, config.clock)
 
 
 def _range_image(xyz: tuple[np.ndarray, ...], valid: np.ndarray, bins: np.ndarray, rot: np.ndarray,
@@ -233,6 +363,14 @@ def _behind_view(xyz: tuple[np.ndarray, ...], valid: np.ndarray, bins: np.ndarra
         world, view.origin, view.rotation, view.ranges, view.el_low, view.el_step, config.ghost_view_reach,
         config.ghost_margin_m, config.ghost_margin_per_m, config.ghost_nearer_share)  # fmt: skip
     return behind
+
+
+def _scan_index(poses: ScanPoses, stamp: float) -> int:
+    """The index of the usable scan at exactly `stamp`, -1 when it is not one."""
+    i = int(np.searchsorted(poses.stamps, stamp - 1e-6))
+    if i >= len(poses.stamps) or abs(poses.stamps[i] - stamp) > 1e-6 or not poses.usable[i]:
+        return -1
+    return i
 
 
 def _nearest_usable(poses: ScanPoses, t: float) -> int:
@@ -267,7 +405,7 @@ def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
 
 def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray], spin: str, gyro: Any,
               config: DenseConfig, progress: Progress | None = None, clock: StageClock | None = None,
-              support: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+              support: np.ndarray | None = None) -> DenseMap:  # fmt: skip
     """The dense final map (map frame) of a bag from its localised spinning-lidar scans (`extrinsics`: sensor
     name -> base_link, `gyro`: pipeline.ndt.gyro.GyroRotations in the spinning lidar's frame, or None), near
     `support` (the prior map, config.support_cell_m); `clock` gets the seconds of its parts ("dense
@@ -289,7 +427,8 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
             if e_solid is None:
                 e_solid = bag_extrinsics(bag.path, bag.manifest, None).matrix(bag.manifest, solid)
             mount = invert(extrinsics[spin]) @ e_solid
-        means, _, views = accumulate(bag, spin, solid, poses, mount, gyro, config, progress)
+        acc = accumulate(bag, spin, solid, poses, mount, gyro, config, progress, support)
+    means, views = acc.means, acc.views
     means = drop_sparse(means, config.sparse_cell_m, config.sparse_min_voxels)
     if support is not None:
         means = near_support(means, support, config.support_cell_m)
@@ -302,4 +441,4 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
     clock.start()
     points = denoise(carved, config.denoise)
     clock.stop("dense denoise")
-    return points
+    return DenseMap(points, acc.clock)

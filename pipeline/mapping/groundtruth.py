@@ -5,7 +5,7 @@ then keeps the NDT-only result); the trajectory is of base_link in the map frame
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +14,7 @@ from lidarbench.pipeline.config import config_dict, load_config, read_json
 from lidarbench.pipeline.geometry import invert
 from lidarbench.pipeline.mapping.build import build_map
 from lidarbench.pipeline.mapping.config import MapConfig
-from lidarbench.pipeline.mapping.densify import DenseConfig
+from lidarbench.pipeline.mapping.densify import DenseConfig, DenseMap
 from lidarbench.pipeline.mapping.refine import RefineConfig
 from lidarbench.pipeline.mapping.result import GroundTruthResult, MapResult
 from lidarbench.pipeline.mapping.timing import StageClock
@@ -59,6 +59,18 @@ class GroundTruthConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return config_dict(self)
+
+    def prior_map_config(self) -> MapConfig:
+        """The build-map stage's settings: `map`, lightened as `dense` says when the dense map is the final one."""
+        dense = self.dense
+        if not dense.enabled:
+            return self.map
+        fill, denoise = self.map.fill, self.map.denoise
+        if dense.prior_fill_stride > 0:
+            fill = replace(fill, stride=dense.prior_fill_stride)
+        if dense.prior_outlier_neighbors is not None:
+            denoise = replace(denoise, nb_neighbors=dense.prior_outlier_neighbors)
+        return replace(self.map, fill=fill, denoise=denoise)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> GroundTruthConfig:
@@ -142,7 +154,7 @@ def refine_scans(bag_path: Path, result: MapResult, loc: Any, config: RefineConf
 
 
 def densify_scans(bag_path: Path, result: MapResult, trajectory: Trajectory, loc: Any, config: GroundTruthConfig,
-                  progress: Progress, clock: StageClock | None = None) -> np.ndarray:  # fmt: skip
+                  progress: Progress, clock: StageClock | None = None) -> DenseMap:  # fmt: skip
     """The dense final map (pipeline.mapping.densify) from the localised scans: the ground truth's base_link
     poses carried to the spinning lidar, the scans NDT flagged poor left out, deskewed by `config.deskew`'s gyro,
     kept near the prior map."""
@@ -179,7 +191,7 @@ def generate_ground_truth(
     bag_path, out_dir = Path(bag_path), Path(out_dir)
     clock = StageClock()
     clock.start()
-    result = build_map(bag_path, out_dir / "map", config.map, progress.sub("build-map", 0.0, 0.6))
+    result = build_map(bag_path, out_dir / "map", config.prior_map_config(), progress.sub("build-map", 0.0, 0.6))
     clock.stop("build-map")
     clock.start()
     trajectory, loc = (localize or localize_scans)(bag_path, result, config, progress.sub("ndt", 0.6, 0.8))
@@ -200,11 +212,12 @@ def generate_ground_truth(
         parts = StageClock()
         clock.start()
         dense = densify_scans(bag_path, result, trajectory, loc, config, progress.sub("dense map", 0.88, 0.95), parts)
-        files["map_dense_pcd"] = write_dense_map(out_dir, dense)
+        files["map_dense_pcd"] = write_dense_map(out_dir, dense.points)
         clock.stop("dense map")
         clock.wall.update(parts.wall)
         clock.cpu.update(parts.cpu)
-    gt = GroundTruthResult(result, trajectory, loc, clock.wall, files, ndt_trajectory, refined, clock.cpu, dense)
+    gt = GroundTruthResult(result, trajectory, loc, clock.wall, files, ndt_trajectory, refined, clock.cpu,
+                           None if dense is None else dense.points, {} if dense is None else dense.notes())
     progress.update("report", 0.95, "report")
     files.update(write_report(bag_path, gt, out_dir))
     progress.update("report", 1.0, "done")

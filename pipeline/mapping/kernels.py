@@ -113,7 +113,7 @@ def _near(queries: np.ndarray, points: np.ndarray, keys: np.ndarray, starts: np.
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def block_sums(keys: np.ndarray, cells: np.ndarray, first: np.ndarray, second: np.ndarray, cell: float,
                span: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """Per occupied cell (sorted `keys`, integer `cells` in the keys' frame) the count, sum of offsets and sum of
@@ -123,8 +123,8 @@ def block_sums(keys: np.ndarray, cells: np.ndarray, first: np.ndarray, second: n
     n = np.zeros(m)
     s1 = np.zeros((m, 3))
     ss = np.zeros((m, 3, 3))
-    d = np.empty(3)
-    for i in range(m):
+    for i in prange(m):  # each cell's sums in the same order whatever the threads: bit-identical
+        d = np.empty(3)
         for ox in range(-1, 2):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):
@@ -219,10 +219,11 @@ def _in_view(px: float, py: float, pz: float, origin: np.ndarray, rotation: np.n
 
 
 @njit(cache=True, parallel=True)
-def carve_votes(centres: np.ndarray, origin: np.ndarray, rotation: np.ndarray, image: np.ndarray, el_low: float,
-                el_step: float, margin_m: float, margin_per_m: float, max_range: float, free: np.ndarray,
-                hit: np.ndarray) -> None:  # fmt: skip
-    """Adds one range image's votes per cell centre: seen through (`free`), a surface seen there (`hit`)."""
+def carve_votes(centres: np.ndarray, origin: np.ndarray, rotation: np.ndarray, image: np.ndarray,
+                nearest_around: np.ndarray, el_low: float, el_step: float, margin_m: float, margin_per_m: float,
+                max_range: float, free: np.ndarray, hit: np.ndarray) -> None:  # fmt: skip
+    """Adds one range image's votes per cell centre: seen through (`free`: the nearest return around its bin,
+    `nearest_around`, came from beyond it), a surface seen there (`hit`: its own bin's return)."""
     el_bins, az_bins = image.shape
     for i in prange(len(centres)):
         r, el, row, col = _in_view(centres[i, 0], centres[i, 1], centres[i, 2], origin, rotation, el_low, el_step,
@@ -235,7 +236,7 @@ def carve_votes(centres: np.ndarray, origin: np.ndarray, rotation: np.ndarray, i
         if not np.isfinite(measured):
             continue
         margin = margin_m + margin_per_m * r
-        if measured > r + margin:
+        if nearest_around[row, col] > r + margin:
             free[i] += 1
         if abs(measured - r) <= margin:
             hit[i] += 1

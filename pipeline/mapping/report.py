@@ -194,6 +194,7 @@ def build_report(bag_path: Path, gt: GroundTruthResult) -> tuple[dict[str, Any],
         ],
         "map_points": len(gt.final_points),
         "prior_map_points": len(gt.map.points),
+        "dense_map": gt.dense_notes or None,
         "timings_s": {**gt.map.timings, **gt.timings},
         "cpu_s": {**gt.map.cpu_timings, **gt.cpu_timings},
     }

@@ -60,6 +60,7 @@ class GroundTruthResult:
     cpu_timings: dict[str, float] = field(default_factory=dict)
     # the dense final map (map frame) from every localised scan (pipeline.mapping.densify), when it was built
     dense_points: np.ndarray | None = None
+    dense_notes: dict[str, Any] = field(default_factory=dict)  # what the dense map estimated (its clock offset)
 
     @property
     def final_points(self) -> np.ndarray:

@@ -31,6 +31,9 @@ class CompletenessConfig:
     on_surface_m: float = 0.06
     max_samples: int = 400_000
     near_m: float = 10.0  # also reported: completeness of the samples within this distance of the path
+    # and per band of distance from the path (m): far samples are limited by the poses' rotation error, not by the
+    # map (0.03 deg, the ground truth's typical rotation RMSE on the realistic twins, is 2.1 cm at 40 m)
+    range_bands_m: tuple[float, ...] = (10.0, 20.0, 40.0)
     seed: int = 0
 
 
@@ -198,6 +201,19 @@ def observed_surface(bag_path: Path, mesh_path: Path, truth: Any, sensors: list[
     return ObservedSurface(samples, returns, on_surface, plant if plants else None, on_plants)
 
 
+def completeness_by_range(mapped: np.ndarray, from_path: np.ndarray, edges: tuple[float, ...]) -> list[dict[str, Any]]:
+    """Per band of the samples' distance from the path (`edges` m, the last band open): its share of the samples,
+    its completeness, and the completeness of all samples nearer than its far edge."""
+    bounds = (0.0, *edges, float("inf"))
+    out = []
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        band, within = (from_path >= lo) & (from_path < hi), from_path < hi
+        out.append({"from_m": lo, "to_m": hi if np.isfinite(hi) else None, "share": float(band.mean()),
+                    "completeness": float(mapped[band].mean()) if band.any() else None,
+                    "completeness_within": float(mapped[within].mean()) if within.any() else None})  # fmt: skip
+    return out
+
+
 def map_completeness(points_world: np.ndarray, observed: ObservedSurface, truth_positions: np.ndarray,
                      config: CompletenessConfig | None = None) -> dict[str, Any]:
     """Share of the observed true surface (`observed_surface`) that has a map point within `within_m`, overall
@@ -220,9 +236,11 @@ def map_completeness(points_world: np.ndarray, observed: ObservedSurface, truth_
         return out
     d, _ = cKDTree(points_world).query(samples, k=1, distance_upper_bound=config.within_m, workers=-1)
     mapped = np.isfinite(d)
-    near = cKDTree(truth_positions).query(samples, k=1, workers=-1)[0] <= config.near_m
+    from_path = cKDTree(truth_positions).query(samples, k=1, workers=-1)[0]
+    near = from_path <= config.near_m
     out["completeness"] = float(mapped.mean())
     out["completeness_near"] = float(mapped[near].mean()) if near.any() else 0.0
+    out["by_range"] = completeness_by_range(mapped, from_path, config.range_bands_m)
     if observed.on_plant is not None:  # the split, so the plants neither hide nor carry the static figure
         plant = observed.on_plant
         out["plant_samples_share"] = float(plant.mean())
