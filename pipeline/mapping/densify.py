@@ -42,12 +42,14 @@ class DenseConfig:
     # under the sparse-cell and plane-fit counts
     spin_every: int = 1
     # the prior map then only has to be good enough for NDT to lock on to, support the dense map's cells and fit
-    # its clock offset: every prior_fill_stride-th OS0 frame fills it and no k-NN outlier test runs (0 / None:
-    # the map config's own). Seeds 305-306 (15 s realistic), build-map then trajectory RMSE, the map config's own
-    # against these: hall 28.9 -> 16.3 s, 1.36 -> 1.37 mm; corridor 16.1 -> 7.7 s, 3.07 -> 2.86 mm; road 28.0 ->
-    # 17.3 s, 0.91 -> 0.78 mm
+    # its clock offset: every prior_fill_stride-th OS0 frame fills it (0: the map config's own). Seeds 305-306
+    # (15 s realistic), build-map then trajectory RMSE, every 5th against every 10th: hall 28.9 -> 16.3 s, 1.36 ->
+    # 1.37 mm; corridor 16.1 -> 7.7 s, 3.07 -> 2.86 mm; road 28.0 -> 17.3 s, 0.91 -> 0.78 mm (those without the
+    # k-NN outlier test too). prior_outlier_neighbors replaces the map's k-NN outlier test (None: its own; 0: none)
+    # and must keep it: the strays it removes are ghosts that would support the dense map's (road/306, support
+    # cells 2 m: 12.5 mm map mean without it, 3.1 with)
     prior_fill_stride: int = 10
-    prior_outlier_neighbors: int | None = 0
+    prior_outlier_neighbors: int | None = None
     # m, edge of the running-mean accumulator: 2 cm, not the map's 1 cm, because the 2 cm range noise spreads a
     # surface's returns over a shell of ~8 cm and most 1 cm voxels of it held one return (hall/303: 12 M voxels,
     # 52 s of CPU for the whole stage); the surface projection puts the 2 cm means back on the surface
@@ -73,7 +75,8 @@ class DenseConfig:
     # carving misses where no later scan saw through it (mirror ghosts behind the road's glass facades, returns
     # through glass from outside a room). 2 m, because the prior map lacks most far surfaces (a corridor's walls
     # 10-20 m on) while the ghosts that matter are metres from anything real. Realistic 15 s twins (seeds
-    # 305-307), map mean / completeness without, then 0.25 / 1 / 2 m (carving reach 1): road/306 13.3 mm / 0.905,
+    # 305-307, the prior map of every 5th frame), map mean / completeness without, then 0.25 / 1 / 2 m (carving
+    # reach 1): road/306 13.3 mm / 0.905,
     # 2.3 / 0.858, 3.1 / 0.895, 3.9 / 0.898; road/307 5.0 / 0.894, 2.9 / 0.823, 3.2 / 0.869, 3.5 / 0.879;
     # corridor/305 4.6 / 0.912, - / 0.811, 4.6 / 0.884, 4.7 / 0.900; hall/305 1.95 / 0.981, 1 m: 2.0 / 0.972
     support_cell_m: float = 2.0
