@@ -45,9 +45,13 @@ REL, NEAR_ZERO = 1e-9, 1e-9
 N = 1200
 
 
-def assert_parity(ours: dict[str, float], evo: dict[str, float], context: str) -> None:
+def assert_parity(ours: dict[str, float], evo: dict[str, float], context: str, magnitude: float = 0.0) -> None:
+    """Equal to evo's figures to 1e-9 relative, or to a few float64 steps of coordinates of `magnitude` (m): a pair
+    3 m apart at UTM northing 6.7e6 keeps only ~1e-9 m of its relative translation, below which the two
+    implementations' summation orders (and numpy versions) may differ."""
+    floor = max(NEAR_ZERO, 8 * np.finfo(np.float64).eps * magnitude)
     for key, value in evo.items():
-        tol = NEAR_ZERO if abs(value) < 1e-6 else REL * abs(value)
+        tol = floor if abs(value) < 1e-6 else max(REL * abs(value), floor)
         assert abs(ours[key] - value) <= tol, f"{context}: {key} ours {ours[key]!r} evo {value!r}"
 
 
@@ -204,7 +208,7 @@ def test_rpe_every_pair_mode_and_relation_equals_evo(
             context = f"{name} {align} {relation} delta {delta} {unit} all_pairs={all_pairs}"
             assert ours.matched == evo_matched, context
             assert ours.pairs == len(result.np_arrays["error_array"]), context
-            assert_parity(ours.stats, result.stats, context)
+            assert_parity(ours.stats, result.stats, context, float(np.abs(ref.positions).max()))
 
 
 def test_kitti_matrices_are_scored_as_they_are_and_repair_is_explicit(cases: dict[str, Case]) -> None:
