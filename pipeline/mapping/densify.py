@@ -76,8 +76,8 @@ class DenseConfig:
     # through glass from outside a room). 2 m, because the prior map lacks most far surfaces (a corridor's walls
     # 10-20 m on) while the ghosts that matter are metres from anything real. Realistic 15 s twins (seeds
     # 305-307, the prior map of every 5th frame), map mean / completeness without, then 0.25 / 1 / 2 m (carving
-    # reach 1): road/306 13.3 mm / 0.905,
-    # 2.3 / 0.858, 3.1 / 0.895, 3.9 / 0.898; road/307 5.0 / 0.894, 2.9 / 0.823, 3.2 / 0.869, 3.5 / 0.879;
+    # reach 1): road/306 13.3 mm / 0.905, 2.3 / 0.858, 3.1 / 0.895, 3.9 / 0.898; road/307 5.0 / 0.894, 2.9 /
+    # 0.823, 3.2 / 0.869, 3.5 / 0.879;
     # corridor/305 4.6 / 0.912, - / 0.811, 4.6 / 0.884, 4.7 / 0.900; hall/305 1.95 / 0.981, 1 m: 2.0 / 0.972
     support_cell_m: float = 2.0
     # a return of an organised scan is left out when at least ghost_nearer_share of the returns within ghost_reach
@@ -118,25 +118,27 @@ class ScanPoses:
     poses: np.ndarray
     usable: np.ndarray
 
+    def _neighbours(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per scan the indices of the scans before and after it (itself at the ends) and the time between them."""
+        n = len(self.stamps)
+        lo, hi = np.clip(np.arange(n) - 1, 0, n - 1), np.clip(np.arange(n) + 1, 0, n - 1)
+        return lo, hi, np.maximum(self.stamps[hi] - self.stamps[lo], 1e-6)
+
     def velocities(self) -> np.ndarray:
         """(N, 3) velocity of each scan's sensor in its own frame, by central differences of the positions."""
-        n = len(self.stamps)
-        if n < 2:
-            return np.zeros((n, 3))
-        lo, hi = np.clip(np.arange(n) - 1, 0, n - 1), np.clip(np.arange(n) + 1, 0, n - 1)
-        dt = np.maximum(self.stamps[hi] - self.stamps[lo], 1e-6)[:, None]
-        world = (self.poses[hi, :3, 3] - self.poses[lo, :3, 3]) / dt
+        if len(self.stamps) < 2:
+            return np.zeros((len(self.stamps), 3))
+        lo, hi, dt = self._neighbours()
+        world = (self.poses[hi, :3, 3] - self.poses[lo, :3, 3]) / dt[:, None]
         return np.einsum("nji,nj->ni", self.poses[:, :3, :3], world)
 
     def angular_speeds(self) -> np.ndarray:
         """(N,) rad/s of each scan, from the rotation between its neighbouring scans."""
-        n = len(self.stamps)
-        if n < 2:
-            return np.zeros(n)
-        lo, hi = np.clip(np.arange(n) - 1, 0, n - 1), np.clip(np.arange(n) + 1, 0, n - 1)
+        if len(self.stamps) < 2:
+            return np.zeros(len(self.stamps))
+        lo, hi, dt = self._neighbours()
         rel = np.einsum("nji,njk->nik", self.poses[lo, :3, :3], self.poses[hi, :3, :3])
-        angle = np.linalg.norm(Rotation.from_matrix(rel).as_rotvec(), axis=1)
-        return angle / np.maximum(self.stamps[hi] - self.stamps[lo], 1e-6)
+        return np.linalg.norm(Rotation.from_matrix(rel).as_rotvec(), axis=1) / dt
 
 
 def _frame_points(frame: Any, config: DenseConfig) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
