@@ -78,6 +78,29 @@ def test_behind_neighbours_finds_returns_behind_a_pane_not_at_depth_edges() -> N
     assert list(np.flatnonzero(behind_neighbours(far, window, 1, 40, 2, 0.3, 0.03, 0.6))) == [22]
 
 
+def test_behind_neighbours_keeps_a_far_surface_that_goes_on_along_the_next_beams() -> None:
+    """Five beam rows of 40 columns, near trunks at 4 m everywhere but a gap at columns 19-20 through which a far
+    trunk at 20 m is seen on rows 1-3 (its returns have the ones above or below at its range), and a lone ghost at
+    9 m at row 2, column 5. The row test flags both; with the exemption (2 similar of the 8 around) only the ghost."""
+    from lidarbench.pipeline.mapping.kernels import behind_neighbours
+
+    ranges = np.full((5, 40), 4.0)
+    ranges[1:4, 19:21] = 20.0
+    ranges[2, 5] = 9.0
+    r2 = (ranges**2).ravel()
+    valid = np.ones(200, dtype=bool)
+    trunk = {r * 40 + c for r in (1, 2, 3) for c in (19, 20)}
+    ghost = 2 * 40 + 5
+    flagged = set(np.flatnonzero(behind_neighbours(r2, valid, 5, 40, 4, 0.3, 0.03, 0.6)).tolist())
+    assert flagged == trunk | {ghost}
+    assert np.flatnonzero(behind_neighbours(r2, valid, 5, 40, 4, 0.3, 0.03, 0.6, 2)).tolist() == [ghost]
+    # a trunk one column wide: its middle return has the beams above and below, its ends only one of them
+    thin = ranges.copy()
+    thin[1:4, 20] = 4.0
+    flagged_thin = behind_neighbours((thin**2).ravel(), valid, 5, 40, 4, 0.3, 0.03, 0.6, 2)
+    assert not flagged_thin[2 * 40 + 19] and flagged_thin[1 * 40 + 19] and flagged_thin[3 * 40 + 19]
+
+
 def test_behind_image_finds_points_behind_what_another_lidar_saw() -> None:
     """A range image of a wall 4 m in front of the lidar along +x with a window (no returns) in it: a point 6 m
     out through the wall is behind it, one 6 m out through the window and one on the wall are not."""

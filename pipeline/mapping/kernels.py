@@ -301,12 +301,15 @@ def cell_moments(points: np.ndarray, inverse: np.ndarray, centres: np.ndarray) -
 
 @njit(cache=True)
 def behind_neighbours(r2: np.ndarray, valid: np.ndarray, height: int, width: int, reach: int, margin_m: float,
-                      margin_per_m: float, nearer_share: float) -> np.ndarray:  # fmt: skip
+                      margin_per_m: float, nearer_share: float, keep_similar: int = 0) -> np.ndarray:  # fmt: skip
     """Per return of an organised scan (`r2`: squared ranges, row-major height x width) whether at least
     `nearer_share` of the valid returns within `reach` columns of it on its own row (the same beam, the next
     azimuths; at least one) are nearer by more than margin_m + margin_per_m * range: a return behind what the
     beams beside it hit, as a mirror ghost behind a glass pane (the pane and the wall behind it all around it, now
-    and then another ghost; at a window to nothing only the pane and other ghosts return)."""
+    and then another ghost; at a window to nothing only the pane and other ghosts return). Unless at least
+    `keep_similar` (0: no such exemption) of the 8 returns around it, the beams above and below included, are
+    within that margin of its range: a surface seen through a gap goes on along the next beams, a ghost is
+    alone."""
     behind = np.zeros(height * width, dtype=np.bool_)
     for row in range(height):
         base = row * width
@@ -326,7 +329,25 @@ def behind_neighbours(r2: np.ndarray, valid: np.ndarray, height: int, width: int
                 if np.sqrt(r2[j]) < limit:
                     nearer += 1
             behind[i] = nearer > 0 and nearer >= nearer_share * seen
+            if behind[i] and keep_similar > 0:
+                behind[i] = _similar_around(r2, valid, height, width, row, col, r, r - limit) < keep_similar
     return behind
+
+
+@njit(cache=True)
+def _similar_around(r2: np.ndarray, valid: np.ndarray, height: int, width: int, row: int, col: int, r: float,
+                    tolerance: float) -> int:  # fmt: skip
+    """How many valid returns of the 3x3 beams and azimuths around (row, col) are within `tolerance` of range r."""
+    similar = 0
+    for dr in range(-1, 2):
+        above = row + dr
+        if above < 0 or above >= height:
+            continue
+        for dc in range(-1, 2):
+            j = above * width + (col + dc) % width
+            if (dr != 0 or dc != 0) and valid[j] and abs(np.sqrt(r2[j]) - r) <= tolerance:
+                similar += 1
+    return similar
 
 
 @njit(cache=True)
