@@ -7,7 +7,7 @@ found, NDT poor-match share, stage times and the wall time as a multiple of the 
 issue's targets beside them.
 
     .venv/bin/python bench/groundtruth.py [--scenes indoor_lab,corridor] [--seeds 101,102,103]
-        [--duration 25] [--resolution 1024x10] [--realism real] [--out bench/out/groundtruth] [--dense]
+        [--duration 25] [--resolution 1024x10] [--realism real] [--out bench/out/groundtruth] [--dense] [--config FILE]
 """
 
 from __future__ import annotations
@@ -45,6 +45,8 @@ def _run(scene: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
     bag = _simulate(scene, seed, args)
     gt_dir = args.out / f"{scene}_{seed}_gt"
     flags = [] if args.dense is None else ["--dense" if args.dense else "--no-dense"]
+    if args.config:
+        flags += ["--config", str(args.config)]
     start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run(_cli("groundtruth", str(bag), "--out", str(gt_dir), "--json", *flags), capture_output=True,
                           text=True)
@@ -137,6 +139,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("bench/out/groundtruth"))
     parser.add_argument("--dense", action=argparse.BooleanOptionalAction, default=None,
                         help="pass --dense / --no-dense to lidarbench groundtruth (default: its own default)")
+    parser.add_argument("--config", type=Path, help="a GroundTruthConfig file passed to every run (compare settings "
+                        "on the same bags: the twins are reused)")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -1,6 +1,8 @@
 """Still detection (IMU against its own noise floor + odometry glide veto) and the odometry helpers it relies on;
 synthetic IMU series, and one short realistic-preset twin against its own still intervals."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from lidarbench.pipeline.bags.reader import open_bag
@@ -170,3 +172,37 @@ def test_still_intervals_of_a_realistic_twin(twin_factory):
         assert any(a - 0.01 <= p.start and p.stop <= b + 0.25 for a, b in truth), (p, truth)
         inside = table[(table[:, 0] >= p.start) & (table[:, 0] <= p.stop), 1:4]
         assert np.linalg.norm(inside - inside[0], axis=1).max() < 0.003
+
+
+def test_odometry_on_every_other_frame_interpolates_the_rest(twin_factory):
+    twin = twin_factory(REAL_TWIN)
+    config = MapConfig().odometry
+    with open_bag(twin.bag) as bag:
+        manifest = bag.manifest
+        spin = manifest.sensor(MapConfig().spinning).name
+        extrinsic = bag_extrinsics(twin.bag, manifest, None).matrix(manifest, spin)
+        total = bag.count(spin)
+        every = run_odometry(bag.frames([spin]), extrinsic, config, None, total=total)
+        strided = run_odometry(bag.frames([spin]), extrinsic, replace(config, frame_stride=2), None, total=total)
+    assert np.array_equal(strided.stamps, every.stamps)  # a pose at every frame, the last one registered
+    skipped = strided.stamps[1:-1:2]
+    registered = Odometry(strided.stamps[::2], strided.poses[::2])
+    assert np.allclose([registered.interpolate(t) for t in skipped], strided.poses[1:-1:2])
+    table = np.loadtxt(twin.trajectory)
+    # KISS-ICP itself drifts ~5 cm over this 9 s indoor run (45 mm RMSE); every other frame adds at most a cm or so
+    assert _drift_rmse(strided, table) <= 1.3 * _drift_rmse(every, table) + 0.01
+    with open_bag(twin.bag) as bag:
+        imu = read_imu(bag, MapConfig().imu)
+    cover = still_interval_coverage(sim_still_intervals(twin.bag), detect_still(imu, strided, MapConfig().still))
+    assert cover["found"] == 2, cover
+
+
+def _drift_rmse(odometry: Odometry, table: np.ndarray) -> float:
+    """RMSE of the odometry's positions against the twin's truth (t x y z qx qy qz qw), from the same first pose."""
+    from scipy.spatial.transform import Rotation
+
+    rows = table[np.abs(table[:, None, 0] - odometry.stamps[None, :]).argmin(axis=0)]
+    start = np.eye(4)
+    start[:3, :3], start[:3, 3] = Rotation.from_quat(rows[0, 4:8]).as_matrix(), rows[0, 1:4]
+    est = (start @ odometry.poses)[:, :3, 3]
+    return float(np.sqrt(np.mean(np.sum((est - rows[:, 1:4]) ** 2, axis=1))))

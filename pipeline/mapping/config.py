@@ -36,6 +36,10 @@ class OdometryConfig:
     # 1e-3 instead of KISS-ICP's 1e-4: on the hall twin (seed 301) 3.5x less CPU, and the odometry no longer
     # diverged in the turn (APE 2.1 m -> 0.13 m, deskewed); the rough poses need cm, not 0.1 mm, increments
     convergence: float = 1e-3
+    # every n-th frame is registered (and the last), the poses of the others interpolated between them: KISS-ICP
+    # is most of the prior map's time, and where the dense map is the final one these poses only start the still
+    # detection, the Avia submaps' and fill frames' registration and NDT (GroundTruthConfig.prior_map_config)
+    frame_stride: int = 1
 
 
 @dataclass

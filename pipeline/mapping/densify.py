@@ -50,6 +50,10 @@ class DenseConfig:
     # cells 2 m: 12.5 mm map mean without it, 3.1 with)
     prior_fill_stride: int = 10
     prior_outlier_neighbors: int | None = None
+    # the prior map's odometry registers every n-th spinning-lidar frame (0: the map config's own). Every 2nd on the
+    # dev twins (hall/road/corridor/forest 305, 15 s): odometry 7.8/10.0/4.3/12.2 s -> 4.6/5.7/2.1/4.9, trajectory
+    # 1.41/1.39/2.99/1.72 mm -> 1.38/1.43/2.47/1.73, completeness within 0.002 (corridor 0.874 -> 0.895)
+    prior_odometry_stride: int = 2
     # m, edge of the running-mean accumulator: 2 cm, not the map's 1 cm, because the 2 cm range noise spreads a
     # surface's returns over a shell of ~8 cm and most 1 cm voxels of it held one return (hall/303: 12 M voxels,
     # 52 s of CPU for the whole stage); the surface projection puts the 2 cm means back on the surface

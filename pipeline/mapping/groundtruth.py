@@ -65,12 +65,14 @@ class GroundTruthConfig:
         dense = self.dense
         if not dense.enabled:
             return self.map
-        fill, denoise = self.map.fill, self.map.denoise
+        fill, denoise, odometry = self.map.fill, self.map.denoise, self.map.odometry
         if dense.prior_fill_stride > 0:
             fill = replace(fill, stride=dense.prior_fill_stride)
         if dense.prior_outlier_neighbors is not None:
             denoise = replace(denoise, nb_neighbors=dense.prior_outlier_neighbors)
-        return replace(self.map, fill=fill, denoise=denoise)
+        if dense.prior_odometry_stride > 0:
+            odometry = replace(odometry, frame_stride=dense.prior_odometry_stride)
+        return replace(self.map, fill=fill, denoise=denoise, odometry=odometry)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> GroundTruthConfig:

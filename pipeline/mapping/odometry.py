@@ -151,8 +151,13 @@ def run_odometry(
     odometry = SpinningOdometry(config)
     stamps: list[float] = []
     poses: list[np.ndarray] = []
+    skipped: list[float] = []
     inverse = invert(extrinsic)
+    stride = max(config.frame_stride, 1)
     for i, frame in enumerate(frames):
+        if i % stride and (total is None or i != total - 1):
+            skipped.append(float(frame.stamp))
+            continue
         xyz, times = frame_xyz(frame.points)
         if len(xyz) < 100:
             continue
@@ -164,5 +169,16 @@ def run_odometry(
             progress.update("odometry", fraction, f"frame {i + 1}" + (f"/{total}" if total else ""))
     if not stamps:
         raise MappingError("no usable spinning-lidar frames for odometry")
-    progress.update("odometry", 1.0, f"{len(stamps)} frames")
-    return Odometry(np.array(stamps), np.array(poses))
+    progress.update("odometry", 1.0, f"{len(stamps)} frames" + (f", {len(skipped)} interpolated" if skipped else ""))
+    return _with_interpolated(Odometry(np.array(stamps), np.array(poses)), skipped)
+
+
+def _with_interpolated(odometry: Odometry, stamps: list[float]) -> Odometry:
+    """`odometry` with poses at `stamps` too, interpolated between the registered frames around each."""
+    if not stamps:
+        return odometry
+    extra = np.array(stamps)
+    every = np.concatenate([odometry.stamps, extra])
+    order = np.argsort(every, kind="stable")
+    poses = np.concatenate([odometry.poses, np.array([odometry.interpolate(t) for t in extra])])
+    return Odometry(every[order], poses[order])
