@@ -81,7 +81,8 @@ def test_behind_neighbours_finds_returns_behind_a_pane_not_at_depth_edges() -> N
 def test_behind_neighbours_keeps_a_far_surface_that_goes_on_along_the_next_beams() -> None:
     """Five beam rows of 40 columns, near trunks at 4 m everywhere but a gap at columns 19-20 through which a far
     trunk at 20 m is seen on rows 1-3 (its returns have the ones above or below at its range), and a lone ghost at
-    9 m at row 2, column 5. The row test flags both; with the exemption (2 similar of the 8 around) only the ghost."""
+    9 m at row 2, column 5. The row test flags both; with the exemption (2 similar of the 6 on the beams above and
+    below) only the ghost."""
     from lidarbench.pipeline.mapping.kernels import behind_neighbours
 
     ranges = np.full((5, 40), 4.0)
@@ -99,6 +100,11 @@ def test_behind_neighbours_keeps_a_far_surface_that_goes_on_along_the_next_beams
     thin[1:4, 20] = 4.0
     flagged_thin = behind_neighbours((thin**2).ravel(), valid, 5, 40, 4, 0.3, 0.03, 0.6, 2)
     assert not flagged_thin[2 * 40 + 19] and flagged_thin[1 * 40 + 19] and flagged_thin[3 * 40 + 19]
+    # three ghosts side by side on one beam: each has the others on its own row, none above or below
+    streak = ranges.copy()
+    streak[2, 4:7] = 9.0
+    flagged_streak = behind_neighbours((streak**2).ravel(), valid, 5, 40, 4, 0.3, 0.03, 0.6, 2)
+    assert flagged_streak[2 * 40 + 4 : 2 * 40 + 7].all()
 
 
 def test_behind_image_finds_points_behind_what_another_lidar_saw() -> None:

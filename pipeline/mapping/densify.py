@@ -93,14 +93,17 @@ class DenseConfig:
     # at a window, where through-beams return nothing and a ghost has 2 neighbours); 0 columns: no test
     ghost_reach: int = 4
     ghost_nearer_share: float = 0.6
-    # ... unless at least ghost_keep_similar of the 8 returns around it (the next beams up and down too) are within
-    # that margin of its range (0: no exemption): a trunk seen between nearer trunks goes on along the beams above
-    # and below, a mirror ghost is alone among pane returns, drop-outs and other ghosts. Without it the test threw
-    # away far forest (forest/305: the voxel means before any clean-up held 0.867 of the observed surface, 0.972
-    # with no ghost test, 0.944 with this). Realistic 15 s twins, completeness / map mean, without -> with:
-    # forest/305 0.854 -> 0.928, forest/306 0.847 -> 0.912, hall/305 0.967 -> 0.970, road/306 0.898 / 3.1 mm ->
-    # 0.900 / 3.2 mm, road/307 0.877 / 3.5 -> 0.881 / 4.0, corridor/305 0.873 / 4.6 -> 0.874 / 5.4, indoor_lab/305
-    # 0.987 / 4.3 both. 3 similar: forest/305 0.891
+    # ... unless at least ghost_keep_similar of the 6 returns on the beams above and below it (its azimuth +-1
+    # column) are within that margin of its range (0: no exemption): a trunk seen between nearer trunks goes on
+    # along the beams above and below, a mirror ghost is alone among pane returns, drop-outs and other ghosts.
+    # Without it the test threw away far forest (forest/305: the voxel means before any clean-up held 0.867 of the
+    # observed surface, 0.972 with no ghost test, 0.944 with this). Realistic 15 s twins, completeness / map mean,
+    # without -> with: forest/305 0.854 -> 0.928, forest/306 0.847 -> 0.912, hall/305 0.967 -> 0.970, road/306
+    # 0.898 / 3.1 mm -> 0.900 / 3.2 mm, road/307 0.877 / 3.5 -> 0.881 / 4.0, corridor/305 0.873 / 4.6 -> 0.874 /
+    # 5.4, indoor_lab/305 0.987 / 4.3 both; 3 similar: forest/305 0.891. Those were the 8 around it, its own row's
+    # two too, which kept ghosts that come in twos and threes along a beam: the 6 instead, forest/305 0.927 ->
+    # 0.924, corridor/305 5.43 -> 4.88 mm, corridor/306 6.45 -> 5.63 mm, road/306 3.22 -> 3.18 mm (both beams
+    # needed: forest 0.918; the same azimuth only: forest 0.909, corridor 4.6 / 4.9 mm)
     ghost_keep_similar: int = 2
     # the solid-state lidar's frames (no beam rows) against the spinning lidar's latest scan, in the (2 reach + 1)^2
     # bins of its range image around each return: indoor_lab/311's Avia ghosts outside its windows were 26.5 of a

@@ -307,9 +307,9 @@ def behind_neighbours(r2: np.ndarray, valid: np.ndarray, height: int, width: int
     azimuths; at least one) are nearer by more than margin_m + margin_per_m * range: a return behind what the
     beams beside it hit, as a mirror ghost behind a glass pane (the pane and the wall behind it all around it, now
     and then another ghost; at a window to nothing only the pane and other ghosts return). Unless at least
-    `keep_similar` (0: no such exemption) of the 8 returns around it, the beams above and below included, are
-    within that margin of its range: a surface seen through a gap goes on along the next beams, a ghost is
-    alone."""
+    `keep_similar` (0: no such exemption) of the 6 returns of the beams above and below it (this azimuth and the
+    next ones) are within that margin of its range: a surface seen through a gap goes on along the next beams, a
+    ghost among the pane's returns is alone there (its own row's neighbours are what found it behind)."""
     behind = np.zeros(height * width, dtype=np.bool_)
     for row in range(height):
         base = row * width
@@ -337,15 +337,15 @@ def behind_neighbours(r2: np.ndarray, valid: np.ndarray, height: int, width: int
 @njit(cache=True)
 def _similar_around(r2: np.ndarray, valid: np.ndarray, height: int, width: int, row: int, col: int, r: float,
                     tolerance: float) -> int:  # fmt: skip
-    """How many valid returns of the 3x3 beams and azimuths around (row, col) are within `tolerance` of range r."""
+    """How many valid returns of the beams above and below (row, col), at its azimuth and the next ones, are within
+    `tolerance` of range r."""
     similar = 0
-    for dr in range(-1, 2):
-        above = row + dr
-        if above < 0 or above >= height:
+    for other in (row - 1, row + 1):
+        if other < 0 or other >= height:
             continue
         for dc in range(-1, 2):
-            j = above * width + (col + dc) % width
-            if (dr != 0 or dc != 0) and valid[j] and abs(np.sqrt(r2[j]) - r) <= tolerance:
+            j = other * width + (col + dc) % width
+            if valid[j] and abs(np.sqrt(r2[j]) - r) <= tolerance:
                 similar += 1
     return similar
 
