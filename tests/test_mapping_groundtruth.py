@@ -31,9 +31,12 @@ DENSE = GroundTruthConfig.from_dict({"dense": {"enabled": True}})
 def test_the_prior_map_is_lightened_only_when_the_dense_map_is_the_final_one() -> None:
     dense = GroundTruthConfig.from_dict({"dense": {"enabled": True}}).prior_map_config()
     assert dense.fill.stride == 10 and dense.denoise == GroundTruthConfig().map.denoise
+    assert dense.odometry.frame_stride == 2
     alone = GroundTruthConfig.from_dict({"dense": {"enabled": False}})
     assert alone.prior_map_config() == alone.map and alone.map.fill.stride == 5
-    kept = GroundTruthConfig.from_dict({"dense": {"prior_fill_stride": 0, "prior_outlier_neighbors": None}})
+    assert alone.map.odometry.frame_stride == 1
+    kept = GroundTruthConfig.from_dict({"dense": {"prior_fill_stride": 0, "prior_outlier_neighbors": None,
+                                                  "prior_odometry_stride": 0}})  # fmt: skip
     assert kept.prior_map_config() == kept.map
 
 
