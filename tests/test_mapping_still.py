@@ -7,11 +7,15 @@ import numpy as np
 import pytest
 from lidarbench.pipeline.bags.reader import open_bag
 from lidarbench.pipeline.errors import ConfigError
+from lidarbench.pipeline.geometry import pose_matrices
 from lidarbench.pipeline.mapping.config import MapConfig, StillConfig
 from lidarbench.pipeline.mapping.odometry import Odometry, run_odometry
+from lidarbench.pipeline.mapping.report import compare
 from lidarbench.pipeline.mapping.sources import bag_extrinsics, read_imu
 from lidarbench.pipeline.mapping.still import ImuSeries, detect_still, imu_quiet, imu_thresholds
 from lidarbench.pipeline.mapping.twin_checks import sim_still_intervals, still_interval_coverage
+from lidarbench.pipeline.mapping.write import poses_trajectory
+from lidarbench.pipeline.trajectory import Trajectory, read_trajectory
 from lidarbench.pipeline.twin import MotionConfig, SceneConfig, SimConfig
 from mapping_synthetic import TWO_MOVES, imu_of, pose_at
 
@@ -176,33 +180,29 @@ def test_still_intervals_of_a_realistic_twin(twin_factory):
 
 def test_odometry_on_every_other_frame_interpolates_the_rest(twin_factory):
     twin = twin_factory(REAL_TWIN)
-    config = MapConfig().odometry
+    config = MapConfig()
     with open_bag(twin.bag) as bag:
         manifest = bag.manifest
-        spin = manifest.sensor(MapConfig().spinning).name
+        spin = manifest.sensor(config.spinning).name
         extrinsic = bag_extrinsics(twin.bag, manifest, None).matrix(manifest, spin)
         total = bag.count(spin)
-        every = run_odometry(bag.frames([spin]), extrinsic, config, None, total=total)
-        strided = run_odometry(bag.frames([spin]), extrinsic, replace(config, frame_stride=2), None, total=total)
+        every = run_odometry(bag.frames([spin]), extrinsic, config.odometry, None, total=total)
+        strided = run_odometry(bag.frames([spin]), extrinsic, replace(config.odometry, frame_stride=2), None,
+                               total=total)  # fmt: skip
+        imu = read_imu(bag, config.imu)
     assert np.array_equal(strided.stamps, every.stamps)  # a pose at every frame, the last one registered
     skipped = strided.stamps[1:-1:2]
     registered = Odometry(strided.stamps[::2], strided.poses[::2])
     assert np.allclose([registered.interpolate(t) for t in skipped], strided.poses[1:-1:2])
-    table = np.loadtxt(twin.trajectory)
+    truth = read_trajectory(twin.trajectory, "tum").trajectory
     # KISS-ICP itself drifts ~5 cm over this 9 s indoor run (45 mm RMSE); every other frame adds at most a cm or so
-    assert _drift_rmse(strided, table) <= 1.3 * _drift_rmse(every, table) + 0.01
-    with open_bag(twin.bag) as bag:
-        imu = read_imu(bag, MapConfig().imu)
-    cover = still_interval_coverage(sim_still_intervals(twin.bag), detect_still(imu, strided, MapConfig().still))
+    assert _drift_rmse(strided, truth) <= 1.3 * _drift_rmse(every, truth) + 0.01
+    cover = still_interval_coverage(sim_still_intervals(twin.bag), detect_still(imu, strided, config.still))
     assert cover["found"] == 2, cover
 
 
-def _drift_rmse(odometry: Odometry, table: np.ndarray) -> float:
-    """RMSE of the odometry's positions against the twin's truth (t x y z qx qy qz qw), from the same first pose."""
-    from scipy.spatial.transform import Rotation
-
-    rows = table[np.abs(table[:, None, 0] - odometry.stamps[None, :]).argmin(axis=0)]
-    start = np.eye(4)
-    start[:3, :3], start[:3, 3] = Rotation.from_quat(rows[0, 4:8]).as_matrix(), rows[0, 1:4]
-    est = (start @ odometry.poses)[:, :3, 3]
-    return float(np.sqrt(np.mean(np.sum((est - rows[:, 1:4]) ** 2, axis=1))))
+def _drift_rmse(odometry: Odometry, truth: Trajectory) -> float:
+    """Translation RMSE of the odometry against the twin's truth, both starting from the truth's first pose."""
+    i = int(np.abs(truth.stamps - odometry.stamps[0]).argmin())
+    start = np.asarray(pose_matrices(truth.positions[i : i + 1], truth.quaternions[i : i + 1])).reshape(4, 4)
+    return compare(truth, poses_trajectory(odometry.stamps, odometry.poses, "odometry"), start)[0]["translation_rmse_m"]
