@@ -4,7 +4,7 @@ preset) from its exact poses: close to the true surface and covering what the li
 
 import numpy as np
 from lidarbench.pipeline.mapping.denoise import voxel_mean
-from lidarbench.pipeline.mapping.densify import DenseConfig, ScanPoses, dense_map, drop_sparse
+from lidarbench.pipeline.mapping.densify import DenseConfig, ScanPoses, dense_map, keep_cells
 from lidarbench.pipeline.mapping.voxel_hash import VoxelHash
 from scipy.spatial.transform import Rotation
 
@@ -37,12 +37,66 @@ def test_scan_velocities_are_in_each_scans_own_frame():
     assert np.allclose(v, [0.8, 0.0, 0.0])
 
 
-def test_drop_sparse_keeps_dense_cells_only():
+def _grid_wall(x: float, size: float, step: float = 0.02) -> np.ndarray:
+    """A wall at `x` facing the origin, `size` m square, one voxel mean every `step` m."""
+    u = (np.arange(round(size / step)) + 0.5) * step - size / 2  # off the cell faces
+    y, z = np.meshgrid(u, u)
+    return np.c_[np.full(y.size, x), y.ravel(), z.ravel()]
+
+
+def test_keep_cells_drops_sparse_cells_near_the_path():
     rng = np.random.default_rng(1)
     wall = np.c_[rng.uniform(0, 1, 5000), rng.uniform(0, 1, 5000), np.zeros(5000)]
     strays = np.array([[5.0, 5.0, 5.0], [9.0, 1.0, 2.0]])
-    kept = drop_sparse(np.concatenate([wall, strays]), 0.2, 6)
-    assert len(kept) == len(wall) and np.all(kept[:, 2] == 0.0)
+    keep = keep_cells(np.concatenate([wall, strays]), np.zeros((1, 3)), None, DenseConfig())
+    assert keep[: len(wall)].all() and not keep[len(wall):].any()
+
+
+def test_keep_cells_keeps_the_block_around_the_prior_map():
+    rng = np.random.default_rng(2)
+    floor = np.c_[rng.uniform(0, 1, 1000), rng.uniform(0, 1, 1000), np.zeros(1000)]
+    # dense patches (a cell of 0.2 m holds 6+ of them) at several places; the path is below the floor, so every
+    # line of sight to them crosses the floor's cells and only the support test decides
+    patches = [(0.5, 0.5, 0.1), (0.5, 0.5, 0.2), (0.5, 0.5, 0.5), (3.0, 3.0, 0.0), (-0.1, 0.5, 0.0)]
+    points = np.concatenate([np.asarray(c) + rng.uniform(0, 0.04, (8, 3)) for c in patches] + [floor])
+    config = DenseConfig(support_cell_m=0.15, support_sight_cell_m=0.0)
+    keep = keep_cells(points, np.array([[0.5, 0.5, -3.0]]), floor, config)
+    assert keep.reshape(-1)[: 40].reshape(5, 8).all(axis=1).tolist() == [True, True, False, False, True]
+
+
+def test_keep_cells_lets_far_surfaces_in_plain_view_through_and_keeps_ghosts_behind_a_pane_out():
+    """Beyond the prior map: a wall 38 m on in plain view stays, though its cells are sparse (the taper) and no
+    prior-map point is near; a ghost 5 m behind a pane 20 m on goes (the pane is in the dense map, the prior map
+    has nothing there)."""
+    rng = np.random.default_rng(4)
+    far = _grid_wall(38.0, 2.0, 0.1)  # 4 voxels per 0.2 m cell: under 6, over the taper's 3.3 at 38 m
+    pane = _grid_wall(20.0, 6.0)
+    ghost = np.array([25.0, 0.0, 0.0]) + rng.uniform(0, 0.4, (40, 3))
+    near = _grid_wall(3.0, 1.0) + [0, -5, 0]
+    points = np.concatenate([far, pane + [0, 10, 0], ghost + [0, 10, 0], near])
+    prior = near[::7]
+    config = DenseConfig()
+    keep = keep_cells(points, np.zeros((1, 3)), prior, config)
+    parts = np.split(keep, np.cumsum([len(far), len(pane), len(ghost)]))
+    assert parts[0].all() and parts[1].all() and not parts[2].any() and parts[3].all()
+    assert not keep_cells(points, np.zeros((1, 3)), prior, DenseConfig(support_sight_cell_m=0.0))[: len(far)].any()
+
+
+def test_compiled_line_of_sight_matches_a_plain_march():
+    from lidarbench.pipeline.mapping.voxel_hash import sight_blocked
+
+    rng = np.random.default_rng(5)
+    occluders = rng.uniform(-5, 5, (300, 3))
+    targets, origins = rng.uniform(-6, 6, (400, 3)), rng.uniform(-1, 1, (400, 3))
+    cells = set(_cell_keys(occluders, 0.5))
+    expected = []
+    for t, o in zip(targets, origins, strict=True):
+        length = np.linalg.norm(t - o)
+        steps = np.arange(1, int(np.ceil((length * 0.9 - 0.3) / 0.25)) + 1) * 0.25
+        steps = steps[steps < length * 0.9 - 0.3]
+        expected.append(any(k in cells for k in _cell_keys(o + np.outer(steps / length, t - o), 0.5)))
+    blocked = sight_blocked(targets, origins, occluders, 0.5, 0.1, 0.3)
+    assert blocked.tolist() == expected and 0 < blocked.sum() < len(targets)
 
 
 def test_dense_map_of_a_short_twin_from_its_exact_poses(short_twin):
@@ -78,16 +132,6 @@ def test_dense_map_of_a_short_twin_from_its_exact_poses(short_twin):
     print(surface, {k: covered[k] for k in ("completeness", "completeness_near", "observed_samples")})
     assert surface["mean_m"] <= 0.01
     assert covered["completeness"] >= 0.9
-
-
-def test_near_support_keeps_the_block_around_the_prior_map():
-    from lidarbench.pipeline.mapping.densify import near_support
-
-    rng = np.random.default_rng(2)
-    floor = np.c_[rng.uniform(0, 1, 1000), rng.uniform(0, 1, 1000), np.zeros(1000)]
-    points = np.array([[0.5, 0.5, 0.1], [0.5, 0.5, 0.2], [0.5, 0.5, 0.5], [3.0, 3.0, 0.0], [-0.1, 0.5, 0.0]])
-    kept = near_support(points, floor, 0.15)
-    assert kept.tolist() == points[[0, 1, 4]].tolist()
 
 
 def _cell_keys(points: np.ndarray, cell: float) -> list[tuple[int, int, int]]:

@@ -74,6 +74,15 @@ class DenseConfig:
     # statistical k-NN outlier test of the ~6 M points did the same at 30 s and also dropped the far sparse surface
     sparse_cell_m: float = 0.2
     sparse_min_voxels: int = 6
+    # ... tapering linearly to sparse_far_min_voxels between sparse_taper_from_m and sparse_taper_to_m from the
+    # path (a surface's returns per cell fall with the square of its range), and a voxel kept only thanks to the
+    # taper must pass the line-of-sight test below even near the prior map (the road's far facade ghosts sit
+    # within its cells). Dev twins (15 s realistic), completeness / map mean, 6 everywhere -> this, both with the
+    # line-of-sight test: road/306 0.907 / 3.3 mm -> 0.913 / 3.6, road/307 0.896 / 4.0 -> 0.904 / 4.2; without
+    # that test on the taper's voxels road/307 was 5.7 mm; 2 from 15 m: road/307 0.908 / 4.8 mm
+    sparse_far_min_voxels: int = 3
+    sparse_taper_from_m: float = 20.0
+    sparse_taper_to_m: float = 40.0
     # kept only within the 3x3x3 block of support_cell_m cells around a prior-map point (0: no such test): the
     # prior map's consensus and outlier tests have kept out what is not static structure, which the dense map's
     # carving misses where no later scan saw through it (mirror ghosts behind the road's glass facades, returns
@@ -84,6 +93,18 @@ class DenseConfig:
     # 0.823, 3.2 / 0.869, 3.5 / 0.879;
     # corridor/305 4.6 / 0.912, - / 0.811, 4.6 / 0.884, 4.7 / 0.900; hall/305 1.95 / 0.981, 1 m: 2.0 / 0.972
     support_cell_m: float = 2.0
+    # ... or when the straight line to it from the nearest point of the path meets no other dense-map voxel (cells
+    # of support_sight_cell_m; its last support_sight_slack share + support_sight_margin_m is not tested, where a
+    # surface seen at a slant shares the line's cells): the prior map lacks far surfaces seen in plain view (a
+    # corridor's walls 20-40 m on, where it held nothing), while a ghost lies behind the pane or facade that
+    # mirrored it. Dev twins (15 s realistic), completeness / map mean without -> with: corridor/305 0.895 / 4.9
+    # mm -> 0.914 / 4.9, corridor/306 0.895 / 5.6 -> 0.904 / 5.6, road/306 0.900 / 3.2 -> 0.907 / 3.3, road/307
+    # 0.880 / 3.9 -> 0.896 / 4.0 (of the road/306 voxels it tested, 10447 were ghosts, 0.2 m or more off the
+    # true surface: it kept 42); the prior map as the occluder instead kept 6685 (map mean 12 mm): it lacks most
+    # panes. 0.05 m cells: 219 kept, 0.2 m: fewer far walls (corridor/305 0.911). 0: no such exemption
+    support_sight_cell_m: float = 0.1
+    support_sight_slack: float = 0.1
+    support_sight_margin_m: float = 0.5
     # a return of an organised scan is left out when at least ghost_nearer_share of the returns within ghost_reach
     # columns on its own beam row are nearer by more than ghost_margin_m + ghost_margin_per_m * its range: mirror
     # ghosts behind glass appear behind the wall the pane is mounted on, or outside a window, where no beam looks,
@@ -405,24 +426,43 @@ def _nearest_usable(poses: ScanPoses, t: float) -> int:
     return int(good[j]) if abs(poses.stamps[good[j]] - t) <= period else -1
 
 
-def near_support(points: np.ndarray, support: np.ndarray, cell: float) -> np.ndarray:
-    """`points` in the 3x3x3 block of cells (edge `cell`) around a cell holding a point of `support`."""
-    from lidarbench.pipeline.mapping.voxel_hash import near_cells
-
-    if cell <= 0:
-        return points
-    if not len(points) or not len(support):
-        return points[:0]
-    return points[near_cells(points, support, cell)]
+def sparse_minimum(from_path: np.ndarray, config: DenseConfig) -> np.ndarray:
+    """Per voxel (its distance from the path, m) the fewest voxels its sparse cell must hold (DenseConfig)."""
+    lo, hi = config.sparse_taper_from_m, config.sparse_taper_to_m
+    share = np.clip((from_path - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
+    far = min(config.sparse_far_min_voxels, config.sparse_min_voxels)
+    return config.sparse_min_voxels + share * (far - config.sparse_min_voxels)
 
 
-def drop_sparse(points: np.ndarray, cell: float, min_points: int) -> np.ndarray:
-    """`points` without those in cells of edge `cell` holding fewer than `min_points` of them."""
-    from lidarbench.pipeline.mapping.voxel_hash import cell_point_counts
+def keep_cells(means: np.ndarray, path: np.ndarray, support: np.ndarray | None, config: DenseConfig) -> np.ndarray:
+    """(M,) bool: the voxel means (map frame) the sparse-cell and support tests of `config` keep, for the path
+    (the localised scans' positions, (K, 3)) and the prior map `support` (None: no support test)."""
+    from lidarbench.pipeline.mapping.voxel_hash import cell_point_counts, near_cells, sight_blocked
+    from scipy.spatial import cKDTree
 
-    if min_points <= 1 or not len(points):
-        return points
-    return points[cell_point_counts(points, cell) >= min_points]
+    if not len(means) or not len(path):
+        return np.zeros(len(means), dtype=bool)
+    tree = cKDTree(path)
+    dense = config.sparse_min_voxels
+    counts = cell_point_counts(means, config.sparse_cell_m) if dense > 1 else np.full(len(means), max(dense, 1))
+    ok = counts >= dense
+    taper = np.flatnonzero(~ok & (counts >= config.sparse_far_min_voxels))  # only these need their range
+    if len(taper):
+        ok[taper] = counts[taper] >= sparse_minimum(tree.query(means[taper], k=1, workers=-1)[0], config)
+    kept = np.flatnonzero(ok)
+    points = means[kept]
+    trusted = counts[kept] >= dense
+    if support is not None and config.support_cell_m > 0:
+        trusted &= near_cells(points, support, config.support_cell_m) if len(support) else False
+    doubt = np.flatnonzero(~trusted)
+    if config.support_sight_cell_m > 0 and len(doubt):
+        origins = path[tree.query(points[doubt], k=1, workers=-1)[1]]
+        blocked = sight_blocked(points[doubt], origins, points, config.support_sight_cell_m,
+                                config.support_sight_slack, config.support_sight_margin_m)  # fmt: skip
+        trusted[doubt[~blocked]] = True
+    keep = np.zeros(len(means), dtype=bool)
+    keep[kept[trusted]] = True
+    return keep
 
 
 def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray], spin: str, gyro: Any,
@@ -451,9 +491,7 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
             mount = invert(extrinsics[spin]) @ e_solid
         acc = accumulate(bag, spin, solid, poses, mount, gyro, config, progress, support)
     means, views = acc.means, acc.views
-    means = drop_sparse(means, config.sparse_cell_m, config.sparse_min_voxels)
-    if support is not None:
-        means = near_support(means, support, config.support_cell_m)
+    means = means[keep_cells(means, poses.poses[poses.usable, :3, 3], support, config)]
     clock.stop("dense accumulate")
     progress.update("dense map", 1.0, f"carving {len(means)} voxels with {len(views)} scans")
     clock.start()

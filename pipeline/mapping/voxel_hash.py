@@ -8,7 +8,7 @@ per cell): pandas' factorisation of millions of packed keys took 1-4 s each (hal
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 _BITS = 21  # per axis of a packed voxel key: +-2^20 voxels, 10 km at 1 cm
 _HALF = 1 << (_BITS - 1)
@@ -216,3 +216,51 @@ def views_per_point(chunks: list[np.ndarray], cell: float) -> tuple[np.ndarray, 
     points = np.ascontiguousarray(np.concatenate(chunks), dtype=np.float64).reshape(-1, 3)
     bounds = np.cumsum([0] + [len(c) for c in chunks]).astype(np.int64)
     return points, _views_per_point(points, bounds, float(cell), _table_bits(len(points)))
+
+
+@njit(cache=True)
+def _key_table(cells: np.ndarray, bits: int) -> np.ndarray:
+    """Packed cell keys in a table of 2^bits slots."""
+    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    shift = np.uint64(64 - bits)
+    for key in cells:
+        keys[_find(keys, key, shift)] = key
+    return keys
+
+
+@njit(cache=True, parallel=True)
+def _sight_blocked(targets: np.ndarray, origins: np.ndarray, keys: np.ndarray, bits: int, cell: float,
+                   slack: float, margin: float) -> np.ndarray:  # fmt: skip
+    """Per target whether a half-cell march from its origin meets an occupied cell (`keys`) before the last
+    `slack` share of the way and `margin` m."""
+    shift = np.uint64(64 - bits)
+    step = 0.5 * cell
+    blocked = np.zeros(targets.shape[0], dtype=np.bool_)
+    for i in prange(targets.shape[0]):  # each line on its own: the same answer whatever the threads
+        d0, d1, d2 = targets[i, 0] - origins[i, 0], targets[i, 1] - origins[i, 1], targets[i, 2] - origins[i, 2]
+        length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        stop = length * (1.0 - slack) - margin
+        k = 1
+        while k * step < stop:
+            t = k * step / length
+            key = _cell_key(origins[i, 0] + t * d0, origins[i, 1] + t * d1, origins[i, 2] + t * d2, cell)
+            if keys[_find(keys, key, shift)] == key:
+                blocked[i] = True
+                break
+            k += 1
+    return blocked
+
+
+def sight_blocked(targets: np.ndarray, origins: np.ndarray, occluders: np.ndarray, cell: float, slack: float,
+                  margin: float) -> np.ndarray:  # fmt: skip
+    """(N,) bool: the straight line from origins[i] to targets[i] passes through a cell (edge `cell`) holding one
+    of `occluders` before it comes within `slack` * its length + `margin` of the target (where the target's own
+    surface, seen at a slant, shares the line's cells)."""
+    pts = np.ascontiguousarray(targets, dtype=np.float64).reshape(-1, 3)
+    occ = np.ascontiguousarray(occluders, dtype=np.float64).reshape(-1, 3)
+    # a table of the distinct cells only: the march's look-ups are random, and a smaller table stays in cache
+    cells = _unique_cell_keys(occ, float(cell), _table_bits(len(occ)))
+    bits = _table_bits(len(cells))
+    keys = _key_table(cells, bits)
+    return _sight_blocked(pts, np.ascontiguousarray(origins, dtype=np.float64).reshape(-1, 3), keys, bits,
+                          float(cell), float(slack), float(margin))  # fmt: skip

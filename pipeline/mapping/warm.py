@@ -11,7 +11,7 @@ from lidarbench.pipeline.bags.layouts import NORMALISED_DTYPE
 from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
 from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig
 from lidarbench.pipeline.mapping.denoise import denoise
-from lidarbench.pipeline.mapping.densify import drop_sparse, near_support
+from lidarbench.pipeline.mapping.densify import DenseConfig, keep_cells
 from lidarbench.pipeline.mapping.fill import consensus
 from lidarbench.pipeline.mapping.kernels import PointGrid, transform
 from lidarbench.pipeline.mapping.odometry import frame_xyz
@@ -50,8 +50,7 @@ def warm() -> float:
     table.add((cloud["x"], cloud["y"], cloud["z"]), valid, np.zeros(len(cloud), np.int64), np.eye(3)[None],
               np.zeros((1, 3)))  # fmt: skip
     table.means()
-    drop_sparse(moved, 0.2, 6)
-    near_support(moved, moved[::10], 0.25)
+    keep_cells(moved, moved[::500], moved[::10], DenseConfig(support_cell_m=0.25))
     consensus([moved, moved], 0.1, 2)
     return time.perf_counter() - start
 
