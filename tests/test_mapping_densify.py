@@ -69,7 +69,7 @@ def test_keep_cells_lets_far_surfaces_in_plain_view_through_and_keeps_ghosts_beh
     prior-map point is near; a ghost 5 m behind a pane 20 m on goes (the pane is in the dense map, the prior map
     has nothing there)."""
     rng = np.random.default_rng(4)
-    far = _grid_wall(38.0, 2.0, 0.1)  # 4 voxels per 0.2 m cell: under 6, over the taper's 3.3 at 38 m
+    far = _grid_wall(38.0, 2.0, 0.1)  # 4 voxels per 0.2 m cell: under 6, over the taper's 2 beyond 30 m
     pane = _grid_wall(20.0, 6.0)
     ghost = np.array([25.0, 0.0, 0.0]) + rng.uniform(0, 0.4, (40, 3))
     near = _grid_wall(3.0, 1.0) + [0, -5, 0]

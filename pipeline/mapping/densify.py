@@ -77,12 +77,14 @@ class DenseConfig:
     # ... tapering linearly to sparse_far_min_voxels between sparse_taper_from_m and sparse_taper_to_m from the
     # path (a surface's returns per cell fall with the square of its range), and a voxel kept only thanks to the
     # taper must pass the line-of-sight test below even near the prior map (the road's far facade ghosts sit
-    # within its cells). Dev twins (15 s realistic), completeness / map mean, 6 everywhere -> this, both with the
-    # line-of-sight test: road/306 0.907 / 3.3 mm -> 0.913 / 3.6, road/307 0.896 / 4.0 -> 0.904 / 4.2; without
-    # that test on the taper's voxels road/307 was 5.7 mm; 2 from 15 m: road/307 0.908 / 4.8 mm
-    sparse_far_min_voxels: int = 3
-    sparse_taper_from_m: float = 20.0
-    sparse_taper_to_m: float = 40.0
+    # within its cells). Dev twins (15 s realistic), completeness / map mean, 6 everywhere -> 3 from 20 to 40 m ->
+    # this, all with the line-of-sight test: road/306 0.907 / 3.3 mm -> 0.913 / 3.6 -> 0.919 / 3.8, road/307
+    # 0.896 / 4.0 -> 0.904 / 4.2 -> 0.913 / 5.0, forest/306 0.910 -> 0.912, corridor/305 0.915 -> 0.916,
+    # corridor/306 0.904 -> 0.906, hall/306 0.971 -> 0.972 (map means within 0.1 mm); without that test on the
+    # taper's voxels road/307 was 5.7 mm at 3 from 20 m; 1 from 20 m: road/307 7.0 mm
+    sparse_far_min_voxels: int = 2
+    sparse_taper_from_m: float = 10.0
+    sparse_taper_to_m: float = 30.0
     # kept only within the 3x3x3 block of support_cell_m cells around a prior-map point (0: no such test): the
     # prior map's consensus and outlier tests have kept out what is not static structure, which the dense map's
     # carving misses where no later scan saw through it (mirror ghosts behind the road's glass facades, returns
