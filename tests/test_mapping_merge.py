@@ -1,5 +1,7 @@
 """GICP merge of submaps against the growing map, from perturbed rough poses."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from lidarbench.pipeline.errors import MappingError
@@ -66,3 +68,20 @@ def test_a_submap_that_does_not_overlap_scores_low(scene):
 def test_no_submaps_is_an_error():
     with pytest.raises(MappingError, match="no submaps"):
         merge_submaps([], MergeConfig())
+
+
+def test_a_submap_moved_beyond_the_odometry_drift_is_left_out(scene):
+    """GICP may correct a rough pose by what odometry can have drifted over the path between the submaps
+    (MergeConfig.max_correction_m + max_correction_per_m * metres travelled): the same 0.8 m error is corrected
+    after 60 m of path and refused after 1 m, where it can only be GICP sliding along a repetitive structure."""
+    truth = pose(0.8, 0.3, 25)
+    first = still_submap(scene, pose(0, 0, 0), pose(0, 0, 0), 0)
+    second = still_submap(scene, truth, pose(-0.8, 0.0, 0.0) @ truth, 1)
+    far = merge_submaps([first, replace(second, travelled_m=60.0)], MergeConfig())
+    delta = invert(truth) @ far.placements[1].pose
+    assert far.placements[1].merged and np.linalg.norm(delta[:3, 3]) < 0.005
+    assert far.placements[1].reach_m == pytest.approx(0.5 + 0.02 * 60.0)
+    assert far.placements[1].moved_m == pytest.approx(0.8, abs=0.05)
+    near = merge_submaps([first, replace(second, travelled_m=1.0)], MergeConfig())
+    assert not near.placements[1].merged and near.placements[1].moved_m > near.placements[1].reach_m
+    assert len(near.points) == len(first.points)

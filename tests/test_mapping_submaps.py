@@ -50,6 +50,9 @@ def test_submaps_hold_the_still_frames_in_base_link():
         d = distances(scene, s.points, truth)
         assert np.median(d) < 0.02  # raw returns: the 2 cm range noise
         assert d.max() < 0.15
+    # the path between them, for how far the merge may move the second (straight: the first move's length)
+    assert submaps[0].travelled_m == pytest.approx(0.0, abs=1e-9)
+    assert submaps[1].travelled_m == pytest.approx(float(np.linalg.norm(TWO_MOVES[0][2])), rel=1e-3)
 
 
 def test_periods_without_frames_give_no_submap():

@@ -136,6 +136,8 @@ def build_map(
             p.iterations,
             p.converged,
             not p.merged,
+            p.moved_m,
+            p.reach_m,
         )
         for i, (s, p) in enumerate(zip(submaps, merged.placements, strict=True))
     ]

@@ -22,7 +22,9 @@ class Placement:
     inlier_rmse: float  # m, over those points
     iterations: int
     converged: bool
-    merged: bool = True  # False: too little overlap (fitness < min_fitness), left out of the map
+    merged: bool = True  # False: too little overlap (fitness < min_fitness) or moved beyond reach: left out
+    moved_m: float = 0.0  # how far GICP moved the submap's centroid from where `init` put it
+    reach_m: float = float("inf")  # the farthest it was allowed to (MergeConfig.max_correction_m)
 
 
 @dataclass
@@ -31,17 +33,41 @@ class MergedMap:
     placements: list[Placement]
 
 
-def place(target: np.ndarray, submap: Submap, init: np.ndarray, config: MergeConfig) -> Placement:
-    """GICP of one submap against `target` from `init`, scored against the same target."""
+def reach(submap: Submap, anchors: list[Submap], config: MergeConfig) -> float:
+    """How far (m) GICP may move `submap` from its initial pose: odometry drift grows with the path travelled
+    since the nearest submap already in the map (`anchors`)."""
+    if not anchors:
+        return config.max_correction_m
+    travelled = min(abs(submap.travelled_m - a.travelled_m) for a in anchors)
+    return config.max_correction_m + config.max_correction_per_m * travelled
+
+
+def place(target: np.ndarray, submap: Submap, init: np.ndarray, config: MergeConfig,
+          reach_m: float = float("inf")) -> Placement:  # fmt: skip
+    """GICP of one submap against `target` from `init`, scored against the same target; left out when it
+    matches too little or GICP moved it farther than `reach_m`."""
     source = _sample(submap.points, config.fine_resolution)
-    pose, iterations, converged = gicp(target, source, init, config)
+    pose, iterations, converged = gicp(target, source, init, config, reach_m)
+    moved = _moved(source, init, pose)
     score, rmse = fitness(cKDTree(target), _transform(source, pose), config.fitness_distance)
     correction = pose @ np.linalg.inv(submap.rough_pose)
-    return Placement(pose, correction, score, rmse, iterations, converged, score >= config.min_fitness)
+    merged = score >= config.min_fitness and moved <= reach_m
+    return Placement(pose, correction, score, rmse, iterations, converged, merged, moved, reach_m)
 
 
-def gicp(target: np.ndarray, source: np.ndarray, init: np.ndarray, config: MergeConfig) -> tuple[np.ndarray, int, bool]:
-    """T_target_source, coarse then fine; returns (T, iterations, converged of the fine stage)."""
+def _moved(source: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance (m) between the centroid of `source` placed at pose `a` and at pose `b`."""
+    if not len(source):
+        return 0.0
+    centroid = np.append(source.mean(axis=0), 1.0)
+    return float(np.linalg.norm((b @ centroid - a @ centroid)[:3]))
+
+
+def gicp(target: np.ndarray, source: np.ndarray, init: np.ndarray, config: MergeConfig,
+         reach_m: float = float("inf")) -> tuple[np.ndarray, int, bool]:  # fmt: skip
+    """T_target_source, coarse then fine; returns (T, iterations, converged of the fine stage). A coarse stage
+    that moved the source beyond `reach_m` returns at once: it slid along a repetitive structure (a hall's
+    columns: 3 m in 49 iterations, still going), and the fine stage would only slide on."""
     import small_gicp
 
     transform = init
@@ -51,11 +77,16 @@ def gicp(target: np.ndarray, source: np.ndarray, init: np.ndarray, config: Merge
         (config.fine_resolution, config.fine_max_distance),
     ]
     for resolution, max_distance in stages:
-        near = _near_target(source, target, transform, max_distance + config.coarse_max_distance)
+        margin = max_distance + config.coarse_max_distance
+        near = _near_target(source, target, transform, margin)
         if len(near) < 10:  # nothing to register: the submap stays where it is, unconverged
             return transform, iterations, False
+        # and the target near the source, with room for the stage's move and each point's covariance neighbours:
+        # small_gicp builds the k-d tree and covariances of all it is given, on one thread (the retry against the
+        # whole map plus the OS0 fill took ~5 s on a hall)
+        local = _near_target(target, _transform(near, transform), np.eye(4), margin + config.coarse_max_distance)
         result = small_gicp.align(
-            target,
+            local,
             near,
             init_T_target_source=transform,
             registration_type=config.registration_type,
@@ -68,6 +99,8 @@ def gicp(target: np.ndarray, source: np.ndarray, init: np.ndarray, config: Merge
         transform = np.asarray(result.T_target_source)
         iterations += int(result.iterations)
         converged = bool(result.converged)
+        if _moved(source, init, transform) > reach_m:
+            return transform, iterations, False
     return transform, iterations, converged
 
 
@@ -122,7 +155,8 @@ def merge_submaps(submaps: list[Submap], config: MergeConfig, progress: Progress
         if i == 0:
             placement = Placement(submap.rough_pose, np.eye(4), 1.0, 0.0, 0, True)
         else:
-            placement = place(np.concatenate(sparse), submap, submap.rough_pose, config)
+            anchors = [s for s, p in zip(submaps, placements, strict=False) if p.merged]
+            placement = place(np.concatenate(sparse), submap, submap.rough_pose, config, reach(submap, anchors, config))
         placements.append(placement)
         if placement.merged:
             world = _transform(submap.points, placement.pose)
@@ -148,7 +182,8 @@ def retry_submaps(submaps: list[Submap], merged: MergedMap, extra: np.ndarray, c
             continue
         nearest = min(good, key=lambda j: abs(mids[j] - mids[i]))
         init = merged.placements[nearest].correction @ submaps[i].rough_pose
-        placements[i] = place(target, submaps[i], init, config)
+        anchors = [submaps[j] for j in good]
+        placements[i] = place(target, submaps[i], init, config, reach(submaps[i], anchors, config))
         if placements[i].merged:
             parts.append(_transform(submaps[i].points, placements[i].pose))
     return MergedMap(np.concatenate(parts), placements)

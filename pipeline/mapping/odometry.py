@@ -59,6 +59,13 @@ class Odometry:
         a = np.where(b == a, np.maximum(b - 1, 0), a)
         return np.linalg.norm(positions[b] - positions[a], axis=1) / np.maximum(self.stamps[b] - self.stamps[a], 1e-9)
 
+    def travelled(self, t: float) -> float:
+        """Path length (m) from the first frame to time t, along the frame positions (clamped at the ends)."""
+        if len(self.stamps) < 2:
+            return 0.0
+        steps = np.linalg.norm(np.diff(self.poses[:, :3, 3], axis=0), axis=1)
+        return float(np.interp(t, self.stamps, np.concatenate([[0.0], np.cumsum(steps)])))
+
     def interpolate(self, t: float) -> np.ndarray:
         """The pose at time t (linear in translation, slerp in rotation; clamped at the ends)."""
         i = int(np.clip(np.searchsorted(self.stamps, t), 1, len(self.stamps) - 1)) if len(self.stamps) > 1 else 0

@@ -29,6 +29,8 @@ class SubmapRecord:
     iterations: int
     converged: bool
     poor: bool
+    moved_m: float = 0.0  # how far GICP moved the submap (merge.Placement)
+    reach_m: float = float("inf")  # ... and how far it was allowed to
 
     @property
     def stamp(self) -> float:
@@ -85,6 +87,8 @@ def summary(result: MapResult) -> dict[str, object]:
                 "inlier_rmse": s.inlier_rmse,
                 "converged": s.converged,
                 "poor": s.poor,
+                "moved_m": s.moved_m,
+                "reach_m": s.reach_m if np.isfinite(s.reach_m) else None,
             }
             for s in result.submaps
         ],

@@ -20,6 +20,7 @@ class Submap:
     points: np.ndarray  # (N, 3) float64 in base_link
     frames: int
     raw_points: int
+    travelled_m: float = 0.0  # odometry path length from the run's first frame to the period's middle
 
 
 def rough_pose(odometry: Odometry, period: StillPeriod) -> np.ndarray:
@@ -66,8 +67,8 @@ def integrate_submaps(
             continue
         xyz = np.concatenate(parts)
         base = xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3]
-        submaps.append(
-            Submap(period, rough_pose(odometry, period), voxel_mean(base, config.voxel), len(parts), len(xyz))
-        )
+        mid = 0.5 * (period.start + period.stop)
+        submaps.append(Submap(period, rough_pose(odometry, period), voxel_mean(base, config.voxel), len(parts),
+                              len(xyz), odometry.travelled(mid)))  # fmt: skip
     progress.update("submaps", 1.0, f"{len(submaps)} submaps")
     return submaps
