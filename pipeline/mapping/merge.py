@@ -47,6 +47,8 @@ def place(target: np.ndarray, submap: Submap, init: np.ndarray, config: MergeCon
     """GICP of one submap against `target` from `init`, scored against the same target; left out when it
     matches too little or GICP moved it farther than `reach_m`."""
     source = _sample(submap.points, config.fine_resolution)
+    if np.isfinite(reach_m):  # what it may match, moved at most reach_m, for GICP and the fitness tree alike
+        target = _near_target(target, _transform(source, init), np.eye(4), reach_m + 2 * config.coarse_max_distance)
     pose, iterations, converged = gicp(target, source, init, config, reach_m)
     moved = _moved(source, init, pose)
     score, rmse = fitness(cKDTree(target), _transform(source, pose), config.fitness_distance)
