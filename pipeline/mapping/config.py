@@ -112,6 +112,33 @@ class MergeConfig:
 
 
 @dataclass
+class SeeThroughConfig:
+    """Voxels seen through a planar surface are dropped from the dense map (mapping/seethrough.py)."""
+
+    enabled: bool = True
+    # m, cells a plane is fitted in: a facade's pane holds a return every 0.1-0.3 m (most beams pass it, some are
+    # dropped), so a line of sight through it meets few occupied cells, while a 1 m patch of it is a clear plane
+    plane_cell_m: float = 1.0
+    plane_min_points: int = 30
+    plane_max_flatness: float = 0.01  # least over summed variance: 2 cm noise across a 1 m cell is 0.003
+    # m added to a patch's half-width (its points' spread): a sparse sample's spread falls short of the cell's
+    # edge, and a line crossing there would pass between two patches of one pane
+    plane_edge_m: float = 0.05
+    # m, how far beyond the plane a voxel must be: a pane sits a few centimetres in front of its wall, a mirror
+    # ghost metres behind it
+    min_behind_m: float = 0.5
+    end_margin_m: float = 0.5  # the last metres of the line, where the voxel's own surface is
+    # m from the observer; farther voxels are kept: what is seen through glass is as often the real wall behind
+    # a glass building as a mirror ghost, and the ghosts the road's facades make are nearer (road/372, 25 s,
+    # voxels seen through a patch at 20-40 m: 28.2 k of the 34.2 k ghosts 0.2 m or more off the true surface,
+    # and 46.3 k of 1.28 M real voxels; at 40-60 m: 18 ghosts and 73.7 k of 134 k real voxels). A voxel whose
+    # surface crosses the patch at right angles (the floor seen through a shop window) is dropped too:
+    # exempting those kept the ghosts of walls at right angles to the facade (road/373: 20.3 k of 45.3 k ghosts
+    # removed with the exemption, 30.7 k without, and 9.6 k more of 4.4 M real voxels dropped)
+    max_range_m: float = 40.0
+
+
+@dataclass
 class CarveConfig:
     """Free-space carving of the filled map (mapping/carve.py): cells seen through by keyframes are removed."""
 

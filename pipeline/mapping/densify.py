@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
 from lidarbench.pipeline.mapping.clock import ClockConfig, ClockOffset, estimate_offset, fixed_offset
-from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig
+from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig, SeeThroughConfig
 from lidarbench.pipeline.mapping.denoise import denoise
+from lidarbench.pipeline.mapping.seethrough import seen_through
 from lidarbench.pipeline.mapping.timing import StageClock
 from lidarbench.pipeline.progress import Progress, silent
 from scipy.spatial.transform import Rotation
@@ -69,6 +70,9 @@ class DenseConfig:
     # completeness 0.64 with the bin alone, 0.84 without carving; no support cells: 0.912 overall at 4.6 mm with
     # reach 1, 5.6 mm with reach 2)
     carve: CarveConfig = field(default_factory=lambda: CarveConfig(reach_bins=1))
+    # voxels whose latest observer saw them through a planar patch of the map (mirror ghosts behind the road's
+    # glass facades: 0.5 % of road/372's 25 s map, 1-7 m behind the true surface, 80-90 % of its 24.5 mm mean)
+    see_through: SeeThroughConfig = field(default_factory=SeeThroughConfig)
     # voxels in a sparse_cell_m cell with fewer than sparse_min_voxels voxels are dropped: mirror ghosts behind
     # glass and strays (hall/303: 0.09 % of the points, 2-20 m off the surface, made 9 of a 11.7 mm map mean); a
     # statistical k-NN outlier test of the ~6 M points did the same at 30 s and also dropped the far sparse surface
@@ -241,10 +245,12 @@ def _bin_transforms(offsets: np.ndarray, stamp: float, poses: ScanPoses, i: int,
 
 @dataclass(frozen=True)
 class Accumulated:
-    """Voxel means (M, 3) and their counts, the carving's range images and the solid-state clock offset used."""
+    """Voxel means (M, 3), their counts and where the latest frame that added to each was taken (M, 3), the
+    carving's range images and the solid-state clock offset used."""
 
     means: np.ndarray
     counts: np.ndarray
+    observers: np.ndarray
     views: list[RangeImage]
     clock: ClockOffset | None
 
@@ -284,6 +290,7 @@ def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndar
     table = VoxelHash(config.voxel)
     last: RangeImage | None = None  # the latest spinning-lidar scan, the solid-state frames' ghost test
     held: list[_Held] = []
+    origins: list[np.ndarray] = []  # per frame added, the sensor's position in the map mid-frame
     total = sum(bag.count(s) for s in sensors)
     for done, frame in enumerate(bag.frames(sensors)):
         progress.update("dense map", done / max(total, 1), f"{frame.sensor} frame {done + 1}/{total}")
@@ -306,7 +313,8 @@ def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndar
             if carve:
                 views.append(last)  # type: ignore[arg-type]
             if add:
-                table.add(xyz, valid, bins, rot, trans)
+                table.add(xyz, valid, bins, rot, trans, observer=len(origins))
+                origins.append(trans[len(trans) // 2])
             continue
         xyz, valid, bins, offsets = _frame_points(frame, config)
         if not valid.any():
@@ -325,10 +333,11 @@ def accumulate(bag: Any, spin: str, solid: str, poses: ScanPoses, mount: np.ndar
         progress.log(f"dense map: {solid} clock offset {1e3 * clock.offset_s:+.2f} ms"
                      + (f" ({clock.note})" if clock.note else ""))  # fmt: skip
         for h in held:
-            _add_held(table, h, clock.offset_s, poses, velocities, gyro, mount)
+            _add_held(table, h, clock.offset_s, poses, velocities, gyro, mount, origins)
     means, counts = table.means()
     progress.update("dense map", 1.0, f"{len(means)} voxels")
-    return Accumulated(means, counts, views, clock)
+    observers = np.asarray(origins, dtype=np.float64).reshape(-1, 3)[table.observers()]
+    return Accumulated(means, counts, observers, views, clock)
 
 
 def _place_held(h: _Held, offset_s: float, poses: ScanPoses, velocities: np.ndarray, gyro: Any,
@@ -343,10 +352,12 @@ def _place_held(h: _Held, offset_s: float, poses: ScanPoses, velocities: np.ndar
 
 
 def _add_held(table: Any, h: _Held, offset_s: float, poses: ScanPoses, velocities: np.ndarray, gyro: Any,
-              mount: np.ndarray) -> None:  # fmt: skip
+              mount: np.ndarray, origins: list[np.ndarray]) -> None:  # fmt: skip
     placed = _place_held(h, offset_s, poses, velocities, gyro, mount)
     if placed is not None:
-        table.add(h.xyz, np.ones(len(h.bins), dtype=bool), h.bins, *placed)
+        rot, trans = placed
+        table.add(h.xyz, np.ones(len(h.bins), dtype=bool), h.bins, rot, trans, observer=len(origins))
+        origins.append(trans[len(trans) // 2])
 
 
 def _solid_clock(held: list[_Held], poses: ScanPoses, velocities: np.ndarray, gyro: Any, mount: np.ndarray,
@@ -473,7 +484,7 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
     """The dense final map (map frame) of a bag from its localised spinning-lidar scans (`extrinsics`: sensor
     name -> base_link, `gyro`: pipeline.ndt.gyro.GyroRotations in the spinning lidar's frame, or None), near
     `support` (the prior map, config.support_cell_m); `clock` gets the seconds of its parts ("dense
-    accumulate", "dense carve", "dense denoise")."""
+    accumulate", "dense see-through", "dense carve", "dense denoise")."""
     from lidarbench.pipeline.bags.reader import open_bag
     from lidarbench.pipeline.geometry import invert
     from lidarbench.pipeline.mapping.sources import bag_extrinsics
@@ -492,9 +503,13 @@ def dense_map(bag_path: Path, poses: ScanPoses, extrinsics: dict[str, np.ndarray
                 e_solid = bag_extrinsics(bag.path, bag.manifest, None).matrix(bag.manifest, solid)
             mount = invert(extrinsics[spin]) @ e_solid
         acc = accumulate(bag, spin, solid, poses, mount, gyro, config, progress, support)
-    means, views = acc.means, acc.views
-    means = means[keep_cells(means, poses.poses[poses.usable, :3, 3], support, config)]
+    keep = keep_cells(acc.means, poses.poses[poses.usable, :3, 3], support, config)
+    means, observers, views = acc.means[keep], acc.observers[keep], acc.views
     clock.stop("dense accumulate")
+    progress.update("dense map", 1.0, f"testing {len(means)} voxels for returns seen through glass")
+    clock.start()
+    means = means[~seen_through(means, observers, config.see_through)]
+    clock.stop("dense see-through")
     progress.update("dense map", 1.0, f"carving {len(means)} voxels with {len(views)} scans")
     clock.start()
     carved = carve_free_space(means, views, config.carve)

@@ -7,6 +7,8 @@ per cell): pandas' factorisation of millions of packed keys took 1-4 s each (hal
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit, prange
 
@@ -22,11 +24,11 @@ def _slot(key: np.int64, shift: np.uint64) -> np.int64:
 
 
 @njit(cache=True)
-def _insert(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, used: int, shift: np.uint64,
+def _insert(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, last: np.ndarray, used: int, shift: np.uint64,
             x: np.ndarray, y: np.ndarray, z: np.ndarray, valid: np.ndarray, inverse: np.ndarray, rot: np.ndarray,
-            trans: np.ndarray, voxel: float) -> int:  # fmt: skip
-    """Each valid point i carried by (rot[inverse[i]], trans[inverse[i]]) into the table; the number of used
-    slots after."""
+            trans: np.ndarray, voxel: float, observer: int) -> int:  # fmt: skip
+    """Each valid point i carried by (rot[inverse[i]], trans[inverse[i]]) into the table, `observer` its
+    voxel's latest; the number of used slots after."""
     for i in range(x.shape[0]):
         if not valid[i]:
             continue
@@ -41,6 +43,7 @@ def _insert(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, used: int, s
             keys[h] = key
             used += 1
         counts[h] += 1
+        last[h] = observer
         sums[h, 0] += p0
         sums[h, 1] += p1
         sums[h, 2] += p2
@@ -48,8 +51,8 @@ def _insert(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, used: int, s
 
 
 @njit(cache=True)
-def _rehash(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, new_keys: np.ndarray, new_counts: np.ndarray,
-            new_sums: np.ndarray, shift: np.uint64) -> None:  # fmt: skip
+def _rehash(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, last: np.ndarray, new_keys: np.ndarray,
+            new_counts: np.ndarray, new_sums: np.ndarray, new_last: np.ndarray, shift: np.uint64) -> None:  # fmt: skip
     mask = len(new_keys) - 1
     for i in range(len(keys)):
         key = keys[i]
@@ -61,10 +64,12 @@ def _rehash(keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, new_keys: np
         new_keys[h] = key
         new_counts[h] = counts[i]
         new_sums[h] = sums[i]
+        new_last[h] = last[i]
 
 
 class VoxelHash:
-    """Per voxel of edge `voxel`: the number of points and their sum (the table doubles at half load)."""
+    """Per voxel of edge `voxel`: the number of points, their sum and the latest observer (a caller's index, e.g.
+    of the frame) that added one (the table doubles at half load)."""
 
     def __init__(self, voxel: float, capacity_bits: int = 22) -> None:
         self.voxel = float(voxel)
@@ -72,6 +77,7 @@ class VoxelHash:
         self._keys = np.full(1 << capacity_bits, _EMPTY, dtype=np.int64)
         self._counts = np.zeros(1 << capacity_bits, dtype=np.int32)
         self._sums = np.zeros((1 << capacity_bits, 3))
+        self._last = np.full(1 << capacity_bits, -1, dtype=np.int32)
         self.used = 0
 
     def _grow_for(self, n: int) -> None:
@@ -79,20 +85,22 @@ class VoxelHash:
             self._bits += 1
             size = 1 << self._bits
             keys = np.full(size, _EMPTY, dtype=np.int64)
-            counts, sums = np.zeros(size, dtype=np.int32), np.zeros((size, 3))
-            _rehash(self._keys, self._counts, self._sums, keys, counts, sums, np.uint64(64 - self._bits))
-            self._keys, self._counts, self._sums = keys, counts, sums
+            counts, sums, last = np.zeros(size, dtype=np.int32), np.zeros((size, 3)), np.full(size, -1, np.int32)
+            _rehash(self._keys, self._counts, self._sums, self._last, keys, counts, sums, last,
+                    np.uint64(64 - self._bits))  # fmt: skip
+            self._keys, self._counts, self._sums, self._last = keys, counts, sums, last
 
     def add(self, xyz: tuple[np.ndarray, np.ndarray, np.ndarray], valid: np.ndarray, inverse: np.ndarray,
-            rot: np.ndarray, trans: np.ndarray) -> None:  # fmt: skip
+            rot: np.ndarray, trans: np.ndarray, observer: int = -1) -> None:  # fmt: skip
         """Points (x, y, z arrays of N, sensor frame, e.g. a cloud's fields) where `valid`, each carried into the
-        map by the rotation (K, 3, 3) and translation (K, 3) of its group `inverse` (N,) (e.g. its time bin)."""
+        map by the rotation (K, 3, 3) and translation (K, 3) of its group `inverse` (N,) (e.g. its time bin), seen
+        by `observer`."""
         self._grow_for(int(np.count_nonzero(valid)))
         x, y, z = (np.ascontiguousarray(c) for c in xyz)
-        self.used = _insert(self._keys, self._counts, self._sums, self.used, np.uint64(64 - self._bits),
+        self.used = _insert(self._keys, self._counts, self._sums, self._last, self.used, np.uint64(64 - self._bits),
                             x, y, z, np.ascontiguousarray(valid),
                             np.ascontiguousarray(inverse, dtype=np.int64), np.ascontiguousarray(rot, dtype=np.float64),
-                            np.ascontiguousarray(trans, dtype=np.float64), self.voxel)  # fmt: skip
+                            np.ascontiguousarray(trans, dtype=np.float64), self.voxel, int(observer))  # fmt: skip
 
     def means(self) -> tuple[np.ndarray, np.ndarray]:
         """(M, 3) voxel means and (M,) counts, in table order: the same points added in the same order give the
@@ -100,6 +108,10 @@ class VoxelHash:
         full = np.flatnonzero(self._keys != _EMPTY)
         counts = self._counts[full]
         return self._sums[full] / counts[:, None], counts
+
+    def observers(self) -> np.ndarray:
+        """(M,) int32 the latest observer of each voxel, in the order of `means` (-1: none given)."""
+        return self._last[self._keys != _EMPTY]
 
 
 @njit(cache=True, inline="always")
@@ -264,3 +276,156 @@ def sight_blocked(targets: np.ndarray, origins: np.ndarray, occluders: np.ndarra
     keys = _key_table(cells, bits)
     return _sight_blocked(pts, np.ascontiguousarray(origins, dtype=np.float64).reshape(-1, 3), keys, bits,
                           float(cell), float(slack), float(margin))  # fmt: skip
+
+
+@njit(cache=True)
+def _cell_moments(points: np.ndarray, cell: float, bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per point its cell's index (cells numbered in first-seen order), and per cell the number of points, their
+    sums x, y, z and the sums of their products xx, xy, xz, yy, yz, zz (C, 10)."""
+    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    index = np.full(1 << bits, -1, dtype=np.int64)
+    shift = np.uint64(64 - bits)
+    of = np.empty(points.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(points.shape[0]):
+        key = _cell_key(points[i, 0], points[i, 1], points[i, 2], cell)
+        h = _find(keys, key, shift)
+        if keys[h] != key:
+            keys[h] = key
+            index[h] = n
+            n += 1
+        of[i] = index[h]
+    moments = np.zeros((n, 10))
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        m = moments[of[i]]
+        m[0] += 1.0
+        m[1] += x
+        m[2] += y
+        m[3] += z
+        m[4] += x * x
+        m[5] += x * y
+        m[6] += x * z
+        m[7] += y * y
+        m[8] += y * z
+        m[9] += z * z
+    return of, moments
+
+
+@dataclass(frozen=True)
+class CellPlanes:
+    """The plane through each occupied cell of a point set: per point its cell's index (`of`), per cell the number
+    of points, their centroid (C, 3), the principal axes (C, 3, 3; columns, least variance first: the normal) and
+    the variances along them (C, 3)."""
+
+    of: np.ndarray
+    counts: np.ndarray
+    centres: np.ndarray
+    axes: np.ndarray
+    variances: np.ndarray
+
+    @property
+    def normals(self) -> np.ndarray:
+        return np.ascontiguousarray(self.axes[:, :, 0])
+
+    @property
+    def flatness(self) -> np.ndarray:
+        """The least variance over the sum of the three."""
+        return self.variances[:, 0] / np.maximum(self.variances.sum(axis=1), 1e-12)
+
+    def subset(self, keep: np.ndarray) -> CellPlanes:
+        """Only the cells where `keep` (C,) bool; the points of the others get the index -1."""
+        renumber = np.cumsum(keep) - 1
+        renumber[~keep] = -1
+        return CellPlanes(renumber[self.of], self.counts[keep], self.centres[keep], self.axes[keep],
+                          self.variances[keep])  # fmt: skip
+
+
+def cell_planes(points: np.ndarray, cell: float) -> CellPlanes:
+    """The plane through the points (N, 3) of each occupied cell of edge `cell`."""
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    of, moments = _cell_moments(pts, float(cell), _table_bits(len(pts)))
+    counts, products = moments[:, 0], moments[:, 4:]
+    centre = moments[:, 1:4] / np.maximum(counts, 1.0)[:, None]
+    cov = np.empty((len(counts), 3, 3))
+    for k, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        cov[:, a, b] = cov[:, b, a] = products[:, k] / np.maximum(counts, 1.0) - centre[:, a] * centre[:, b]
+    values, vectors = np.linalg.eigh(cov)
+    return CellPlanes(of, counts, centre, vectors, np.clip(values, 0.0, None))
+
+
+@njit(cache=True)
+def _index_table(centres: np.ndarray, cell: float, bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """The cells (edge `cell`) of `centres` in a table of 2^bits slots, and per slot the index of its centre."""
+    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    index = np.full(1 << bits, -1, dtype=np.int64)
+    shift = np.uint64(64 - bits)
+    for i in range(centres.shape[0]):
+        key = _cell_key(centres[i, 0], centres[i, 1], centres[i, 2], cell)
+        h = _find(keys, key, shift)
+        keys[h] = key
+        index[h] = i
+    return keys, index
+
+
+@njit(cache=True, inline="always")
+def _crosses(ox: float, oy: float, oz: float, cx: float, cy: float, cz: float, q: np.ndarray, axes: np.ndarray,
+             half: np.ndarray, min_behind: float) -> bool:  # fmt: skip
+    """Whether the line o -> c crosses the patch (centre q, axes[:, 0] its normal, half[k] its half-width along
+    axes[:, k]; the ellipse through the corners of that rectangle, as a patch's in-plane axes are arbitrary when
+    its spread is even) with c at least min_behind beyond its plane."""
+    so = (ox - q[0]) * axes[0, 0] + (oy - q[1]) * axes[1, 0] + (oz - q[2]) * axes[2, 0]
+    sc = (cx - q[0]) * axes[0, 0] + (cy - q[1]) * axes[1, 0] + (cz - q[2]) * axes[2, 0]
+    if so * sc >= 0.0 or abs(sc) < min_behind:
+        return False
+    t = so / (so - sc)
+    d0, d1, d2 = ox + t * (cx - ox) - q[0], oy + t * (cy - oy) - q[1], oz + t * (cz - oz) - q[2]
+    u = (d0 * axes[0, 1] + d1 * axes[1, 1] + d2 * axes[2, 1]) / half[1]
+    v = (d0 * axes[0, 2] + d1 * axes[1, 2] + d2 * axes[2, 2]) / half[2]
+    return u * u + v * v <= 2.0
+
+
+@njit(cache=True, parallel=True)
+def _through_planes(targets: np.ndarray, origins: np.ndarray, keys: np.ndarray, index: np.ndarray, bits: int,
+                    centres: np.ndarray, axes: np.ndarray, half: np.ndarray, cell: float, min_behind: float,
+                    end_margin: float, max_range: float) -> np.ndarray:  # fmt: skip
+    """Per target (at most max_range from its origin) whether its line from origins[i] crosses one of the patches
+    (centres, axes, half-extents, one per cell of edge `cell`, met in the cells the line passes), the target
+    min_behind or more beyond it."""
+    shift = np.uint64(64 - bits)
+    step = 0.1 * cell  # fine enough that a line clipping a cell by a tenth of its edge still visits it
+    out = np.zeros(targets.shape[0], dtype=np.bool_)
+    for i in prange(targets.shape[0]):  # each line on its own: the same answer whatever the threads
+        ox, oy, oz = origins[i, 0], origins[i, 1], origins[i, 2]
+        cx, cy, cz = targets[i, 0], targets[i, 1], targets[i, 2]
+        length = np.sqrt((cx - ox) ** 2 + (cy - oy) ** 2 + (cz - oz) ** 2)
+        previous = np.int64(_EMPTY)
+        k = 1
+        while k * step < length - end_margin and length <= max_range and not out[i]:
+            t = k * step / length
+            k += 1
+            key = _cell_key(ox + t * (cx - ox), oy + t * (cy - oy), oz + t * (cz - oz), cell)
+            if key == previous:
+                continue
+            previous = key
+            h = _find(keys, key, shift)
+            if keys[h] == key:
+                p = index[h]
+                out[i] = _crosses(ox, oy, oz, cx, cy, cz, centres[p], axes[p], half[p], min_behind)
+    return out
+
+
+def through_planes(targets: np.ndarray, origins: np.ndarray, patches: CellPlanes, cell: float, min_behind: float,
+                   end_margin: float, max_range: float = np.inf, edge: float = 0.0) -> np.ndarray:  # fmt: skip
+    """(N,) bool: the straight line from origins[i] to targets[i] (at most `max_range` long) crosses one of the
+    planar `patches` (one per cell of edge `cell`; each as wide along its axes as its points spread, sqrt(3)
+    standard deviations: a uniformly filled patch's half-width, plus `edge` m) before the last `end_margin` m of
+    the line, with the target `min_behind` m or more beyond the patch's plane."""
+    pts = np.ascontiguousarray(targets, dtype=np.float64).reshape(-1, 3)
+    centres = np.ascontiguousarray(patches.centres, dtype=np.float64).reshape(-1, 3)
+    bits = _table_bits(len(centres))
+    keys, index = _index_table(centres, float(cell), bits)
+    half = np.ascontiguousarray(np.sqrt(3.0 * patches.variances) + edge)
+    return _through_planes(pts, np.ascontiguousarray(origins, dtype=np.float64).reshape(-1, 3), keys, index, bits,
+                           centres, np.ascontiguousarray(patches.axes, dtype=np.float64), half, float(cell),
+                           float(min_behind), float(end_margin), float(max_range))  # fmt: skip

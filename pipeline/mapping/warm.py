@@ -9,12 +9,13 @@ import time
 import numpy as np
 from lidarbench.pipeline.bags.layouts import NORMALISED_DTYPE
 from lidarbench.pipeline.mapping.carve import RangeImage, carve_free_space
-from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig
+from lidarbench.pipeline.mapping.config import CarveConfig, DenoiseConfig, SeeThroughConfig
 from lidarbench.pipeline.mapping.denoise import denoise
 from lidarbench.pipeline.mapping.densify import DenseConfig, keep_cells
 from lidarbench.pipeline.mapping.fill import consensus
 from lidarbench.pipeline.mapping.kernels import PointGrid, transform
 from lidarbench.pipeline.mapping.odometry import frame_xyz
+from lidarbench.pipeline.mapping.seethrough import seen_through
 from lidarbench.pipeline.mapping.voxel_hash import VoxelHash
 
 
@@ -48,8 +49,9 @@ def warm() -> float:
     table = VoxelHash(0.02, capacity_bits=4)  # small: it grows, so its rehash kernel compiles too
     valid = np.ones(len(cloud), dtype=bool)
     table.add((cloud["x"], cloud["y"], cloud["z"]), valid, np.zeros(len(cloud), np.int64), np.eye(3)[None],
-              np.zeros((1, 3)))  # fmt: skip
+              np.zeros((1, 3)), observer=0)  # fmt: skip
     table.means()
+    seen_through(moved, np.zeros_like(moved), SeeThroughConfig(plane_min_points=3))
     keep_cells(moved, moved[::500], moved[::10], DenseConfig(support_cell_m=0.25))
     consensus([moved, moved], 0.1, 2)
     return time.perf_counter() - start
