@@ -120,7 +120,15 @@ class SeeThroughConfig:
     # dropped), so a line of sight through it meets few occupied cells, while a 1 m patch of it is a clear plane
     plane_cell_m: float = 1.0
     plane_min_points: int = 30
-    plane_max_flatness: float = 0.01  # least over summed variance: 2 cm noise across a 1 m cell is 0.003
+    # the least variance over the summed three: 2 cm noise across a full 1 m cell is 0.003 (the road's glass
+    # 0.0016-0.0036), foliage 0.008-0.009
+    plane_max_flatness: float = 0.005
+    # m, the least half-width (sqrt(3) standard deviations of its points) along both of a patch's axes: a trunk
+    # seen from one side is a thin strip, planar enough, that lines of sight pass beside. Voxels within 2 cm of
+    # the true surface dropped, flatness 0.01 and no least half-width -> these: forest/381 (25 s) 201 k -> 11 k
+    # of 4.6 M, corridor/382 52 k -> 9.6 k of 1.8 M, road/372 58 k -> 41 k of 5.2 M (mirror ghosts removed 29.5
+    # k -> 29.2 k of 37.1 k), road/373 19 k -> 16 k (32.3 k -> 31.5 k of 45.3 k)
+    plane_min_half_m: float = 0.2
     # m added to a patch's half-width (its points' spread): a sparse sample's spread falls short of the cell's
     # edge, and a line crossing there would pass between two patches of one pane
     plane_edge_m: float = 0.05

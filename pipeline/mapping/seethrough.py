@@ -20,5 +20,6 @@ def seen_through(points: np.ndarray, observers: np.ndarray, config: SeeThroughCo
         return np.zeros(len(points), dtype=bool)
     patches = cell_planes(points, config.plane_cell_m)
     planar = (patches.counts >= config.plane_min_points) & (patches.flatness <= config.plane_max_flatness)
+    planar &= np.sqrt(3.0 * patches.variances[:, 1]) >= config.plane_min_half_m  # the lesser in-plane spread
     return through_planes(points, observers, patches.subset(planar), config.plane_cell_m, config.min_behind_m,
                           config.end_margin_m, config.max_range_m, config.plane_edge_m)  # fmt: skip

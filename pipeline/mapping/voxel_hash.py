@@ -149,20 +149,31 @@ def _cell_point_counts(points: np.ndarray, cell: float, bits: int) -> np.ndarray
 
 
 @njit(cache=True)
-def _unique_cell_keys(points: np.ndarray, cell: float, bits: int) -> np.ndarray:
-    """The packed keys of the cells of edge `cell` holding `points`, in first-seen order."""
+def _cell_numbers(points: np.ndarray, cell: float, bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per point the number of its cell of edge `cell` (cells numbered in first-seen order), and the cells'
+    packed keys in that order."""
     keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    number = np.full(1 << bits, -1, dtype=np.int64)
     shift = np.uint64(64 - bits)
-    out = np.empty(points.shape[0], dtype=np.int64)
+    of = np.empty(points.shape[0], dtype=np.int64)
+    order = np.empty(points.shape[0], dtype=np.int64)
     n = 0
     for i in range(points.shape[0]):
         key = _cell_key(points[i, 0], points[i, 1], points[i, 2], cell)
         h = _find(keys, key, shift)
         if keys[h] != key:
             keys[h] = key
-            out[n] = key
+            number[h] = n
+            order[n] = key
             n += 1
-    return out[:n]
+        of[i] = number[h]
+    return of, order[:n]
+
+
+@njit(cache=True)
+def _unique_cell_keys(points: np.ndarray, cell: float, bits: int) -> np.ndarray:
+    """The packed keys of the cells of edge `cell` holding `points`, in first-seen order."""
+    return _cell_numbers(points, cell, bits)[1]
 
 
 @njit(cache=True)
@@ -280,22 +291,10 @@ def sight_blocked(targets: np.ndarray, origins: np.ndarray, occluders: np.ndarra
 
 @njit(cache=True)
 def _cell_moments(points: np.ndarray, cell: float, bits: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per point its cell's index (cells numbered in first-seen order), and per cell the number of points, their
-    sums x, y, z and the sums of their products xx, xy, xz, yy, yz, zz (C, 10)."""
-    keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
-    index = np.full(1 << bits, -1, dtype=np.int64)
-    shift = np.uint64(64 - bits)
-    of = np.empty(points.shape[0], dtype=np.int64)
-    n = 0
-    for i in range(points.shape[0]):
-        key = _cell_key(points[i, 0], points[i, 1], points[i, 2], cell)
-        h = _find(keys, key, shift)
-        if keys[h] != key:
-            keys[h] = key
-            index[h] = n
-            n += 1
-        of[i] = index[h]
-    moments = np.zeros((n, 10))
+    """Per point its cell's number (`_cell_numbers`), and per cell the number of points, their sums x, y, z and
+    the sums of their products xx, xy, xz, yy, yz, zz (C, 10)."""
+    of, order = _cell_numbers(points, cell, bits)
+    moments = np.zeros((len(order), 10))
     for i in range(points.shape[0]):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
         m = moments[of[i]]
