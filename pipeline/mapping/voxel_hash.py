@@ -115,11 +115,14 @@ class VoxelHash:
 
 
 @njit(cache=True, inline="always")
+def _pack(c0: np.int64, c1: np.int64, c2: np.int64) -> np.int64:
+    """The packed key of the cell with integer coordinates (c0, c1, c2)."""
+    return ((c0 + _HALF) << (2 * _BITS)) | ((c1 + _HALF) << _BITS) | (c2 + _HALF)
+
+
+@njit(cache=True, inline="always")
 def _cell_key(x: float, y: float, z: float, cell: float) -> np.int64:
-    c0 = np.int64(np.floor(x / cell)) + _HALF
-    c1 = np.int64(np.floor(y / cell)) + _HALF
-    c2 = np.int64(np.floor(z / cell)) + _HALF
-    return (c0 << (2 * _BITS)) | (c1 << _BITS) | c2
+    return _pack(np.int64(np.floor(x / cell)), np.int64(np.floor(y / cell)), np.int64(np.floor(z / cell)))
 
 
 @njit(cache=True, inline="always")
@@ -384,33 +387,52 @@ def _crosses(ox: float, oy: float, oz: float, cx: float, cy: float, cz: float, q
     return u * u + v * v <= 2.0
 
 
+@njit(cache=True, inline="always")
+def _first_crossing(t_next: np.ndarray) -> int:
+    """The axis whose next cell face the line meets first."""
+    a = 0
+    if t_next[1] < t_next[a]:
+        a = 1
+    if t_next[2] < t_next[a]:
+        a = 2
+    return a
+
+
 @njit(cache=True, parallel=True)
 def _through_planes(targets: np.ndarray, origins: np.ndarray, keys: np.ndarray, index: np.ndarray, bits: int,
                     centres: np.ndarray, axes: np.ndarray, half: np.ndarray, cell: float, min_behind: float,
                     end_margin: float, max_range: float) -> np.ndarray:  # fmt: skip
     """Per target (at most max_range from its origin) whether its line from origins[i] crosses one of the patches
-    (centres, axes, half-extents, one per cell of edge `cell`, met in the cells the line passes), the target
-    min_behind or more beyond it."""
+    (centres, axes, half-extents, one per cell of edge `cell`) in the cells the line passes (every one, in order:
+    a 3D digital differential analyser), the target min_behind or more beyond it."""
     shift = np.uint64(64 - bits)
-    step = 0.1 * cell  # fine enough that a line clipping a cell by a tenth of its edge still visits it
     out = np.zeros(targets.shape[0], dtype=np.bool_)
     for i in prange(targets.shape[0]):  # each line on its own: the same answer whatever the threads
-        ox, oy, oz = origins[i, 0], origins[i, 1], origins[i, 2]
-        cx, cy, cz = targets[i, 0], targets[i, 1], targets[i, 2]
-        length = np.sqrt((cx - ox) ** 2 + (cy - oy) ** 2 + (cz - oz) ** 2)
-        previous = np.int64(_EMPTY)
-        k = 1
-        while k * step < length - end_margin and length <= max_range and not out[i]:
-            t = k * step / length
-            k += 1
-            key = _cell_key(ox + t * (cx - ox), oy + t * (cy - oy), oz + t * (cz - oz), cell)
-            if key == previous:
-                continue
-            previous = key
+        o, c = origins[i], targets[i]
+        length = np.sqrt((c[0] - o[0]) ** 2 + (c[1] - o[1]) ** 2 + (c[2] - o[2]) ** 2)
+        if length > max_range or length <= end_margin:
+            continue
+        t_end = (length - end_margin) / length  # the line's parameter from 0 at o to 1 at c
+        at, step = np.empty(3, dtype=np.int64), np.zeros(3, dtype=np.int64)
+        t_next, t_delta = np.full(3, np.inf), np.full(3, np.inf)
+        for a in range(3):
+            span = c[a] - o[a]
+            at[a] = np.int64(np.floor(o[a] / cell))
+            if span != 0.0:
+                step[a] = 1 if span > 0 else -1
+                t_next[a] = ((at[a] + (span > 0)) * cell - o[a]) / span
+                t_delta[a] = cell / abs(span)
+        t = 0.0
+        while t < t_end and not out[i]:
+            key = _pack(at[0], at[1], at[2])
             h = _find(keys, key, shift)
             if keys[h] == key:
                 p = index[h]
-                out[i] = _crosses(ox, oy, oz, cx, cy, cz, centres[p], axes[p], half[p], min_behind)
+                out[i] = _crosses(o[0], o[1], o[2], c[0], c[1], c[2], centres[p], axes[p], half[p], min_behind)
+            a = _first_crossing(t_next)
+            t = t_next[a]
+            at[a] += step[a]
+            t_next[a] += t_delta[a]
     return out
 
 
